@@ -1,0 +1,276 @@
+"""Eight-node hexahedron: internal force, consistent tangent, energy and stress recovery.
+
+Two formulations share one kernel:
+
+* ``mean_dilatation = 1`` (default): the Q1/P0 mean-dilatation element. The volumetric potential
+  is evaluated once per element at theta = v_e / V_e (current over reference volume) and the rest
+  of the energy at the 2x2x2 Gauss points. It is the displacement form of the three-field
+  Simo-Taylor-Pister element with element-constant pressure and dilatation, so it is free of
+  volumetric locking, exact for homogeneous states and has a *symmetric* consistent tangent
+  (unlike F-bar), which keeps PCG applicable.
+* ``mean_dilatation = 0``: the plain fully integrated element, kept as the locking reference.
+
+Node order is VTK's (0-3 bottom face counter-clockwise, 4-7 top). Lengths in mm, stresses in MPa.
+"""
+
+import warp as wp
+
+from .eig import eig_sym3
+from .materials import dev_law, vol_law, vol_point_stress_tangent
+from .types import vec24d
+
+# Element loops stay loops: unrolling 8 Gauss points x 64 node pairs makes compilation explode.
+wp.set_module_options({"max_unroll": 1})
+
+mat39d = wp.types.matrix(shape=(3, 9), dtype=wp.float64)
+
+GAUSS = wp.constant(wp.float64(0.5773502691896257645))
+
+
+@wp.func
+def node_natural(a: int):
+    """Natural coordinates (+-1) of node a."""
+    xs = wp.float64(2.0 * float(((a + 1) // 2) % 2) - 1.0)
+    ys = wp.float64(2.0 * float((a // 2) % 2) - 1.0)
+    zs = wp.float64(2.0 * float(a // 4) - 1.0)
+    return wp.vec3d(xs, ys, zs)
+
+
+@wp.func
+def gauss_natural(q: int):
+    """Natural coordinates of Gauss point q of the 2x2x2 rule (unit weights)."""
+    return GAUSS * node_natural(q)
+
+
+@wp.func
+def dshape_natural(a: int, xi: wp.vec3d):
+    """dN_a / d(xi, eta, zeta) of the trilinear shape function of node a."""
+    na = node_natural(a)
+    one = wp.float64(1.0)
+    eighth = wp.float64(0.125)
+    fx = one + na[0] * xi[0]
+    fy = one + na[1] * xi[1]
+    fz = one + na[2] * xi[2]
+    return wp.vec3d(eighth * na[0] * fy * fz, eighth * na[1] * fx * fz, eighth * na[2] * fx * fy)
+
+
+@wp.func
+def reference_jacobian(conn: wp.array2d(dtype=wp.int32), x_ref: wp.array(dtype=wp.vec3d), e: int, xi: wp.vec3d):
+    """J0[i, j] = dX_i / dxi_j at natural point xi."""
+    j0 = wp.mat33d()
+    for a in range(8):
+        j0 += wp.outer(x_ref[conn[e, a]], dshape_natural(a, xi))
+    return j0
+
+
+@wp.func
+def deformation_gradient(
+    conn: wp.array2d(dtype=wp.int32),
+    disp: wp.array(dtype=wp.vec3d),
+    e: int,
+    xi: wp.vec3d,
+    j0inv_t: wp.mat33d,
+):
+    """F = I + sum_a u_a (x) dN_a/dX."""
+    f = wp.identity(n=3, dtype=wp.float64)
+    for a in range(8):
+        f += wp.outer(disp[conn[e, a]], j0inv_t * dshape_natural(a, xi))
+    return f
+
+
+@wp.kernel(enable_backward=False)
+def hex_local(
+    conn: wp.array2d(dtype=wp.int32),
+    x_ref: wp.array(dtype=wp.vec3d),
+    disp: wp.array(dtype=wp.vec3d),
+    model: wp.array(dtype=wp.int32),
+    params: wp.array2d(dtype=wp.float64),
+    mean_dilatation: int,
+    want_tangent: int,
+    fe: wp.array2d(dtype=wp.vec3d),
+    ke: wp.array2d(dtype=wp.mat33d),
+    energy: wp.array(dtype=wp.float64),
+    jmin: wp.array(dtype=wp.float64),
+):
+    """Local internal force fe[e, a] (N), tangent ke[e, 8 a + b] (N/mm), energy (mJ), min det F.
+
+    params[e] = (mu, kvol, alpha): shear modulus, volumetric modulus (Lame lambda for
+    neo-Hookean, bulk K for Ogden) in MPa, and the Ogden exponent.
+    """
+    e = wp.tid()
+    mdl = model[e]
+    mu = params[e, 0]
+    kvol = params[e, 1]
+    alpha = params[e, 2]
+    zero3 = wp.vec3d()
+    for a in range(8):
+        fe[e, a] = zero3
+    if want_tangent != 0:
+        for ab in range(64):
+            ke[e, ab] = wp.mat33d()
+
+    # pass 1: volumes, volume gradient, smallest Jacobian
+    vol_ref = wp.float64(0.0)
+    vol_cur = wp.float64(0.0)
+    dv = vec24d()
+    jlow = wp.float64(1.0e300)
+    for q in range(8):
+        xi = gauss_natural(q)
+        j0 = reference_jacobian(conn, x_ref, e, xi)
+        w0 = wp.determinant(j0)
+        j0it = wp.transpose(wp.inverse(j0))
+        f = deformation_gradient(conn, disp, e, xi, j0it)
+        jf = wp.determinant(f)
+        jlow = wp.min(jlow, jf)
+        vol_ref += w0
+        vol_cur += jf * w0
+        if jf > wp.float64(0.0):
+            fit = wp.transpose(wp.inverse(f))
+            for a in range(8):
+                g = fit * (j0it * dshape_natural(a, xi))
+                for i in range(3):
+                    dv[3 * a + i] = dv[3 * a + i] + jf * w0 * g[i]
+    jmin[e] = jlow
+    if jlow <= wp.float64(0.0):
+        energy[e] = wp.float64(1.0e300)
+        return
+
+    e_tot = wp.float64(0.0)
+    u1_el = wp.float64(0.0)
+    u2_el = wp.float64(0.0)
+    if mean_dilatation != 0:
+        theta = vol_cur / vol_ref
+        u0, u1_el, u2_el = vol_law(mdl, theta, kvol)
+        e_tot += vol_ref * u0
+        for a in range(8):
+            fe[e, a] = wp.vec3d(dv[3 * a], dv[3 * a + 1], dv[3 * a + 2]) * u1_el
+
+    # pass 2: Gauss-point terms
+    for q in range(8):
+        xi = gauss_natural(q)
+        j0 = reference_jacobian(conn, x_ref, e, xi)
+        w0 = wp.determinant(j0)
+        j0it = wp.transpose(wp.inverse(j0))
+        f = deformation_gradient(conn, disp, e, xi, j0it)
+        jf = wp.determinant(f)
+        wa, p, amat = dev_law(mdl, f, mu, alpha)
+        e_tot += wa * w0
+        if mean_dilatation == 0:
+            u0, u1, u2 = vol_law(mdl, jf, kvol)
+            pv, av = vol_point_stress_tangent(f, u1, u2)
+            p += pv
+            amat += av
+            e_tot += u0 * w0
+        for a in range(8):
+            fe[e, a] = fe[e, a] + (p * (j0it * dshape_natural(a, xi))) * w0
+        if want_tangent != 0:
+            fit = wp.transpose(wp.inverse(f))
+            geo = u1_el * jf * w0
+            for a in range(8):
+                dna = j0it * dshape_natural(a, xi)
+                ga = fit * dna
+                t = mat39d()
+                for i in range(3):
+                    for kl in range(9):
+                        t[i, kl] = (
+                            dna[0] * amat[3 * i, kl]
+                            + dna[1] * amat[3 * i + 1, kl]
+                            + dna[2] * amat[3 * i + 2, kl]
+                        )
+                for b in range(8):
+                    dnb = j0it * dshape_natural(b, xi)
+                    blk = wp.mat33d()
+                    for i in range(3):
+                        for k in range(3):
+                            blk[i, k] = (
+                                t[i, 3 * k] * dnb[0] + t[i, 3 * k + 1] * dnb[1] + t[i, 3 * k + 2] * dnb[2]
+                            )
+                    blk = blk * w0
+                    if mean_dilatation != 0:
+                        gb = fit * dnb
+                        blk += geo * (wp.outer(ga, gb) - wp.outer(gb, ga))
+                    ke[e, 8 * a + b] = ke[e, 8 * a + b] + blk
+    energy[e] = e_tot
+    if want_tangent != 0 and mean_dilatation != 0:
+        c = u2_el / vol_ref
+        for a in range(8):
+            dva = wp.vec3d(dv[3 * a], dv[3 * a + 1], dv[3 * a + 2])
+            for b in range(8):
+                dvb = wp.vec3d(dv[3 * b], dv[3 * b + 1], dv[3 * b + 2])
+                ke[e, 8 * a + b] = ke[e, 8 * a + b] + c * wp.outer(dva, dvb)
+
+
+@wp.kernel(enable_backward=False)
+def hex_reference_check(
+    conn: wp.array2d(dtype=wp.int32),
+    x_ref: wp.array(dtype=wp.vec3d),
+    detj_min: wp.array(dtype=wp.float64),
+    volume: wp.array(dtype=wp.float64),
+):
+    """Smallest det(dX/dxi) over the Gauss points and nodes, and the reference volume."""
+    e = wp.tid()
+    low = wp.float64(1.0e300)
+    vol = wp.float64(0.0)
+    for q in range(8):
+        j0 = reference_jacobian(conn, x_ref, e, gauss_natural(q))
+        vol += wp.determinant(j0)
+        low = wp.min(low, wp.determinant(reference_jacobian(conn, x_ref, e, node_natural(q))))
+        low = wp.min(low, wp.determinant(j0))
+    detj_min[e] = low
+    volume[e] = vol
+
+
+@wp.kernel(enable_backward=False)
+def hex_stress(
+    conn: wp.array2d(dtype=wp.int32),
+    x_ref: wp.array(dtype=wp.vec3d),
+    disp: wp.array(dtype=wp.vec3d),
+    model: wp.array(dtype=wp.int32),
+    params: wp.array2d(dtype=wp.float64),
+    mean_dilatation: int,
+    cauchy: wp.array(dtype=wp.mat33d),
+    log_strain: wp.array(dtype=wp.mat33d),
+    jac: wp.array(dtype=wp.float64),
+):
+    """Element averages (reference-volume weighted) of Cauchy stress (MPa), Hencky strain and J."""
+    e = wp.tid()
+    mdl = model[e]
+    mu = params[e, 0]
+    kvol = params[e, 1]
+    alpha = params[e, 2]
+    vol_ref = wp.float64(0.0)
+    vol_cur = wp.float64(0.0)
+    for q in range(8):
+        xi = gauss_natural(q)
+        j0 = reference_jacobian(conn, x_ref, e, xi)
+        w0 = wp.determinant(j0)
+        f = deformation_gradient(conn, disp, e, xi, wp.transpose(wp.inverse(j0)))
+        vol_ref += w0
+        vol_cur += wp.determinant(f) * w0
+    theta = vol_cur / vol_ref
+    u0, u1_el, u2_el = vol_law(mdl, theta, kvol)
+    sig = wp.mat33d()
+    eps = wp.mat33d()
+    for q in range(8):
+        xi = gauss_natural(q)
+        j0 = reference_jacobian(conn, x_ref, e, xi)
+        w0 = wp.determinant(j0)
+        f = deformation_gradient(conn, disp, e, xi, wp.transpose(wp.inverse(j0)))
+        jf = wp.determinant(f)
+        wa, p, amat = dev_law(mdl, f, mu, alpha)
+        s = p * wp.transpose(f) / jf
+        if mean_dilatation != 0:
+            s += u1_el * wp.identity(n=3, dtype=wp.float64)
+        else:
+            v0, v1, v2 = vol_law(mdl, jf, kvol)
+            s += v1 * wp.identity(n=3, dtype=wp.float64)
+        sig += s * w0
+        lam, nv = eig_sym3(f * wp.transpose(f))
+        h = wp.mat33d()
+        for k in range(3):
+            nk = wp.vec3d(nv[0, k], nv[1, k], nv[2, k])
+            h += wp.float64(0.5) * wp.log(lam[k]) * wp.outer(nk, nk)
+        eps += h * w0
+    cauchy[e] = sig / vol_ref
+    log_strain[e] = eps / vol_ref
+    jac[e] = theta

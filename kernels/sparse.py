@@ -1,0 +1,162 @@
+"""Deterministic assembly and sparse algebra on 3x3-block (BSR) and scalar (CSR) matrices.
+
+Assembly is a gather, not an atomic scatter: each global block sums its contributing local
+blocks in a fixed order (``slot_offsets``/``slots``), so results are bitwise reproducible on
+CPU and GPU alike.
+"""
+
+import warp as wp
+
+wp.set_module_options({"max_unroll": 1})
+
+
+@wp.kernel(enable_backward=False)
+def gather_blocks(
+    local: wp.array(dtype=wp.mat33d),
+    slot_offsets: wp.array(dtype=wp.int32),
+    slots: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.mat33d),
+):
+    """values[k] = sum of local[slots[s]] for s in the contribution range of block k."""
+    k = wp.tid()
+    acc = wp.mat33d()
+    for s in range(slot_offsets[k], slot_offsets[k + 1]):
+        acc += local[slots[s]]
+    values[k] = acc
+
+
+@wp.kernel(enable_backward=False)
+def gather_blocks_add(
+    local: wp.array(dtype=wp.mat33d),
+    slot_offsets: wp.array(dtype=wp.int32),
+    slots: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.mat33d),
+):
+    """values[k] += sum of local[slots[s]] (a second family of local tensors, e.g. surfaces)."""
+    k = wp.tid()
+    acc = values[k]
+    for s in range(slot_offsets[k], slot_offsets[k + 1]):
+        acc += local[slots[s]]
+    values[k] = acc
+
+
+@wp.kernel(enable_backward=False)
+def gather_vectors(
+    local: wp.array(dtype=wp.vec3d),
+    slot_offsets: wp.array(dtype=wp.int32),
+    slots: wp.array(dtype=wp.int32),
+    out: wp.array(dtype=wp.vec3d),
+):
+    """out[n] = sum of local[slots[s]] over the element slots of node n."""
+    n = wp.tid()
+    acc = wp.vec3d()
+    for s in range(slot_offsets[n], slot_offsets[n + 1]):
+        acc += local[slots[s]]
+    out[n] = acc
+
+
+@wp.kernel(enable_backward=False)
+def bsr_mv(
+    offsets: wp.array(dtype=wp.int32),
+    columns: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.mat33d),
+    x: wp.array(dtype=wp.vec3d),
+    y: wp.array(dtype=wp.vec3d),
+):
+    """y = A x for a square 3x3-block matrix."""
+    i = wp.tid()
+    acc = wp.vec3d()
+    for k in range(offsets[i], offsets[i + 1]):
+        acc += values[k] * x[columns[k]]
+    y[i] = acc
+
+
+@wp.kernel(enable_backward=False)
+def bsr_apply_dirichlet(
+    block_rows: wp.array(dtype=wp.int32),
+    columns: wp.array(dtype=wp.int32),
+    fixed: wp.array(dtype=wp.vec3d),
+    values: wp.array(dtype=wp.mat33d),
+):
+    """Zero the rows and columns of constrained dofs (fixed[n][c] = 1) and put 1 on the diagonal."""
+    k = wp.tid()
+    i = block_rows[k]
+    j = columns[k]
+    blk = values[k]
+    fi = fixed[i]
+    fj = fixed[j]
+    for r in range(3):
+        for c in range(3):
+            if fi[r] != wp.float64(0.0) or fj[c] != wp.float64(0.0):
+                blk[r, c] = wp.float64(0.0)
+                if i == j and r == c:
+                    blk[r, c] = wp.float64(1.0)
+    values[k] = blk
+
+
+@wp.kernel(enable_backward=False)
+def bsr_diag_inverse(
+    offsets: wp.array(dtype=wp.int32),
+    columns: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.mat33d),
+    inv: wp.array(dtype=wp.mat33d),
+):
+    """Inverse of each diagonal 3x3 block (the block-Jacobi preconditioner)."""
+    i = wp.tid()
+    d = wp.mat33d()
+    for k in range(offsets[i], offsets[i + 1]):
+        if columns[k] == i:
+            d = values[k]
+    inv[i] = wp.inverse(d)
+
+
+@wp.kernel(enable_backward=False)
+def block_mv(blocks: wp.array(dtype=wp.mat33d), x: wp.array(dtype=wp.vec3d), y: wp.array(dtype=wp.vec3d)):
+    """y[i] = blocks[i] x[i]."""
+    i = wp.tid()
+    y[i] = blocks[i] * x[i]
+
+
+@wp.kernel(enable_backward=False)
+def csr_mv(
+    offsets: wp.array(dtype=wp.int32),
+    columns: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.float64),
+    x: wp.array(dtype=wp.float64),
+    y: wp.array(dtype=wp.float64),
+):
+    """y = A x for a scalar CSR matrix."""
+    i = wp.tid()
+    acc = wp.float64(0.0)
+    for k in range(offsets[i], offsets[i + 1]):
+        acc += values[k] * x[columns[k]]
+    y[i] = acc
+
+
+@wp.kernel(enable_backward=False)
+def csr_jacobi_sweep(
+    offsets: wp.array(dtype=wp.int32),
+    columns: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.float64),
+    dinv: wp.array(dtype=wp.float64),
+    omega: wp.float64,
+    b: wp.array(dtype=wp.float64),
+    x: wp.array(dtype=wp.float64),
+    x_new: wp.array(dtype=wp.float64),
+):
+    """One damped Jacobi sweep x_new = x + omega D^-1 (b - A x)."""
+    i = wp.tid()
+    acc = wp.float64(0.0)
+    for k in range(offsets[i], offsets[i + 1]):
+        acc += values[k] * x[columns[k]]
+    x_new[i] = x[i] + omega * dinv[i] * (b[i] - acc)
+
+
+@wp.kernel(enable_backward=False)
+def dense_mv(a: wp.array2d(dtype=wp.float64), x: wp.array(dtype=wp.float64), y: wp.array(dtype=wp.float64)):
+    """y = A x for a small dense matrix (the coarsest multigrid level)."""
+    i = wp.tid()
+    acc = wp.float64(0.0)
+    for j in range(a.shape[1]):
+        acc += a[i, j] * x[j]
+    y[i] = acc

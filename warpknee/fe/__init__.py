@@ -1,0 +1,1 @@
+"""Finite-element machinery: assembly, constraints, Newton, linear solvers."""

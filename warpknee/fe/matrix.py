@@ -1,0 +1,60 @@
+"""A square 3x3-block sparse matrix living on a Warp device."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import warp as wp
+
+from warpknee.kernels import sparse as ks
+
+from .sparsity import BlockPattern
+
+
+def flat(a: wp.array) -> wp.array:
+    """float64 view (length 3n) of a vec3d array (n): no copy."""
+    return wp.array(ptr=a.ptr, dtype=wp.float64, shape=(3 * a.shape[0],), device=a.device, copy=False)
+
+
+class BlockMatrix:
+    """BSR matrix with 3x3 float64 blocks; the pattern is fixed, values change."""
+
+    def __init__(self, pattern: BlockPattern, device: str) -> None:
+        self.pattern = pattern
+        self.device = device
+        self.n = pattern.n_nodes
+        self.offsets = wp.array(pattern.offsets, dtype=wp.int32, device=device)
+        self.columns = wp.array(pattern.columns, dtype=wp.int32, device=device)
+        self.block_rows = wp.array(pattern.block_rows, dtype=wp.int32, device=device)
+        self.values = wp.zeros(pattern.n_blocks, dtype=wp.mat33d, device=device)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (3 * self.n, 3 * self.n)
+
+    def mv(self, x: wp.array, y: wp.array) -> None:
+        """y = A x on vec3d arrays."""
+        wp.launch(ks.bsr_mv, dim=self.n, inputs=[self.offsets, self.columns, self.values, x, y], device=self.device)
+
+    def apply_dirichlet(self, fixed: wp.array) -> None:
+        """Identity rows/columns for constrained dofs (fixed: vec3d of 0/1)."""
+        wp.launch(
+            ks.bsr_apply_dirichlet,
+            dim=self.pattern.n_blocks,
+            inputs=[self.block_rows, self.columns, fixed, self.values],
+            device=self.device,
+        )
+
+    def to_scipy(self) -> sp.csr_matrix:
+        """Host copy as scipy CSR (scalar)."""
+        p = self.pattern
+        data = self.values.numpy()
+        bsr = sp.bsr_matrix((data, p.columns, p.offsets), shape=self.shape)
+        return bsr.tocsr()
+
+    def diagonal_blocks(self) -> np.ndarray:
+        p = self.pattern
+        diag = p.columns == p.block_rows
+        out = np.zeros((self.n, 3, 3))
+        out[p.block_rows[diag]] = self.values.numpy()[diag]
+        return out

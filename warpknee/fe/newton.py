@@ -1,0 +1,185 @@
+"""Newton-Raphson with line search and automatic increment cutback."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from .linear.base import LinearSolver
+from .problem import Evaluation, LoadState, StaticProblem
+from .solid import InvertedElementError
+
+
+class ConvergenceError(RuntimeError):
+    """A step could not be completed even after cutting its increment back."""
+
+
+@dataclass
+class NewtonOptions:
+    """Tolerances: converged when ||R_free|| <= rtol * reference or <= atol (N)."""
+
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    max_iterations: int = 25
+    line_search: bool = True
+    max_cutbacks: int = 8
+    min_increment: float = 1e-4
+
+
+@dataclass
+class IncrementRecord:
+    load_factor: float
+    iterations: int
+    residuals: list[float]
+    linear_iterations: list[int]
+
+
+@dataclass
+class StepStats:
+    name: str
+    increments: list[IncrementRecord] = field(default_factory=list)
+    cutbacks: int = 0
+    seconds: float = 0.0
+    linear_seconds: float = 0.0
+
+    @property
+    def newton_iterations(self) -> int:
+        return sum(r.iterations for r in self.increments)
+
+    @property
+    def linear_iterations(self) -> int:
+        return sum(sum(r.linear_iterations) for r in self.increments)
+
+
+class _IncrementFailed(Exception):
+    def __init__(self, reason: str, inverted: tuple[int, float] | None = None) -> None:
+        super().__init__(reason)
+        self.inverted = inverted
+
+
+class NewtonSolver:
+    """Solves a StaticProblem step by step, keeping the converged state between steps."""
+
+    def __init__(self, problem: StaticProblem, linear: LinearSolver, options: NewtonOptions | None = None) -> None:
+        self.problem = problem
+        self.linear = linear
+        self.options = options or NewtonOptions()
+        self.u = np.zeros((problem.n, 3))
+        self.loads = problem.zero_loads()
+        self.last: Evaluation | None = None
+        self.free = ~problem.fixed
+        self._near_null = problem.near_null_space()
+        self._rhs = wp.zeros(problem.n, dtype=wp.vec3d, device=problem.device)
+        self._du = wp.zeros(problem.n, dtype=wp.vec3d, device=problem.device)
+        self._kd = wp.zeros(problem.n, dtype=wp.vec3d, device=problem.device)
+        self._setups = 0
+
+    # -- one linear solve with the current matrix --------------------------------------------
+    def _solve(self, rhs: np.ndarray, stats: StepStats) -> tuple[np.ndarray, int]:
+        m = self.problem.matrix
+        m.apply_dirichlet(self.problem.fixed_dev)
+        self.linear.setup(m, self._near_null, reuse=self._setups > 0)
+        self._setups += 1
+        self._rhs.assign(np.where(self.free, rhs, 0.0))
+        self._du.zero_()
+        res = self.linear.solve(self._rhs, self._du)
+        stats.linear_seconds += res.seconds
+        if not res.converged:
+            raise _IncrementFailed(f"linear solver stopped at relative residual {res.relative_residual:.2e}")
+        return self._du.numpy(), res.iterations
+
+    def _norm_free(self, r: np.ndarray) -> float:
+        return float(np.linalg.norm(r[self.free]))
+
+    def _increment(self, target: LoadState, stats: StepStats, t: float) -> IncrementRecord:
+        opt = self.options
+        prob = self.problem
+        u = self.u.copy()
+        # predictor: move constrained dofs to their targets, correct the free ones linearly
+        d = np.where(prob.fixed, target.displacement - u, 0.0)
+        ev = prob.evaluate(u, target, want_tangent=True)
+        if ev.inverted:
+            raise _IncrementFailed("inverted element", ev.inverted)
+        rhs = -ev.residual
+        if np.any(d):
+            self._kd.assign(d)
+            prob.matrix.mv(self._kd, self._rhs)
+            rhs = rhs - self._rhs.numpy()
+        du, lits = self._solve(rhs, stats)
+        u = u + d + np.where(self.free, du, 0.0)
+        residuals: list[float] = []
+        lin: list[int] = [lits]
+        reference = max(np.linalg.norm(target.force), 1e-300)
+        for it in range(1, opt.max_iterations + 1):
+            ev = prob.evaluate(u, target, want_tangent=True)
+            if ev.inverted:
+                raise _IncrementFailed("inverted element", ev.inverted)
+            rnorm = self._norm_free(ev.residual)
+            residuals.append(rnorm)
+            reaction = float(np.linalg.norm(ev.internal[prob.fixed])) if prob.fixed.any() else 0.0
+            reference = max(reference, reaction, np.linalg.norm(ev.external), residuals[0])
+            if rnorm <= opt.rtol * reference or rnorm <= opt.atol:
+                self.u, self.last = u, ev
+                return IncrementRecord(t, it, residuals, lin)
+            if it == opt.max_iterations or not np.isfinite(rnorm) or rnorm > 1e8 * reference:
+                break
+            du, lits = self._solve(-ev.residual, stats)
+            lin.append(lits)
+            du = np.where(self.free, du, 0.0)
+            u = self._line_search(u, du, ev, target) if opt.line_search else u + du
+        raise _IncrementFailed(f"no convergence in {opt.max_iterations} iterations (residual {residuals[-1]:.3e} N)")
+
+    def _line_search(self, u: np.ndarray, du: np.ndarray, ev: Evaluation, target: LoadState) -> np.ndarray:
+        """Backtrack on the directional derivative s(a) = du . R(u + a du) (|s| <= 0.9 |s(0)|)."""
+        s0 = float(np.sum(du * ev.residual))
+        alpha = 1.0
+        for _ in range(6):
+            trial = self.problem.evaluate(u + alpha * du, target, want_tangent=False)
+            if trial.inverted:
+                alpha *= 0.5
+                continue
+            s1 = float(np.sum(du * trial.residual))
+            if s0 >= 0.0 or abs(s1) <= 0.9 * abs(s0):
+                return u + alpha * du
+            new = alpha * s0 / (s0 - s1) if s0 != s1 else 0.5 * alpha
+            alpha = float(np.clip(new, 0.1 * alpha, alpha)) if new > 0 else 0.5 * alpha
+        return u + alpha * du
+
+    def run_step(self, name: str, target: LoadState, increments: int = 1) -> StepStats:
+        """Ramp loads linearly from the current state to ``target`` in ``increments`` parts."""
+        opt = self.options
+        stats = StepStats(name)
+        t0 = time.perf_counter()
+        start = self.loads.copy()
+        done, dt = 0.0, 1.0 / max(1, int(increments))
+        nominal = dt
+        easy = 0
+        while done < 1.0 - 1e-12:
+            dt = min(dt, 1.0 - done)
+            t = done + dt
+            try:
+                rec = self._increment(start.blend(target, t), stats, t)
+            except _IncrementFailed as exc:
+                stats.cutbacks += 1
+                if stats.cutbacks > opt.max_cutbacks or dt / 2 < opt.min_increment:
+                    stats.seconds = time.perf_counter() - t0
+                    if exc.inverted is not None:
+                        e, j = exc.inverted
+                        raise InvertedElementError(
+                            e, self.problem.solid.mesh.centroids()[e], j, f"in step {name!r} at load factor {t:.4f}"
+                        ) from None
+                    raise ConvergenceError(f"step {name!r} failed at load factor {t:.4f}: {exc}") from None
+                dt /= 2
+                easy = 0
+                continue
+            stats.increments.append(rec)
+            done = t
+            self.loads = start.blend(target, t)
+            easy = easy + 1 if rec.iterations <= 5 else 0
+            if easy >= 2 and dt < nominal:
+                dt, easy = min(2 * dt, nominal), 0
+        stats.seconds = time.perf_counter() - t0
+        return stats
