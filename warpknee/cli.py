@@ -1,0 +1,72 @@
+"""The ``warpknee`` command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _solve(args: argparse.Namespace) -> int:
+    from warpknee.deck.run import run_deck
+
+    result = run_deck(args.deck, args.out, device=args.device)
+    out = Path(args.out)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        sol = result["solver"]
+        print(f"{result['title']}: {result['status']} in {sol['time_s']:.2f} s "
+              f"({sol['newton_iterations']} Newton, {sol['linear_iterations']} linear iterations)")  # fmt: skip
+        for name, r in result["reactions"].items():
+            fx, fy, fz = r["force_N"]
+            print(f"  reaction on {name:<12s} [{fx:10.4f} {fy:10.4f} {fz:10.4f}] N")
+        print(f"  wrote {out / 'result.json'} and {out / 'fields.vtu'}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    if args.what == "kernels":
+        from warpknee.bench.kernels import run_kernel_bench
+
+        run_kernel_bench(sizes=args.sizes, device=args.device, peer=not args.no_peer, out=args.out)
+    else:
+        from warpknee.bench.solver import run_solver_bench
+
+        run_solver_bench(sizes=args.sizes, device=args.device, direct_limit=args.direct_limit, out=args.out)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="warpknee", description="Knee biomechanics in gait with Warp FE kernels.")
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("solve", help="solve a TOML deck (docs/decks.md)")
+    s.add_argument("deck", help="path to DECK.toml")
+    s.add_argument("--out", required=True, help="output folder for result.json and fields.vtu")
+    s.add_argument("--device", default=None, help="Warp device (default: the deck's, else cpu)")
+    s.add_argument("--json", action="store_true", help="print result.json to stdout")
+    s.set_defaults(func=_solve)
+    b = sub.add_parser("bench", help="benchmarks (they measure, they do not assert)")
+    b.add_argument("what", choices=("kernels", "solver"))
+    b.add_argument("--sizes", type=lambda v: [int(x) for x in v.split(",")], default=None,
+                   help="comma-separated problem sizes (elements for kernels, dofs for solver)")  # fmt: skip
+    b.add_argument("--device", default="cpu")
+    b.add_argument("--no-peer", action="store_true", help="skip the scikit-fem peer (kernels)")
+    b.add_argument("--direct-limit", type=int, default=400_000, help="largest dof count for the direct solver")
+    b.add_argument("--out", default=None, help="also write the table as JSON here")
+    b.set_defaults(func=_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, RuntimeError, FileNotFoundError) as exc:
+        print(f"warpknee: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,92 @@
+"""Typed, validated access to a parsed TOML deck."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from .errors import DeckError
+
+_MISSING = object()
+
+
+class Table:
+    """A TOML table that remembers its path, checks types and rejects unknown keys."""
+
+    def __init__(self, file: str, path: str, data: dict[str, Any]) -> None:
+        if not isinstance(data, dict):
+            raise DeckError(file, path, data, "expected a table")
+        self.file, self.path, self.data = file, path, data
+        self._used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def error(self, name: str, message: str) -> DeckError:
+        return DeckError(self.file, self.key(name), self.data.get(name), message)
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def raw(self, name: str, default: Any = _MISSING) -> Any:
+        self._used.add(name)
+        if name not in self.data:
+            if default is _MISSING:
+                raise DeckError(self.file, self.key(name), None, "is required")
+            return default
+        return self.data[name]
+
+    def number(self, name: str, default: Any = _MISSING, positive: bool = False, min_value: float | None = None):
+        v = self.raw(name, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise self.error(name, "expected a finite number")
+        if positive and v <= 0:
+            raise self.error(name, "must be positive")
+        if min_value is not None and v < min_value:
+            raise self.error(name, f"must be at least {min_value}")
+        return float(v)
+
+    def integer(self, name: str, default: Any = _MISSING, min_value: int = 0) -> int:
+        v = self.raw(name, default)
+        if isinstance(v, bool) or not isinstance(v, int) or v < min_value:
+            raise self.error(name, f"expected an integer >= {min_value}")
+        return int(v)
+
+    def string(self, name: str, default: Any = _MISSING, choices: tuple[str, ...] | None = None) -> str:
+        v = self.raw(name, default)
+        if not isinstance(v, str):
+            raise self.error(name, "expected a string")
+        if choices is not None and v not in choices:
+            raise self.error(name, f"expected one of {', '.join(choices)}")
+        return v
+
+    def vector(self, name: str, length: int = 3, default: Any = _MISSING, positive: bool = False) -> list[float]:
+        v = self.raw(name, default)
+        ok = isinstance(v, list) and len(v) == length
+        ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+        if not ok:
+            raise self.error(name, f"expected a list of {length} numbers")
+        if positive and min(v) <= 0:
+            raise self.error(name, "entries must be positive")
+        return [float(x) for x in v]
+
+    def table(self, name: str, default: Any = _MISSING) -> Table:
+        v = self.raw(name, default)
+        return Table(self.file, self.key(name), v)
+
+    def tables(self, name: str) -> list[Table]:
+        """An array of tables (``[[name]]``); missing means empty."""
+        v = self.raw(name, [])
+        if not isinstance(v, list):
+            raise self.error(name, "expected an array of tables ([[...]])")
+        return [Table(self.file, f"{self.key(name)}[{i}]", t) for i, t in enumerate(v)]
+
+    def items(self) -> list[tuple[str, Any]]:
+        self._used.update(self.data)
+        return list(self.data.items())
+
+    def finish(self) -> None:
+        """Reject keys nobody asked for (typos must not pass silently)."""
+        extra = sorted(set(self.data) - self._used)
+        if extra:
+            raise DeckError(self.file, self.key(extra[0]), self.data[extra[0]], "unknown key")
