@@ -17,8 +17,8 @@ def box_mesh(
     """A box of ``size`` (mm) split into ``divisions`` hexahedra.
 
     ``distortion`` moves interior nodes randomly by up to that fraction of the local element
-    size (boundary nodes stay on their faces, moving only within them), which keeps every
-    element valid for distortion < 0.5 while making the mesh properly irregular.
+    size (boundary nodes stay on their faces, moving only within them). Up to about 0.25 every
+    element stays valid; larger values may fold an element corner, which the solver reports.
     """
     nx, ny, nz = (int(d) for d in divisions)
     if min(nx, ny, nz) < 1:

@@ -1,0 +1,72 @@
+"""Newton: quadratic convergence, cutback, inverted elements."""
+
+import numpy as np
+import pytest
+from helpers import make_solver
+
+from warpknee.fe.solid import InvertedElementError
+from warpknee.geometry.generators import box_mesh
+from warpknee.model import NeoHookean, Ogden
+
+
+def _block(distortion=0.2):
+    mesh = box_mesh((2.0, 2.0, 1.0), (4, 4, 3), distortion=distortion, seed=11)
+    p = mesh.points
+    bottom = np.isclose(p[:, 2], 0.0)
+    top = np.isclose(p[:, 2], 1.0)
+    fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
+    fixed[bottom] = True
+    fixed[top] = True
+    return mesh, top, fixed
+
+
+@pytest.mark.parametrize("material", [NeoHookean(E=10.0, nu=0.49), Ogden(E=10.0, nu=0.49, alpha=6.0)],
+                         ids=["neo-hookean", "ogden-a6"])  # fmt: skip
+def test_quadratic_convergence_large_deformation(material):
+    """20 % compression with 25 % shear in one increment: the error squares each iteration.
+
+    Quadratic convergence shows as r_k+1 / r_k^2 staying bounded while r_k falls by orders of
+    magnitude (for linear convergence that ratio would grow like 1 / r_k).
+    """
+    mesh, top, fixed = _block()
+    solver = make_solver(mesh, material, fixed)
+    target = solver.problem.zero_loads()
+    target.displacement[top] = [0.25, 0.0, -0.2]
+    stats = solver.run_step("crush and shear", target)
+    assert stats.cutbacks == 0
+    r = np.array(stats.increments[-1].residuals)
+    r = r / r[0]
+    assert r[-1] < 1e-11
+    ratios = [r[k + 1] / r[k] ** 2 for k in range(len(r) - 1) if r[k] < 1e-1 and r[k + 1] > 1e-13]
+    assert len(ratios) >= 2, r
+    assert max(ratios) < 50.0, (r, ratios)
+
+
+def test_cutback_recovers_from_inversion():
+    """A step too large for one increment inverts elements; halving the increment recovers."""
+    mesh, top, fixed = _block(0.0)
+    solver = make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
+    target = solver.problem.zero_loads()
+    target.displacement[top, 2] = -0.7
+    stats = solver.run_step("crush", target, increments=1)
+    assert stats.cutbacks >= 1
+    assert solver.u[top, 2] == pytest.approx(-0.7)
+
+
+def test_inverted_element_stops_with_its_id():
+    mesh, top, fixed = _block(0.0)
+    solver = make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
+    solver.options.max_cutbacks = 0
+    target = solver.problem.zero_loads()
+    target.displacement[top, 2] = -1.2  # beyond the block's height
+    with pytest.raises(InvertedElementError) as info:
+        solver.run_step("crush", target)
+    assert 0 <= info.value.element < mesh.n_elements
+    assert "element" in str(info.value) and "inverted" in str(info.value)
+
+
+def test_inverted_reference_mesh_is_reported():
+    mesh, _, fixed = _block(0.0)
+    mesh.hexes[5] = mesh.hexes[5][[4, 5, 6, 7, 0, 1, 2, 3]]  # turned inside out
+    with pytest.raises(InvertedElementError, match="element 5 .* reference mesh"):
+        make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
