@@ -173,18 +173,14 @@ def hex_local(
                 for i in range(3):
                     for kl in range(9):
                         t[i, kl] = (
-                            dna[0] * amat[3 * i, kl]
-                            + dna[1] * amat[3 * i + 1, kl]
-                            + dna[2] * amat[3 * i + 2, kl]
+                            dna[0] * amat[3 * i, kl] + dna[1] * amat[3 * i + 1, kl] + dna[2] * amat[3 * i + 2, kl]
                         )
                 for b in range(8):
                     dnb = j0it * dshape_natural(b, xi)
                     blk = wp.mat33d()
                     for i in range(3):
                         for k in range(3):
-                            blk[i, k] = (
-                                t[i, 3 * k] * dnb[0] + t[i, 3 * k + 1] * dnb[1] + t[i, 3 * k + 2] * dnb[2]
-                            )
+                            blk[i, k] = t[i, 3 * k] * dnb[0] + t[i, 3 * k + 1] * dnb[1] + t[i, 3 * k + 2] * dnb[2]
                     blk = blk * w0
                     if mean_dilatation != 0:
                         gb = fit * dnb

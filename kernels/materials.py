@@ -176,7 +176,7 @@ def vol_point_stress_tangent(f: wp.mat33d, u1: wp.float64, u2: wp.float64):
         for jj in range(3):
             for k in range(3):
                 for ll in range(3):
-                    a[3 * i + jj, 3 * k + ll] = (u2 * j * j + u1 * j) * finv[jj, i] * finv[
-                        ll, k
-                    ] - u1 * j * finv[jj, k] * finv[ll, i]
+                    a[3 * i + jj, 3 * k + ll] = (u2 * j * j + u1 * j) * finv[jj, i] * finv[ll, k] - u1 * j * finv[
+                        jj, k
+                    ] * finv[ll, i]
     return p, a

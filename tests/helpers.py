@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import warp as wp
+from warpknee.kernels import hex8
 
 from warpknee.fe.linear import make_linear_solver
 from warpknee.fe.newton import NewtonOptions, NewtonSolver
 from warpknee.fe.problem import StaticProblem
 from warpknee.fe.solid import HexSolid, element_parameters
 from warpknee.geometry.mesh import HexMesh
-from warpknee.kernels import hex8
 
 
 def make_solver(mesh: HexMesh, material, fixed, device="cpu", mean_dilatation=True, linear="direct",

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 from helpers import UNIT_CUBE, element_local
-
 from warpknee.kernels.materials import MODEL_NEO_HOOKEAN, MODEL_OGDEN
 
 CASES = [

@@ -7,7 +7,6 @@ material-point residual) is differentiated to give the tangent A = dP/dF.
 import numpy as np
 import pytest
 import warp as wp
-
 from warpknee.kernels.materials import MODEL_NEO_HOOKEAN, MODEL_OGDEN, dev_law, vol_law, vol_point_stress_tangent
 
 

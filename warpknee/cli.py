@@ -53,7 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated problem sizes (elements for kernels, dofs for solver)")  # fmt: skip
     b.add_argument("--device", default="cpu")
     b.add_argument("--no-peer", action="store_true", help="skip the scikit-fem peer (kernels)")
-    b.add_argument("--direct-limit", type=int, default=400_000, help="largest dof count for the direct solver")
+    b.add_argument(
+        "--direct-limit",
+        type=int,
+        default=100_000,
+        help="largest dof count for the direct solver (SuperLU fill grows fast in 3-D)",
+    )
     b.add_argument("--out", default=None, help="also write the table as JSON here")
     b.set_defaults(func=_bench)
     return p

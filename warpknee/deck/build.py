@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import tomllib
 
 from warpknee.geometry.generators import box_mesh
 from warpknee.geometry.mesh import HexMesh
@@ -113,7 +113,9 @@ def _mesh(t: Table, base: Path) -> HexMesh:
     else:
         t.string("generator", choices=("box",))
         divisions = t.raw("divisions")
-        if not (isinstance(divisions, list) and len(divisions) == 3 and all(isinstance(d, int) and d > 0 for d in divisions)):
+        if not (
+            isinstance(divisions, list) and len(divisions) == 3 and all(isinstance(d, int) and d > 0 for d in divisions)
+        ):
             raise t.error("divisions", "expected three positive integers")
         distortion = t.number("distortion", 0.0, min_value=0.0)
         if distortion >= 0.5:

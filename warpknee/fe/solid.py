@@ -28,14 +28,16 @@ class InvertedElementError(RuntimeError):
         super().__init__(f"element {self.element} at ({loc}) mm is inverted {when} (det = {self.jacobian:.3e})")
 
 
-def element_parameters(n_elements: int, assignments: list[tuple[Material, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+def element_parameters(
+    n_elements: int, assignments: list[tuple[Material, np.ndarray]]
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-element model ids and (mu, kvol, alpha) rows from (material, element ids) pairs."""
     model = np.full(n_elements, -1, dtype=np.int32)
     params = np.zeros((n_elements, 3))
     for mat, elems in assignments:
         elems = np.asarray(elems, dtype=np.int64)
 
-        def per_element(values, name=mat.kind):
+        def per_element(values, elems=elems, name=mat.kind):
             arr = np.asarray(values, dtype=float)
             if arr.ndim and arr.shape != elems.shape:
                 raise ValueError(f"{name}: {arr.size} per-element moduli given for {elems.size} elements")
@@ -158,8 +160,8 @@ class GatherAssembler:
 
     def blocks(self, local: wp.array, matrix: BlockMatrix, add: bool = False) -> None:
         kern = ks.gather_blocks_add if add else ks.gather_blocks
-        wp.launch(kern, dim=self.n_blocks, inputs=[local.flatten(), self.block_offsets, self.block_slots, matrix.values],
-                  device=self.device)  # fmt: skip
+        inputs = [local.flatten(), self.block_offsets, self.block_slots, matrix.values]
+        wp.launch(kern, dim=self.n_blocks, inputs=inputs, device=self.device)
 
 
 def rigid_body_modes(points: np.ndarray) -> np.ndarray:

@@ -28,7 +28,7 @@ class LinearSolver:
 
     name = "abstract"
 
-    def setup(self, matrix: BlockMatrix, near_null: "object | None" = None, reuse: bool = False) -> None:
+    def setup(self, matrix: BlockMatrix, near_null: object | None = None, reuse: bool = False) -> None:
         raise NotImplementedError
 
     def solve(self, b: wp.array, x: wp.array) -> LinearStats:

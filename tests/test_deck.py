@@ -1,0 +1,169 @@
+"""Decks: the shipped example runs, outputs are complete, bad input names key and value."""
+
+import json
+from pathlib import Path
+
+import meshio
+import numpy as np
+import pytest
+
+from warpknee.cli import main
+from warpknee.deck.build import load_deck
+from warpknee.deck.errors import DeckError
+from warpknee.deck.run import run_deck
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "decks" / "block_compression.toml"
+
+
+def _reduced(tmp_path: Path) -> Path:
+    text = EXAMPLE.read_text().replace("divisions = [8, 8, 4]", "divisions = [4, 4, 2]")
+    deck = tmp_path / "deck.toml"
+    deck.write_text(text)
+    return deck
+
+
+def test_example_deck_runs_and_writes_outputs(tmp_path):
+    out = tmp_path / "out"
+    result = run_deck(_reduced(tmp_path), out)
+    assert result["status"] == "completed"
+    on_disk = json.loads((out / "result.json").read_text())
+    assert on_disk["solver"]["newton_iterations"] == result["solver"]["newton_iterations"] > 0
+    # the plates carry the compression; the 0.5 MPa side pressure (on about 2 x 4 mm^2, a little
+    # larger once the block bulges) is reacted by the x0 rollers
+    bottom, top = on_disk["reactions"]["bottom"]["force_N"], on_disk["reactions"]["top"]["force_N"]
+    assert bottom[2] > 0 > top[2]
+    assert 0.5 * 8.0 * 0.9 < on_disk["reactions"]["x0"]["force_N"][0] < 0.5 * 8.0 * 1.2
+    part = on_disk["parts"]["cartilage"]
+    assert part["volume_mm3"] == pytest.approx(32.0)
+    vtu = meshio.read(out / "fields.vtu")
+    assert {"cauchy_stress", "log_strain", "J", "von_mises"} <= set(vtu.cell_data)
+    assert vtu.point_data["displacement"].shape == (vtu.points.shape[0], 3)
+
+
+def test_cli_solve(tmp_path, capsys):
+    assert main(["solve", str(_reduced(tmp_path)), "--out", str(tmp_path / "cli")]) == 0
+    assert "completed" in capsys.readouterr().out
+    assert (tmp_path / "cli" / "result.json").exists()
+
+
+def test_mesh_from_file(tmp_path):
+    from warpknee.geometry.generators import box_mesh
+
+    mesh = box_mesh((1.0, 1.0, 1.0), (2, 2, 2))
+    meshio.write(tmp_path / "cube.vtu", meshio.Mesh(mesh.points, [("hexahedron", mesh.hexes)]))
+    deck = tmp_path / "file.toml"
+    deck.write_text(
+        """
+[mesh]
+file = "cube.vtu"
+[node_sets]
+bottom = { plane = { point = [0, 0, 0], normal = [0, 0, 1] } }
+top = { plane = { point = [0, 0, 1], normal = [0, 0, 1] } }
+[materials.m]
+model = "neo-hookean"
+E = 10.0
+nu = 0.3
+[[boundary]]
+nodes = "bottom"
+fix = ["x", "y", "z"]
+[[steps]]
+  [[steps.force]]
+  nodes = "top"
+  total = [0.0, 0.0, -1.0]
+"""
+    )
+    result = run_deck(deck, tmp_path / "o")
+    assert result["reactions"]["bottom"]["force_N"][2] == pytest.approx(1.0, rel=1e-8)
+
+
+BAD = [
+    ("[mesh]\ngenerator = 'box'\nsize = [1, 1, -1]\ndivisions = [1, 1, 1]\n", "mesh.size", "positive"),
+    ("[mesh]\ngenerator = 'box'\nsize = [1, 1, 1]\ndivisions = [1, 0, 1]\n", "mesh.divisions", "positive"),
+    ("[mesh]\ngenerator = 'sphere'\n", "mesh.generator", "one of"),
+    (
+        "[mesh]\ngenerator = 'box'\nsize = [1, 1, 1]\ndivisions = [1, 1, 1]\nsmoothing = 2\n",
+        "mesh.smoothing",
+        "unknown",
+    ),
+]
+
+
+@pytest.mark.parametrize("text,key,words", BAD)
+def test_bad_mesh_tables(tmp_path, text, key, words):
+    deck = tmp_path / "bad.toml"
+    deck.write_text(text + "[materials.m]\nmodel='neo-hookean'\nE=1.0\nnu=0.3\n[[steps]]\n")
+    with pytest.raises(DeckError) as info:
+        load_deck(deck)
+    msg = str(info.value)
+    assert str(deck) in msg and key in msg and words in msg
+
+
+GOOD_HEAD = "[mesh]\ngenerator = 'box'\nsize = [1, 1, 1]\ndivisions = [1, 1, 1]\n"
+
+
+@pytest.mark.parametrize(
+    "body,key,value",
+    [
+        ("[materials.m]\nmodel='neo-hookean'\nE=-3.0\nnu=0.3\n[[steps]]\n", "materials.m.E", "-3.0"),
+        ("[materials.m]\nmodel='neo-hookean'\nE=3.0\nnu=0.5\n[[steps]]\n", "materials.m", "nu"),
+        ("[materials.m]\nmodel='rubber'\nE=3.0\nnu=0.3\n[[steps]]\n", "materials.m.model", "rubber"),
+        ("[materials.m]\nmodel='neo-hookean'\nE=3.0\nnu=0.3\n[[boundary]]\nnodes='lid'\nfix=['z']\n[[steps]]\n",
+         "boundary[0].nodes", "lid"),
+        ("[materials.m]\nmodel='neo-hookean'\nE=3.0\nnu=0.3\n[[steps]]\nincrements=0\n", "steps[0].increments", "0"),
+        ("[materials.m]\nmodel='neo-hookean'\nE=3.0\nnu=0.3\n[solver]\nlinear='magic'\n[[steps]]\n",
+         "solver.linear", "magic"),
+    ],
+)  # fmt: skip
+def test_bad_values_are_named(tmp_path, body, key, value):
+    deck = tmp_path / "bad.toml"
+    deck.write_text(GOOD_HEAD + body)
+    with pytest.raises(DeckError) as info:
+        load_deck(deck)
+    assert key in str(info.value) and value in str(info.value)
+
+
+def test_cli_reports_bad_deck(tmp_path, capsys):
+    deck = tmp_path / "bad.toml"
+    deck.write_text("not toml [")
+    assert main(["solve", str(deck), "--out", str(tmp_path / "o")]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+
+
+def test_failed_step_keeps_previous_results(tmp_path):
+    deck = tmp_path / "fail.toml"
+    deck.write_text(
+        GOOD_HEAD
+        + """
+[node_sets]
+bottom = { plane = { point = [0, 0, 0], normal = [0, 0, 1] } }
+top = { plane = { point = [0, 0, 1], normal = [0, 0, 1] } }
+[materials.m]
+model = "neo-hookean"
+E = 10.0
+nu = 0.3
+[solver]
+max_cutbacks = 0
+[[boundary]]
+nodes = "bottom"
+fix = ["x", "y", "z"]
+[[steps]]
+name = "fine"
+  [[steps.displacement]]
+  nodes = "top"
+  z = -0.1
+[[steps]]
+name = "crushed"
+  [[steps.displacement]]
+  nodes = "top"
+  z = -1.5
+"""
+    )
+    out = tmp_path / "o"
+    with pytest.raises(RuntimeError, match="inverted"):
+        run_deck(deck, out)
+    result = json.loads((out / "result.json").read_text())
+    assert result["status"] == "failed" and "element 0" in result["error"]
+    assert [s["name"] for s in result["solver"]["steps"]] == ["fine"]
+    assert (out / "fields.vtu").exists()
+    np.testing.assert_allclose(meshio.read(out / "fields.vtu").point_data["displacement"][:, 2].min(), -0.1)
