@@ -23,7 +23,8 @@ from .timing import machine, print_table, save
 
 
 def _problem(n_dofs: int, device: str):
-    k = max(2, round((n_dofs / 3) ** (1 / 3)) - 1)
+    # a k x k x k/2 block of elements with about n_dofs / 3 nodes
+    k = min(range(2, 400), key=lambda k: abs(3 * (k + 1) ** 2 * (max(2, k // 2) + 1) - n_dofs))
     nz = max(2, k // 2)
     mesh = box_mesh((float(k), float(k), float(nz)), (k, k, nz), distortion=0.15, seed=4)
     model, params = element_parameters(mesh.n_elements, [(Ogden(E=12.0, nu=0.49), mesh.element_sets["all"])])
