@@ -47,16 +47,7 @@ def test_cli_solve(tmp_path, capsys):
     assert (tmp_path / "cli" / "result.json").exists()
 
 
-def test_mesh_from_file(tmp_path):
-    from warpknee.geometry.generators import box_mesh
-
-    mesh = box_mesh((1.0, 1.0, 1.0), (2, 2, 2))
-    meshio.write(tmp_path / "cube.vtu", meshio.Mesh(mesh.points, [("hexahedron", mesh.hexes)]))
-    deck = tmp_path / "file.toml"
-    deck.write_text(
-        """
-[mesh]
-file = "cube.vtu"
+CUBE_SETS = """
 [node_sets]
 bottom = { plane = { point = [0, 0, 0], normal = [0, 0, 1] } }
 top = { plane = { point = [0, 0, 1], normal = [0, 0, 1] } }
@@ -64,9 +55,25 @@ top = { plane = { point = [0, 0, 1], normal = [0, 0, 1] } }
 model = "neo-hookean"
 E = 10.0
 nu = 0.3
+"""
+CLAMP_BOTTOM = """
 [[boundary]]
 nodes = "bottom"
 fix = ["x", "y", "z"]
+"""
+
+
+def test_mesh_from_file(tmp_path):
+    from warpknee.geometry.generators import box_mesh
+
+    mesh = box_mesh((1.0, 1.0, 1.0), (2, 2, 2))
+    meshio.write(tmp_path / "cube.vtu", meshio.Mesh(mesh.points, [("hexahedron", mesh.hexes)]))
+    deck = tmp_path / "file.toml"
+    deck.write_text(
+        '[mesh]\nfile = "cube.vtu"\n'
+        + CUBE_SETS
+        + CLAMP_BOTTOM
+        + """
 [[steps]]
   [[steps.force]]
   nodes = "top"
@@ -134,19 +141,11 @@ def test_failed_step_keeps_previous_results(tmp_path):
     deck = tmp_path / "fail.toml"
     deck.write_text(
         GOOD_HEAD
+        + CUBE_SETS
+        + CLAMP_BOTTOM
         + """
-[node_sets]
-bottom = { plane = { point = [0, 0, 0], normal = [0, 0, 1] } }
-top = { plane = { point = [0, 0, 1], normal = [0, 0, 1] } }
-[materials.m]
-model = "neo-hookean"
-E = 10.0
-nu = 0.3
 [solver]
 max_cutbacks = 0
-[[boundary]]
-nodes = "bottom"
-fix = ["x", "y", "z"]
 [[steps]]
 name = "fine"
   [[steps.displacement]]

@@ -10,38 +10,37 @@ import warp as wp
 from warpknee.kernels.materials import MODEL_NEO_HOOKEAN, MODEL_OGDEN, dev_law, vol_law, vol_point_stress_tangent
 
 
+@wp.func
+def _point_law(model: int, f: wp.mat33d, mu: wp.float64, k: wp.float64, alpha: wp.float64):
+    """W, P and A of the whole law with U(J) at the point (no mean dilatation)."""
+    w, p, a = dev_law(model, f, mu, alpha)
+    u0, u1, u2 = vol_law(model, wp.determinant(f), k)
+    pv, av = vol_point_stress_tangent(f, u1, u2)
+    return w + u0, p + pv, a + av
+
+
 @wp.kernel
 def _energy(fs: wp.array(dtype=wp.mat33d), model: int, mu: wp.float64, k: wp.float64, alpha: wp.float64,
             out: wp.array(dtype=wp.float64)):  # fmt: skip
-    i = wp.tid()
-    f = fs[i]
-    w, p, a = dev_law(model, f, mu, alpha)
-    u0, u1, u2 = vol_law(model, wp.determinant(f), k)
-    out[i] = w + u0
+    w, p, a = _point_law(model, fs[wp.tid()], mu, k, alpha)
+    out[wp.tid()] = w
 
 
 @wp.kernel
 def _stress(fs: wp.array(dtype=wp.mat33d), model: int, mu: wp.float64, k: wp.float64, alpha: wp.float64,
             out: wp.array(dtype=wp.mat33d)):  # fmt: skip
-    i = wp.tid()
-    f = fs[i]
-    w, p, a = dev_law(model, f, mu, alpha)
-    u0, u1, u2 = vol_law(model, wp.determinant(f), k)
-    pv, av = vol_point_stress_tangent(f, u1, u2)
-    out[i] = p + pv
+    w, p, a = _point_law(model, fs[wp.tid()], mu, k, alpha)
+    out[wp.tid()] = p
 
 
 @wp.kernel(enable_backward=False)
 def _tangent(fs: wp.array(dtype=wp.mat33d), model: int, mu: wp.float64, k: wp.float64, alpha: wp.float64,
              out: wp.array3d(dtype=wp.float64)):  # fmt: skip
     i = wp.tid()
-    f = fs[i]
-    w, p, a = dev_law(model, f, mu, alpha)
-    u0, u1, u2 = vol_law(model, wp.determinant(f), k)
-    pv, av = vol_point_stress_tangent(f, u1, u2)
+    w, p, a = _point_law(model, fs[i], mu, k, alpha)
     for r in range(9):
         for c in range(9):
-            out[i, r, c] = a[r, c] + av[r, c]
+            out[i, r, c] = a[r, c]
 
 
 def _random_f(rng, n):

@@ -12,7 +12,7 @@ from warpknee.fe.device import resolve_device
 from warpknee.fe.linear import make_linear_solver
 from warpknee.fe.newton import NewtonOptions, NewtonSolver, StepStats
 from warpknee.fe.problem import LoadState, StaticProblem
-from warpknee.fe.solid import HexSolid, element_parameters
+from warpknee.fe.solid import ElementFields, HexSolid, element_parameters
 from warpknee.geometry.meshio_io import write_hex_fields
 from warpknee.report.atomic import write_atomic, write_json_atomic
 from warpknee.report.fields import part_statistics, von_mises
@@ -72,7 +72,15 @@ def _step_record(s: StepStats) -> dict:
     }
 
 
-def _result(deck: Deck, solver: NewtonSolver, steps: list[StepStats], status: str, error: str | None, wall: float):
+def _fields(solver: NewtonSolver) -> ElementFields:
+    """Element stresses and strains of the solver's current (last converged) state."""
+    prob = solver.problem
+    prob.u.assign(solver.u)
+    return prob.solid.fields(prob.u)
+
+
+def _result(deck: Deck, solver: NewtonSolver, steps: list[StepStats], status: str, error: str | None, wall: float,
+            flds: ElementFields | None = None):  # fmt: skip
     prob = solver.problem
     mesh = deck.mesh
     reactions = {}
@@ -84,8 +92,7 @@ def _result(deck: Deck, solver: NewtonSolver, steps: list[StepStats], status: st
             reactions[name] = {"force_N": ev.residual[ids].sum(axis=0).tolist(), "nodes": int(len(ids))}
     parts = {}
     if ev is not None:
-        prob.u.assign(solver.u)
-        flds = prob.solid.fields(prob.u)
+        flds = flds if flds is not None else _fields(solver)
         for name, (_, elems) in deck.materials.items():
             parts[name] = part_statistics(flds.cauchy, flds.log_strain, flds.jacobian, prob.solid.volumes, elems)
     return {
@@ -114,10 +121,8 @@ def _result(deck: Deck, solver: NewtonSolver, steps: list[StepStats], status: st
     }
 
 
-def write_fields(path: Path, solver: NewtonSolver) -> None:
+def write_fields(path: Path, solver: NewtonSolver, f: ElementFields) -> None:
     prob = solver.problem
-    prob.u.assign(solver.u)
-    f = prob.solid.fields(prob.u)
     m = prob.solid.mesh.n_elements
     point = {"displacement": solver.u}
     if solver.last is not None:
@@ -161,8 +166,11 @@ def run_deck(path: str | Path, out: str | Path, device: str | None = None) -> di
             write_json_atomic(out / "result.json", result)
             raise
         loads = target
-        write_fields(out / "fields.vtu", solver)
-        write_json_atomic(out / "result.json", _result(deck, solver, stats, "running", None, time.perf_counter() - t0))
-    result = _result(deck, solver, stats, "completed", None, time.perf_counter() - t0)
+        flds = _fields(solver)
+        write_fields(out / "fields.vtu", solver, flds)
+        write_json_atomic(
+            out / "result.json", _result(deck, solver, stats, "running", None, time.perf_counter() - t0, flds)
+        )
+    result = _result(deck, solver, stats, "completed", None, time.perf_counter() - t0, flds)
     write_json_atomic(out / "result.json", result)
     return result
