@@ -1,4 +1,4 @@
-"""Deterministic assembly and sparse algebra on 3x3-block (BSR) and scalar (CSR) matrices.
+"""Deterministic assembly and sparse algebra on 3x3-block (BSR) matrices.
 
 Assembly is a gather, not an atomic scatter: each global block sums its contributing local
 blocks in a fixed order (``slot_offsets``/``slots``), so results are bitwise reproducible on
@@ -115,41 +115,6 @@ def block_mv(blocks: wp.array(dtype=wp.mat33d), x: wp.array(dtype=wp.vec3d), y: 
     """y[i] = blocks[i] x[i]."""
     i = wp.tid()
     y[i] = blocks[i] * x[i]
-
-
-@wp.kernel(enable_backward=False)
-def csr_mv(
-    offsets: wp.array(dtype=wp.int32),
-    columns: wp.array(dtype=wp.int32),
-    values: wp.array(dtype=wp.float64),
-    x: wp.array(dtype=wp.float64),
-    y: wp.array(dtype=wp.float64),
-):
-    """y = A x for a scalar CSR matrix."""
-    i = wp.tid()
-    acc = wp.float64(0.0)
-    for k in range(offsets[i], offsets[i + 1]):
-        acc += values[k] * x[columns[k]]
-    y[i] = acc
-
-
-@wp.kernel(enable_backward=False)
-def csr_jacobi_sweep(
-    offsets: wp.array(dtype=wp.int32),
-    columns: wp.array(dtype=wp.int32),
-    values: wp.array(dtype=wp.float64),
-    dinv: wp.array(dtype=wp.float64),
-    omega: wp.float64,
-    b: wp.array(dtype=wp.float64),
-    x: wp.array(dtype=wp.float64),
-    x_new: wp.array(dtype=wp.float64),
-):
-    """One damped Jacobi sweep x_new = x + omega D^-1 (b - A x)."""
-    i = wp.tid()
-    acc = wp.float64(0.0)
-    for k in range(offsets[i], offsets[i + 1]):
-        acc += values[k] * x[columns[k]]
-    x_new[i] = x[i] + omega * dinv[i] * (b[i] - acc)
 
 
 @wp.kernel(enable_backward=False)

@@ -5,7 +5,7 @@ Preconditioners:
 * ``block-jacobi``: inverse 3x3 nodal diagonal blocks.
 * ``amg``: a smoothed-aggregation multigrid V-cycle. The hierarchy (aggregates, prolongators)
   is built once by pyamg on the host with the rigid-body modes as near-null space; every cycle
-  (damped-Jacobi smoothing, restriction, prolongation, coarse solve) runs as Warp kernels. When
+  (damped block-Jacobi smoothing, restriction, prolongation, coarse solve) runs as Warp kernels. When
   the matrix changes only the Galerkin products are refreshed, so the hierarchy is reused
   across Newton steps.
 """
@@ -19,6 +19,7 @@ import scipy.sparse as sp
 import warp as wp
 
 from warpknee.kernels import blas
+from warpknee.kernels import block_sparse as kbs
 from warpknee.kernels import sparse as ks
 
 from ..matrix import BlockMatrix, flat
@@ -61,45 +62,92 @@ class BlockJacobi:
         wp.launch(ks.block_mv, dim=m.n, inputs=[self.inv, r3, z3], device=m.device)
 
 
-class _DeviceCSR:
-    def __init__(self, a: sp.csr_matrix, device: str) -> None:
-        a = sp.csr_matrix(a)
+def _view(a: wp.array, dtype, n: int) -> wp.array:
+    """The flat float64 array ``a`` seen as ``n`` block vectors (no copy)."""
+    return wp.array(ptr=a.ptr, dtype=dtype, shape=(n,), device=a.device, copy=False)
+
+
+class _DeviceBSR:
+    """A scipy BSR matrix on the device, multiplied on flat float64 vectors."""
+
+    def __init__(self, a: sp.bsr_matrix, device: str) -> None:
+        a = sp.bsr_matrix(a)
         a.sort_indices()
-        self.shape = a.shape
+        self.br, self.bc = a.blocksize
+        self.rows, self.cols = a.shape[0] // self.br, a.shape[1] // self.bc
         self.device = device
+        mat_t, self.vr_t, self.vc_t = kbs.block_types(self.br, self.bc)
         self.offsets = wp.array(a.indptr.astype(np.int32), dtype=wp.int32, device=device)
         self.columns = wp.array(a.indices.astype(np.int32), dtype=wp.int32, device=device)
-        self.values = wp.array(a.data.astype(np.float64), dtype=wp.float64, device=device)
+        self.values = wp.array(np.ascontiguousarray(a.data), dtype=mat_t, device=device)
+        self.kernel = kbs.bsr_mv_kernel(self.br, self.bc)
 
     def mv(self, x: wp.array, y: wp.array) -> None:
         wp.launch(
-            ks.csr_mv, dim=self.shape[0], inputs=[self.offsets, self.columns, self.values, x, y], device=self.device
-        )
+            self.kernel,
+            dim=self.rows,
+            inputs=[self.offsets, self.columns, self.values, _view(x, self.vc_t, self.cols),
+                    _view(y, self.vr_t, self.rows)],
+            device=self.device,
+        )  # fmt: skip
+
+
+def _block_diagonal_inverse(a: sp.bsr_matrix) -> np.ndarray:
+    b = a.blocksize[0]
+    n = a.shape[0] // b
+    rows = np.repeat(np.arange(n), np.diff(a.indptr))
+    diag = np.tile(np.eye(b), (n, 1, 1))
+    on = a.indices == rows
+    diag[rows[on]] = a.data[on]
+    return np.linalg.pinv(diag)  # pinv: coarse blocks of empty aggregates may be singular
 
 
 class _Level:
-    def __init__(self, a: sp.csr_matrix, p: sp.csr_matrix | None, device: str, sweeps: int) -> None:
+    """One multigrid level: operator, block-Jacobi smoother, transfer to the next level."""
+
+    def __init__(self, a: sp.bsr_matrix, p: sp.bsr_matrix, device: str, sweeps: int) -> None:
         import pyamg
 
-        n = a.shape[0]
-        self.n = n
-        self.a = _DeviceCSR(a, device)
-        d = a.diagonal()
-        d = np.where(d != 0.0, d, 1.0)
-        self.dinv = wp.array(1.0 / d, dtype=wp.float64, device=device)
-        rho = pyamg.util.linalg.approximate_spectral_radius(sp.diags(1.0 / d) @ a)
+        a = sp.bsr_matrix(a)
+        b = a.blocksize[0]
+        self.n = a.shape[0]
+        self.block = b
+        self.a = _DeviceBSR(a, device)
+        dinv = _block_diagonal_inverse(a)
+        n_blocks = self.n // b
+        dinv_op = sp.bsr_matrix((dinv, np.arange(n_blocks), np.arange(n_blocks + 1)), shape=a.shape)
+        rho = pyamg.util.linalg.approximate_spectral_radius((dinv_op @ a).tocsr())
         self.omega = 4.0 / (3.0 * rho)
+        mat_t, self.v_t, _ = kbs.block_types(b, b)
+        self.dinv = wp.array(np.ascontiguousarray(dinv), dtype=mat_t, device=device)
+        self.sweep_kernel = kbs.block_jacobi_sweep_kernel(b)
         self.sweeps = sweeps
-        self.p = _DeviceCSR(p, device) if p is not None else None
-        self.r = _DeviceCSR(p.T.tocsr(), device) if p is not None else None
-        self.x = wp.zeros(n, dtype=wp.float64, device=device)
-        self.b = wp.zeros(n, dtype=wp.float64, device=device)
-        self.tmp = wp.zeros(n, dtype=wp.float64, device=device)
-        self.res = wp.zeros(n, dtype=wp.float64, device=device)
+        self.p = _DeviceBSR(p, device)
+        self.r = _DeviceBSR(p.T.tobsr(blocksize=(p.blocksize[1], p.blocksize[0])), device)
+        self.x = wp.zeros(self.n, dtype=wp.float64, device=device)
+        self.b = wp.zeros(self.n, dtype=wp.float64, device=device)
+        self.tmp = wp.zeros(self.n, dtype=wp.float64, device=device)
+        self.res = wp.zeros(self.n, dtype=wp.float64, device=device)
+
+    def smooth(self) -> None:
+        nb = self.n // self.block
+        for _ in range(self.sweeps):
+            wp.launch(
+                self.sweep_kernel,
+                dim=nb,
+                inputs=[self.a.offsets, self.a.columns, self.a.values, self.dinv, self.omega,
+                        _view(self.b, self.v_t, nb), _view(self.x, self.v_t, nb), _view(self.tmp, self.v_t, nb)],
+                device=self.a.device,
+            )  # fmt: skip
+            self.x, self.tmp = self.tmp, self.x
 
 
 class SmoothedAggregationAMG:
-    """Symmetric V-cycle (equal pre/post damped-Jacobi sweeps) over a pyamg hierarchy."""
+    """Symmetric V-cycle (equal pre/post block-Jacobi sweeps) over a pyamg hierarchy.
+
+    Every level is kept in block form (3x3 on the mesh, k x k on coarse levels with k
+    near-null vectors), so the cycle runs on the same block kernels as the outer PCG.
+    """
 
     name = "amg"
 
@@ -109,19 +157,18 @@ class SmoothedAggregationAMG:
         self.matrix = matrix
         self.device = matrix.device
         self.sweeps = sweeps
-        a = matrix.to_scipy()
+        a = matrix.to_scipy().tobsr(blocksize=(3, 3))
         b = near_null if near_null is not None else np.ones((a.shape[0], 1))
-        ml = pyamg.smoothed_aggregation_solver(
-            a.tobsr(blocksize=(3, 3)), B=b, symmetry="hermitian", max_coarse=max_coarse, keep=False
-        )
-        self.prolongators = [sp.csr_matrix(lvl.P) for lvl in ml.levels[:-1]]
+        ml = pyamg.smoothed_aggregation_solver(a, B=b, symmetry="hermitian", max_coarse=max_coarse, keep=False)
+        self.prolongators = [sp.bsr_matrix(lvl.P) for lvl in ml.levels[:-1]]
         self._build(a)
 
-    def _build(self, a: sp.csr_matrix) -> None:
+    def _build(self, a: sp.bsr_matrix) -> None:
         self.levels = []
         for p in self.prolongators:
             self.levels.append(_Level(a, p, self.device, self.sweeps))
-            a = (p.T @ a @ p).tocsr()
+            k = p.blocksize[1]
+            a = (p.T @ a @ p).tobsr(blocksize=(k, k))
         coarse = a.toarray()
         self.coarse_inv = wp.array(np.linalg.pinv(coarse, hermitian=True), dtype=wp.float64, device=self.device)
         self.coarse_b = wp.zeros(coarse.shape[0], dtype=wp.float64, device=self.device)
@@ -129,17 +176,7 @@ class SmoothedAggregationAMG:
 
     def refresh(self) -> None:
         """Recompute level operators for new matrix values, keeping the prolongators."""
-        self._build(self.matrix.to_scipy())
-
-    def _smooth(self, lvl: _Level) -> None:
-        for _ in range(lvl.sweeps):
-            wp.launch(
-                ks.csr_jacobi_sweep,
-                dim=lvl.n,
-                inputs=[lvl.a.offsets, lvl.a.columns, lvl.a.values, lvl.dinv, lvl.omega, lvl.b, lvl.x, lvl.tmp],
-                device=self.device,
-            )
-            lvl.x, lvl.tmp = lvl.tmp, lvl.x
+        self._build(self.matrix.to_scipy().tobsr(blocksize=(3, 3)))
 
     def _cycle(self, k: int) -> None:
         if k == len(self.levels):
@@ -147,19 +184,16 @@ class SmoothedAggregationAMG:
                       device=self.device)  # fmt: skip
             return
         lvl = self.levels[k]
+        coarse = k + 1 == len(self.levels)
         lvl.x.zero_()
-        self._smooth(lvl)
+        lvl.smooth()
         lvl.a.mv(lvl.x, lvl.tmp)
         wp.launch(blas.sub, dim=lvl.n, inputs=[lvl.b, lvl.tmp, lvl.res], device=self.device)
-        nxt_b = self.levels[k + 1].b if k + 1 < len(self.levels) else self.coarse_b
-        nxt_x = self.levels[k + 1].x if k + 1 < len(self.levels) else self.coarse_x
-        lvl.r.mv(lvl.res, nxt_b)
+        lvl.r.mv(lvl.res, self.coarse_b if coarse else self.levels[k + 1].b)
         self._cycle(k + 1)
-        if k + 1 < len(self.levels):
-            nxt_x = self.levels[k + 1].x
-        lvl.p.mv(nxt_x, lvl.tmp)
+        lvl.p.mv(self.coarse_x if coarse else self.levels[k + 1].x, lvl.tmp)
         wp.launch(blas.axpy, dim=lvl.n, inputs=[1.0, lvl.tmp, lvl.x], device=self.device)
-        self._smooth(lvl)
+        lvl.smooth()
 
     def apply(self, r: wp.array, z: wp.array) -> None:
         if not self.levels:  # small enough for the coarse solve alone
