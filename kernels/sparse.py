@@ -11,36 +11,6 @@ wp.set_module_options({"max_unroll": 1})
 
 
 @wp.kernel(enable_backward=False)
-def gather_blocks(
-    local: wp.array(dtype=wp.mat33d),
-    slot_offsets: wp.array(dtype=wp.int32),
-    slots: wp.array(dtype=wp.int32),
-    values: wp.array(dtype=wp.mat33d),
-):
-    """values[k] = sum of local[slots[s]] for s in the contribution range of block k."""
-    k = wp.tid()
-    acc = wp.mat33d()
-    for s in range(slot_offsets[k], slot_offsets[k + 1]):
-        acc += local[slots[s]]
-    values[k] = acc
-
-
-@wp.kernel(enable_backward=False)
-def gather_blocks_add(
-    local: wp.array(dtype=wp.mat33d),
-    slot_offsets: wp.array(dtype=wp.int32),
-    slots: wp.array(dtype=wp.int32),
-    values: wp.array(dtype=wp.mat33d),
-):
-    """values[k] += sum of local[slots[s]] (a second family of local tensors, e.g. surfaces)."""
-    k = wp.tid()
-    acc = values[k]
-    for s in range(slot_offsets[k], slot_offsets[k + 1]):
-        acc += local[slots[s]]
-    values[k] = acc
-
-
-@wp.kernel(enable_backward=False)
 def gather_vectors(
     local: wp.array(dtype=wp.vec3d),
     slot_offsets: wp.array(dtype=wp.int32),
@@ -125,3 +95,41 @@ def dense_mv(a: wp.array2d(dtype=wp.float64), x: wp.array(dtype=wp.float64), y: 
     for j in range(a.shape[1]):
         acc += a[i, j] * x[j]
     y[i] = acc
+
+
+@wp.kernel(enable_backward=False)
+def gather_blocks_transformed(
+    local: wp.array(dtype=wp.mat33d),
+    slot_offsets: wp.array(dtype=wp.int32),
+    slots: wp.array(dtype=wp.int32),
+    left: wp.array(dtype=wp.int32),
+    right: wp.array(dtype=wp.int32),
+    left_ops: wp.array(dtype=wp.mat33d),
+    right_ops: wp.array(dtype=wp.mat33d),
+    accumulate: int,
+    values: wp.array(dtype=wp.mat33d),
+):
+    """values[k] (+)= sum of L_c local[slot_c] R_c over the contributions c of block k.
+
+    L_c = left_ops[left[c]] and R_c = right_ops[right[c]] where those indices are >= 0: the
+    maps from a rigid body's degrees of freedom to its tied nodes (master-slave elimination).
+    """
+    k = wp.tid()
+    acc = wp.mat33d()
+    if accumulate != 0:
+        acc = values[k]
+    for c in range(slot_offsets[k], slot_offsets[k + 1]):
+        blk = local[slots[c]]
+        if left[c] >= 0:
+            blk = left_ops[left[c]] * blk
+        if right[c] >= 0:
+            blk = blk * right_ops[right[c]]
+        acc += blk
+    values[k] = acc
+
+
+@wp.kernel(enable_backward=False)
+def add_blocks(index: wp.array(dtype=wp.int32), blocks: wp.array(dtype=wp.mat33d), values: wp.array(dtype=wp.mat33d)):
+    """values[index[i]] += blocks[i] (a few body blocks per evaluation)."""
+    i = wp.tid()
+    values[index[i]] = values[index[i]] + blocks[i]

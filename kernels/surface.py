@@ -85,13 +85,16 @@ def quad_pressure(
 
 
 @wp.kernel(enable_backward=False)
-def negate_symmetric_part(kf: wp.array2d(dtype=wp.mat33d), out: wp.array2d(dtype=wp.mat33d)):
-    """out[f, 4a+b] = -(kf_ab + kf_ba^T)/2: the symmetric part of -df_ext/dx for the tangent.
+def load_stiffness_blocks(kf: wp.array2d(dtype=wp.mat33d), symmetric: int, out: wp.array2d(dtype=wp.mat33d)):
+    """out = -df_ext/dx, or its symmetric part -(kf_ab + kf_ba^T)/2 when ``symmetric``.
 
-    PCG needs a symmetric matrix; the skew part of a follower load's stiffness is dropped, which
-    costs quadratic convergence only where pressure loads dominate.
+    PCG needs a symmetric matrix; dropping the skew part of a follower load's stiffness costs
+    quadratic convergence only where pressure loads dominate. A direct solver takes it whole.
     """
     f = wp.tid()
     for a in range(4):
         for b in range(4):
-            out[f, 4 * a + b] = wp.float64(-0.5) * (kf[f, 4 * a + b] + wp.transpose(kf[f, 4 * b + a]))
+            blk = -kf[f, 4 * a + b]
+            if symmetric != 0:
+                blk = wp.float64(-0.5) * (kf[f, 4 * a + b] + wp.transpose(kf[f, 4 * b + a]))
+            out[f, 4 * a + b] = blk

@@ -99,7 +99,7 @@ class NewtonSolver:
         prob = self.problem
         u = self.u.copy()
         # predictor: move constrained dofs to their targets, correct the free ones linearly
-        d = np.where(prob.fixed, target.displacement - u, 0.0)
+        d = np.where(prob.prescribed, target.displacement - u, 0.0)
         ev = prob.evaluate(u, target, want_tangent=True)
         if ev.inverted:
             raise _IncrementFailed("inverted element", ev.inverted)

@@ -1,4 +1,5 @@
-"""A static problem in arrays: solid, constraints, loads, and its residual/tangent evaluation."""
+"""A static problem in arrays: solid, rigid bodies, springs, constraints, loads; its residual
+and tangent."""
 
 from __future__ import annotations
 
@@ -7,19 +8,24 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
+from warpknee.kernels import sparse as ks
 from warpknee.kernels import surface as ksurf
 
+from .assembly import GatherAssembler
 from .matrix import BlockMatrix
-from .solid import GatherAssembler, HexSolid, rigid_body_modes
-from .sparsity import build_pattern
+from .rigid import RigidCoupling
+from .solid import HexSolid, rigid_body_modes
+from .sparsity import build_pattern, expand_contributions
+from .springs import SpringSet
 
 
 @dataclass
 class LoadState:
-    """Values that are ramped within a step (at the step's end).
+    """Values that are ramped within a step (at the step's end), one row per extended node.
 
-    displacement: (n, 3) mm, used on constrained dofs only; force: (n, 3) N nodal forces;
-    pressure: (f,) MPa on the problem's pressure faces.
+    displacement: (N, 3) mm (radians on body rotation nodes), used on prescribed dofs only;
+    force: (N, 3) N nodal forces (on a body's translation node: a force at its reference point;
+    on its rotation node: a global moment vector in N mm); pressure: (f,) MPa per pressure face.
     """
 
     displacement: np.ndarray
@@ -40,7 +46,11 @@ class LoadState:
 
 @dataclass
 class Evaluation:
-    """Residual R = f_int - f_ext (n, 3) N; the tangent is left in the problem's matrix."""
+    """Reduced residual R = f_int - f_ext (N, 3); the tangent is left in the problem's matrix.
+
+    On body rows: translation rows in N, rotation rows are JCS moments (N mm) conjugate to the
+    body's angles.
+    """
 
     residual: np.ndarray
     internal: np.ndarray
@@ -50,51 +60,118 @@ class Evaluation:
 
 
 class StaticProblem:
-    """Hexahedral solid with per-dof constraints, nodal forces and follower pressure faces."""
+    """Hexahedral solid, optional rigid bodies and springs, per-dof constraints and loads."""
 
-    def __init__(self, solid: HexSolid, fixed: np.ndarray, pressure_faces: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        solid: HexSolid,
+        fixed: np.ndarray,
+        pressure_faces: np.ndarray | None = None,
+        rigid: RigidCoupling | None = None,
+        springs: SpringSet | None = None,
+        symmetric_tangent: bool = True,
+    ) -> None:
+        """``symmetric_tangent=False`` keeps the non-symmetric parts of follower pressure and fixed
+        body moments in the tangent (quadratic convergence, direct solver only)."""
+        self.symmetric_tangent = bool(symmetric_tangent)
         self.solid = solid
+        self.rigid = rigid
+        self.springs = springs
         self.device = solid.device
         mesh = solid.mesh
-        self.n = mesh.n_nodes
-        self.fixed = np.asarray(fixed, dtype=bool).reshape(self.n, 3)
+        self.n = rigid.n_total if rigid else mesh.n_nodes
+        x_ext = rigid.x_ref if rigid else mesh.points
+        self.x_ext = wp.array(x_ext, dtype=wp.vec3d, device=self.device)
+        self._x_ext_host = x_ext
+        fixed = np.asarray(fixed, dtype=bool).reshape(self.n, 3)
+        dependent = rigid.dependent() if rigid else np.zeros_like(fixed)
+        self.prescribed = fixed & ~dependent
+        self.fixed = fixed | dependent
         faces = np.zeros((0, 4), dtype=np.int32) if pressure_faces is None else np.asarray(pressure_faces, np.int32)
         self.faces = faces
-        self.pattern = build_pattern(self.n, [mesh.hexes, faces])
+        slave_of = rigid.slave_of if rigid else None
+        tb, rb = (rigid.t_base, rigid.r_base) if rigid else (0, 0)
+        families = [(mesh.hexes, expand_contributions(mesh.hexes, slave_of, tb, rb))]
+        if len(faces):
+            families.append((faces, expand_contributions(faces, slave_of, tb, rb)))
+        if springs is not None:
+            families.append((springs.ends, expand_contributions(springs.ends, slave_of, tb, rb)))
+        self.pattern = build_pattern(self.n, [c for _, c in families])
         self.matrix = BlockMatrix(self.pattern, self.device)
-        self.hex_gather = GatherAssembler(self.pattern, mesh.hexes, self.device)
+        gathers = [GatherAssembler(self.pattern, conn, c, self.device) for conn, c in families]
+        self.hex_gather = gathers.pop(0)
+        self.face_gather = gathers.pop(0) if len(faces) else None
+        self.spring_gather = gathers.pop(0) if springs is not None else None
         self.u = wp.zeros(self.n, dtype=wp.vec3d, device=self.device)
         self.f_int = wp.zeros(self.n, dtype=wp.vec3d, device=self.device)
+        self.f_tmp = wp.zeros(self.n, dtype=wp.vec3d, device=self.device)
         self.fixed_dev = wp.array(self.fixed.astype(np.float64), dtype=wp.vec3d, device=self.device)
+        self.left_ops = wp.zeros(self.n, dtype=wp.mat33d, device=self.device)
+        self.right_ops = wp.zeros(self.n, dtype=wp.mat33d, device=self.device)
+        if rigid is not None and rigid.bodies:
+            keys = self.pattern.keys()
+            rn = np.array([rigid.r_node(b) for b in range(len(rigid.bodies))], dtype=np.int64)
+            self._body_diag = wp.array(np.searchsorted(keys, rn * self.n + rn).astype(np.int32), dtype=wp.int32,
+                                       device=self.device)  # fmt: skip
+            self._body_blocks = wp.zeros(len(rn), dtype=wp.mat33d, device=self.device)
         if len(faces):
             nf = len(faces)
-            self.face_gather = GatherAssembler(self.pattern, faces, self.device)
             self.faces_dev = wp.array(faces, dtype=wp.int32, device=self.device)
             self.pressure_dev = wp.zeros(nf, dtype=wp.float64, device=self.device)
             self.ff = wp.zeros((nf, 4), dtype=wp.vec3d, device=self.device)
             self.kf = wp.zeros((nf, 16), dtype=wp.mat33d, device=self.device)
             self.kf_sym = wp.zeros((nf, 16), dtype=wp.mat33d, device=self.device)
             self.face_area = wp.zeros(nf, dtype=wp.float64, device=self.device)
-            self.f_pres = wp.zeros(self.n, dtype=wp.vec3d, device=self.device)
 
     def zero_loads(self) -> LoadState:
         return LoadState(np.zeros((self.n, 3)), np.zeros((self.n, 3)), np.zeros(len(self.faces)))
 
     def near_null_space(self) -> np.ndarray:
-        return rigid_body_modes(self.solid.mesh.points)
+        b = rigid_body_modes(self._x_ext_host).reshape(self.n, 3, 6)
+        if self.rigid is not None and self.rigid.bodies:
+            r = self.rigid
+            rows = r.r_base + np.arange(len(r.bodies))
+            b[rows] = 0.0
+            for i, body in enumerate(r.bodies):
+                b[rows[i], :, 3:] = np.diag(body.rotation_axes.signs)  # angles of a rigid rotation
+        return b.reshape(3 * self.n, 6)
+
+    def kinematics(self, u: np.ndarray):
+        """Move slave rows of ``u`` (in place) with their bodies; returns (axes, r) or None."""
+        return self.rigid.kinematics(u) if self.rigid is not None else None
 
     def evaluate(self, u: np.ndarray, loads: LoadState, want_tangent: bool) -> Evaluation:
-        """Residual (and, if asked, the unconstrained tangent in ``self.matrix``) at ``u``."""
+        """Residual (and, if asked, the tangent in ``self.matrix``) at ``u``.
+
+        Slave rows of ``u`` are overwritten from their bodies' rows.
+        """
+        kin = self.kinematics(u)
         self.u.assign(u)
         self.solid.evaluate(self.u, want_tangent)
         worst = self.solid.worst_element()
         if worst[1] <= 0.0:
-            return Evaluation(np.full((self.n, 3), np.nan), np.zeros((self.n, 3)), np.zeros((self.n, 3)), worst)
+            nan = np.full((self.n, 3), np.nan)
+            return Evaluation(nan, nan, nan, worst)
+        if want_tangent and kin is not None:
+            left, right = self.rigid.operators(*kin)
+            self.left_ops.assign(left)
+            self.right_ops.assign(right)
         self.hex_gather.vectors(self.solid.fe, self.f_int)
+        f_int = self.f_int.numpy().copy()
         if want_tangent:
-            self.hex_gather.blocks(self.solid.ke, self.matrix)
-        f_int = self.f_int.numpy()
+            self.hex_gather.blocks(self.solid.ke, self.matrix, self.left_ops, self.right_ops, add=False)
+        if self.springs is not None:
+            self.springs.evaluate(self.x_ext, self.u)
+            self.spring_gather.vectors(self.springs.fe, self.f_tmp)
+            f_int += self.f_tmp.numpy()
+            if want_tangent:
+                self.spring_gather.blocks(self.springs.ke, self.matrix, self.left_ops, self.right_ops, add=True)
         f_ext = np.array(loads.force, dtype=float)
+        moments = np.zeros((0, 3))
+        if self.rigid is not None and self.rigid.bodies:
+            rows = slice(self.rigid.r_base, self.rigid.n_total)
+            moments = f_ext[rows].copy()
+            f_ext[rows] = 0.0
         area = np.zeros(0)
         if len(self.faces):
             self.pressure_dev.assign(loads.pressure)
@@ -105,11 +182,24 @@ class StaticProblem:
                         self.kf, self.face_area],
                 device=self.device,
             )  # fmt: skip
-            self.face_gather.vectors(self.ff, self.f_pres)
-            f_ext = f_ext + self.f_pres.numpy()
+            self.face_gather.vectors(self.ff, self.f_tmp)
+            f_ext += self.f_tmp.numpy()
             area = self.face_area.numpy()
             if want_tangent:
-                wp.launch(ksurf.negate_symmetric_part, dim=len(self.faces), inputs=[self.kf, self.kf_sym],
-                          device=self.device)  # fmt: skip
-                self.face_gather.blocks(self.kf_sym, self.matrix, add=True)
-        return Evaluation(f_int - f_ext, f_int, f_ext, None, area)
+                wp.launch(ksurf.load_stiffness_blocks, dim=len(self.faces),
+                          inputs=[self.kf, int(self.symmetric_tangent), self.kf_sym], device=self.device)  # fmt: skip
+                self.face_gather.blocks(self.kf_sym, self.matrix, self.left_ops, self.right_ops, add=True)
+        if kin is None:
+            return Evaluation(f_int - f_ext, f_int, f_ext, None, area)
+        axes, r = kin
+        full_residual = f_int - f_ext
+        internal = self.rigid.reduce(f_int, axes, r)
+        external = self.rigid.reduce(f_ext, axes, r)
+        gen = np.einsum("bji,bj->bi", axes, moments)  # A^T M: generalised external moments
+        external[self.rigid.r_base :] += gen
+        if want_tangent and self.rigid.bodies:
+            g = self.rigid.geometric_blocks(full_residual, axes, r, moments, self.symmetric_tangent)
+            self._body_blocks.assign(g)
+            wp.launch(ks.add_blocks, dim=len(g), inputs=[self._body_diag, self._body_blocks, self.matrix.values],
+                      device=self.device)  # fmt: skip
+        return Evaluation(internal - external, internal, external, None, area)

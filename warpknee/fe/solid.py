@@ -9,12 +9,8 @@ import warp as wp
 
 from warpknee.geometry.mesh import HexMesh
 from warpknee.kernels import hex8
-from warpknee.kernels import sparse as ks
 from warpknee.kernels.materials import MODEL_NEO_HOOKEAN, MODEL_OGDEN
 from warpknee.model.materials import Material, NeoHookean, Ogden
-
-from .matrix import BlockMatrix
-from .sparsity import BlockPattern, block_gather_map, node_gather_map
 
 
 class InvertedElementError(RuntimeError):
@@ -121,6 +117,8 @@ class HexSolid:
         )  # fmt: skip
 
     def worst_element(self) -> tuple[int, float]:
+        if self.mesh.n_elements == 0:
+            return -1, float("inf")
         j = self.jmin.numpy()
         e = int(np.argmin(j))
         return e, float(j[e])
@@ -137,31 +135,6 @@ class HexSolid:
             device=self.device,
         )
         return ElementFields(sig.numpy(), eps.numpy(), jac.numpy())
-
-
-class GatherAssembler:
-    """Sums one family of local vectors/blocks into global arrays with fixed gather maps."""
-
-    def __init__(self, pattern: BlockPattern, conn: np.ndarray, device: str) -> None:
-        bmap = block_gather_map(pattern, conn)
-        nmap = node_gather_map(pattern.n_nodes, conn)
-        self.device = device
-        self.n_nodes = pattern.n_nodes
-        self.n_blocks = pattern.n_blocks
-        self.block_offsets = wp.array(bmap.offsets, dtype=wp.int32, device=device)
-        self.block_slots = wp.array(bmap.slots, dtype=wp.int32, device=device)
-        self.node_offsets = wp.array(nmap.offsets, dtype=wp.int32, device=device)
-        self.node_slots = wp.array(nmap.slots, dtype=wp.int32, device=device)
-
-    def vectors(self, local: wp.array, out: wp.array) -> None:
-        flat_local = local.flatten()
-        wp.launch(ks.gather_vectors, dim=self.n_nodes, inputs=[flat_local, self.node_offsets, self.node_slots, out],
-                  device=self.device)  # fmt: skip
-
-    def blocks(self, local: wp.array, matrix: BlockMatrix, add: bool = False) -> None:
-        kern = ks.gather_blocks_add if add else ks.gather_blocks
-        inputs = [local.flatten(), self.block_offsets, self.block_slots, matrix.values]
-        wp.launch(kern, dim=self.n_blocks, inputs=inputs, device=self.device)
 
 
 def rigid_body_modes(points: np.ndarray) -> np.ndarray:

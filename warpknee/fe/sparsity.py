@@ -1,8 +1,9 @@
 """Block sparsity patterns and the gather maps that assemble local tensors into them.
 
 The pattern is built once from connectivity (numpy, host) and reused for every Newton step:
-only values change. Each family of local tensors (hexahedra, pressure faces, ...) gets a
-``GatherMap`` listing, for every global block, the local blocks that sum into it.
+only values change. Each family of local tensors (hexahedra, pressure faces, springs) gets a
+gather map listing, for every global block, the local blocks that sum into it, and for nodes
+tied to rigid bodies the maps that carry them to the bodies' degrees of freedom.
 """
 
 from __future__ import annotations
@@ -47,35 +48,78 @@ def _gather(dest: np.ndarray, n_dest: int) -> GatherMap:
     return GatherMap(offsets.astype(np.int32), order)
 
 
-def _pair_keys(conn: np.ndarray, n_nodes: int) -> np.ndarray:
-    k = conn.shape[1]
-    rows = np.repeat(conn, k, axis=1).astype(np.int64)  # (m, k*k): a-major
-    cols = np.tile(conn, (1, k)).astype(np.int64)
-    return (rows * n_nodes + cols).ravel()
+@dataclass(frozen=True)
+class Contributions:
+    """Local blocks routed to global blocks: destination (row, col), local slot, and the slave
+    node whose map multiplies from the left / right (-1: none)."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    slots: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
 
 
-def build_pattern(n_nodes: int, families: list[np.ndarray]) -> BlockPattern:
-    """Union pattern of all node pairs that share a cell in any family (conn arrays (m, k))."""
-    keys = np.unique(np.concatenate([_pair_keys(c, n_nodes) for c in families if len(c)]))
+def expand_contributions(conn: np.ndarray, slave_of: np.ndarray | None = None, t_base: int = 0, r_base: int = 0):
+    """Route the local blocks [cell, a*k + b] of a family to global blocks.
+
+    A node tied to rigid body b (slave_of[node] = b) is replaced by that body's translation node
+    (t_base + b, identity map) and rotation node (r_base + b, map of the slave), so one local
+    block can feed up to four global blocks.
+    """
+    m, k = conn.shape
+    rows = np.repeat(conn, k, axis=1).ravel().astype(np.int64)
+    cols = np.tile(conn, (1, k)).ravel().astype(np.int64)
+    slots = np.arange(m * k * k, dtype=np.int64)
+    none = np.full(rows.shape, -1, dtype=np.int64)
+    if slave_of is None or not np.any(slave_of[np.unique(conn)] >= 0):
+        return Contributions(rows, cols, slots, none, none)
+    rb, cb = slave_of[rows], slave_of[cols]
+    rs, cs = rb >= 0, cb >= 0
+    prow = np.where(rs, t_base + rb, rows)
+    pcol = np.where(cs, t_base + cb, cols)
+    both = rs & cs
+    parts = [
+        (prow, pcol, slots, none, none),
+        (prow[cs], r_base + cb[cs], slots[cs], none[cs], cols[cs]),
+        (r_base + rb[rs], pcol[rs], slots[rs], rows[rs], none[rs]),
+        (r_base + rb[both], r_base + cb[both], slots[both], rows[both], cols[both]),
+    ]
+    return Contributions(*(np.concatenate([p[i] for p in parts]) for i in range(5)))
+
+
+def build_pattern(n_nodes: int, families: list[Contributions]) -> BlockPattern:
+    """Union pattern of all contributions plus every diagonal block (constrained and slave rows
+    keep an identity there)."""
+    diag = np.arange(n_nodes, dtype=np.int64) * (n_nodes + 1)
+    keys = np.unique(np.concatenate([f.rows * n_nodes + f.cols for f in families] + [diag]))
     rows = (keys // n_nodes).astype(np.int32)
     cols = (keys % n_nodes).astype(np.int32)
-    counts = np.bincount(rows, minlength=n_nodes)
-    if np.any(counts == 0):
-        # nodes outside every cell still need a diagonal block (they are constrained or rigid)
-        lonely = np.flatnonzero(counts == 0).astype(np.int64)
-        keys = np.unique(np.concatenate([keys, lonely * n_nodes + lonely]))
-        rows = (keys // n_nodes).astype(np.int32)
-        cols = (keys % n_nodes).astype(np.int32)
-        counts = np.bincount(rows, minlength=n_nodes)
     offsets = np.zeros(n_nodes + 1, dtype=np.int32)
-    np.cumsum(counts, out=offsets[1:])
+    np.cumsum(np.bincount(rows, minlength=n_nodes), out=offsets[1:])
     return BlockPattern(n_nodes, offsets, cols, rows)
 
 
-def block_gather_map(pattern: BlockPattern, conn: np.ndarray) -> GatherMap:
-    """Map local blocks [cell, a*k + b] (flat) to pattern blocks."""
-    dest = np.searchsorted(pattern.keys(), _pair_keys(conn, pattern.n_nodes))
-    return _gather(dest.astype(np.int64), pattern.n_blocks)
+@dataclass(frozen=True)
+class BlockGatherMap:
+    """Contributions sorted by destination block, with their slots and maps."""
+
+    offsets: np.ndarray
+    slots: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+
+
+def block_gather_map(pattern: BlockPattern, contrib: Contributions) -> BlockGatherMap:
+    dest = np.searchsorted(pattern.keys(), contrib.rows * pattern.n_nodes + contrib.cols)
+    g = _gather(dest.astype(np.int64), pattern.n_blocks)
+    order = g.slots
+    return BlockGatherMap(
+        g.offsets,
+        contrib.slots[order].astype(np.int32),
+        contrib.left[order].astype(np.int32),
+        contrib.right[order].astype(np.int32),
+    )
 
 
 def node_gather_map(n_nodes: int, conn: np.ndarray) -> GatherMap:

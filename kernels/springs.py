@@ -1,0 +1,54 @@
+"""Tension-only two-point springs with the Blankevoort (1991) ligament law.
+
+f(eps) = k eps^2 / (2 e_t) for 0 < eps <= e_t, k (eps - e_t / 2) for eps > e_t, 0 otherwise;
+eps = L / L0 - 1. The force is C1 at eps = 0 and at eps = e_t, so Newton sees a continuous
+tangent when a strand becomes taut; a slack strand contributes exactly zero.
+"""
+
+import warp as wp
+
+wp.set_module_options({"max_unroll": 1})
+
+
+@wp.func
+def ligament_force(eps: wp.float64, k: wp.float64, e_t: wp.float64):
+    """Force (N) and its derivative dF/d(eps) (N)."""
+    if eps <= wp.float64(0.0):
+        return wp.float64(0.0), wp.float64(0.0)
+    if eps <= e_t:
+        return k * eps * eps / (wp.float64(2.0) * e_t), k * eps / e_t
+    return k * (eps - wp.float64(0.5) * e_t), k
+
+
+@wp.kernel(enable_backward=False)
+def spring_local(
+    ends: wp.array2d(dtype=wp.int32),
+    x_ref: wp.array(dtype=wp.vec3d),
+    disp: wp.array(dtype=wp.vec3d),
+    stiffness: wp.array(dtype=wp.float64),
+    slack_length: wp.array(dtype=wp.float64),
+    transition: wp.array(dtype=wp.float64),
+    fe: wp.array2d(dtype=wp.vec3d),
+    ke: wp.array2d(dtype=wp.mat33d),
+    force: wp.array(dtype=wp.float64),
+    strain: wp.array(dtype=wp.float64),
+):
+    """Internal forces (N) on both ends, 2x2-block tangent (N/mm), force and strain per strand."""
+    s = wp.tid()
+    a = ends[s, 0]
+    b = ends[s, 1]
+    d = (x_ref[b] + disp[b]) - (x_ref[a] + disp[a])
+    length = wp.length(d)
+    eps = length / slack_length[s] - wp.float64(1.0)
+    f, df = ligament_force(eps, stiffness[s], transition[s])
+    n = d / length
+    # tension pulls a towards b: internal force on a is -f n, on b +f n
+    fe[s, 0] = -f * n
+    fe[s, 1] = f * n
+    kt = (df / slack_length[s]) * wp.outer(n, n) + (f / length) * (wp.identity(n=3, dtype=wp.float64) - wp.outer(n, n))
+    ke[s, 0] = kt
+    ke[s, 1] = -kt
+    ke[s, 2] = -kt
+    ke[s, 3] = kt
+    force[s] = f
+    strain[s] = eps

@@ -1,0 +1,39 @@
+"""Gathering one family of local tensors into global vectors and block matrices."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from warpknee.kernels import sparse as ks
+
+from .matrix import BlockMatrix
+from .sparsity import BlockPattern, Contributions, block_gather_map, node_gather_map
+
+
+class GatherAssembler:
+    """Fixed gather maps of one family (cells with k nodes) into a pattern."""
+
+    def __init__(self, pattern: BlockPattern, conn: np.ndarray, contrib: Contributions, device: str) -> None:
+        bmap = block_gather_map(pattern, contrib)
+        nmap = node_gather_map(pattern.n_nodes, conn)
+        self.device = device
+        self.n_nodes = pattern.n_nodes
+        self.n_blocks = pattern.n_blocks
+        self.block_offsets = wp.array(bmap.offsets, dtype=wp.int32, device=device)
+        self.block_slots = wp.array(bmap.slots, dtype=wp.int32, device=device)
+        self.block_left = wp.array(bmap.left, dtype=wp.int32, device=device)
+        self.block_right = wp.array(bmap.right, dtype=wp.int32, device=device)
+        self.node_offsets = wp.array(nmap.offsets, dtype=wp.int32, device=device)
+        self.node_slots = wp.array(nmap.slots, dtype=wp.int32, device=device)
+
+    def vectors(self, local: wp.array, out: wp.array) -> None:
+        """out[n] = sum of the family's local vectors at node n (no rigid reduction)."""
+        inputs = [local.flatten(), self.node_offsets, self.node_slots, out]
+        wp.launch(ks.gather_vectors, dim=self.n_nodes, inputs=inputs, device=self.device)
+
+    def blocks(self, local: wp.array, matrix: BlockMatrix, left_ops: wp.array, right_ops: wp.array, add: bool) -> None:
+        """Reduced blocks T^T K_local T into ``matrix`` (overwrite, or add when ``add``)."""
+        inputs = [local.flatten(), self.block_offsets, self.block_slots, self.block_left, self.block_right,
+                  left_ops, right_ops, int(add), matrix.values]  # fmt: skip
+        wp.launch(ks.gather_blocks_transformed, dim=self.n_blocks, inputs=inputs, device=self.device)

@@ -1,0 +1,91 @@
+"""Assemble a StaticProblem from model objects: mesh and materials, bodies, ligaments, points."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from warpknee.geometry.mesh import HexMesh
+from warpknee.model.bodies import RigidBody
+from warpknee.model.ligaments import BodyPoint, LigamentBundle
+from warpknee.model.materials import Material
+
+from .problem import StaticProblem
+from .rigid import RigidCoupling
+from .solid import HexSolid, element_parameters
+from .springs import SpringSet
+
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass
+class ProblemLayout:
+    """Where things live in the extended node array of a built problem."""
+
+    problem: StaticProblem
+    rigid: RigidCoupling | None
+    point_nodes: dict[BodyPoint, int]
+
+    def body_index(self, name: str) -> int:
+        if self.rigid is None or name not in self.rigid.index:
+            raise KeyError(f"no body named {name!r}")
+        return self.rigid.index[name]
+
+    def translation_node(self, name: str) -> int:
+        return self.rigid.t_node(self.body_index(name))
+
+    def rotation_node(self, name: str) -> int:
+        return self.rigid.r_node(self.body_index(name))
+
+
+def build_problem(
+    mesh: HexMesh,
+    materials: list[tuple[Material, np.ndarray]],
+    device: str,
+    fixed_mesh: np.ndarray | None = None,
+    bodies: list[RigidBody] | None = None,
+    ligaments: list[LigamentBundle] | None = None,
+    points: list[BodyPoint] | None = None,
+    body_fixed: dict[str, tuple[list[int], list[int]]] | None = None,
+    pressure_faces: np.ndarray | None = None,
+    mean_dilatation: bool = True,
+    symmetric_tangent: bool = True,
+) -> ProblemLayout:
+    """Build the arrays of a problem.
+
+    fixed_mesh: (n_mesh, 3) constrained mesh dofs; body_fixed: body name -> (translation axes,
+    rotation angle indices) that are constrained (held or prescribed); points: extra body points
+    (muscle insertions, markers) besides the ligament insertions.
+    """
+    bodies = bodies or []
+    ligaments = ligaments or []
+    if materials:
+        model, params = element_parameters(mesh.n_elements, materials)
+    else:
+        model, params = np.zeros(mesh.n_elements, np.int32), np.zeros((mesh.n_elements, 3))
+    solid = HexSolid(mesh, model, params, device, mean_dilatation=mean_dilatation)
+    all_points: list[BodyPoint] = []
+    for b in ligaments:
+        for a, c in b.strands:
+            all_points += [a, c]
+    all_points += list(points or [])
+    unique = list(dict.fromkeys(all_points))
+    rigid = RigidCoupling(mesh.points, bodies, unique) if (bodies or unique) else None
+    point_nodes = {p: rigid.point_base + i for i, p in enumerate(unique)} if rigid else {}
+    n = rigid.n_total if rigid else mesh.n_nodes
+    fixed = np.zeros((n, 3), dtype=bool)
+    if fixed_mesh is not None:
+        fixed[: mesh.n_nodes] = fixed_mesh
+    for name, (t_axes, r_axes) in (body_fixed or {}).items():
+        if rigid is None or name not in rigid.index:
+            raise KeyError(f"no body named {name!r}")
+        i = rigid.index[name]
+        fixed[rigid.t_node(i), list(t_axes)] = True
+        fixed[rigid.r_node(i), list(r_axes)] = True
+    springs = None
+    if ligaments:
+        ends = np.array([[point_nodes[a], point_nodes[c]] for b in ligaments for a, c in b.strands])
+        springs = SpringSet(ligaments, ends, rigid.x_ref, device)
+    problem = StaticProblem(solid, fixed, pressure_faces, rigid, springs, symmetric_tangent)
+    return ProblemLayout(problem, rigid, point_nodes)

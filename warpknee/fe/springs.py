@@ -1,0 +1,58 @@
+"""Ligament bundles as two-point spring families on the device."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from warpknee.kernels import springs as kspr
+from warpknee.model.ligaments import LigamentBundle
+
+
+class SpringSet:
+    """All strands of all bundles; ``ends`` index the extended node array (body points)."""
+
+    def __init__(self, bundles: list[LigamentBundle], ends: np.ndarray, x_ref: np.ndarray, device: str) -> None:
+        self.bundles = list(bundles)
+        self.ends = np.asarray(ends, dtype=np.int32).reshape(-1, 2)
+        self.owner = np.concatenate([np.full(len(b.strands), i) for i, b in enumerate(self.bundles)])
+        k = np.concatenate([np.full(len(b.strands), b.strand_stiffness) for b in self.bundles])
+        eref = np.concatenate([np.full(len(b.strands), b.reference_strain) for b in self.bundles])
+        et = np.concatenate([np.full(len(b.strands), b.transition_strain) for b in self.bundles])
+        lref = np.linalg.norm(x_ref[self.ends[:, 1]] - x_ref[self.ends[:, 0]], axis=1)
+        if np.any(lref <= 0):
+            bad = self.bundles[self.owner[np.argmin(lref)]].name
+            raise ValueError(f"ligament {bad}: a strand has coincident insertions")
+        self.reference_length = lref
+        self.slack_length = lref / (1.0 + eref)
+        m = len(self.ends)
+        self.device = device
+        self.ends_dev = wp.array(self.ends, dtype=wp.int32, device=device)
+        self.k = wp.array(k, dtype=wp.float64, device=device)
+        self.l0 = wp.array(self.slack_length, dtype=wp.float64, device=device)
+        self.et = wp.array(et, dtype=wp.float64, device=device)
+        self.fe = wp.zeros((m, 2), dtype=wp.vec3d, device=device)
+        self.ke = wp.zeros((m, 4), dtype=wp.mat33d, device=device)
+        self.force = wp.zeros(m, dtype=wp.float64, device=device)
+        self.strain = wp.zeros(m, dtype=wp.float64, device=device)
+
+    def evaluate(self, x_ref: wp.array, disp: wp.array) -> None:
+        wp.launch(
+            kspr.spring_local,
+            dim=len(self.ends),
+            inputs=[self.ends_dev, x_ref, disp, self.k, self.l0, self.et, self.fe, self.ke, self.force, self.strain],
+            device=self.device,
+        )
+
+    def report(self) -> dict[str, dict]:
+        """Per bundle: force (N, summed over strands), strain (strand mean) and per-strand values."""
+        f, e = self.force.numpy(), self.strain.numpy()
+        out = {}
+        for i, b in enumerate(self.bundles):
+            sel = self.owner == i
+            entry = {"force_N": float(f[sel].sum()), "strain": float(e[sel].mean()),
+                     "strand_force_N": f[sel].tolist(), "strand_strain": e[sel].tolist()}  # fmt: skip
+            if b.area_mm2:
+                entry["stress_MPa"] = entry["force_N"] / b.area_mm2
+            out[b.name] = entry
+        return out
