@@ -166,3 +166,70 @@ name = "crushed"
     assert [s["name"] for s in result["solver"]["steps"]] == ["fine"]
     assert (out / "fields.vtu").exists()
     np.testing.assert_allclose(meshio.read(out / "fields.vtu").point_data["displacement"][:, 2].min(), -0.1)
+
+
+KNEE_LIGAMENTS = ROOT / "examples" / "decks" / "knee_ligaments.toml"
+
+
+def test_knee_ligament_deck(tmp_path):
+    result = run_deck(KNEE_LIGAMENTS, tmp_path / "k")
+    tibia = result["rigid"]["tibia"]
+    assert tibia["angles_deg"]["flexion"] == pytest.approx(30.0)
+    assert np.abs(tibia["force_N"]).max() < 1e-6  # free translations are in equilibrium
+    # the ligament forces balance the distraction and the hamstring pull (vertical components)
+    assert sum(s["force_N"] for s in result["springs"].values()) > 150.0 - 40.0
+    assert result["springs"]["sMCL"]["strand_force_N"][0] > 0
+    assert set(result["springs"]["LCL"]) >= {"force_N", "strain", "stress_MPa"}
+
+
+def test_point_force_reactions_on_a_held_body(tmp_path):
+    """A fixed-direction force at a body point is reacted by -F and -(p - c) x F."""
+    deck = tmp_path / "point.toml"
+    deck.write_text(
+        """
+[bodies.bone]
+reference_point = [1.0, 2.0, 3.0]
+rotation_axes = "knee-right"
+fix = ["x", "y", "z"]
+[points.insertion]
+body = "bone"
+at = [11.0, -18.0, 8.0]
+[[steps]]
+  [[steps.body]]
+  body = "bone"
+  flexion = 40.0
+  adduction = 5.0
+  internal = -10.0
+  [[steps.point_force]]
+  point = "insertion"
+  force = [30.0, 100.0, -20.0]
+"""
+    )
+    from warpknee.msk.jcs import KNEE_RIGHT
+
+    result = run_deck(deck, tmp_path / "o")
+    bone = result["rigid"]["bone"]
+    f = np.array([30.0, 100.0, -20.0])
+    r = KNEE_RIGHT.rotation([40.0, 5.0, -10.0]) @ (np.array([11.0, -18.0, 8.0]) - [1.0, 2.0, 3.0])
+    assert bone["force_N"] == pytest.approx(-f, abs=1e-10)
+    assert bone["moment_Nmm"] == pytest.approx(-np.cross(r, f), abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    "body,key,value",
+    [
+        ("[bodies.b]\nreference_point = [0, 0]\n", "bodies.b.reference_point", "[0, 0]"),
+        ("[bodies.b]\nreference_point = [0, 0, 0]\nfix = ['w']\n", "bodies.b.fix", "['w']"),
+        ("[bodies.b]\nreference_point = [0, 0, 0]\nrotation_axes = 'euler'\n", "bodies.b.rotation_axes", "euler"),
+        ("[bodies.b]\nreference_point = [0, 0, 0]\n[points.p]\nbody = 'c'\nat = [0, 0, 0]\n", "points.p.body", "'c'"),
+        ("[bodies.b]\nreference_point = [0, 0, 0]\n[bodies.c]\nreference_point = [0, 0, 0]\n[ligaments.l]\n"
+         "stiffness = -1.0\nfrom = { body = 'b', at = [0, 0, 0] }\nto = { body = 'c', at = [0, 1, 0] }\n",
+         "ligaments.l.stiffness", "-1.0"),
+    ],
+)  # fmt: skip
+def test_bad_body_tables_are_named(tmp_path, body, key, value):
+    deck = tmp_path / "bad.toml"
+    deck.write_text(body + "[[steps]]\n")
+    with pytest.raises(DeckError) as info:
+        load_deck(deck)
+    assert key in str(info.value) and value in str(info.value)

@@ -14,6 +14,7 @@ from warpknee.geometry.meshio_io import read_hex_mesh
 from warpknee.geometry.selectors import inside_box, nodes_on_plane
 from warpknee.model.materials import Material, NeoHookean, Ogden
 
+from .bodies import BodySpec, BodyTarget, PointForce, parse_bodies, parse_body_targets, parse_point_forces
 from .errors import DeckError
 from .reader import Table
 
@@ -60,6 +61,8 @@ class StepSpec:
     displacements: list[DisplacementLoad] = field(default_factory=list)
     forces: list[ForceLoad] = field(default_factory=list)
     pressures: list[PressureLoad] = field(default_factory=list)
+    bodies: list[BodyTarget] = field(default_factory=list)
+    point_forces: list[PointForce] = field(default_factory=list)
 
 
 @dataclass
@@ -71,6 +74,7 @@ class Deck:
     fixed: list[tuple[str, list[int]]]
     steps: list[StepSpec]
     solver: SolverSpec
+    bodies: BodySpec
 
 
 def load_deck(path: str | Path, device: str | None = None) -> Deck:
@@ -85,20 +89,24 @@ def load_deck(path: str | Path, device: str | None = None) -> Deck:
         raise DeckError(name, "(syntax)", str(exc), "not valid TOML") from None
     top = Table(name, "", data)
     title = top.string("title", path.stem)
-    mesh = _mesh(top.table("mesh"), path.parent)
+    if top.has("mesh"):
+        mesh = _mesh(top.table("mesh"), path.parent)
+    else:  # rigid bodies and springs only
+        mesh = HexMesh(np.zeros((0, 3)), np.zeros((0, 8), dtype=np.int32))
     _node_sets(top.table("node_sets", {}), mesh)
     _element_sets(top.table("element_sets", {}), mesh)
     _surfaces(top.table("surfaces", {}), mesh)
-    materials = _materials(top.table("materials"), mesh)
+    materials = _materials(top.table("materials") if mesh.n_elements else top.table("materials", {}), mesh)
     solver = _solver(top.table("solver", {}))
     if device:
         solver.device = device
+    bodies = parse_bodies(top.table("bodies", {}), top.table("points", {}), top.table("ligaments", {}), mesh)
     fixed = [_fixed(t, mesh) for t in top.tables("boundary")]
-    steps = [_step(t, mesh, i) for i, t in enumerate(top.tables("steps"))]
+    steps = [_step(t, mesh, i, bodies) for i, t in enumerate(top.tables("steps"))]
     if not steps:
         raise DeckError(name, "steps", None, "at least one [[steps]] table is required")
     top.finish()
-    return Deck(name, title, mesh, materials, fixed, steps, solver)
+    return Deck(name, title, mesh, materials, fixed, steps, solver, bodies)
 
 
 def _mesh(t: Table, base: Path) -> HexMesh:
@@ -291,7 +299,7 @@ def _fixed(t: Table, mesh: HexMesh) -> tuple[str, list[int]]:
     return nodes, [AXES[a] for a in fix]
 
 
-def _step(t: Table, mesh: HexMesh, index: int) -> StepSpec:
+def _step(t: Table, mesh: HexMesh, index: int, bodies: BodySpec) -> StepSpec:
     step = StepSpec(t.string("name", f"step-{index + 1}"), t.integer("increments", 1, 1))
     for d in t.tables("displacement"):
         nodes = _node_set_name(d, mesh)
@@ -313,5 +321,7 @@ def _step(t: Table, mesh: HexMesh, index: int) -> StepSpec:
             raise p.error("surface", f"no such surface (have: {', '.join(sorted(mesh.surfaces)) or 'none'})")
         step.pressures.append(PressureLoad(surf, p.number("value")))
         p.finish()
+    step.bodies = parse_body_targets(t, bodies)
+    step.point_forces = parse_point_forces(t, bodies)
     t.finish()
     return step

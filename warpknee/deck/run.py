@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 
 import warpknee
+from warpknee.fe.builder import ProblemLayout, build_problem
 from warpknee.fe.device import resolve_device
 from warpknee.fe.linear import make_linear_solver
 from warpknee.fe.newton import NewtonOptions, NewtonSolver, StepStats
-from warpknee.fe.problem import LoadState, StaticProblem
-from warpknee.fe.solid import ElementFields, HexSolid, element_parameters
+from warpknee.fe.problem import LoadState
+from warpknee.fe.solid import ElementFields
 from warpknee.geometry.meshio_io import write_hex_fields
 from warpknee.report.atomic import write_atomic, write_json_atomic
 from warpknee.report.fields import part_statistics, von_mises
@@ -20,18 +21,22 @@ from warpknee.report.fields import part_statistics, von_mises
 from .build import Deck, StepSpec, load_deck
 
 
-def build_problem(deck: Deck) -> tuple[StaticProblem, np.ndarray, dict[str, slice]]:
-    """The StaticProblem of a deck, plus the pressure faces' owner surfaces."""
+def build_deck_problem(deck: Deck) -> tuple[ProblemLayout, dict[str, slice]]:
+    """The problem of a deck, plus each pressure surface's span of pressure faces."""
     mesh = deck.mesh
+    spec = deck.bodies
     device = resolve_device(deck.solver.device)
-    model, params = element_parameters(mesh.n_elements, list(deck.materials.values()))
-    solid = HexSolid(mesh, model, params, device, mean_dilatation=deck.solver.mean_dilatation)
     fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
     for nodes, axes in deck.fixed:
         fixed[np.ix_(mesh.node_sets[nodes], axes)] = True
+    body_fixed = {name: (list(t), list(r)) for name, (t, r) in spec.fixed.items()}
     for step in deck.steps:
         for d in step.displacements:
             fixed[np.ix_(mesh.node_sets[d.nodes], list(d.values))] = True
+        for b in step.bodies:  # a prescribed body dof is constrained in every step
+            t_axes, r_axes = body_fixed.setdefault(b.body, ([], []))
+            t_axes.extend(i for i in b.translation if i not in t_axes)
+            r_axes.extend(i for i in b.rotation if i not in r_axes)
     surfaces = sorted({p.surface for s in deck.steps for p in s.pressures})
     spans, faces, start = {}, [], 0
     for name in surfaces:
@@ -39,12 +44,25 @@ def build_problem(deck: Deck) -> tuple[StaticProblem, np.ndarray, dict[str, slic
         spans[name] = slice(start, start + len(f))
         faces.append(f)
         start += len(f)
-    face_arr = np.concatenate(faces) if faces else None
-    return StaticProblem(solid, fixed, face_arr), fixed, spans
+    layout = build_problem(
+        mesh,
+        list(deck.materials.values()),
+        device,
+        fixed_mesh=fixed,
+        bodies=spec.bodies,
+        ligaments=spec.ligaments,
+        points=list(spec.points.values()),
+        body_fixed=body_fixed,
+        pressure_faces=np.concatenate(faces) if faces else None,
+        mean_dilatation=deck.solver.mean_dilatation,
+        symmetric_tangent=deck.solver.linear == "pcg",
+    )
+    return layout, spans
 
 
-def _targets(deck: Deck, step: StepSpec, prev: LoadState, spans: dict[str, slice]) -> LoadState:
-    """End-of-step values: displacements persist unless restated; forces and pressures are per step."""
+def _targets(deck: Deck, layout: ProblemLayout, step: StepSpec, prev: LoadState, spans: dict[str, slice]) -> LoadState:
+    """End-of-step values: displacements and rotations persist unless restated; forces, moments
+    and pressures act during their step only."""
     mesh = deck.mesh
     t = LoadState(prev.displacement.copy(), np.zeros_like(prev.force), np.zeros_like(prev.pressure))
     for d in step.displacements:
@@ -56,7 +74,38 @@ def _targets(deck: Deck, step: StepSpec, prev: LoadState, spans: dict[str, slice
         np.add.at(t.force, ids, share)
     for p in step.pressures:
         t.pressure[spans[p.surface]] += p.value
+    for b in step.bodies:
+        tn, rn = layout.translation_node(b.body), layout.rotation_node(b.body)
+        for i, v in b.translation.items():
+            t.displacement[tn, i] = v
+        for i, v in b.rotation.items():
+            t.displacement[rn, i] = np.radians(v)
+        t.force[tn] += b.force
+        t.force[rn] += b.moment
+    for pf in step.point_forces:
+        t.force[layout.point_nodes[deck.bodies.points[pf.point]]] += pf.force
     return t
+
+
+def _rigid_report(deck: Deck, layout: ProblemLayout, solver: NewtonSolver) -> dict:
+    """Per body: pose, and the reactions (residuals) on its translation and rotation dofs."""
+    rigid, ev = layout.rigid, solver.last
+    out = {}
+    if rigid is None or ev is None:
+        return out
+    for i, body in enumerate(rigid.bodies):
+        tn, rn = rigid.t_node(i), rigid.r_node(i)
+        angles = np.degrees(solver.u[rn])
+        rot = body.rotation_axes.rotation(angles)
+        jcs = ev.residual[rn]
+        out[body.name] = {
+            "translation_mm": solver.u[tn].tolist(),
+            "angles_deg": dict(zip(body.rotation_axes.angle_names, angles.tolist(), strict=True)),
+            "force_N": ev.residual[tn].tolist(),
+            "moment_Nmm": body.rotation_axes.vector_from_moments(jcs, rot).tolist(),
+            "jcs_moment_Nmm": dict(zip(body.rotation_axes.angle_names, jcs.tolist(), strict=True)),
+        }
+    return out
 
 
 def _step_record(s: StepStats) -> dict:
@@ -79,10 +128,11 @@ def _fields(solver: NewtonSolver) -> ElementFields:
     return prob.solid.fields(prob.u)
 
 
-def _result(deck: Deck, solver: NewtonSolver, steps: list[StepStats], status: str, error: str | None, wall: float,
-            flds: ElementFields | None = None):  # fmt: skip
+def _result(deck: Deck, layout: ProblemLayout, solver: NewtonSolver, steps: list[StepStats], status: str,
+            error: str | None, wall: float, flds: ElementFields | None = None):  # fmt: skip
     prob = solver.problem
     mesh = deck.mesh
+    n_mesh = mesh.n_nodes
     reactions = {}
     ev = solver.last
     if ev is not None:
@@ -91,7 +141,7 @@ def _result(deck: Deck, solver: NewtonSolver, steps: list[StepStats], status: st
                 continue
             reactions[name] = {"force_N": ev.residual[ids].sum(axis=0).tolist(), "nodes": int(len(ids))}
     parts = {}
-    if ev is not None:
+    if ev is not None and mesh.n_elements:
         flds = flds if flds is not None else _fields(solver)
         for name, (_, elems) in deck.materials.items():
             parts[name] = part_statistics(flds.cauchy, flds.log_strain, flds.jacobian, prob.solid.volumes, elems)
@@ -103,11 +153,11 @@ def _result(deck: Deck, solver: NewtonSolver, steps: list[StepStats], status: st
         "error": error,
         "mesh": {"nodes": mesh.n_nodes, "elements": mesh.n_elements},
         "reactions": reactions,
-        "rigid": {},
+        "rigid": _rigid_report(deck, layout, solver),
         "contact": {},
-        "springs": {},
+        "springs": prob.springs.report() if prob.springs is not None and ev is not None else {},
         "parts": parts,
-        "max_displacement_mm": float(np.linalg.norm(solver.u, axis=1).max()),
+        "max_displacement_mm": float(np.linalg.norm(solver.u[:n_mesh], axis=1).max(initial=0.0)),
         "solver": {
             "device": prob.device,
             "linear": deck.solver.linear,
@@ -124,9 +174,10 @@ def _result(deck: Deck, solver: NewtonSolver, steps: list[StepStats], status: st
 def write_fields(path: Path, solver: NewtonSolver, f: ElementFields) -> None:
     prob = solver.problem
     m = prob.solid.mesh.n_elements
-    point = {"displacement": solver.u}
+    n = prob.solid.mesh.n_nodes
+    point = {"displacement": solver.u[:n]}
     if solver.last is not None:
-        point["reaction"] = np.where(prob.fixed, solver.last.residual, 0.0)
+        point["reaction"] = np.where(prob.prescribed, solver.last.residual, 0.0)[:n]
     cell = {
         "cauchy_stress": f.cauchy.reshape(m, 9),
         "log_strain": f.log_strain.reshape(m, 9),
@@ -145,7 +196,8 @@ def run_deck(path: str | Path, out: str | Path, device: str | None = None) -> di
     deck = load_deck(path, device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    problem, _, spans = build_problem(deck)
+    layout, spans = build_deck_problem(deck)
+    problem = layout.problem
     s = deck.solver
     options = {"preconditioner": s.preconditioner, "rtol": s.linear_rtol} if s.linear == "pcg" else {}
     linear = make_linear_solver(s.linear, **options)
@@ -158,19 +210,20 @@ def run_deck(path: str | Path, out: str | Path, device: str | None = None) -> di
     stats: list[StepStats] = []
     loads = problem.zero_loads()
     for step in deck.steps:
-        target = _targets(deck, step, loads, spans)
+        target = _targets(deck, layout, step, loads, spans)
         try:
             stats.append(solver.run_step(step.name, target, step.increments))
         except Exception as exc:
-            result = _result(deck, solver, stats, "failed", str(exc), time.perf_counter() - t0)
+            result = _result(deck, layout, solver, stats, "failed", str(exc), time.perf_counter() - t0)
             write_json_atomic(out / "result.json", result)
             raise
         loads = target
-        flds = _fields(solver)
-        write_fields(out / "fields.vtu", solver, flds)
+        flds = _fields(solver) if deck.mesh.n_elements else None
+        if flds is not None:
+            write_fields(out / "fields.vtu", solver, flds)
         write_json_atomic(
-            out / "result.json", _result(deck, solver, stats, "running", None, time.perf_counter() - t0, flds)
+            out / "result.json", _result(deck, layout, solver, stats, "running", None, time.perf_counter() - t0, flds)
         )
-    result = _result(deck, solver, stats, "completed", None, time.perf_counter() - t0, flds)
+    result = _result(deck, layout, solver, stats, "completed", None, time.perf_counter() - t0, flds)
     write_json_atomic(out / "result.json", result)
     return result
