@@ -18,7 +18,10 @@ EMPTY = HexMesh(np.zeros((0, 3)), np.zeros((0, 8), dtype=np.int32))
 
 
 def _newton(layout, linear="direct"):
-    return NewtonSolver(layout.problem, make_linear_solver(linear), NewtonOptions(rtol=1e-11, max_iterations=40))
+    options = {"preconditioner": "amg", "rtol": 1e-12} if linear == "pcg" else {}
+    return NewtonSolver(
+        layout.problem, make_linear_solver(linear, **options), NewtonOptions(rtol=1e-11, max_iterations=40)
+    )
 
 
 def test_body_on_one_spring_matches_closed_form():
@@ -98,13 +101,14 @@ def _tied_block(rotation_axes=None):
     return mesh, bottom, top
 
 
+@pytest.mark.parametrize("linear", ["direct", "pcg"])
 @pytest.mark.parametrize("axis_angles", [(90.0, 0.0, 0.0), (0.0, 0.0, 90.0), (30.0, 20.0, 40.0)])
-def test_block_tied_to_rotating_body_stays_strain_free(axis_angles):
+def test_block_tied_to_rotating_body_stays_strain_free(axis_angles, linear):
     mesh, bottom, _ = _tied_block()
     body = RigidBody("carrier", (1.0, -0.5, 0.3), nodes=bottom, rotation_axes=KNEE_RIGHT)
     layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.45), mesh.element_sets["all"])], "cpu",
                            bodies=[body], body_fixed={"carrier": ([0, 1, 2], [0, 1, 2])})  # fmt: skip
-    solver = _newton(layout)
+    solver = _newton(layout, linear)
     target = layout.problem.zero_loads()
     target.displacement[layout.rotation_node("carrier")] = np.radians(axis_angles)
     solver.run_step("rotate", target, increments=6)
