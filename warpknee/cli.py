@@ -46,6 +46,21 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _muscles(args: argparse.Namespace) -> int:
+    from warpknee.gait import load_cohort
+    from warpknee.msk.report import cohort_muscle_forces, format_table
+
+    cohort = load_cohort(args.cohort)
+    instants = [float(v) for v in args.instants.split(",")] if args.instants else None
+    rows = cohort_muscle_forces(cohort, args.mode, instants, check=args.check)
+    if args.json:
+        print(json.dumps([r.__dict__ for r in rows], indent=2))
+        return 0
+    print(f"Muscle forces (N), cohort {cohort.name}, {args.mode} mode, rigid-knee lever arms")
+    print(format_table(rows, by_group=not args.muscles))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="warpknee", description="Knee biomechanics in gait with Warp FE kernels.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -55,6 +70,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--device", default=None, help="Warp device (default: the deck's, else cpu)")
     s.add_argument("--json", action="store_true", help="print result.json to stdout")
     s.set_defaults(func=_solve)
+    m = sub.add_parser("muscles", help="static optimisation of a cohort with the rigid-knee model")
+    m.add_argument("--cohort", default="normal", help="built-in cohort name or a cohort file (docs/cohorts.md)")
+    m.add_argument("--mode", choices=("local", "global"), default="global")
+    m.add_argument("--instants", default=None, help="comma-separated % of stance (default: all)")
+    m.add_argument("--muscles", action="store_true", help="one column per muscle instead of per group")
+    m.add_argument("--check", action="store_true", help="also solve with cvxpy/Clarabel and report the difference")
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(func=_muscles)
     b = sub.add_parser("bench", help="benchmarks (they measure, they do not assert)")
     b.add_argument("what", choices=("kernels", "solver"))
     b.add_argument("--sizes", type=lambda v: [int(x) for x in v.split(",")], default=None,

@@ -1,0 +1,97 @@
+"""Static optimisation: KKT, SLSQP against cvxpy/Clarabel, bounds, infeasible demands."""
+
+import numpy as np
+import pytest
+
+from warpknee.gait import load_cohort
+from warpknee.msk.optimize import (
+    InfeasibleDemandError,
+    MomentProblem,
+    OptimizationOptions,
+    build_moment_problem,
+    kkt_residuals,
+    solve_cvxpy,
+    solve_slsqp,
+)
+
+
+def _problem(cohort, pct, mode, **kw):
+    ins = load_cohort(cohort).instant(pct)
+    return build_moment_problem(ins.pose, ins.hip_moment, ins.knee_moment, ins.ankle_dorsiflexion_moment_Nm, mode, **kw)
+
+
+def _rel(a, b):
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
+
+
+CASES = [
+    (c, p, m) for c in ("normal", "severe-oa") for p in (0.0, 5.0, 25.0, 50.0, 75.0, 100.0) for m in ("local", "global")
+]
+
+
+@pytest.mark.parametrize("cohort,pct,mode", CASES)
+def test_slsqp_matches_cvxpy_on_every_instant(cohort, pct, mode):
+    prob = _problem(cohort, pct, mode)
+    s, v = solve_slsqp(prob), solve_cvxpy(prob)
+    assert _rel(s.forces_N, v.forces_N) <= 1e-4
+    assert s.max_residual_Nm < 1e-9
+    assert np.all(s.forces_N >= prob.lower_N - 1e-12) and np.all(s.forces_N <= prob.upper_N + 1e-12)
+    kkt = kkt_residuals(prob, s.forces_N)
+    assert kkt["stationarity"] < 1e-8 and kkt["lower_sign"] < 1e-8 and kkt["upper_sign"] < 1e-8
+
+
+def _random_problem(rng, n=12, m=4):
+    pcsa = rng.uniform(300.0, 5000.0, n)
+    arms = rng.normal(0.0, 0.04, (m, n))
+    upper = 0.6 * pcsa
+    f_true = rng.uniform(0.0, 0.7, n) * upper
+    return MomentProblem([f"m{i}" for i in range(n)], pcsa, np.zeros(n), upper, [f"eq{j}" for j in range(m)], arms,
+                         arms @ f_true)  # fmt: skip
+
+
+def test_slsqp_matches_cvxpy_on_random_feasible_problems(rng):
+    for _ in range(20):
+        prob = _random_problem(rng)
+        s, v = solve_slsqp(prob), solve_cvxpy(prob)
+        assert _rel(s.forces_N, v.forces_N) <= 1e-4
+        assert kkt_residuals(prob, s.forces_N)["stationarity"] < 1e-8
+
+
+def test_upper_bounds_bind_when_demand_is_high():
+    prob = _problem("normal", 75.0, "local")
+    prob.demand_Nm[-1] *= 2.4  # a much larger plantarflexion demand
+    s = solve_slsqp(prob)
+    assert np.any(np.isclose(s.forces_N, prob.upper_N, rtol=1e-9))
+    assert np.all(s.forces_N <= prob.upper_N + 1e-9)
+    assert kkt_residuals(prob, s.forces_N)["upper_sign"] < 1e-8
+
+
+def test_infeasible_demand_names_equation_and_shortfall():
+    prob = _problem("normal", 25.0, "local")
+    j = prob.labels.index("knee flexion")
+    prob.demand_Nm[j] = -1000.0  # an extension moment no set of muscles can supply
+    with pytest.raises(InfeasibleDemandError) as info:
+        solve_slsqp(prob)
+    err = info.value
+    assert err.equation == "knee flexion" and err.shortfall < -100.0
+    assert "knee flexion" in str(err) and "shortfall" in str(err)
+
+
+def test_options_change_pcsa_and_ankle_lever_arm():
+    base = _problem("normal", 75.0, "local")
+    gm = base.muscles.index("GM")
+    so = base.muscles.index("SO")
+    opts = OptimizationOptions(pcsa_scale={"SO": 1.2}, ankle_lever_arm={"SO": "GM"})
+    mod = _problem("normal", 75.0, "local", options=opts)
+    assert mod.pcsa_mm2[so] == pytest.approx(1.2 * base.pcsa_mm2[so])
+    assert mod.lever_arms_m[-1, so] == pytest.approx(base.lever_arms_m[-1, gm])
+    with pytest.raises(ValueError, match="unknown muscle"):
+        _problem("normal", 75.0, "local", options=OptimizationOptions(pcsa_scale={"XX": 2.0}))
+
+
+def test_muscle_roles_are_physiological():
+    """Quadriceps carry the 25 % knee extension demand; plantarflexors the 75 % ankle demand."""
+    s = solve_slsqp(_problem("normal", 25.0, "local")).as_dict()
+    assert s["VL"] > 100 and s["VIM"] > 100 and s["BFSH"] < 1.0
+    s = solve_slsqp(_problem("normal", 75.0, "local")).as_dict()
+    assert s["SO"] > 500 and s["TA"] < 1.0
