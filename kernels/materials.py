@@ -83,7 +83,18 @@ def ogden_dev(f: wp.mat33d, mu: wp.float64, alpha: wp.float64):
                 dab = wp.float64(1.0)
             dtau = mu / cv[b] * (m[a] * (dab - third) - third * (m[b] - third * msum))
             ds[a, b] = dtau / cv[a] - dab * tau[a] / (cv[a] * cv[a])
-    # material axes N_a and their images F N_a
+    p, am = principal_stress_tangent(f, cv, nv, s, ds)
+    return w, p, am
+
+
+@wp.func
+def principal_stress_tangent(f: wp.mat33d, cv: wp.vec3d, nv: wp.mat33d, s: wp.vec3d, ds: wp.mat33d):
+    """P and A of an isotropic function S(C) = sum_a s_a N_a (x) N_a.
+
+    cv, nv: eigenvalues and eigenvectors (columns) of C; s: principal 2nd Piola-Kirchhoff
+    stresses; ds[a, b] = ds_a / dc_b. Where two eigenvalues coincide the divided difference
+    (s_a - s_b)/(c_a - c_b) is replaced by its limit.
+    """
     n0 = wp.vec3d(nv[0, 0], nv[1, 0], nv[2, 0])
     n1 = wp.vec3d(nv[0, 1], nv[1, 1], nv[2, 1])
     n2 = wp.vec3d(nv[0, 2], nv[1, 2], nv[2, 2])
@@ -112,7 +123,7 @@ def ogden_dev(f: wp.mat33d, mu: wp.float64, alpha: wp.float64):
         for jj in range(3):
             for ll in range(3):
                 am[3 * i + jj, 3 * i + ll] = am[3 * i + jj, 3 * i + ll] + sm[ll, jj]
-    return w, p, am
+    return p, am
 
 
 @wp.func

@@ -8,9 +8,11 @@ import numpy as np
 
 from warpknee.geometry.mesh import HexMesh
 from warpknee.model.bodies import RigidBody
+from warpknee.model.fibrils import HexFibrils, Membranes
 from warpknee.model.ligaments import BodyPoint, LigamentBundle
 from warpknee.model.materials import Material
 
+from .fibrils import HexFibrilSet, MembraneSet
 from .problem import StaticProblem
 from .rigid import RigidCoupling
 from .solid import HexSolid, element_parameters
@@ -51,6 +53,8 @@ def build_problem(
     pressure_faces: np.ndarray | None = None,
     mean_dilatation: bool = True,
     symmetric_tangent: bool = True,
+    fibrils: list[HexFibrils] | None = None,
+    membranes: list[Membranes] | None = None,
 ) -> ProblemLayout:
     """Build the arrays of a problem.
 
@@ -87,5 +91,10 @@ def build_problem(
     if ligaments:
         ends = np.array([[point_nodes[a], point_nodes[c]] for b in ligaments for a, c in b.strands])
         springs = SpringSet(ligaments, ends, rigid.x_ref, device)
-    problem = StaticProblem(solid, fixed, pressure_faces, rigid, springs, symmetric_tangent)
+    extra = []
+    if fibrils:
+        extra.append(HexFibrilSet(fibrils, mesh.hexes, device))
+    if membranes:
+        extra.append(MembraneSet(membranes, device))
+    problem = StaticProblem(solid, fixed, pressure_faces, rigid, springs, symmetric_tangent, extra)
     return ProblemLayout(problem, rigid, point_nodes)

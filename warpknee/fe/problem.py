@@ -70,9 +70,12 @@ class StaticProblem:
         rigid: RigidCoupling | None = None,
         springs: SpringSet | None = None,
         symmetric_tangent: bool = True,
+        extra_families: list | None = None,
     ) -> None:
         """``symmetric_tangent=False`` keeps the non-symmetric parts of follower pressure and fixed
-        body moments in the tangent (quadratic convergence, direct solver only)."""
+        body moments in the tangent (quadratic convergence, direct solver only). ``extra_families`` are
+        further local-tensor families (fibrils, membranes): objects with ``conn`` (m, k), ``fe``,
+        ``ke`` and ``evaluate(x_ref, u, want_tangent)``."""
         self.symmetric_tangent = bool(symmetric_tangent)
         self.solid = solid
         self.rigid = rigid
@@ -94,14 +97,15 @@ class StaticProblem:
         families = [(mesh.hexes, expand_contributions(mesh.hexes, slave_of, tb, rb))]
         if len(faces):
             families.append((faces, expand_contributions(faces, slave_of, tb, rb)))
-        if springs is not None:
-            families.append((springs.ends, expand_contributions(springs.ends, slave_of, tb, rb)))
+        self.families = ([springs] if springs is not None else []) + list(extra_families or [])
+        for fam in self.families:
+            families.append((fam.conn, expand_contributions(fam.conn, slave_of, tb, rb)))
         self.pattern = build_pattern(self.n, [c for _, c in families])
         self.matrix = BlockMatrix(self.pattern, self.device)
         gathers = [GatherAssembler(self.pattern, conn, c, self.device) for conn, c in families]
         self.hex_gather = gathers.pop(0)
         self.face_gather = gathers.pop(0) if len(faces) else None
-        self.spring_gather = gathers.pop(0) if springs is not None else None
+        self.family_gathers = gathers
         self.u = wp.zeros(self.n, dtype=wp.vec3d, device=self.device)
         self.f_int = wp.zeros(self.n, dtype=wp.vec3d, device=self.device)
         self.f_tmp = wp.zeros(self.n, dtype=wp.vec3d, device=self.device)
@@ -160,12 +164,12 @@ class StaticProblem:
         f_int = self.f_int.numpy().copy()
         if want_tangent:
             self.hex_gather.blocks(self.solid.ke, self.matrix, self.left_ops, self.right_ops, add=False)
-        if self.springs is not None:
-            self.springs.evaluate(self.x_ext, self.u)
-            self.spring_gather.vectors(self.springs.fe, self.f_tmp)
+        for fam, gather in zip(self.families, self.family_gathers, strict=True):
+            fam.evaluate(self.x_ext, self.u, want_tangent)
+            gather.vectors(fam.fe, self.f_tmp)
             f_int += self.f_tmp.numpy()
             if want_tangent:
-                self.spring_gather.blocks(self.springs.ke, self.matrix, self.left_ops, self.right_ops, add=True)
+                gather.blocks(fam.ke, self.matrix, self.left_ops, self.right_ops, add=True)
         f_ext = np.array(loads.force, dtype=float)
         moments = np.zeros((0, 3))
         if self.rigid is not None and self.rigid.bodies:

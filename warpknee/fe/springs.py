@@ -36,7 +36,11 @@ class SpringSet:
         self.force = wp.zeros(m, dtype=wp.float64, device=device)
         self.strain = wp.zeros(m, dtype=wp.float64, device=device)
 
-    def evaluate(self, x_ref: wp.array, disp: wp.array) -> None:
+    @property
+    def conn(self) -> np.ndarray:
+        return self.ends
+
+    def evaluate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool = True) -> None:
         wp.launch(
             kspr.spring_local,
             dim=len(self.ends),
