@@ -20,8 +20,8 @@ import warp as wp
 from .eig import eig_sym3
 from .hex8 import deformation_gradient, dshape_natural, gauss_natural, reference_jacobian
 from .materials import principal_stress_tangent
-from .types import mat99d
 from .surface import quad_dshape, quad_natural
+from .types import mat99d
 
 wp.set_module_options({"max_unroll": 1})
 

@@ -5,12 +5,12 @@ import pytest
 import warp as wp
 from closed_forms import uniaxial
 from helpers import UNIT_CUBE
+from warpknee.kernels import fibrils as kf
 
 from warpknee.fe.builder import build_problem
 from warpknee.fe.linear import make_linear_solver
 from warpknee.fe.newton import NewtonOptions, NewtonSolver
 from warpknee.geometry.generators import box_mesh
-from warpknee.kernels import fibrils as kf
 from warpknee.model import NeoHookean
 from warpknee.model.fibrils import TYPE_I, TYPE_II, HexFibrils, Membranes
 
