@@ -233,3 +233,16 @@ def test_bad_body_tables_are_named(tmp_path, body, key, value):
     with pytest.raises(DeckError) as info:
         load_deck(deck)
     assert key in str(info.value) and value in str(info.value)
+
+
+def test_cartilage_network_deck(tmp_path):
+    text = (ROOT / "examples" / "decks" / "cartilage_slab_network.toml").read_text()
+    text = text.replace("divisions = [16, 16, 8]", "divisions = [5, 5, 4]").replace("increments = 4", "increments = 2")
+    text = text.replace("min = [3.0, 3.0, 2.5], max = [7.0, 7.0, 2.5]", "min = [2.0, 2.0, 2.5], max = [8.0, 8.0, 2.5]")
+    deck = tmp_path / "slab.toml"
+    deck.write_text(text)
+    result = run_deck(deck, tmp_path / "o")
+    fib = result["fibrils"]
+    assert set(fib) == {"cartilage superficial", "cartilage transitional", "cartilage deep"}
+    assert fib["cartilage superficial"]["max_fibril_strain_pct"] > 0  # the surface stretches around the patch
+    assert result["reactions"]["bone"]["force_N"][2] > 0

@@ -16,6 +16,7 @@ from warpknee.model.materials import Material, NeoHookean, Ogden
 
 from .bodies import BodySpec, BodyTarget, PointForce, parse_bodies, parse_body_targets, parse_point_forces
 from .errors import DeckError
+from .fibrils import FibrilSpec, parse_fibrils
 from .reader import Table
 
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -75,6 +76,7 @@ class Deck:
     steps: list[StepSpec]
     solver: SolverSpec
     bodies: BodySpec
+    fibrils: FibrilSpec
 
 
 def load_deck(path: str | Path, device: str | None = None) -> Deck:
@@ -101,12 +103,13 @@ def load_deck(path: str | Path, device: str | None = None) -> Deck:
     if device:
         solver.device = device
     bodies = parse_bodies(top.table("bodies", {}), top.table("points", {}), top.table("ligaments", {}), mesh)
+    fibrils = parse_fibrils(top, mesh)
     fixed = [_fixed(t, mesh) for t in top.tables("boundary")]
     steps = [_step(t, mesh, i, bodies) for i, t in enumerate(top.tables("steps"))]
     if not steps:
         raise DeckError(name, "steps", None, "at least one [[steps]] table is required")
     top.finish()
-    return Deck(name, title, mesh, materials, fixed, steps, solver, bodies)
+    return Deck(name, title, mesh, materials, fixed, steps, solver, bodies, fibrils)
 
 
 def _mesh(t: Table, base: Path) -> HexMesh:

@@ -56,6 +56,8 @@ def build_deck_problem(deck: Deck) -> tuple[ProblemLayout, dict[str, slice]]:
         pressure_faces=np.concatenate(faces) if faces else None,
         mean_dilatation=deck.solver.mean_dilatation,
         symmetric_tangent=deck.solver.linear == "pcg",
+        fibrils=deck.fibrils.families,
+        membranes=deck.fibrils.membranes,
     )
     return layout, spans
 
@@ -156,6 +158,7 @@ def _result(deck: Deck, layout: ProblemLayout, solver: NewtonSolver, steps: list
         "rigid": _rigid_report(deck, layout, solver),
         "contact": {},
         "springs": prob.springs.report() if prob.springs is not None and ev is not None else {},
+        "fibrils": _fibril_report(prob) if ev is not None else {},
         "parts": parts,
         "max_displacement_mm": float(np.linalg.norm(solver.u[:n_mesh], axis=1).max(initial=0.0)),
         "solver": {
@@ -169,6 +172,15 @@ def _result(deck: Deck, layout: ProblemLayout, solver: NewtonSolver, steps: list
             "time_s": wall,
         },
     }
+
+
+def _fibril_report(prob) -> dict:
+    """Largest fibril Green strain (%) per family and membrane layer at the current state."""
+    out = {}
+    for fam in prob.families:
+        if hasattr(fam, "report") and fam is not prob.springs:
+            out.update(fam.report())
+    return out
 
 
 def write_fields(path: Path, solver: NewtonSolver, f: ElementFields) -> None:
