@@ -185,18 +185,15 @@ def test_block_along_fixed_family_gives_matrix_plus_fibrils(stretch):
 
 
 @pytest.mark.parametrize("kind", ["fixed", "uniform"])
-def test_membrane_in_block_matches_closed_form(kind):
-    """A membrane on the mid-plane z = 0.5 of a block in uniaxial x-stretch adds t W sigma lambda."""
-    mesh = box_mesh((2.0, 1.0, 1.0), (4, 2, 2))
-    mid = np.flatnonzero(np.isclose(mesh.points[:, 2], 0.5))
-    from warpknee.geometry.mesh import HEX_FACES
+@pytest.mark.parametrize("where", ["mid-plane", "faces"])
+def test_membrane_in_block_matches_closed_form(kind, where):
+    """Membranes on the mid-plane (or on both z faces, so nothing bends) of a block in uniaxial
+    x-stretch add t W sigma lambda each."""
+    from warpknee.deck.fibrils import faces_in_node_set
 
-    faces = mesh.hexes[:, HEX_FACES].reshape(-1, 4)
-    inside = np.zeros(mesh.n_nodes, dtype=bool)
-    inside[mid] = True
-    quads = np.unique(faces[inside[faces].all(axis=1)], axis=0)
-    _, first = np.unique(np.sort(quads, axis=1), axis=0, return_index=True)
-    quads = quads[np.sort(first)]
+    mesh = box_mesh((2.0, 1.0, 1.0), (4, 2, 2))
+    planes = [0.5] if where == "mid-plane" else [0.0, 1.0]
+    quads = np.concatenate([faces_in_node_set(mesh, np.flatnonzero(np.isclose(mesh.points[:, 2], z))) for z in planes])
     t = 0.2
     mem = Membranes("mid", quads, kind, t, TYPE_I, directions=(1.0, 0.0, 0.0) if kind == "fixed" else None)
     solver, right, mat = _block_solver(mesh, membranes=[mem])
@@ -207,7 +204,8 @@ def test_membrane_in_block_matches_closed_form(kind):
     force = solver.last.internal[right, 0].sum()
     lateral, s_axial = uniaxial(mat, stretch)
     share = 1.0 if kind == "fixed" else 0.5  # uniform: half the thickness along each principal direction
-    expected = s_axial * lateral**2 + share * t * 1.0 * float(TYPE_I.stress(0.5 * (stretch**2 - 1))) * stretch
+    fibrils = share * t * 1.0 * float(TYPE_I.stress(0.5 * (stretch**2 - 1))) * stretch
+    expected = s_axial * lateral**2 + len(planes) * fibrils
     assert force == pytest.approx(expected, rel=1e-8)
 
 
