@@ -42,6 +42,7 @@ class StepStats:
     name: str
     increments: list[IncrementRecord] = field(default_factory=list)
     cutbacks: int = 0
+    augmentations: int = 0
     seconds: float = 0.0
     linear_seconds: float = 0.0
 
@@ -148,6 +149,10 @@ class NewtonSolver:
             alpha = float(np.clip(new, 0.1 * alpha, alpha)) if new > 0 else 0.5 * alpha
         return u + alpha * du
 
+    def problem_augments(self, round_: int) -> bool:
+        augment = getattr(self.problem, "augment", None)
+        return bool(augment(round_)) if augment is not None else False
+
     def run_step(self, name: str, target: LoadState, increments: int = 1) -> StepStats:
         """Ramp loads linearly from the current state to ``target`` in ``increments`` parts."""
         opt = self.options
@@ -175,6 +180,14 @@ class NewtonSolver:
                 dt /= 2
                 easy = 0
                 continue
+            rounds = 0
+            while self.problem_augments(rounds):
+                # augmented Lagrangian: same load, updated contact multipliers
+                rounds += 1
+                more = self._increment(start.blend(target, t), stats, t)
+                rec = IncrementRecord(t, rec.iterations + more.iterations, rec.residuals + more.residuals,
+                                      rec.linear_iterations + more.linear_iterations)  # fmt: skip
+            stats.augmentations += rounds
             stats.increments.append(rec)
             done = t
             self.loads = start.blend(target, t)

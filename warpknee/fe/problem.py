@@ -92,32 +92,21 @@ class StaticProblem:
         self.fixed = fixed | dependent
         faces = np.zeros((0, 4), dtype=np.int32) if pressure_faces is None else np.asarray(pressure_faces, np.int32)
         self.faces = faces
-        slave_of = rigid.slave_of if rigid else None
-        tb, rb = (rigid.t_base, rigid.r_base) if rigid else (0, 0)
-        families = [(mesh.hexes, expand_contributions(mesh.hexes, slave_of, tb, rb))]
-        if len(faces):
-            families.append((faces, expand_contributions(faces, slave_of, tb, rb)))
         self.families = ([springs] if springs is not None else []) + list(extra_families or [])
-        for fam in self.families:
-            families.append((fam.conn, expand_contributions(fam.conn, slave_of, tb, rb)))
-        self.pattern = build_pattern(self.n, [c for _, c in families])
-        self.matrix = BlockMatrix(self.pattern, self.device)
-        gathers = [GatherAssembler(self.pattern, conn, c, self.device) for conn, c in families]
-        self.hex_gather = gathers.pop(0)
-        self.face_gather = gathers.pop(0) if len(faces) else None
-        self.family_gathers = gathers
+        self.contact = next((f for f in self.families if getattr(f, "dynamic", False)), None)
+        self.families = [f for f in self.families if f is not self.contact]
+        self._slave_args = (rigid.slave_of, rigid.t_base, rigid.r_base) if rigid else (None, 0, 0)
+        seed = []
+        if self.contact is not None:
+            cand = self.contact.candidate_conn(x_ext)
+            seed = [expand_contributions(cand, *self._slave_args)] if len(cand) else []
+        self._build_assembly(seed)
         self.u = wp.zeros(self.n, dtype=wp.vec3d, device=self.device)
         self.f_int = wp.zeros(self.n, dtype=wp.vec3d, device=self.device)
         self.f_tmp = wp.zeros(self.n, dtype=wp.vec3d, device=self.device)
         self.fixed_dev = wp.array(self.fixed.astype(np.float64), dtype=wp.vec3d, device=self.device)
         self.left_ops = wp.zeros(self.n, dtype=wp.mat33d, device=self.device)
         self.right_ops = wp.zeros(self.n, dtype=wp.mat33d, device=self.device)
-        if rigid is not None and rigid.bodies:
-            keys = self.pattern.keys()
-            rn = np.array([rigid.r_node(b) for b in range(len(rigid.bodies))], dtype=np.int64)
-            self._body_diag = wp.array(np.searchsorted(keys, rn * self.n + rn).astype(np.int32), dtype=wp.int32,
-                                       device=self.device)  # fmt: skip
-            self._body_blocks = wp.zeros(len(rn), dtype=wp.mat33d, device=self.device)
         if len(faces):
             nf = len(faces)
             self.faces_dev = wp.array(faces, dtype=wp.int32, device=self.device)
@@ -126,6 +115,70 @@ class StaticProblem:
             self.kf = wp.zeros((nf, 16), dtype=wp.mat33d, device=self.device)
             self.kf_sym = wp.zeros((nf, 16), dtype=wp.mat33d, device=self.device)
             self.face_area = wp.zeros(nf, dtype=wp.float64, device=self.device)
+
+    def _build_assembly(self, extra: list) -> None:
+        """Pattern, matrix and gather maps for all fixed families plus ``extra`` contributions."""
+        mesh = self.solid.mesh
+        families = [(mesh.hexes, expand_contributions(mesh.hexes, *self._slave_args))]
+        if len(self.faces):
+            families.append((self.faces, expand_contributions(self.faces, *self._slave_args)))
+        for fam in self.families:
+            families.append((fam.conn, expand_contributions(fam.conn, *self._slave_args)))
+        self._extra_contributions = list(extra)
+        self.pattern = build_pattern(self.n, [c for _, c in families] + self._extra_contributions)
+        self.matrix = BlockMatrix(self.pattern, self.device)
+        gathers = [GatherAssembler(self.pattern, conn, c, self.device) for conn, c in families]
+        self.hex_gather = gathers.pop(0)
+        self.face_gather = gathers.pop(0) if len(self.faces) else None
+        self.family_gathers = gathers
+        rigid = self.rigid
+        if rigid is not None and rigid.bodies:
+            keys = self.pattern.keys()
+            rn = np.array([rigid.r_node(b) for b in range(len(rigid.bodies))], dtype=np.int64)
+            self._body_diag = wp.array(np.searchsorted(keys, rn * self.n + rn).astype(np.int32), dtype=wp.int32,
+                                       device=self.device)  # fmt: skip
+            self._body_blocks = wp.zeros(len(rn), dtype=wp.mat33d, device=self.device)
+
+    def _contact_blocks(self, conn: np.ndarray, ke: np.ndarray) -> bool:
+        """Add contact blocks to the matrix; False if the pattern had to grow (evaluate again)."""
+        contrib = expand_contributions(conn, *self._slave_args)
+        keys = self.pattern.keys()
+        want = contrib.rows * self.n + contrib.cols
+        dest = np.searchsorted(keys, want)
+        dest_clip = np.minimum(dest, len(keys) - 1)
+        if np.any(keys[dest_clip] != want):
+            self._build_assembly(self._extra_contributions + [contrib])
+            return False
+        order = np.argsort(dest, kind="stable")
+        offsets = np.zeros(self.pattern.n_blocks + 1, dtype=np.int32)
+        np.cumsum(np.bincount(dest, minlength=self.pattern.n_blocks), out=offsets[1:])
+        d = self.device
+        inputs = [
+            wp.array(ke.reshape(-1, 3, 3), dtype=wp.mat33d, device=d),
+            wp.array(offsets, dtype=wp.int32, device=d),
+            wp.array(contrib.slots[order].astype(np.int32), dtype=wp.int32, device=d),
+            wp.array(contrib.left[order].astype(np.int32), dtype=wp.int32, device=d),
+            wp.array(contrib.right[order].astype(np.int32), dtype=wp.int32, device=d),
+            self.left_ops,
+            self.right_ops,
+            1,
+            self.matrix.values,
+        ]
+        wp.launch(ks.gather_blocks_transformed, dim=self.pattern.n_blocks, inputs=inputs, device=d)
+        return True
+
+    def augment(self, round_: int) -> bool:
+        """Augmented-Lagrangian update of the contact multipliers while the largest penetration
+        exceeds the pairs' gap tolerance (mm), at most ``max_augmentations`` rounds; True when
+        updated (the increment must be solved again)."""
+        if self.contact is None:
+            return False
+        opts = [pair.options for pair in self.contact.pairs]
+        tol = min(o.gap_tolerance for o in opts)
+        if round_ >= max(o.max_augmentations for o in opts) or self.contact.penetration() <= tol:
+            return False
+        self.contact.augment()
+        return True
 
     def zero_loads(self) -> LoadState:
         return LoadState(np.zeros((self.n, 3)), np.zeros((self.n, 3)), np.zeros(len(self.faces)))
@@ -170,6 +223,12 @@ class StaticProblem:
             f_int += self.f_tmp.numpy()
             if want_tangent:
                 gather.blocks(fam.ke, self.matrix, self.left_ops, self.right_ops, add=True)
+        if self.contact is not None:
+            self.contact.evaluate(self.x_ext, self.u, want_tangent)
+            c_conn, c_fe, c_ke = self.contact.local()
+            np.add.at(f_int, c_conn.ravel(), c_fe.reshape(-1, 3))
+            if want_tangent and len(c_conn) and not self._contact_blocks(c_conn, c_ke):
+                return self.evaluate(u, loads, want_tangent)  # pattern grew: assemble again
         f_ext = np.array(loads.force, dtype=float)
         moments = np.zeros((0, 3))
         if self.rigid is not None and self.rigid.bodies:
