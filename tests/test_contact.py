@@ -118,3 +118,71 @@ def test_bad_surfaces_are_rejected():
     crossing = np.vstack([top, [[n0, n0 + 1, n0 + 2, n0 + 3]]])
     with pytest.raises(SurfaceError, match="self-intersecting"):
         ContactSurface("crossing", crossing, pts, "cpu")
+
+
+def _hertz(n: int, depths):
+    """A rigid sphere (R = 10 mm) pressed into an elastic block (quarter model, graded mesh)."""
+    from warpknee.model.bodies import RigidBody
+    from warpknee.model.ligaments import BodyPoint
+
+    radius, size, e_mod, nu = 10.0, 8.0, 10.0, 0.3
+    base = box_mesh((1.0, 1.0, 1.0), (n, n, n))
+    q = base.points
+    pts = np.stack([size * q[:, 0] ** 2, size * q[:, 1] ** 2, size * (1 - (1 - q[:, 2]) ** 2)], axis=1)
+    mesh = HexMesh(pts, base.hexes)
+    m = 2 * n
+    g = np.linspace(0.0, 1.0, m + 1) ** 1.5 * 1.5
+    gx, gy = np.meshgrid(g, g, indexing="ij")
+    cap = np.stack([gx.ravel(), gy.ravel(), (size + radius - np.sqrt(radius**2 - gx**2 - gy**2)).ravel()], axis=1)
+    idx = np.arange((m + 1) ** 2).reshape(m + 1, m + 1)
+    quads = np.stack([idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:], idx[1:, :-1]], -1).reshape(-1, 4)
+    points = [BodyPoint("ball", tuple(c)) for c in cap]
+    p = mesh.points
+    fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
+    fixed[np.isclose(p[:, 0], 0.0), 0] = True
+    fixed[np.isclose(p[:, 1], 0.0), 1] = True
+    fixed[np.isclose(p[:, 2], 0.0)] = True
+    ball = RigidBody("ball", (0.0, 0.0, size + radius))
+    probe = build_problem(mesh, [], "cpu", bodies=[ball], points=points)  # node numbering of the points
+    cap_quads = np.array([[probe.point_nodes[points[i]] for i in qd] for qd in quads])
+    x = probe.rigid.x_ref[cap_quads]
+    if np.cross(x[:, 2] - x[:, 0], x[:, 3] - x[:, 1])[:, 2].mean() > 0:
+        cap_quads = cap_quads[:, ::-1]  # outward of the ball is downwards
+    top = mesh.surface_from_nodes(np.flatnonzero(np.isclose(p[:, 2], size)))
+    opts = ContactOptions(modulus=e_mod)
+    layout = build_problem(mesh, [(NeoHookean(E=e_mod, nu=nu), mesh.element_sets["all"])], "cpu", fixed_mesh=fixed,
+                           bodies=[ball], points=points, body_fixed={"ball": ([0, 1, 2], [0, 1, 2])},
+                           contact=[("indent", ("block top", top), ("ball", cap_quads), opts)])  # fmt: skip
+    pair = layout.problem.contact.pairs[0]
+    solver = NewtonSolver(layout.problem, make_linear_solver("direct"), NewtonOptions(rtol=1e-9))
+    e_star = e_mod / (1 - nu**2)
+    out = []
+    for d in depths:
+        target = layout.problem.zero_loads()
+        target.displacement[layout.translation_node("ball"), 2] = -d
+        solver.run_step(f"indent {d}", target, increments=2)
+        force = -4.0 * pair.report()["force_N"][2]  # quarter model
+        nodes, pressure = pair.nodal_pressure()["block top"]
+        # peak pressure from the Hertzian shape p^2 = p0^2 (1 - r^2/a^2) fitted to the central
+        # nodes (a single lumped nodal value at the axis is the least accurate one)
+        r2 = (p[nodes, :2] ** 2).sum(axis=1)
+        on = pressure > 0
+        sel = on & (r2 < 0.7 * r2[on].max())
+        slope, intercept = np.polyfit(r2[sel], pressure[sel] ** 2, 1)
+        peak = float(np.sqrt(intercept))
+        out.append((d, force, peak, 4.0 / 3.0 * e_star * np.sqrt(radius) * d**1.5, np.sqrt(radius * d)))
+    return out
+
+
+def test_hertz_rigid_sphere_on_elastic_block():
+    """Force-approach and peak pressure against Hertz; the contact radius implied by the force and
+    peak pressure (a = sqrt(3 F / (2 pi p0)), Hertz's own relation) against sqrt(R d).
+
+    Measured (n = 12, E 10 MPa, nu 0.3, R 10 mm): F/F_Hertz = 1.038 and 0.972 at 0.01 and
+    0.02 mm; 1.029 and 1.003 with n = 16.
+    """
+    for d, force, peak, f_hertz, a_hertz in _hertz(12, (0.01, 0.02)):
+        assert force == pytest.approx(f_hertz, rel=0.05), d
+        p_hertz = 3 * f_hertz / (2 * np.pi * a_hertz**2)
+        assert peak == pytest.approx(p_hertz, rel=0.07), d
+        assert np.sqrt(3 * force / (2 * np.pi * peak)) == pytest.approx(a_hertz, rel=0.05), d

@@ -246,3 +246,21 @@ def test_cartilage_network_deck(tmp_path):
     assert set(fib) == {"cartilage superficial", "cartilage transitional", "cartilage deep"}
     assert fib["cartilage superficial"]["max_fibril_strain_pct"] > 0  # the surface stretches around the patch
     assert result["reactions"]["bone"]["force_N"][2] > 0
+
+
+def test_contact_deck(tmp_path):
+    result = run_deck(ROOT / "examples" / "decks" / "stacked_blocks_contact.toml", tmp_path / "c")
+    c = result["contact"]["interface"]
+    load = result["reactions"]["lid"]["force_N"][2]
+    assert c["force_N"][2] == pytest.approx(load, rel=1e-6)  # the lower block is pushed down by the load
+    assert c["area_mm2"] == pytest.approx(4.0) and c["mean_MPa"] == pytest.approx(-load / 4.0, rel=1e-6)
+    assert set(c["surfaces"]) == {"lower_top", "upper_bottom"}
+    assert "contact_pressure" in meshio.read(tmp_path / "c" / "fields.vtu").point_data
+
+
+def test_contact_deck_rejects_unknown_surface(tmp_path):
+    deck = tmp_path / "bad.toml"
+    deck.write_text(GOOD_HEAD + "[materials.m]\nmodel='neo-hookean'\nE=1.0\nnu=0.3\n[contact.c]\n"
+                    "surfaces = ['top', 'bottom']\nmodulus = 1.0\n[[steps]]\n")  # fmt: skip
+    with pytest.raises(DeckError, match="contact.c.surfaces"):
+        load_deck(deck)

@@ -15,6 +15,7 @@ from warpknee.geometry.selectors import inside_box, nodes_on_plane
 from warpknee.model.materials import Material, NeoHookean, Ogden
 
 from .bodies import BodySpec, BodyTarget, PointForce, parse_bodies, parse_body_targets, parse_point_forces
+from .contact import ContactPairSpec, parse_contact
 from .errors import DeckError
 from .fibrils import FibrilSpec, parse_fibrils
 from .reader import Table
@@ -77,6 +78,7 @@ class Deck:
     solver: SolverSpec
     bodies: BodySpec
     fibrils: FibrilSpec
+    contact: list[ContactPairSpec] = field(default_factory=list)
 
 
 def load_deck(path: str | Path, device: str | None = None) -> Deck:
@@ -104,12 +106,13 @@ def load_deck(path: str | Path, device: str | None = None) -> Deck:
         solver.device = device
     bodies = parse_bodies(top.table("bodies", {}), top.table("points", {}), top.table("ligaments", {}), mesh)
     fibrils = parse_fibrils(top, mesh)
+    contact = parse_contact(top.table("contact", {}), mesh)
     fixed = [_fixed(t, mesh) for t in top.tables("boundary")]
     steps = [_step(t, mesh, i, bodies) for i, t in enumerate(top.tables("steps"))]
     if not steps:
         raise DeckError(name, "steps", None, "at least one [[steps]] table is required")
     top.finish()
-    return Deck(name, title, mesh, materials, fixed, steps, solver, bodies, fibrils)
+    return Deck(name, title, mesh, materials, fixed, steps, solver, bodies, fibrils, contact)
 
 
 def _mesh(t: Table, base: Path) -> HexMesh:

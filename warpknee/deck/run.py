@@ -9,6 +9,7 @@ import numpy as np
 
 import warpknee
 from warpknee.fe.builder import ProblemLayout, build_problem
+from warpknee.fe.contact import ContactOptions
 from warpknee.fe.device import resolve_device
 from warpknee.fe.linear import make_linear_solver
 from warpknee.fe.newton import NewtonOptions, NewtonSolver, StepStats
@@ -58,6 +59,17 @@ def build_deck_problem(deck: Deck) -> tuple[ProblemLayout, dict[str, slice]]:
         symmetric_tangent=deck.solver.linear == "pcg",
         fibrils=deck.fibrils.families,
         membranes=deck.fibrils.membranes,
+        contact=[
+            (
+                c.name,
+                (c.surfaces[0], mesh.surfaces[c.surfaces[0]]),
+                (c.surfaces[1], mesh.surfaces[c.surfaces[1]]),
+                ContactOptions(
+                    c.penalty_factor, c.modulus, c.gap_tolerance, c.max_augmentations, c.search_distance, c.two_pass
+                ),
+            )
+            for c in deck.contact
+        ],
     )
     return layout, spans
 
@@ -156,7 +168,9 @@ def _result(deck: Deck, layout: ProblemLayout, solver: NewtonSolver, steps: list
         "mesh": {"nodes": mesh.n_nodes, "elements": mesh.n_elements},
         "reactions": reactions,
         "rigid": _rigid_report(deck, layout, solver),
-        "contact": {},
+        "contact": {p.name: p.report() for p in prob.contact.pairs}
+        if prob.contact is not None and ev is not None
+        else {},
         "springs": prob.springs.report() if prob.springs is not None and ev is not None else {},
         "fibrils": _fibril_report(prob) if ev is not None else {},
         "parts": parts,
@@ -190,6 +204,13 @@ def write_fields(path: Path, solver: NewtonSolver, f: ElementFields) -> None:
     point = {"displacement": solver.u[:n]}
     if solver.last is not None:
         point["reaction"] = np.where(prob.prescribed, solver.last.residual, 0.0)[:n]
+    if prob.contact is not None:
+        pressure = np.zeros(n)
+        for pair in prob.contact.pairs:
+            for nodes, pr in pair.nodal_pressure().values():
+                inside = nodes < n
+                pressure[nodes[inside]] = np.maximum(pressure[nodes[inside]], pr[inside])
+        point["contact_pressure"] = pressure
     cell = {
         "cauchy_stress": f.cauchy.reshape(m, 9),
         "log_strain": f.log_strain.reshape(m, 9),

@@ -12,6 +12,7 @@ from warpknee.model.fibrils import HexFibrils, Membranes
 from warpknee.model.ligaments import BodyPoint, LigamentBundle
 from warpknee.model.materials import Material
 
+from .contact import ContactOptions, ContactPair, ContactSet, ContactSurface
 from .fibrils import HexFibrilSet, MembraneSet
 from .problem import StaticProblem
 from .rigid import RigidCoupling
@@ -55,12 +56,14 @@ def build_problem(
     symmetric_tangent: bool = True,
     fibrils: list[HexFibrils] | None = None,
     membranes: list[Membranes] | None = None,
+    contact: list[tuple[str, tuple[str, np.ndarray], tuple[str, np.ndarray], ContactOptions]] | None = None,
 ) -> ProblemLayout:
     """Build the arrays of a problem.
 
     fixed_mesh: (n_mesh, 3) constrained mesh dofs; body_fixed: body name -> (translation axes,
     rotation angle indices) that are constrained (held or prescribed); points: extra body points
-    (muscle insertions, markers) besides the ligament insertions.
+    (muscle insertions, markers) besides the ligament insertions; contact: (pair name,
+    (surface name, quads), (surface name, quads), options) per pair.
     """
     bodies = bodies or []
     ligaments = ligaments or []
@@ -92,6 +95,16 @@ def build_problem(
         ends = np.array([[point_nodes[a], point_nodes[c]] for b in ligaments for a, c in b.strands])
         springs = SpringSet(ligaments, ends, rigid.x_ref, device)
     extra = []
+    pairs = []
+    for name, (name_a, quads_a), (name_b, quads_b), options in contact or []:
+        x = rigid.x_ref if rigid else mesh.points
+        sa = ContactSurface(name_a, quads_a, x, device)
+        sb = ContactSurface(name_b, quads_b, x, device)
+        # a master whose nodes all follow a rigid body takes the single (deformable-slave) pass
+        rigid_b = rigid is not None and bool(np.all(rigid.slave_of[sb.nodes] >= 0))
+        pairs.append(ContactPair(name, sa, sb, options, rigid_master=rigid_b))
+    if pairs:
+        extra.append(ContactSet(pairs))
     if fibrils:
         extra.append(HexFibrilSet(fibrils, mesh.hexes, device))
     if membranes:

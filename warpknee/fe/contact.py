@@ -215,6 +215,8 @@ class ContactPair:
         out = _summary(*next(iter(per_surface.values()))[:2])
         out["force_N"] = total.tolist()
         out["force_magnitude_N"] = float(np.linalg.norm(total))
+        if out["area_mm2"] > 0:  # with two passes the surfaces share the load unevenly: use the total
+            out["mean_MPa"] = out["force_magnitude_N"] / out["area_mm2"]
         out["surfaces"] = {n: _summary(v[0], v[1]) for n, v in per_surface.items()}
         if regions:
             out["regions"] = {}

@@ -1,0 +1,54 @@
+"""Deck tables for contact pairs (docs/decks.md)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from warpknee.geometry.mesh import HexMesh
+
+from .errors import DeckError
+from .reader import Table
+
+
+@dataclass
+class ContactPairSpec:
+    name: str
+    surfaces: tuple[str, str]
+    penalty_factor: float
+    modulus: float
+    gap_tolerance: float
+    max_augmentations: int
+    two_pass: bool
+    search_distance: float | None
+
+
+def parse_contact(t: Table, mesh: HexMesh) -> list[ContactPairSpec]:
+    out = []
+    for name, _ in t.items():
+        c = t.table(name)
+        surfaces = c.raw("surfaces")
+        if not (isinstance(surfaces, list) and len(surfaces) == 2 and all(isinstance(s, str) for s in surfaces)):
+            raise c.error("surfaces", "expected two surface names")
+        for s in surfaces:
+            if s not in mesh.surfaces:
+                raise c.error("surfaces", f"no such surface {s!r} (have: {', '.join(sorted(mesh.surfaces)) or 'none'})")
+        two_pass = c.raw("two_pass", True)
+        if not isinstance(two_pass, bool):
+            raise c.error("two_pass", "expected true or false")
+        search = c.number("search_distance", 0.0, min_value=0.0)
+        out.append(
+            ContactPairSpec(
+                name,
+                (surfaces[0], surfaces[1]),
+                c.number("penalty_factor", 10.0, positive=True),
+                c.number("modulus", positive=True),
+                c.number("gap_tolerance", 1e-3, positive=True),
+                c.integer("max_augmentations", 10, 0),
+                two_pass,
+                search or None,
+            )
+        )
+        c.finish()
+    if len({s for p in out for s in p.surfaces}) < 2 * len(out):
+        raise DeckError(t.file, t.path or "contact", None, "a surface may belong to one contact pair only")
+    return out
