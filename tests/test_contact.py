@@ -186,3 +186,42 @@ def test_hertz_rigid_sphere_on_elastic_block():
         p_hertz = 3 * f_hertz / (2 * np.pi * a_hertz**2)
         assert peak == pytest.approx(p_hertz, rel=0.07), d
         assert np.sqrt(3 * force / (2 * np.pi * peak)) == pytest.approx(a_hertz, rel=0.05), d
+
+
+def test_two_deformable_cylinders_give_a_symmetric_answer():
+    """Two identical half-cylinders (R = 5 mm) pressed together: mirror-symmetric state."""
+    radius, half_width, height, n = 5.0, 2.0, 2.0, 6
+    base = box_mesh((2 * half_width, 1.0, height), (2 * n, 1, n), origin=(-half_width, 0.0, 0.0))
+    q = base.points.copy()
+    # curve the top: z_top(x) = height - (R - sqrt(R^2 - x^2)), scaled through the depth
+    drop = radius - np.sqrt(radius**2 - q[:, 0] ** 2)
+    q[:, 2] = q[:, 2] * (height - drop) / height
+    mirrored = q * [1.0, 1.0, -1.0] + [0.0, 0.0, 2 * height]
+    # mirroring turns elements inside out: swap the bottom and top node quadruples
+    upper_hexes = base.hexes[:, [4, 5, 6, 7, 0, 1, 2, 3]] + len(q)
+    mesh = HexMesh(np.vstack([q, mirrored]), np.vstack([base.hexes, upper_hexes]))
+    p = mesh.points
+    n_lo = len(q)
+    fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
+    fixed[:, 1] = True  # plane strain
+    bottom, top = np.isclose(p[:, 2], 0.0), np.isclose(p[:, 2], 2 * height)
+    fixed[bottom] = True
+    fixed[top] = True
+    lo_top = np.flatnonzero(np.isclose(q[:, 2], height - drop))
+    up_bottom = n_lo + lo_top
+    fa = mesh.surface_from_nodes(lo_top)
+    fb = mesh.surface_from_nodes(up_bottom)
+    layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.3), mesh.element_sets["all"])], "cpu", fixed_mesh=fixed,
+                           contact=[("cyl", ("lower", fa), ("upper", fb), ContactOptions(modulus=10.0))])  # fmt: skip
+    solver = NewtonSolver(layout.problem, make_linear_solver("direct"), NewtonOptions(rtol=1e-10))
+    target = layout.problem.zero_loads()
+    target.displacement[top, 2] = -0.1
+    target.displacement[bottom, 2] = 0.1
+    solver.run_step("press", target, increments=3)
+    u = solver.u
+    assert u[n_lo:, 0] == pytest.approx(u[:n_lo, 0], abs=1e-8)  # mirror image
+    assert u[n_lo:, 2] == pytest.approx(-u[:n_lo, 2], abs=1e-8)
+    pair = layout.problem.contact.pairs[0]
+    (_, p_lo), (_, p_up) = pair.nodal_pressure().values()
+    assert p_lo == pytest.approx(p_up, rel=1e-6, abs=1e-9)
+    assert pair.report()["area_mm2"] > 0
