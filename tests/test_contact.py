@@ -120,23 +120,19 @@ def test_bad_surfaces_are_rejected():
         ContactSurface("crossing", crossing, pts, "cpu")
 
 
-def _hertz(n: int, depths):
-    """A rigid sphere (R = 10 mm) pressed into an elastic block (quarter model, graded mesh)."""
+def _sphere_on_block(mesh: HexMesh, size_z: float, radius: float, cap: float, m: int, e_mod: float, nu: float):
+    """A rigid spherical cap (over [0, cap]^2, m x m quads) above the block's top z = size_z,
+    on a rigid body; the block's base is clamped and x = 0, y = 0 are symmetry planes."""
     from warpknee.model.bodies import RigidBody
     from warpknee.model.ligaments import BodyPoint
 
-    radius, size, e_mod, nu = 10.0, 8.0, 10.0, 0.3
-    base = box_mesh((1.0, 1.0, 1.0), (n, n, n))
-    q = base.points
-    pts = np.stack([size * q[:, 0] ** 2, size * q[:, 1] ** 2, size * (1 - (1 - q[:, 2]) ** 2)], axis=1)
-    mesh = HexMesh(pts, base.hexes)
-    m = 2 * n
-    g = np.linspace(0.0, 1.0, m + 1) ** 1.5 * 1.5
+    size = size_z
+    g = np.linspace(0.0, 1.0, m + 1) ** 1.5 * cap
     gx, gy = np.meshgrid(g, g, indexing="ij")
-    cap = np.stack([gx.ravel(), gy.ravel(), (size + radius - np.sqrt(radius**2 - gx**2 - gy**2)).ravel()], axis=1)
+    cap_pts = np.stack([gx.ravel(), gy.ravel(), (size + radius - np.sqrt(radius**2 - gx**2 - gy**2)).ravel()], axis=1)
     idx = np.arange((m + 1) ** 2).reshape(m + 1, m + 1)
     quads = np.stack([idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:], idx[1:, :-1]], -1).reshape(-1, 4)
-    points = [BodyPoint("ball", tuple(c)) for c in cap]
+    points = [BodyPoint("ball", tuple(c)) for c in cap_pts]
     p = mesh.points
     fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
     fixed[np.isclose(p[:, 0], 0.0), 0] = True
@@ -155,6 +151,18 @@ def _hertz(n: int, depths):
                            contact=[("indent", ("block top", top), ("ball", cap_quads), opts)])  # fmt: skip
     pair = layout.problem.contact.pairs[0]
     solver = NewtonSolver(layout.problem, make_linear_solver("direct"), NewtonOptions(rtol=1e-9))
+    return layout, pair, solver
+
+
+def _hertz(n: int, depths):
+    """A rigid sphere (R = 10 mm) pressed into an elastic block (quarter model, graded mesh)."""
+    radius, size, e_mod, nu = 10.0, 8.0, 10.0, 0.3
+    base = box_mesh((1.0, 1.0, 1.0), (n, n, n))
+    q = base.points
+    pts = np.stack([size * q[:, 0] ** 2, size * q[:, 1] ** 2, size * (1 - (1 - q[:, 2]) ** 2)], axis=1)
+    mesh = HexMesh(pts, base.hexes)
+    p = mesh.points
+    layout, pair, solver = _sphere_on_block(mesh, size, radius, 1.5, 2 * n, e_mod, nu)
     e_star = e_mod / (1 - nu**2)
     out = []
     for d in depths:
@@ -225,3 +233,32 @@ def test_two_deformable_cylinders_give_a_symmetric_answer():
     (_, p_lo), (_, p_up) = pair.nodal_pressure().values()
     assert p_lo == pytest.approx(p_up, rel=1e-6, abs=1e-9)
     assert pair.report()["area_mm2"] > 0
+
+
+def test_sphere_on_thin_bonded_layer():
+    """A rigid sphere (R = 50 mm) on a bonded 0.5 mm layer (nu = 0.3).
+
+    As the contact radius a = sqrt(2 R d) grows past the thickness, the force approaches the
+    thin-layer (Winkler) limit of the asymptotic layer solutions (Jaffar 1989),
+    F = pi R E_oed d^2 / h with the confined modulus E_oed = E (1 - nu) / ((1 + nu)(1 - 2 nu)),
+    and stays above the half-space (Hertz) force. Measured F / F_thin: 0.886, 0.902, 0.985,
+    0.970, 1.005 at d = 0.005 ... 0.04 mm (a / h = 1.4 ... 4). Because F approaches the thin-layer
+    limit from below, the log-log slope (2.06 over 0.01-0.04 mm) slightly exceeds that limit's 2.
+    """
+    radius, h, e_mod, nu, side = 50.0, 0.5, 10.0, 0.3, 5.0
+    base = box_mesh((side, side, h), (20, 20, 3))
+    layout, pair, solver = _sphere_on_block(base, h, radius, 3.5, 24, e_mod, nu)
+    e_oed = e_mod * (1 - nu) / ((1 + nu) * (1 - 2 * nu))
+    e_star = e_mod / (1 - nu**2)
+    depths, forces = [0.01, 0.02, 0.04], []
+    for d in depths:
+        target = layout.problem.zero_loads()
+        target.displacement[layout.translation_node("ball"), 2] = -d
+        solver.run_step(f"indent {d}", target, increments=2)
+        forces.append(-4.0 * pair.report()["force_N"][2])
+    for d, f in zip(depths, forces, strict=True):
+        assert f > 4.0 / 3.0 * e_star * np.sqrt(radius) * d**1.5  # stiffer than the half-space
+        if np.sqrt(2 * radius * d) / h >= 2.8:
+            assert f == pytest.approx(np.pi * radius * e_oed * d**2 / h, rel=0.10)
+    slope = np.log(forces[-1] / forces[0]) / np.log(depths[-1] / depths[0])
+    assert 1.5 < slope < 2.2
