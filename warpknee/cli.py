@@ -35,6 +35,11 @@ def _solve(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.what == "contact":
+        from warpknee.bench.contact import run_contact_bench
+
+        run_contact_bench(device=args.device, out=args.out)
+        return 0
     if args.what == "fibrils":
         from warpknee.bench.fibrils import run_fibril_bench
 
@@ -84,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=_muscles)
     b = sub.add_parser("bench", help="benchmarks (they measure, they do not assert)")
-    b.add_argument("what", choices=("kernels", "solver", "fibrils"))
+    b.add_argument("what", choices=("kernels", "solver", "fibrils", "contact"))
     b.add_argument("--sizes", type=lambda v: [int(x) for x in v.split(",")], default=None,
                    help="comma-separated problem sizes (elements for kernels, dofs for solver)")  # fmt: skip
     b.add_argument("--device", default="cpu")

@@ -3,6 +3,7 @@ and tangent."""
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -77,6 +78,7 @@ class StaticProblem:
         further local-tensor families (fibrils, membranes): objects with ``conn`` (m, k), ``fe``,
         ``ke`` and ``evaluate(x_ref, u, want_tangent)``."""
         self.symmetric_tangent = bool(symmetric_tangent)
+        self.timing = {"evaluate_s": 0.0, "contact_s": 0.0, "evaluations": 0}
         self.solid = solid
         self.rigid = rigid
         self.springs = springs
@@ -202,6 +204,14 @@ class StaticProblem:
 
         Slave rows of ``u`` are overwritten from their bodies' rows.
         """
+        t_start = time.perf_counter()
+        try:
+            return self._evaluate(u, loads, want_tangent)
+        finally:
+            self.timing["evaluate_s"] += time.perf_counter() - t_start
+            self.timing["evaluations"] += 1
+
+    def _evaluate(self, u: np.ndarray, loads: LoadState, want_tangent: bool) -> Evaluation:
         kin = self.kinematics(u)
         self.u.assign(u)
         self.solid.evaluate(self.u, want_tangent)
@@ -224,11 +234,13 @@ class StaticProblem:
             if want_tangent:
                 gather.blocks(fam.ke, self.matrix, self.left_ops, self.right_ops, add=True)
         if self.contact is not None:
+            t_contact = time.perf_counter()
             self.contact.evaluate(self.x_ext, self.u, want_tangent)
             c_conn, c_fe, c_ke = self.contact.local()
             np.add.at(f_int, c_conn.ravel(), c_fe.reshape(-1, 3))
             if want_tangent and len(c_conn) and not self._contact_blocks(c_conn, c_ke):
-                return self.evaluate(u, loads, want_tangent)  # pattern grew: assemble again
+                return self._evaluate(u, loads, want_tangent)  # pattern grew: assemble again
+            self.timing["contact_s"] += time.perf_counter() - t_contact
         f_ext = np.array(loads.force, dtype=float)
         moments = np.zeros((0, 3))
         if self.rigid is not None and self.rigid.bodies:

@@ -1,0 +1,91 @@
+"""``warpknee bench contact``: search throughput, the contact share of a Newton iteration, gap
+violation and iterations with and without augmentation, for two blocks with non-matching meshes."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from warpknee.fe.builder import build_problem
+from warpknee.fe.contact import ContactOptions
+from warpknee.fe.device import init_warp, resolve_device
+from warpknee.fe.linear import make_linear_solver
+from warpknee.fe.newton import NewtonOptions, NewtonSolver
+from warpknee.geometry.generators import box_mesh
+from warpknee.geometry.mesh import HexMesh
+from warpknee.model import NeoHookean
+
+from .timing import best_of, machine, print_table, save
+
+
+def _two_blocks(n: int):
+    lo = box_mesh((10.0, 10.0, 4.0), (n, n, max(2, n // 3)))
+    up = box_mesh((10.0, 10.0, 4.0), (n + 3, n + 3, max(2, n // 3)), origin=(0.0, 0.0, 4.0))
+    mesh = HexMesh(np.vstack([lo.points, up.points]), np.vstack([lo.hexes, up.hexes + lo.n_nodes]))
+    p = mesh.points
+    a = mesh.surface_from_nodes(np.flatnonzero(np.isclose(p[: lo.n_nodes, 2], 4.0)))
+    b = mesh.surface_from_nodes(lo.n_nodes + np.flatnonzero(np.isclose(up.points[:, 2], 4.0)))
+    fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
+    fixed[np.isclose(p[:, 2], 0.0), 2] = True
+    fixed[np.isclose(p[:, 0], 0.0), 0] = True
+    fixed[np.isclose(p[:, 1], 0.0), 1] = True
+    top = np.isclose(p[:, 2], 8.0)
+    fixed[top, 2] = True
+    return mesh, a, b, fixed, top
+
+
+def _run(n: int, augment: bool, device: str) -> dict:
+    mesh, a, b, fixed, top = _two_blocks(n)
+    opts = ContactOptions(modulus=10.0, max_augmentations=10 if augment else 0)
+    layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.45), mesh.element_sets["all"])], device, fixed_mesh=fixed,
+                           contact=[("blocks", ("lower", a), ("upper", b), opts)])  # fmt: skip
+    prob = layout.problem
+    solver = NewtonSolver(prob, make_linear_solver("pcg", preconditioner="amg", rtol=1e-10), NewtonOptions(rtol=1e-8))
+    target = prob.zero_loads()
+    target.displacement[top, 2] = -0.4
+    t0 = time.perf_counter()
+    stats = solver.run_step("press", target, increments=2)
+    wall = time.perf_counter() - t0
+    pair = prob.contact.pairs[0]
+    return {
+        "elements": mesh.n_elements,
+        "augmentation": augment,
+        "newton_iterations": stats.newton_iterations,
+        "augmentations": stats.augmentations,
+        "linear_iterations": stats.linear_iterations,
+        "max_penetration_mm": pair.penetration(),
+        "contact_share": prob.timing["contact_s"] / prob.timing["evaluate_s"],
+        "evaluate_s": prob.timing["evaluate_s"],
+        "seconds": wall,
+        "layout": layout,
+    }
+
+
+def run_contact_bench(device: str = "cpu", out: str | None = None, n: int = 36) -> dict:
+    init_warp()
+    device = resolve_device(device)
+    data = {"machine": machine(device), "runs": []}
+    rows = []
+    for augment in (False, True):
+        r = _run(n, augment, device)
+        layout = r.pop("layout")
+        data["runs"].append(r)
+        rows.append([f"{r['elements']:,}", "yes" if augment else "no", str(r["newton_iterations"]),
+                     str(r["augmentations"]), str(r["linear_iterations"]), f"{r['max_penetration_mm']:.2e}",
+                     f"{100 * r['contact_share']:.1f} %", f"{r['seconds']:.1f}"])  # fmt: skip
+    # search throughput: one evaluation of all passes (refit + BVH query + local tensors)
+    cset = layout.problem.contact
+    slaves = sum(len(p.slave.nodes) for p in cset.passes)
+    t = best_of(lambda: cset.evaluate(layout.problem.x_ext, layout.problem.u), 5, device)
+    data["queries_per_s"] = slaves / t
+    print_table(
+        f"Contact: two blocks, non-matching meshes, 10 % compression, PCG + AMG ({data['machine']})",
+        ["elements", "augmented", "Newton it.", "augmentations", "linear it.", "max penetration (mm)",
+         "contact share of evaluation", "time (s)"],
+        rows,
+    )  # fmt: skip
+    print(f"\ncontact search: {slaves:,} slave nodes per evaluation, {data['queries_per_s']:,.0f} queries/s "
+          f"(refit + BVH closest point + local tensors)")  # fmt: skip
+    save(out, data)
+    return data
