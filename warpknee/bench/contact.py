@@ -35,9 +35,13 @@ def _two_blocks(n: int):
     return mesh, a, b, fixed, top
 
 
+# penalty factor 1: stiffer penalties make PCG + AMG slow; the augmentation closes the gap instead
+PENALTY = 1.0
+
+
 def _run(n: int, augment: bool, device: str) -> dict:
     mesh, a, b, fixed, top = _two_blocks(n)
-    opts = ContactOptions(modulus=10.0, max_augmentations=10 if augment else 0)
+    opts = ContactOptions(modulus=10.0, penalty_factor=PENALTY, max_augmentations=10 if augment else 0)
     layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.45), mesh.element_sets["all"])], device, fixed_mesh=fixed,
                            contact=[("blocks", ("lower", a), ("upper", b), opts)])  # fmt: skip
     prob = layout.problem
@@ -62,7 +66,7 @@ def _run(n: int, augment: bool, device: str) -> dict:
     }
 
 
-def run_contact_bench(device: str = "cpu", out: str | None = None, n: int = 36) -> dict:
+def run_contact_bench(device: str = "cpu", out: str | None = None, n: int = 30) -> dict:
     init_warp()
     device = resolve_device(device)
     data = {"machine": machine(device), "runs": []}
