@@ -18,7 +18,7 @@ fibril stresses are 2nd Piola-Kirchhoff stresses of the energy phi * Psi(e), Psi
 import warp as wp
 
 from .eig import eig_sym3
-from .hex8 import deformation_gradient, dshape_natural, gauss_natural, reference_jacobian
+from .hex8 import add_gauss_point, deformation_gradient, gauss_natural, reference_jacobian
 from .materials import principal_stress_tangent
 from .surface import quad_dshape, quad_natural
 from .types import mat99d
@@ -32,7 +32,6 @@ FIBRIL_PRINCIPAL = wp.constant(1)
 mat32d = wp.types.matrix(shape=(3, 2), dtype=wp.float64)
 mat66d = wp.types.matrix(shape=(6, 6), dtype=wp.float64)
 vec6d = wp.types.vector(length=6, dtype=wp.float64)
-mat39d = wp.types.matrix(shape=(3, 9), dtype=wp.float64)
 
 
 @wp.func
@@ -110,22 +109,7 @@ def hex_fibrils(
         f = deformation_gradient(conn, disp, r, xi, j0it)
         p, am, e = fibril_point(kind[r], f, direction[r], phi[r], modulus[r], e_t[r])
         emax = wp.max(emax, e)
-        for a in range(8):
-            fe[r, a] = fe[r, a] + (p * (j0it * dshape_natural(a, xi))) * w0
-        if want_tangent != 0:
-            for a in range(8):
-                dna = j0it * dshape_natural(a, xi)
-                t = mat39d()
-                for i in range(3):
-                    for kl in range(9):
-                        t[i, kl] = dna[0] * am[3 * i, kl] + dna[1] * am[3 * i + 1, kl] + dna[2] * am[3 * i + 2, kl]
-                for b in range(8):
-                    dnb = j0it * dshape_natural(b, xi)
-                    blk = wp.mat33d()
-                    for i in range(3):
-                        for k in range(3):
-                            blk[i, k] = t[i, 3 * k] * dnb[0] + t[i, 3 * k + 1] * dnb[1] + t[i, 3 * k + 2] * dnb[2]
-                    ke[r, 8 * a + b] = ke[r, 8 * a + b] + blk * w0
+        add_gauss_point(fe, ke, r, xi, j0it, w0, p, am, want_tangent)
     strain[r] = emax
 
 

@@ -17,7 +17,7 @@ import warp as wp
 
 from .eig import eig_sym3
 from .materials import dev_law, vol_law, vol_point_stress_tangent
-from .types import vec24d
+from .types import mat99d, vec24d
 
 # Element loops stay loops: unrolling 8 Gauss points x 64 node pairs makes compilation explode.
 wp.set_module_options({"max_unroll": 1})
@@ -76,6 +76,36 @@ def deformation_gradient(
     for a in range(8):
         f += wp.outer(disp[conn[e, a]], j0inv_t * dshape_natural(a, xi))
     return f
+
+
+@wp.func
+def add_gauss_point(
+    fe: wp.array2d(dtype=wp.vec3d),
+    ke: wp.array2d(dtype=wp.mat33d),
+    e: int,
+    xi: wp.vec3d,
+    j0it: wp.mat33d,
+    w0: wp.float64,
+    p: wp.mat33d,
+    amat: mat99d,
+    want_tangent: int,
+):
+    """Add one Gauss point's P : grad N_a (force) and grad N_a . A . grad N_b (tangent) blocks."""
+    for a in range(8):
+        dna = j0it * dshape_natural(a, xi)
+        fe[e, a] = fe[e, a] + (p * dna) * w0
+        if want_tangent != 0:
+            t = mat39d()
+            for i in range(3):
+                for kl in range(9):
+                    t[i, kl] = dna[0] * amat[3 * i, kl] + dna[1] * amat[3 * i + 1, kl] + dna[2] * amat[3 * i + 2, kl]
+            for b in range(8):
+                dnb = j0it * dshape_natural(b, xi)
+                blk = wp.mat33d()
+                for i in range(3):
+                    for k in range(3):
+                        blk[i, k] = t[i, 3 * k] * dnb[0] + t[i, 3 * k + 1] * dnb[1] + t[i, 3 * k + 2] * dnb[2]
+                ke[e, 8 * a + b] = ke[e, 8 * a + b] + blk * w0
 
 
 @wp.kernel(enable_backward=False)
@@ -161,31 +191,16 @@ def hex_local(
             p += pv
             amat += av
             e_tot += u0 * w0
-        for a in range(8):
-            fe[e, a] = fe[e, a] + (p * (j0it * dshape_natural(a, xi))) * w0
-        if want_tangent != 0:
+        add_gauss_point(fe, ke, e, xi, j0it, w0, p, amat, want_tangent)
+        if want_tangent != 0 and mean_dilatation != 0:
+            # geometric part of the element-constant pressure: U'(theta) J (g_a g_b - g_b g_a)
             fit = wp.transpose(wp.inverse(f))
             geo = u1_el * jf * w0
             for a in range(8):
-                dna = j0it * dshape_natural(a, xi)
-                ga = fit * dna
-                t = mat39d()
-                for i in range(3):
-                    for kl in range(9):
-                        t[i, kl] = (
-                            dna[0] * amat[3 * i, kl] + dna[1] * amat[3 * i + 1, kl] + dna[2] * amat[3 * i + 2, kl]
-                        )
+                ga = fit * (j0it * dshape_natural(a, xi))
                 for b in range(8):
-                    dnb = j0it * dshape_natural(b, xi)
-                    blk = wp.mat33d()
-                    for i in range(3):
-                        for k in range(3):
-                            blk[i, k] = t[i, 3 * k] * dnb[0] + t[i, 3 * k + 1] * dnb[1] + t[i, 3 * k + 2] * dnb[2]
-                    blk = blk * w0
-                    if mean_dilatation != 0:
-                        gb = fit * dnb
-                        blk += geo * (wp.outer(ga, gb) - wp.outer(gb, ga))
-                    ke[e, 8 * a + b] = ke[e, 8 * a + b] + blk
+                    gb = fit * (j0it * dshape_natural(b, xi))
+                    ke[e, 8 * a + b] = ke[e, 8 * a + b] + geo * (wp.outer(ga, gb) - wp.outer(gb, ga))
     energy[e] = e_tot
     if want_tangent != 0 and mean_dilatation != 0:
         c = u2_el / vol_ref
