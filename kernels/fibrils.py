@@ -109,7 +109,7 @@ def hex_fibrils(
         f = deformation_gradient(conn, disp, r, xi, j0it)
         p, am, e = fibril_point(kind[r], f, direction[r], phi[r], modulus[r], e_t[r])
         emax = wp.max(emax, e)
-        add_gauss_point(fe, ke, r, xi, j0it, w0, p, am, want_tangent)
+        add_gauss_point(fe, ke, r, xi, j0it, w0, p, am, want_tangent, wp.float64(0.0), wp.mat33d())
     strain[r] = emax
 
 

@@ -89,12 +89,17 @@ def add_gauss_point(
     p: wp.mat33d,
     amat: mat99d,
     want_tangent: int,
+    geo: wp.float64,
+    fit: wp.mat33d,
 ):
-    """Add one Gauss point's P : grad N_a (force) and grad N_a . A . grad N_b (tangent) blocks."""
+    """Add one Gauss point's P : grad N_a (force) and grad N_a . A . grad N_b (tangent) blocks,
+    plus geo (g_a g_b - g_b g_a) with g = F^-T grad N (the mean-dilatation pressure's geometric
+    part; geo = 0 elsewhere)."""
     for a in range(8):
         dna = j0it * dshape_natural(a, xi)
         fe[e, a] = fe[e, a] + (p * dna) * w0
         if want_tangent != 0:
+            ga = fit * dna
             t = mat39d()
             for i in range(3):
                 for kl in range(9):
@@ -105,7 +110,11 @@ def add_gauss_point(
                 for i in range(3):
                     for k in range(3):
                         blk[i, k] = t[i, 3 * k] * dnb[0] + t[i, 3 * k + 1] * dnb[1] + t[i, 3 * k + 2] * dnb[2]
-                ke[e, 8 * a + b] = ke[e, 8 * a + b] + blk * w0
+                blk = blk * w0
+                if geo != wp.float64(0.0):
+                    gb = fit * dnb
+                    blk += geo * (wp.outer(ga, gb) - wp.outer(gb, ga))
+                ke[e, 8 * a + b] = ke[e, 8 * a + b] + blk
 
 
 @wp.kernel(enable_backward=False)
@@ -191,16 +200,10 @@ def hex_local(
             p += pv
             amat += av
             e_tot += u0 * w0
-        add_gauss_point(fe, ke, e, xi, j0it, w0, p, amat, want_tangent)
-        if want_tangent != 0 and mean_dilatation != 0:
-            # geometric part of the element-constant pressure: U'(theta) J (g_a g_b - g_b g_a)
-            fit = wp.transpose(wp.inverse(f))
-            geo = u1_el * jf * w0
-            for a in range(8):
-                ga = fit * (j0it * dshape_natural(a, xi))
-                for b in range(8):
-                    gb = fit * (j0it * dshape_natural(b, xi))
-                    ke[e, 8 * a + b] = ke[e, 8 * a + b] + geo * (wp.outer(ga, gb) - wp.outer(gb, ga))
+        geo = wp.float64(0.0)
+        if mean_dilatation != 0:
+            geo = u1_el * jf * w0  # element-constant pressure U'(theta) acting on this point's volume
+        add_gauss_point(fe, ke, e, xi, j0it, w0, p, amat, want_tangent, geo, wp.transpose(wp.inverse(f)))
     energy[e] = e_tot
     if want_tangent != 0 and mean_dilatation != 0:
         c = u2_el / vol_ref

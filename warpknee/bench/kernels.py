@@ -97,7 +97,7 @@ def run_kernel_bench(sizes=None, device="cpu", peer=True, out=None, repeat=3, pe
 
             def gather(p=prob, s=solid):
                 p.hex_gather.vectors(s.fe, p.f_int)
-                p.hex_gather.blocks(s.ke, p.matrix)
+                p.hex_gather.blocks(s.ke, p.matrix, p.left_ops, p.right_ops, add=False)
 
             t_gather = best_of(gather, repeat, device)
             row[name] = {"local_s": t_local, "gather_s": t_gather, "hex_per_s": mesh.n_elements / (t_local + t_gather)}
