@@ -103,8 +103,12 @@ def run_kernel_bench(sizes=None, device="cpu", peer=True, out=None, repeat=3, pe
             row[name] = {"local_s": t_local, "gather_s": t_gather, "hex_per_s": mesh.n_elements / (t_local + t_gather)}
             del solid, prob
         if peer and mesh.n_elements <= peer_limit:
-            t_peer = _skfem_time(mesh, u, max(1, repeat - 1))
-            row["skfem"] = {"seconds": t_peer, "hex_per_s": mesh.n_elements / t_peer}
+            try:
+                t_peer = _skfem_time(mesh, u, max(1, repeat - 1))
+                row["skfem"] = {"seconds": t_peer, "hex_per_s": mesh.n_elements / t_peer}
+            except ImportError:
+                print("scikit-fem is not installed (pip install 'warpknee[bench]'): peer skipped")
+                peer = False
         data["rows"].append(row)
         nh = row["neo-hookean"]
         sk = row.get("skfem")
