@@ -66,7 +66,7 @@ def _run(n: int, augment: bool, device: str) -> dict:
     }
 
 
-def run_contact_bench(device: str = "cpu", out: str | None = None, n: int = 30) -> dict:
+def run_contact_bench(device: str = "cpu", out: str | None = None, n: int = 18) -> dict:
     init_warp()
     device = resolve_device(device)
     data = {"machine": machine(device), "runs": []}
