@@ -19,6 +19,7 @@ import warp as wp
 
 from .eig import eig_sym3
 from .hex8 import add_gauss_point, deformation_gradient, gauss_natural, reference_jacobian
+from .laws import toe_linear
 from .materials import principal_stress_tangent
 from .surface import quad_dshape, quad_natural
 from .types import mat99d
@@ -37,11 +38,7 @@ vec6d = wp.types.vector(length=6, dtype=wp.float64)
 @wp.func
 def fibril_stress(e: wp.float64, modulus: wp.float64, e_t: wp.float64):
     """sigma (MPa) and d sigma / d e (MPa) of the fibril law at Green strain e."""
-    if e <= wp.float64(0.0):
-        return wp.float64(0.0), wp.float64(0.0)
-    if e <= e_t:
-        return modulus * e * e / (wp.float64(2.0) * e_t), modulus * e / e_t
-    return modulus * (e - wp.float64(0.5) * e_t), modulus
+    return toe_linear(e, modulus, e_t)
 
 
 @wp.func

@@ -7,17 +7,15 @@ tangent when a strand becomes taut; a slack strand contributes exactly zero.
 
 import warp as wp
 
+from .laws import toe_linear
+
 wp.set_module_options({"max_unroll": 1})
 
 
 @wp.func
 def ligament_force(eps: wp.float64, k: wp.float64, e_t: wp.float64):
-    """Force (N) and its derivative dF/d(eps) (N)."""
-    if eps <= wp.float64(0.0):
-        return wp.float64(0.0), wp.float64(0.0)
-    if eps <= e_t:
-        return k * eps * eps / (wp.float64(2.0) * e_t), k * eps / e_t
-    return k * (eps - wp.float64(0.5) * e_t), k
+    """Force (N) and its derivative dF/d(eps) (N) of the Blankevoort law."""
+    return toe_linear(eps, k, e_t)
 
 
 @wp.kernel(enable_backward=False)
