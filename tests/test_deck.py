@@ -256,6 +256,14 @@ def test_contact_deck(tmp_path):
     assert c["area_mm2"] == pytest.approx(4.0) and c["mean_MPa"] == pytest.approx(-load / 4.0, rel=1e-6)
     assert set(c["surfaces"]) == {"lower_top", "upper_bottom"}
     assert "contact_pressure" in meshio.read(tmp_path / "c" / "fields.vtu").point_data
+    for surface, regions in c["regions"].items():
+        split = regions["near"]["force_N"] + regions["far"]["force_N"]
+        # the two regions cover the surface: their forces add up to what that surface carries
+        whole = c["surfaces"][surface]["mean_MPa"] * c["surfaces"][surface]["area_mm2"]
+        assert split == pytest.approx(whole, rel=1e-9)
+        # under uniform compression each region carries load in proportion to its area
+        ratio = regions["near"]["force_N"] / regions["far"]["force_N"]
+        assert ratio == pytest.approx(regions["near"]["area_mm2"] / regions["far"]["area_mm2"], rel=0.15)
 
 
 def test_contact_deck_rejects_unknown_surface(tmp_path):

@@ -20,6 +20,7 @@ class ContactPairSpec:
     max_augmentations: int
     two_pass: bool
     search_distance: float | None
+    regions: dict[str, str]  # region name -> node set
 
 
 def parse_contact(t: Table, mesh: HexMesh) -> list[ContactPairSpec]:
@@ -36,6 +37,12 @@ def parse_contact(t: Table, mesh: HexMesh) -> list[ContactPairSpec]:
         if not isinstance(two_pass, bool):
             raise c.error("two_pass", "expected true or false")
         search = c.number("search_distance", 0.0, min_value=0.0)
+        regions = c.raw("regions", {})
+        if not isinstance(regions, dict) or any(not isinstance(v, str) for v in regions.values()):
+            raise c.error("regions", "expected a table of region name = node set name")
+        for rname, ns in regions.items():
+            if ns not in mesh.node_sets:
+                raise DeckError(c.file, f"{c.key('regions')}.{rname}", ns, "no such node set")
         out.append(
             ContactPairSpec(
                 name,
@@ -46,6 +53,7 @@ def parse_contact(t: Table, mesh: HexMesh) -> list[ContactPairSpec]:
                 c.integer("max_augmentations", 10, 0),
                 two_pass,
                 search or None,
+                dict(regions),
             )
         )
         c.finish()

@@ -168,9 +168,7 @@ def _result(deck: Deck, layout: ProblemLayout, solver: NewtonSolver, steps: list
         "mesh": {"nodes": mesh.n_nodes, "elements": mesh.n_elements},
         "reactions": reactions,
         "rigid": _rigid_report(deck, layout, solver),
-        "contact": {p.name: p.report() for p in prob.contact.pairs}
-        if prob.contact is not None and ev is not None
-        else {},
+        "contact": _contact_report(deck, prob) if prob.contact is not None and ev is not None else {},
         "springs": prob.springs.report() if prob.springs is not None and ev is not None else {},
         "fibrils": _fibril_report(prob) if ev is not None else {},
         "parts": parts,
@@ -186,6 +184,20 @@ def _result(deck: Deck, layout: ProblemLayout, solver: NewtonSolver, steps: list
             "time_s": wall,
         },
     }
+
+
+def _contact_report(deck: Deck, prob) -> dict:
+    """Per pair, with the deck's regions (node sets) split out on each slave surface."""
+    specs = {c.name: c for c in deck.contact}
+    out = {}
+    for pair in prob.contact.pairs:
+        regions = {}
+        for surface in (pair.a, pair.b):
+            regions[surface.name] = {
+                rname: np.isin(surface.nodes, deck.mesh.node_sets[ns]) for rname, ns in specs[pair.name].regions.items()
+            }
+        out[pair.name] = pair.report(regions if specs[pair.name].regions else None)
+    return out
 
 
 def _fibril_report(prob) -> dict:

@@ -219,15 +219,17 @@ class ContactPair:
             out["mean_MPa"] = out["force_magnitude_N"] / out["area_mm2"]
         out["surfaces"] = {n: _summary(v[0], v[1]) for n, v in per_surface.items()}
         if regions:
+            # per slave surface and region: its own pass's normal force (N), area and pressures
             out["regions"] = {}
             for sname, masks in regions.items():
                 if sname in per_surface:
                     pr, ar, fs = per_surface[sname]
+                    out["regions"][sname] = {}
                     for rname, mask in masks.items():
-                        cells = np.asarray(mask, dtype=bool)
-                        entry = _summary(pr[cells], ar[cells])
-                        entry["force_N"] = float(fs[cells].sum())
-                        out["regions"][rname] = entry
+                        sel = np.asarray(mask, dtype=bool)
+                        entry = _summary(pr[sel], ar[sel])
+                        entry["force_N"] = float(fs[sel].sum())
+                        out["regions"][sname][rname] = entry
         return out
 
     def nodal_pressure(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
