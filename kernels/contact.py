@@ -1,13 +1,17 @@
-"""Frictionless node-to-surface contact: BVH closest-point search, penalty with augmented
-Lagrangian multipliers.
+"""Frictionless contact points against a master surface: BVH closest-point search, penalty with
+augmented-Lagrangian multipliers.
 
-Each slave node finds its closest master triangle (a ``wp.Mesh``, float32, refit to the current
-configuration before every search). The gap is float64: g, the signed distance of the slave
-node from that triangle's plane (outward normal of the master). The normal force is
-f = w max(0, lambda - eps g) (w: the pass weight of a two-pass pair), from the potential
-(w / 2 eps) <lambda - eps g>^2, whose exact Hessian w eps dg dg^T - f d2g is the tangent: it is
-symmetric and includes the rotation of the master face and the sliding of the projection
-point, so Newton converges quadratically while the active set is fixed.
+A contact point x = sum_a N_a x_a lies on a slave face (a mortar quadrature point) or is a
+slave node (N = (1, 0, 0, 0)). It finds its closest master triangle in a ``wp.Mesh`` (float32,
+refit to the current configuration before every search). Each master quad is split into four
+triangles about its centre c = (p0 + p1 + p2 + p3) / 4: for a flat quad this distributes a
+uniform load to its nodes exactly as the bilinear quad does, where a split along one diagonal
+would give its ends twice the share of the others. The gap g is float64: the signed distance of
+x from the triangle's plane (outward normal of the master). The point carries a pressure
+p = max(0, lambda - eps g) over its weight w (mm^2), from the potential (w / 2 eps)
+<lambda - eps g>^2, whose exact Hessian w eps dg dg^T - w p d2g is the tangent: symmetric, and
+including the rotation of the master face and the sliding of the projection point, so Newton
+converges quadratically while the active set is fixed.
 """
 
 import warp as wp
@@ -77,17 +81,31 @@ def plane_gap(x: wp.vec3d, p0: wp.vec3d, p1: wp.vec3d, p2: wp.vec3d):
     return phi / length, grad, hess
 
 
-@wp.kernel(enable_backward=False)
-def copy_positions(
-    nodes: wp.array(dtype=wp.int32),
-    x_ref: wp.array(dtype=wp.vec3d),
-    disp: wp.array(dtype=wp.vec3d),
-    out: wp.array(dtype=wp.vec3),
-):
-    """Current positions of the master surface's nodes for the (float32) BVH."""
-    i = wp.tid()
-    x = x_ref[nodes[i]] + disp[nodes[i]]
-    out[i] = wp.vec3(wp.float32(x[0]), wp.float32(x[1]), wp.float32(x[2]))
+@wp.func
+def plane_gap_gradient(x: wp.vec3d, p0: wp.vec3d, p1: wp.vec3d, p2: wp.vec3d):
+    """plane_gap's g and gradient without the Hessian (cheaper, for sums over many points)."""
+    a = p1 - p0
+    b = p2 - p0
+    d = x - p0
+    nu = wp.cross(a, b)
+    length = wp.length(nu)
+    n = nu / length
+    phi = wp.dot(d, nu)
+    grad = vec12()
+    # d phi: d (x - p0) . nu + d . d nu; d nu = S(p2 - p1) dp0 - S(b) dp1 + S(a) dp2 (as in plane_gap)
+    g0 = -nu + wp.transpose(_skew(p2 - p1)) * d
+    g1 = -(wp.transpose(_skew(b)) * d)
+    g2 = wp.transpose(_skew(a)) * d
+    l0 = wp.transpose(_skew(p2 - p1)) * n
+    l1 = -(wp.transpose(_skew(b)) * n)
+    l2 = wp.transpose(_skew(a)) * n
+    c = phi / (length * length)
+    for i in range(3):
+        grad[i] = nu[i] / length
+        grad[3 + i] = g0[i] / length - c * l0[i]
+        grad[6 + i] = g1[i] / length - c * l1[i]
+        grad[9 + i] = g2[i] / length - c * l2[i]
+    return phi / length, grad
 
 
 @wp.func
@@ -102,15 +120,73 @@ def plane_bary(x: wp.vec3d, p0: wp.vec3d, p1: wp.vec3d, p2: wp.vec3d):
 
 
 @wp.kernel(enable_backward=False)
-def node_to_surface(
-    mesh: wp.uint64,
-    tri: wp.array2d(dtype=wp.int32),
-    master_nodes: wp.array(dtype=wp.int32),
-    slaves: wp.array(dtype=wp.int32),
+def surface_positions(
+    nodes: wp.array(dtype=wp.int32),
+    local_quads: wp.array2d(dtype=wp.int32),
     x_ref: wp.array(dtype=wp.vec3d),
     disp: wp.array(dtype=wp.vec3d),
-    penalty: wp.array(dtype=wp.float64),
+    out: wp.array(dtype=wp.vec3),
+):
+    """Current positions of a surface's nodes, then of its quads' centres, for the (float32) BVH."""
+    i = wp.tid()
+    n = nodes.shape[0]
+    x = wp.vec3d()
+    if i < n:
+        x = x_ref[nodes[i]] + disp[nodes[i]]
+    else:
+        for a in range(4):
+            node = nodes[local_quads[i - n, a]]
+            x = x + wp.float64(0.25) * (x_ref[node] + disp[node])
+    out[i] = wp.vec3(wp.float32(x[0]), wp.float32(x[1]), wp.float32(x[2]))
+
+
+vec4d = wp.types.vector(length=4, dtype=wp.float64)
+
+
+@wp.func
+def _triangle(quads: wp.array2d(dtype=wp.int32), t: int, x_ref: wp.array(dtype=wp.vec3d),
+              disp: wp.array(dtype=wp.vec3d)):  # fmt: skip
+    """Vertices of triangle t = 4 f + k of the centre split: quad f's nodes k, k + 1, its centre."""
+    f = t // 4
+    k = t % 4
+    c = wp.vec3d()
+    for a in range(4):
+        c = c + wp.float64(0.25) * (x_ref[quads[f, a]] + disp[quads[f, a]])
+    na = quads[f, k]
+    nb = quads[f, (k + 1) % 4]
+    return x_ref[na] + disp[na], x_ref[nb] + disp[nb], c
+
+
+@wp.func
+def _coefficients(a: int, nsh: vec4d, k: int):
+    """How cell node a enters z = (x, pa, pb, c): slave nodes a < 4 through x with N_a, master
+    quad node j = a - 4 as pa (j = k), pb (j = k + 1) and a quarter of the centre."""
+    c = vec4d()
+    if a < 4:
+        c[0] = nsh[a]
+    else:
+        j = a - 4
+        if j == k:
+            c[1] = wp.float64(1.0)
+        if j == (k + 1) % 4:
+            c[2] = wp.float64(1.0)
+        c[3] = wp.float64(0.25)
+    return c
+
+
+@wp.kernel(enable_backward=False)
+def surface_points(
+    mesh: wp.uint64,
+    master_quads: wp.array2d(dtype=wp.int32),
+    slave_quads: wp.array2d(dtype=wp.int32),
+    slave_local: wp.array2d(dtype=wp.int32),
+    point_face: wp.array(dtype=wp.int32),
+    point_shape: wp.array(dtype=vec4d),
+    point_weight: wp.array(dtype=wp.float64),
+    x_ref: wp.array(dtype=wp.vec3d),
+    disp: wp.array(dtype=wp.vec3d),
     multiplier: wp.array(dtype=wp.float64),
+    penalty: wp.float64,
     weight: wp.float64,
     max_distance: wp.float32,
     keep_tolerance: wp.float64,
@@ -119,65 +195,90 @@ def node_to_surface(
     fe: wp.array2d(dtype=wp.vec3d),
     ke: wp.array2d(dtype=wp.mat33d),
     gap: wp.array(dtype=wp.float64),
-    force: wp.array(dtype=wp.float64),
-    normal: wp.array(dtype=wp.vec3d),
+    pressure: wp.array(dtype=wp.float64),
 ):
-    """Contact cell s: slave node s against its closest master triangle; cells are
-    [slave node, 3 master triangle nodes], local forces (4) and tangent blocks (16)."""
-    s = wp.tid()
-    n_s = slaves[s]
+    """Contact cell q: point q of a slave row against its closest master triangle.
+
+    Cells are [4 slave row nodes, 4 master quad nodes] with local forces (8) and tangent blocks
+    (64). lambda(x) = sum_a N_a lambda_a interpolates the slave nodes' multipliers; ``weight``
+    is the pass weight (1/2 in a two-pass pair)."""
+    q = wp.tid()
+    sf = point_face[q]
+    nsh = point_shape[q]
+    for a in range(8):
+        conn[q, a] = slave_quads[sf, 0]
+        fe[q, a] = wp.vec3d()
+    for ab in range(64):
+        ke[q, ab] = wp.mat33d()
+    pressure[q] = wp.float64(0.0)
+    x = wp.vec3d()
+    lam = wp.float64(0.0)
     for a in range(4):
-        conn[s, a] = n_s
-        fe[s, a] = wp.vec3d()
-    for ab in range(16):
-        ke[s, ab] = wp.mat33d()
-    gap[s] = wp.float64(1.0e30)
-    force[s] = wp.float64(0.0)
-    normal[s] = wp.vec3d()
-    x = x_ref[n_s] + disp[n_s]
+        node = slave_quads[sf, a]
+        conn[q, a] = node
+        x = x + nsh[a] * (x_ref[node] + disp[node])
+        lam = lam + nsh[a] * multiplier[slave_local[sf, a]]
+    # a point with no master triangle within reach is open by at least max_distance
+    gap[q] = wp.float64(max_distance)
     qr = wp.mesh_query_point_no_sign(mesh, wp.vec3(wp.float32(x[0]), wp.float32(x[1]), wp.float32(x[2])), max_distance)
     if not qr.result:
-        face[s] = -1
+        face[q] = -1
         return
-    f_id = qr.face
-    prev = face[s]
-    if prev >= 0 and prev != f_id:
-        # keep the previous face while the node still projects (nearly) inside it: deformed
+    t = qr.face
+    prev = face[q]
+    if prev >= 0 and prev != t:
+        # keep the previous triangle while the point still projects (nearly) inside it: deformed
         # faces meeting at an edge are not coplanar, and flipping between them stalls Newton
-        h0 = master_nodes[tri[prev, 0]]
-        h1 = master_nodes[tri[prev, 1]]
-        h2 = master_nodes[tri[prev, 2]]
-        w = plane_bary(x, x_ref[h0] + disp[h0], x_ref[h1] + disp[h1], x_ref[h2] + disp[h2])
-        if wp.min(wp.min(w[0], w[1]), w[2]) >= -keep_tolerance:
-            f_id = prev
-    face[s] = f_id
-    g0 = master_nodes[tri[f_id, 0]]
-    g1 = master_nodes[tri[f_id, 1]]
-    g2 = master_nodes[tri[f_id, 2]]
-    p0 = x_ref[g0] + disp[g0]
-    p1 = x_ref[g1] + disp[g1]
-    p2 = x_ref[g2] + disp[g2]
-    nrm = wp.cross(p1 - p0, p2 - p0)
-    if wp.length(nrm) <= wp.float64(0.0):
+        h0, h1, h2 = _triangle(master_quads, prev, x_ref, disp)
+        wb = plane_bary(x, h0, h1, h2)
+        if wp.min(wp.min(wb[0], wb[1]), wb[2]) >= -keep_tolerance:
+            t = prev
+    face[q] = t
+    mf = t // 4
+    k = t % 4
+    for j in range(4):
+        conn[q, 4 + j] = master_quads[mf, j]
+    pa, pb, pc = _triangle(master_quads, t, x_ref, disp)
+    if wp.length(wp.cross(pb - pa, pc - pa)) <= wp.float64(0.0):
         return
-    g, dg, hg = plane_gap(x, p0, p1, p2)
-    gap[s] = g
-    normal[s] = wp.normalize(nrm)
-    conn[s, 1] = g0
-    conn[s, 2] = g1
-    conn[s, 3] = g2
-    lam = multiplier[s] - penalty[s] * g
-    if lam <= wp.float64(0.0):
+    g, dg, hg = plane_gap(x, pa, pb, pc)
+    gap[q] = g
+    p = lam - penalty * g
+    if p <= wp.float64(0.0):
         return
-    f = weight * lam
-    force[s] = f
-    for a in range(4):
-        fe[s, a] = -f * wp.vec3d(dg[3 * a], dg[3 * a + 1], dg[3 * a + 2])
-    k = weight * penalty[s] * wp.outer(dg, dg) - f * hg
-    for a in range(4):
-        for b in range(4):
+    pressure[q] = p
+    wt = weight * point_weight[q]
+    kz = (wt * penalty) * wp.outer(dg, dg) - (wt * p) * hg
+    for a in range(8):
+        ca = _coefficients(a, nsh, k)
+        fa = wp.vec3d()
+        for za in range(4):
+            fa = fa + ca[za] * wp.vec3d(dg[3 * za], dg[3 * za + 1], dg[3 * za + 2])
+        fe[q, a] = (-wt * p) * fa
+        for b in range(8):
+            cb = _coefficients(b, nsh, k)
             blk = wp.mat33d()
-            for i in range(3):
-                for j in range(3):
-                    blk[i, j] = k[3 * a + i, 3 * b + j]
-            ke[s, 4 * a + b] = blk
+            for za in range(4):
+                for zb in range(4):
+                    c = ca[za] * cb[zb]
+                    if c != wp.float64(0.0):
+                        for i in range(3):
+                            for j in range(3):
+                                blk[i, j] = blk[i, j] + c * kz[3 * za + i, 3 * zb + j]
+            ke[q, 8 * a + b] = blk
+
+
+@wp.kernel(enable_backward=False)
+def weighted_sums(
+    offsets: wp.array(dtype=wp.int32),
+    points: wp.array(dtype=wp.int32),
+    coefficients: wp.array(dtype=wp.float64),
+    values: wp.array(dtype=wp.float64),
+    out: wp.array(dtype=wp.float64),
+):
+    """out[i] = sum_k c_k values[points_k] over row i of a CSR map, in a fixed order (deterministic)."""
+    i = wp.tid()
+    s = wp.float64(0.0)
+    for k in range(offsets[i], offsets[i + 1]):
+        s = s + coefficients[k] * values[points[k]]
+    out[i] = s

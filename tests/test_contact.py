@@ -2,9 +2,11 @@
 
 import numpy as np
 import pytest
+import warp as wp
 
 from warpknee.fe.builder import build_problem
 from warpknee.fe.contact import ContactOptions, ContactPair, ContactSet, ContactSurface, SurfaceError, check_surface
+from warpknee.fe.contact_passes import MortarPass
 from warpknee.fe.linear import make_linear_solver
 from warpknee.fe.newton import NewtonOptions, NewtonSolver
 from warpknee.fe.problem import StaticProblem
@@ -13,7 +15,7 @@ from warpknee.geometry.mesh import HexMesh
 from warpknee.model import NeoHookean
 
 
-def _stacked(lower_div, upper_div, gap=0.0, two_pass=True, augmentations=10):
+def _stacked(lower_div, upper_div, gap=0.0, two_pass=False, augmentations=10, formulation="mortar"):
     lo = box_mesh((2.0, 2.0, 1.0), lower_div)
     up = box_mesh((2.0, 2.0, 1.0), upper_div, origin=(0.0, 0.0, 1.0 + gap))
     mesh = HexMesh(np.vstack([lo.points, up.points]), np.vstack([lo.hexes, up.hexes + lo.n_nodes]))
@@ -29,8 +31,8 @@ def _stacked(lower_div, upper_div, gap=0.0, two_pass=True, augmentations=10):
     fixed[top, 2] = True
     sa = ContactSurface("lower top", mesh.surface_from_nodes(top_lo), p, "cpu")
     sb = ContactSurface("upper bottom", mesh.surface_from_nodes(bot_up), p, "cpu")
-    pair = ContactPair("blocks", sa, sb, ContactOptions(modulus=10.0, two_pass=two_pass,
-                                                        max_augmentations=augmentations))  # fmt: skip
+    opts = ContactOptions(modulus=10.0, two_pass=two_pass, max_augmentations=augmentations, formulation=formulation)
+    pair = ContactPair("blocks", sa, sb, opts)
     layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.3), mesh.element_sets["all"])], "cpu", fixed_mesh=fixed)
     prob = StaticProblem(layout.problem.solid, fixed, None, None, None, True, [ContactSet([pair])])
     solver = NewtonSolver(prob, make_linear_solver("direct"), NewtonOptions(rtol=1e-10))
@@ -38,9 +40,21 @@ def _stacked(lower_div, upper_div, gap=0.0, two_pass=True, augmentations=10):
     return solver, pair, top, p
 
 
-@pytest.mark.parametrize("two_pass", [False, True])
-def test_patch_test_matching_meshes(two_pass):
-    solver, pair, top, _ = _stacked((4, 4, 2), (4, 4, 2), two_pass=two_pass)
+@pytest.mark.parametrize(
+    ("lower", "upper", "two_pass", "formulation", "tolerance"),
+    [
+        ((4, 4, 2), (4, 4, 2), False, "mortar", 1e-6),
+        ((4, 4, 2), (5, 5, 2), False, "mortar", 1e-6),
+        ((5, 5, 2), (7, 7, 2), False, "mortar", 1e-6),
+        ((6, 6, 2), (4, 4, 2), True, "mortar", 1e-6),
+        ((4, 4, 2), (4, 4, 2), True, "node-to-surface", 1e-3),
+    ],
+)
+def test_contact_patch_test(lower, upper, two_pass, formulation, tolerance):
+    """Stacked blocks, meshes matching or not, under uniform compression carry a uniform
+    pressure. Mortar contact holds it to round-off on any pair of meshes; node-to-surface only
+    on matching ones (non-matching: 2-4 % at the nodes, see docs/contact.md)."""
+    solver, pair, top, _ = _stacked(lower, upper, two_pass=two_pass, formulation=formulation)
     target = solver.problem.zero_loads()
     target.displacement[top, 2] = -0.1
     solver.run_step("press", target, increments=2)
@@ -49,7 +63,7 @@ def test_patch_test_matching_meshes(two_pass):
     assert rep["force_N"][2] == pytest.approx(-load, rel=1e-6)  # the force on the lower block pushes down
     assert rep["area_mm2"] == pytest.approx(4.0)
     for _, pressure in pair.nodal_pressure().values():
-        assert np.all(np.abs(pressure / (load / 4.0) - 1.0) < 0.01)
+        assert np.all(np.abs(pressure / (load / 4.0) - 1.0) < tolerance)
     assert pair.penetration() < 1e-3  # augmented to the gap tolerance
 
 
@@ -63,8 +77,8 @@ def test_separated_bodies_carry_exactly_zero():
     assert np.abs(solver.last.internal[top, 2]).max() < 1e-12  # round-off of the elastic blocks only
 
 
-def test_contact_tangent_against_finite_differences():
-    solver, pair, top, p = _stacked((3, 3, 2), (4, 4, 2))
+def test_node_to_surface_tangent_against_finite_differences():
+    solver, pair, top, p = _stacked((3, 3, 2), (4, 4, 2), formulation="node-to-surface")
     prob = solver.problem
     u = np.zeros((prob.n, 3))
     upper = solver.upper
@@ -88,8 +102,48 @@ def test_contact_tangent_against_finite_differences():
             assert np.abs(col - k[:, 3 * node + c]).max() < 1e-6 * max(np.abs(col).max(), 1.0)
 
 
-def test_quadratic_convergence_with_settled_active_set():
-    solver, pair, top, _ = _stacked((3, 3, 2), (4, 4, 2), augmentations=0)
+def test_mortar_segment_tangent_against_finite_differences():
+    """A tilted slave quad inside one master triangle (so the overlap polygons are the slave's
+    own triangles and move with it): forces and the exact tangent of all its segments against
+    central differences. Where overlaps move across master edges, the tangent leaves out the
+    polygons' motion; Newton still converges fast (the tests below)."""
+    rng = np.random.default_rng(0)
+    slave = np.array([[0.45, 0.1, 0], [0.55, 0.1, 0], [0.55, 0.2, 0], [0.45, 0.2, 0]], float)
+    master = np.array([[0, 0, 0.01], [0, 1, 0.01], [1, 1, 0.01], [1, 0, 0.01]], float)  # outward: -z
+    pts = np.vstack([slave, master]) + rng.normal(scale=0.002, size=(8, 3))
+    sl = ContactSurface("s", np.array([[0, 1, 2, 3]]), pts, "cpu")
+    ms = ContactSurface("m", np.array([[4, 5, 6, 7]]), pts, "cpu")
+    mp = MortarPass(sl, ms, 1.0, 10.0, 10.0)
+    mp.multiplier.assign(np.array([0.3, 0.1, 0.2, 0.25]))
+    x_ref = wp.array(pts, dtype=wp.vec3d)
+
+    def evaluate(u):
+        d = wp.array(u.reshape(8, 3), dtype=wp.vec3d)
+        sl.refit(x_ref, d)
+        ms.refit(x_ref, d)
+        mp.evaluate(x_ref, d, 0.5)
+        conn, fe, ke = mp.cells()
+        f, k = np.zeros(24), np.zeros((24, 24))
+        dofs = (3 * conn[:, :, None] + np.arange(3)).reshape(len(conn), 24)
+        blocks = ke.reshape(len(conn), 8, 8, 3, 3).transpose(0, 1, 3, 2, 4).reshape(len(conn), 24, 24)
+        for q in range(len(conn)):
+            np.add.at(f, dofs[q], fe[q].ravel())
+            k[np.ix_(dofs[q], dofs[q])] += blocks[q]
+        return f, k
+
+    u = np.zeros(24)
+    u[2:12:3] = 0.02  # the slave nodes 0.01 mm into the master
+    _, k = evaluate(u)
+    assert mp.n_segments == 4 and np.abs(k).max() > 1.0
+    h = 1e-6
+    fd = np.stack([(evaluate(u + h * e)[0] - evaluate(u - h * e)[0]) / (2 * h) for e in np.eye(24)], axis=1)
+    assert np.abs(fd - k).max() < 1e-8 * np.abs(k).max()
+    assert np.allclose(k, k.T, atol=1e-12)
+
+
+@pytest.mark.parametrize("formulation", ["mortar", "node-to-surface"])
+def test_quadratic_convergence_with_settled_active_set(formulation):
+    solver, pair, top, _ = _stacked((3, 3, 2), (4, 4, 2), augmentations=0, formulation=formulation)
     target = solver.problem.zero_loads()
     target.displacement[top, 2] = -0.1
     stats = solver.run_step("press", target, increments=2)
@@ -113,7 +167,7 @@ def test_bad_surfaces_are_rejected():
     with pytest.raises(SurfaceError, match="zero area"):
         check_surface("degenerate", degenerate, mesh.points)
     # a surface crossing itself: the top face plus a vertical sheet cutting through it
-    pts = np.vstack([mesh.points, [[0.5, -0.5, 0.5], [0.5, 1.5, 0.5], [0.5, 1.5, 1.5], [0.5, -0.5, 1.5]]])
+    pts = np.vstack([mesh.points, [[0.6, -0.5, 0.5], [0.6, 1.5, 0.5], [0.6, 1.5, 1.5], [0.6, -0.5, 1.5]]])
     n0 = mesh.n_nodes
     crossing = np.vstack([top, [[n0, n0 + 1, n0 + 2, n0 + 3]]])
     with pytest.raises(SurfaceError, match="self-intersecting"):
@@ -159,7 +213,7 @@ def _hertz(n: int, depths):
     radius, size, e_mod, nu = 10.0, 8.0, 10.0, 0.3
     base = box_mesh((1.0, 1.0, 1.0), (n, n, n))
     q = base.points
-    pts = np.stack([size * q[:, 0] ** 2, size * q[:, 1] ** 2, size * (1 - (1 - q[:, 2]) ** 2)], axis=1)
+    pts = np.stack([size * q[:, 0] ** 2.5, size * q[:, 1] ** 2.5, size * (1 - (1 - q[:, 2]) ** 2)], axis=1)
     mesh = HexMesh(pts, base.hexes)
     p = mesh.points
     layout, pair, solver = _sphere_on_block(mesh, size, radius, 1.5, 2 * n, e_mod, nu)
@@ -174,7 +228,7 @@ def _hertz(n: int, depths):
         # peak pressure from the Hertzian shape p^2 = p0^2 (1 - r^2/a^2) fitted to the central
         # nodes (a single lumped nodal value at the axis is the least accurate one)
         r2 = (p[nodes, :2] ** 2).sum(axis=1)
-        on = pressure > 0
+        on = pressure > 0.05 * pressure.max()  # mortar forces spread a little past the contact edge
         sel = on & (r2 < 0.7 * r2[on].max())
         slope, intercept = np.polyfit(r2[sel], pressure[sel] ** 2, 1)
         peak = float(np.sqrt(intercept))
@@ -186,8 +240,10 @@ def test_hertz_rigid_sphere_on_elastic_block():
     """Force-approach and peak pressure against Hertz; the contact radius implied by the force and
     peak pressure (a = sqrt(3 F / (2 pi p0)), Hertz's own relation) against sqrt(R d).
 
-    Measured (n = 12, E 10 MPa, nu 0.3, R 10 mm): F/F_Hertz = 1.038 and 0.972 at 0.01 and
-    0.02 mm; 1.029 and 1.003 with n = 16.
+    Measured (mortar, n = 12, E 10 MPa, nu 0.3, R 10 mm): F/F_Hertz = 1.008 and 1.048 at 0.01
+    and 0.02 mm, contact radius 1.002 and 1.009 of Hertz's; with n = 16, 0.973 and 1.040. The
+    block is 8 mm deep on a clamped base, which stiffens it by a few per cent against the
+    half-space of the theory.
     """
     for d, force, peak, f_hertz, a_hertz in _hertz(12, (0.01, 0.02)):
         assert force == pytest.approx(f_hertz, rel=0.05), d
@@ -196,8 +252,12 @@ def test_hertz_rigid_sphere_on_elastic_block():
         assert np.sqrt(3 * force / (2 * np.pi * peak)) == pytest.approx(a_hertz, rel=0.05), d
 
 
-def test_two_deformable_cylinders_give_a_symmetric_answer():
-    """Two identical half-cylinders (R = 5 mm) pressed together: mirror-symmetric state."""
+@pytest.mark.parametrize(("two_pass", "tolerance"), [(True, 1e-4), (False, 2e-3)])
+def test_two_deformable_cylinders_give_a_symmetric_answer(two_pass, tolerance):
+    """Two identical half-cylinders (R = 5 mm) pressed together: a mirror-symmetric state, to
+    within ``tolerance`` of the 0.1 mm approach. Two passes are symmetric but for how the
+    overlap polygons are fanned into triangles (their rule is exact for polynomials, not at the
+    kink of the pressure at the contact edge)."""
     radius, half_width, height, n = 5.0, 2.0, 2.0, 6
     base = box_mesh((2 * half_width, 1.0, height), (2 * n, 1, n), origin=(-half_width, 0.0, 0.0))
     q = base.points.copy()
@@ -220,18 +280,19 @@ def test_two_deformable_cylinders_give_a_symmetric_answer():
     fa = mesh.surface_from_nodes(lo_top)
     fb = mesh.surface_from_nodes(up_bottom)
     layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.3), mesh.element_sets["all"])], "cpu", fixed_mesh=fixed,
-                           contact=[("cyl", ("lower", fa), ("upper", fb), ContactOptions(modulus=10.0))])  # fmt: skip
+                           contact=[("cyl", ("lower", fa), ("upper", fb),
+                                     ContactOptions(modulus=10.0, two_pass=two_pass))])  # fmt: skip
     solver = NewtonSolver(layout.problem, make_linear_solver("direct"), NewtonOptions(rtol=1e-10))
     target = layout.problem.zero_loads()
     target.displacement[top, 2] = -0.1
     target.displacement[bottom, 2] = 0.1
     solver.run_step("press", target, increments=3)
     u = solver.u
-    assert u[n_lo:, 0] == pytest.approx(u[:n_lo, 0], abs=1e-8)  # mirror image
-    assert u[n_lo:, 2] == pytest.approx(-u[:n_lo, 2], abs=1e-8)
+    assert u[n_lo:, 0] == pytest.approx(u[:n_lo, 0], abs=0.1 * tolerance)  # mirror image
+    assert u[n_lo:, 2] == pytest.approx(-u[:n_lo, 2], abs=0.1 * tolerance)
     pair = layout.problem.contact.pairs[0]
     (_, p_lo), (_, p_up) = pair.nodal_pressure().values()
-    assert p_lo == pytest.approx(p_up, rel=1e-6, abs=1e-9)
+    assert p_lo == pytest.approx(p_up, rel=100 * tolerance, abs=tolerance * p_lo.max())
     assert pair.report()["area_mm2"] > 0
 
 

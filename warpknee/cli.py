@@ -38,7 +38,7 @@ def _bench(args: argparse.Namespace) -> int:
     if args.what == "contact":
         from warpknee.bench.contact import run_contact_bench
 
-        run_contact_bench(device=args.device, out=args.out)
+        run_contact_bench(device=args.device, out=args.out, sizes=args.sizes)
         return 0
     if args.what == "fibrils":
         from warpknee.bench.fibrils import run_fibril_bench
@@ -91,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmarks (they measure, they do not assert)")
     b.add_argument("what", choices=("kernels", "solver", "fibrils", "contact"))
     b.add_argument("--sizes", type=lambda v: [int(x) for x in v.split(",")], default=None,
-                   help="comma-separated problem sizes (elements for kernels, dofs for solver)")  # fmt: skip
+                   help="comma-separated problem sizes (elements for kernels and contact, dofs for solver)")  # fmt: skip
     b.add_argument("--device", default="cpu")
     b.add_argument("--no-peer", action="store_true", help="skip the scikit-fem peer (kernels)")
     b.add_argument(

@@ -60,36 +60,49 @@ def _run(n: int, augment: bool, device: str) -> dict:
         "linear_iterations": stats.linear_iterations,
         "max_penetration_mm": pair.penetration(),
         "contact_share": prob.timing["contact_s"] / prob.timing["evaluate_s"],
+        "contact_share_of_newton": prob.timing["contact_s"] / wall,
         "evaluate_s": prob.timing["evaluate_s"],
         "seconds": wall,
         "layout": layout,
     }
 
 
-def run_contact_bench(device: str = "cpu", out: str | None = None, n: int = 18) -> dict:
+def _divisions(elements: int) -> int:
+    """n for two blocks of n x n x n/3 and (n + 3) x (n + 3) x n/3 hexahedra, about ``elements`` in all."""
+    return max(6, round((1.5 * elements) ** (1.0 / 3.0)))
+
+
+def run_contact_bench(device: str = "cpu", out: str | None = None, sizes: list[int] | None = None) -> dict:
+    """sizes: approximate element counts (default 4,600)."""
     init_warp()
     device = resolve_device(device)
     data = {"machine": machine(device), "runs": []}
     rows = []
-    for augment in (False, True):
-        r = _run(n, augment, device)
-        layout = r.pop("layout")
-        data["runs"].append(r)
-        rows.append([f"{r['elements']:,}", "yes" if augment else "no", str(r["newton_iterations"]),
-                     str(r["augmentations"]), str(r["linear_iterations"]), f"{r['max_penetration_mm']:.2e}",
-                     f"{100 * r['contact_share']:.1f} %", f"{r['seconds']:.1f}"])  # fmt: skip
-    # search throughput: one evaluation of all passes (refit + BVH query + local tensors)
+    for size in sizes or [4600]:
+        n = _divisions(size)
+        for augment in (False, True):
+            r = _run(n, augment, device)
+            layout = r.pop("layout")
+            data["runs"].append(r)
+            rows.append([f"{r['elements']:,}", "yes" if augment else "no", str(r["newton_iterations"]),
+                         str(r["augmentations"]), str(r["linear_iterations"]), f"{r['max_penetration_mm']:.2e}",
+                         f"{100 * r['contact_share']:.0f} %", f"{100 * r['contact_share_of_newton']:.1f} %",
+                         f"{r['seconds']:.1f}"])  # fmt: skip
+    # search and integration throughput: one evaluation of all passes (refit, BVH search,
+    # segment clipping and integration), at the last state of the largest problem
     cset = layout.problem.contact
-    slaves = sum(len(p.slave.nodes) for p in cset.passes)
+    faces = sum(len(p.slave.quads) for p in cset.passes)
     t = best_of(lambda: cset.evaluate(layout.problem.x_ext, layout.problem.u), 5, device)
-    data["queries_per_s"] = slaves / t
+    segments = sum(getattr(p, "n_segments", len(p.slave.nodes)) for p in cset.passes)
+    data["slave_faces_per_s"] = faces / t
+    data["segments_per_s"] = segments / t
     print_table(
         f"Contact: two blocks, non-matching meshes, 10 % compression, PCG + AMG ({data['machine']})",
         ["elements", "augmented", "Newton it.", "augmentations", "linear it.", "max penetration (mm)",
-         "contact share of evaluation", "time (s)"],
+         "contact share of evaluation", "contact share of Newton", "time (s)"],
         rows,
     )  # fmt: skip
-    print(f"\ncontact search: {slaves:,} slave nodes per evaluation, {data['queries_per_s']:,.0f} queries/s "
-          f"(refit + BVH closest point + local tensors)")  # fmt: skip
+    print(f"\ncontact search + integration: {faces:,} slave faces, {segments:,} segments per evaluation: "
+          f"{data['slave_faces_per_s']:,.0f} faces/s, {data['segments_per_s']:,.0f} segments/s")  # fmt: skip
     save(out, data)
     return data

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from warpknee.fe.contact import FORMULATIONS
 from warpknee.geometry.mesh import HexMesh
 
 from .errors import DeckError
@@ -21,6 +22,7 @@ class ContactPairSpec:
     two_pass: bool
     search_distance: float | None
     regions: dict[str, str]  # region name -> node set
+    formulation: str = "mortar"
 
 
 def parse_contact(t: Table, mesh: HexMesh) -> list[ContactPairSpec]:
@@ -33,10 +35,13 @@ def parse_contact(t: Table, mesh: HexMesh) -> list[ContactPairSpec]:
         for s in surfaces:
             if s not in mesh.surfaces:
                 raise c.error("surfaces", f"no such surface {s!r} (have: {', '.join(sorted(mesh.surfaces)) or 'none'})")
-        two_pass = c.raw("two_pass", True)
+        two_pass = c.raw("two_pass", False)
         if not isinstance(two_pass, bool):
             raise c.error("two_pass", "expected true or false")
         search = c.number("search_distance", 0.0, min_value=0.0)
+        formulation = c.raw("formulation", "mortar")
+        if formulation not in FORMULATIONS:
+            raise c.error("formulation", f"expected one of {', '.join(FORMULATIONS)}")
         regions = c.raw("regions", {})
         if not isinstance(regions, dict) or any(not isinstance(v, str) for v in regions.values()):
             raise c.error("regions", "expected a table of region name = node set name")
@@ -54,6 +59,7 @@ def parse_contact(t: Table, mesh: HexMesh) -> list[ContactPairSpec]:
                 two_pass,
                 search or None,
                 dict(regions),
+                formulation,
             )
         )
         c.finish()

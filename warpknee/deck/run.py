@@ -65,7 +65,13 @@ def build_deck_problem(deck: Deck) -> tuple[ProblemLayout, dict[str, slice]]:
                 (c.surfaces[0], mesh.surfaces[c.surfaces[0]]),
                 (c.surfaces[1], mesh.surfaces[c.surfaces[1]]),
                 ContactOptions(
-                    c.penalty_factor, c.modulus, c.gap_tolerance, c.max_augmentations, c.search_distance, c.two_pass
+                    penalty_factor=c.penalty_factor,
+                    modulus=c.modulus,
+                    gap_tolerance=c.gap_tolerance,
+                    max_augmentations=c.max_augmentations,
+                    search_distance=c.search_distance,
+                    two_pass=c.two_pass,
+                    formulation=c.formulation,
                 ),
             )
             for c in deck.contact

@@ -57,13 +57,15 @@ def build_problem(
     fibrils: list[HexFibrils] | None = None,
     membranes: list[Membranes] | None = None,
     contact: list[tuple[str, tuple[str, np.ndarray], tuple[str, np.ndarray], ContactOptions]] | None = None,
+    body_springs: dict[str, tuple[float, float]] | None = None,
 ) -> ProblemLayout:
     """Build the arrays of a problem.
 
     fixed_mesh: (n_mesh, 3) constrained mesh dofs; body_fixed: body name -> (translation axes,
     rotation angle indices) that are constrained (held or prescribed); points: extra body points
     (muscle insertions, markers) besides the ligament insertions; contact: (pair name,
-    (surface name, quads), (surface name, quads), options) per pair.
+    (surface name, quads), (surface name, quads), options) per pair; body_springs: body name ->
+    (N/mm, N mm/rad) weak grounded springs on its translations and angles.
     """
     bodies = bodies or []
     ligaments = ligaments or []
@@ -100,14 +102,15 @@ def build_problem(
         x = rigid.x_ref if rigid else mesh.points
         sa = ContactSurface(name_a, quads_a, x, device)
         sb = ContactSurface(name_b, quads_b, x, device)
-        # a master whose nodes all follow a rigid body takes the single (deformable-slave) pass
-        rigid_b = rigid is not None and bool(np.all(rigid.slave_of[sb.nodes] >= 0))
-        pairs.append(ContactPair(name, sa, sb, options, rigid_master=rigid_b))
+        # a surface whose nodes all follow a rigid body is the master of a single pass
+        on_body = tuple(rigid is not None and bool(np.all(rigid.slave_of[s.nodes] >= 0)) for s in (sa, sb))
+        pairs.append(ContactPair(name, sa, sb, options, rigid=on_body))
     if pairs:
         extra.append(ContactSet(pairs))
     if fibrils:
         extra.append(HexFibrilSet(fibrils, mesh.hexes, device))
     if membranes:
         extra.append(MembraneSet(membranes, device))
-    problem = StaticProblem(solid, fixed, pressure_faces, rigid, springs, symmetric_tangent, extra)
+    stab = {rigid.index[b]: k for b, k in (body_springs or {}).items()} if rigid else None
+    problem = StaticProblem(solid, fixed, pressure_faces, rigid, springs, symmetric_tangent, extra, stab)
     return ProblemLayout(problem, rigid, point_nodes)

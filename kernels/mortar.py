@@ -1,0 +1,361 @@
+"""Segment-to-segment (mortar) contact integration.
+
+Both surfaces are split into four triangles per quad about the quad's centre (as the BVH is).
+A segment is one slave triangle s and one master triangle t whose projections along s's normal
+overlap: the master triangle is clipped against s in s's plane (Sutherland-Hodgman), the
+overlap polygon is fanned into triangles, and each carries a three-point rule (exact for the
+products of linear functions that the mortar integrals hold). Each point x on s carries the
+pressure p = max(0, lambda(x) - eps g), g the signed distance of x from t's plane and lambda
+interpolated from the slave nodes' multipliers; its potential (w / 2 eps) <lambda - eps g>^2
+has the exact Hessian (contact.plane_gap) with the point held at its place on s. Weights are
+in reference area (mm^2): nominal pressure, the same measure as the nodes' tributary areas.
+
+A segment's cell is [slave quad's 4 nodes, master quad's 4 nodes]: forces (8), blocks (64).
+"""
+
+import warp as wp
+
+from .contact import _coefficients, _triangle, plane_gap, plane_gap_gradient
+
+wp.set_module_options({"max_unroll": 1})
+
+vec8d = wp.types.vector(length=8, dtype=wp.float64)
+
+
+@wp.func
+def _clip(px: vec8d, py: vec8d, n: int, ax: wp.float64, ay: wp.float64, bx: wp.float64, by: wp.float64):
+    """Clip polygon (px, py, n vertices) to the left half-plane of the directed edge a -> b."""
+    qx = vec8d()
+    qy = vec8d()
+    m = int(0)
+    ex = bx - ax
+    ey = by - ay
+    for i in range(n):
+        j = (i + n - 1) % n
+        di = ex * (py[i] - ay) - ey * (px[i] - ax)
+        dj = ex * (py[j] - ay) - ey * (px[j] - ax)
+        if (di >= wp.float64(0.0)) != (dj >= wp.float64(0.0)):
+            s = dj / (dj - di)
+            if m < 8:
+                qx[m] = px[j] + s * (px[i] - px[j])
+                qy[m] = py[j] + s * (py[i] - py[j])
+                m += 1
+        if di >= wp.float64(0.0) and m < 8:
+            qx[m] = px[i]
+            qy[m] = py[i]
+            m += 1
+    return qx, qy, m
+
+
+@wp.func
+def _frame(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d):
+    """Orthonormal in-plane axes of triangle a b c (e1 along a -> b) and its unit normal."""
+    e1 = wp.normalize(b - a)
+    nrm = wp.normalize(wp.cross(b - a, c - a))
+    return e1, wp.cross(nrm, e1), nrm
+
+
+@wp.func
+def _overlap(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d, pa: wp.vec3d, pb: wp.vec3d, pc: wp.vec3d):
+    """Master triangle (pa, pb, pc) projected on slave triangle (a, b, c)'s plane, clipped to it:
+    polygon in the slave's 2D frame (origin a)."""
+    e1, e2, nrm = _frame(a, b, c)
+    px = vec8d()
+    py = vec8d()
+    px[0] = wp.dot(pa - a, e1)
+    py[0] = wp.dot(pa - a, e2)
+    px[1] = wp.dot(pb - a, e1)
+    py[1] = wp.dot(pb - a, e2)
+    px[2] = wp.dot(pc - a, e1)
+    py[2] = wp.dot(pc - a, e2)
+    bx = wp.dot(b - a, e1)
+    cx = wp.dot(c - a, e1)
+    cy = wp.dot(c - a, e2)
+    z = wp.float64(0.0)
+    px, py, n = _clip(px, py, 3, z, z, bx, z)
+    px, py, n = _clip(px, py, n, bx, z, cx, cy)
+    px, py, n = _clip(px, py, n, cx, cy, z, z)
+    return px, py, n, bx, cx, cy
+
+
+@wp.func
+def _polygon_area(px: vec8d, py: vec8d, n: int):
+    s = wp.float64(0.0)
+    for i in range(n):
+        j = (i + 1) % n
+        s += px[i] * py[j] - px[j] * py[i]
+    return wp.abs(wp.float64(0.5) * s)
+
+
+@wp.func
+def _slave_triangle(quads: wp.array2d(dtype=wp.int32), f: int, k: int, x: wp.array(dtype=wp.vec3d),
+                    d: wp.array(dtype=wp.vec3d)):  # fmt: skip
+    """Triangle k of slave quad f (nodes k, k + 1 and the centre), at x + d."""
+    c = wp.vec3d()
+    for a in range(4):
+        c = c + wp.float64(0.25) * (x[quads[f, a]] + d[quads[f, a]])
+    na = quads[f, k]
+    nb = quads[f, (k + 1) % 4]
+    return x[na] + d[na], x[nb] + d[nb], c
+
+
+@wp.func
+def _centre(quads: wp.array2d(dtype=wp.int32), f: int, x: wp.array(dtype=wp.vec3d)):
+    c = wp.vec3d()
+    for a in range(4):
+        c = c + wp.float64(0.25) * x[quads[f, a]]
+    return c
+
+
+@wp.func
+def _facing(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d, pa: wp.vec3d, pb: wp.vec3d, pc: wp.vec3d,
+            min_cos: wp.float64):  # fmt: skip
+    """Whether the two triangles face each other (outward normals within acos(min_cos) of opposite)."""
+    ns = wp.normalize(wp.cross(b - a, c - a))
+    nm = wp.normalize(wp.cross(pb - pa, pc - pa))
+    return wp.dot(ns, nm) <= -min_cos
+
+
+@wp.kernel(enable_backward=False)
+def count_segments(
+    mesh: wp.uint64,
+    master_quads: wp.array2d(dtype=wp.int32),
+    slave_quads: wp.array2d(dtype=wp.int32),
+    x_ref: wp.array(dtype=wp.vec3d),
+    disp: wp.array(dtype=wp.vec3d),
+    reach: wp.float32,
+    min_cos: wp.float64,
+    min_area: wp.float64,
+    offsets: wp.array(dtype=wp.int32),
+    limit: wp.array(dtype=wp.int32),
+    segments: wp.array2d(dtype=wp.int32),
+    count: wp.array(dtype=wp.int32),
+):
+    """Slave triangle s = 4 f + k: count the master triangles within ``reach`` (mm) that face it
+    and overlap it by more than min_area (relative), and list the first limit[s] of them from
+    segments[offsets[s]]."""
+    s = wp.tid()
+    f = s // 4
+    k = s % 4
+    a, b, c = _slave_triangle(slave_quads, f, k, x_ref, disp)
+    lo = wp.min(wp.min(a, b), c)
+    hi = wp.max(wp.max(a, b), c)
+    r = wp.float64(reach)
+    lo = lo - wp.vec3d(r, r, r)
+    hi = hi + wp.vec3d(r, r, r)
+    q = wp.mesh_query_aabb(mesh, wp.vec3(wp.float32(lo[0]), wp.float32(lo[1]), wp.float32(lo[2])),
+                           wp.vec3(wp.float32(hi[0]), wp.float32(hi[1]), wp.float32(hi[2])))  # fmt: skip
+    t = int(0)
+    n_found = int(0)
+    while wp.mesh_query_aabb_next(q, t):
+        pa, pb, pc = _triangle(master_quads, t, x_ref, disp)
+        if _facing(a, b, c, pa, pb, pc, min_cos):
+            px, py, n, bx, cx, cy = _overlap(a, b, c, pa, pb, pc)
+            if n >= 3:
+                if _polygon_area(px, py, n) > min_area * wp.float64(0.5) * bx * cy:
+                    if n_found < limit[s]:
+                        segments[offsets[s] + n_found, 0] = s
+                        segments[offsets[s] + n_found, 1] = t
+                    n_found += 1
+    count[s] = n_found
+
+
+mat44d = wp.types.matrix(shape=(4, 4), dtype=wp.float64)
+mat49d = wp.types.matrix(shape=(4, 9), dtype=wp.float64)
+mat99d = wp.types.matrix(shape=(9, 9), dtype=wp.float64)
+vec9d = wp.types.vector(length=9, dtype=wp.float64)
+
+
+@wp.func
+def _block(m: mat99d, i: int, j: int):
+    b = wp.mat33d()
+    for r in range(3):
+        for c in range(3):
+            b[r, c] = m[3 * i + r, 3 * j + c]
+    return b
+
+
+@wp.kernel(enable_backward=False)
+def mortar_segments(
+    master_quads: wp.array2d(dtype=wp.int32),
+    slave_quads: wp.array2d(dtype=wp.int32),
+    slave_local: wp.array2d(dtype=wp.int32),
+    segments: wp.array2d(dtype=wp.int32),
+    x_ref: wp.array(dtype=wp.vec3d),
+    disp: wp.array(dtype=wp.vec3d),
+    multiplier: wp.array(dtype=wp.float64),
+    penalty: wp.float64,
+    weight: wp.float64,
+    margin: wp.float64,
+    conn: wp.array2d(dtype=wp.int32),
+    fe: wp.array2d(dtype=wp.vec3d),
+    ke: wp.array2d(dtype=wp.mat33d),
+    nodal: wp.array2d(dtype=wp.vec4d),
+    stiff: wp.array(dtype=wp.int32),
+):
+    """Segment q: its cell's forces and tangent blocks (written only where some point carries
+    pressure or is within ``margin`` mm of closing: stiff[q] = 1) and its slave nodes' integrals
+    nodal[q] = (int N_a w, int N_a g w, int N_a p w) (mm^2, mm^3, N).
+
+    For a fixed master plane the gap is linear in x, so its x-x Hessian vanishes and its x-p
+    Hessian and dg/dx = n are constant over the segment: the sums over points reduce to a
+    4 x 4 scalar matrix (slave-slave), 4 x 9 (slave-master) and 9 x 9 (master-master) terms."""
+    q = wp.tid()
+    s = segments[q, 0]
+    t = segments[q, 1]
+    f = s // 4
+    ks = s % 4
+    km = t % 4
+    mf = t // 4
+    a0, b0, c0 = _slave_triangle(slave_quads, f, ks, x_ref, disp)
+    pa, pb, pc = _triangle(master_quads, t, x_ref, disp)
+    px, py, n, bx, cx, cy = _overlap(a0, b0, c0, pa, pb, pc)
+    # reference over current area of the slave triangle: weights in reference measure
+    xa = x_ref[slave_quads[f, ks]]
+    ref_area = wp.length(wp.cross(x_ref[slave_quads[f, (ks + 1) % 4]] - xa, _centre(slave_quads, f, x_ref) - xa))
+    ratio = ref_area / (bx * cy)
+    w_n = wp.vec4d()
+    g_n = wp.vec4d()
+    p_n = wp.vec4d()
+    ss = mat44d()  # sum w eps N_a N_b
+    sm = mat49d()  # sum w eps N_a dg/dp
+    mm = mat99d()  # sum w (eps dg/dp dg/dp^T - p d2g/dp2)
+    fm = vec9d()  # sum w p dg/dp
+    hxp = mat49d()  # d2g/dx dp (rows 0-2 used), constant over the segment
+    nrm = wp.vec3d()
+    pw = wp.float64(0.0)
+    xw = wp.vec3d()
+    active = int(0)
+    for i in range(1, n - 1):
+        ex0 = px[i] - px[0]
+        ey0 = py[i] - py[0]
+        tri_area = wp.abs(wp.float64(0.5) * (ex0 * (py[i + 1] - py[0]) - (px[i + 1] - px[0]) * ey0))
+        for r in range(3):
+            # interior three-point rule: barycentric (2/3, 1/6, 1/6) and its rotations
+            l0 = wp.float64(1.0) / wp.float64(6.0)
+            l1 = wp.float64(1.0) / wp.float64(6.0)
+            l2 = wp.float64(1.0) / wp.float64(6.0)
+            if r == 0:
+                l0 = wp.float64(2.0) / wp.float64(3.0)
+            elif r == 1:
+                l1 = wp.float64(2.0) / wp.float64(3.0)
+            else:
+                l2 = wp.float64(2.0) / wp.float64(3.0)
+            ux = l0 * px[0] + l1 * px[i] + l2 * px[i + 1]
+            uy = l0 * py[0] + l1 * py[i] + l2 * py[i + 1]
+            w = tri_area / wp.float64(3.0) * ratio
+            # the point's place on the slave triangle, as shape values of the slave quad's nodes
+            lc = uy / cy
+            lb = (ux - cx * lc) / bx
+            la = wp.float64(1.0) - lb - lc
+            quarter = lc * wp.float64(0.25)
+            nsh = wp.vec4d(quarter, quarter, quarter, quarter)
+            nsh[ks] = nsh[ks] + la
+            nsh[(ks + 1) % 4] = nsh[(ks + 1) % 4] + lb
+            x = wp.vec3d()
+            lam = wp.float64(0.0)
+            for a in range(4):
+                node = slave_quads[f, a]
+                x = x + nsh[a] * (x_ref[node] + disp[node])
+                lam = lam + nsh[a] * multiplier[slave_local[f, a]]
+            g, dg = plane_gap_gradient(x, pa, pb, pc)
+            p = lam - penalty * g
+            w_n = w_n + w * nsh
+            g_n = g_n + (w * g) * nsh
+            # a point within ``margin`` of closing adds its penalty stiffness (not a force): the
+            # first iterate after a gap closes then does not overshoot deep into the other body
+            if p > -penalty * margin:
+                active = 1
+                wt = weight * w
+                nrm = wp.vec3d(dg[0], dg[1], dg[2])
+                for a in range(4):
+                    for b in range(4):
+                        ss[a, b] = ss[a, b] + wt * penalty * nsh[a] * nsh[b]
+                    for c in range(9):
+                        sm[a, c] = sm[a, c] + wt * penalty * nsh[a] * dg[3 + c]
+                for r2 in range(9):
+                    for c in range(9):
+                        mm[r2, c] = mm[r2, c] + wt * penalty * dg[3 + r2] * dg[3 + c]
+                if p > wp.float64(0.0):
+                    p_n = p_n + (wt * p) * nsh
+                    pw = pw + wt * p
+                    xw = xw + (wt * p) * x
+                    for r2 in range(9):
+                        fm[r2] = fm[r2] + wt * p * dg[3 + r2]
+    nodal[q, 0] = w_n
+    nodal[q, 1] = g_n
+    nodal[q, 2] = p_n
+    stiff[q] = active
+    if active == 0:
+        return
+    if pw > wp.float64(0.0):
+        # the gap's Hessian is affine in x: its pressure-weighted sum is the Hessian at the
+        # pressure-weighted centroid
+        _g, _dg, hg = plane_gap(xw / pw, pa, pb, pc)
+        for r2 in range(9):
+            for c in range(9):
+                mm[r2, c] = mm[r2, c] - pw * hg[3 + r2, 3 + c]
+        for r2 in range(3):
+            for c in range(9):
+                hxp[r2, c] = hg[r2, 3 + c]
+    for a in range(4):
+        conn[q, a] = slave_quads[f, a]
+        conn[q, 4 + a] = master_quads[mf, a]
+        fe[q, a] = -p_n[a] * nrm
+    nn = wp.outer(nrm, nrm)
+    nsh0 = wp.vec4d()
+    for a in range(4):
+        for b in range(4):
+            ke[q, 8 * a + b] = ss[a, b] * nn
+    for j in range(4):
+        cm = _coefficients(4 + j, nsh0, km)
+        fj = wp.vec3d()
+        for zb in range(1, 4):
+            fj = fj + cm[zb] * wp.vec3d(fm[3 * (zb - 1)], fm[3 * (zb - 1) + 1], fm[3 * (zb - 1) + 2])
+        fe[q, 4 + j] = -fj
+        for a in range(4):
+            blk = wp.mat33d()
+            for zb in range(1, 4):
+                col = 3 * (zb - 1)
+                v = wp.vec3d(sm[a, col], sm[a, col + 1], sm[a, col + 2])
+                h = wp.mat33d()
+                for r2 in range(3):
+                    for c in range(3):
+                        h[r2, c] = hxp[r2, col + c]
+                blk = blk + cm[zb] * (wp.outer(nrm, v) - p_n[a] * h)
+            ke[q, 8 * a + 4 + j] = blk
+            ke[q, 8 * (4 + j) + a] = wp.transpose(blk)
+        for i in range(4):
+            ci = _coefficients(4 + i, nsh0, km)
+            blk = wp.mat33d()
+            for za in range(1, 4):
+                for zb in range(1, 4):
+                    blk = blk + (ci[za] * cm[zb]) * _block(mm, za - 1, zb - 1)
+            ke[q, 8 * (4 + i) + 4 + j] = blk
+
+
+@wp.kernel(enable_backward=False)
+def merge_cells(
+    offsets: wp.array(dtype=wp.int32),
+    order: wp.array(dtype=wp.int32),
+    conn: wp.array2d(dtype=wp.int32),
+    fe: wp.array2d(dtype=wp.vec3d),
+    ke: wp.array2d(dtype=wp.mat33d),
+    conn_out: wp.array2d(dtype=wp.int32),
+    fe_out: wp.array2d(dtype=wp.vec3d),
+    ke_out: wp.array2d(dtype=wp.mat33d),
+):
+    """Cell i sums the segments order[offsets[i]:offsets[i + 1]], which share its 8 nodes (one
+    slave quad against one master quad), in a fixed order."""
+    i, k = wp.tid()
+    first = order[offsets[i]]
+    if k < 8:
+        conn_out[i, k] = conn[first, k]
+        f = wp.vec3d()
+        for j in range(offsets[i], offsets[i + 1]):
+            f = f + fe[order[j], k]
+        fe_out[i, k] = f
+    b = wp.mat33d()
+    for j in range(offsets[i], offsets[i + 1]):
+        b = b + ke[order[j], k]
+    ke_out[i, k] = b

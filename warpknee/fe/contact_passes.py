@@ -1,0 +1,232 @@
+"""One pass of a contact pair: contact points of a slave surface against a master surface.
+
+Two formulations differ only in where the contact points lie (the kernel is shared):
+
+- mortar (default): the slave faces' Gauss points (``order`` x ``order`` per face), each with
+  its share of the face's area. The multiplier is interpolated from the slave nodes and its
+  augmented-Lagrangian update drives each node's weighted gap
+  g_a = sum_q N_a(q) w_q g_q / A_a to zero: one constraint per slave node, integrated over the
+  surface, is what lets non-matching meshes carry a uniform pressure (the contact patch test),
+  where node-to-surface contact lumps the load at nodes and does not.
+- node-to-surface: one point per slave node with its tributary area (one query per node).
+
+The penalty is eps = penalty_factor * modulus / h (MPa/mm), h the slave's mean edge length.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from warpknee.kernels import contact as kc
+from warpknee.kernels import mortar as km
+
+from .contact_surface import ContactSurface
+
+
+def node_points(slave: ContactSurface):
+    """One row per slave node (the node four times), N = (1, 0, 0, 0), weight its area."""
+    n = len(slave.nodes)
+    shape = np.zeros((n, 4))
+    shape[:, 0] = 1.0
+    local = np.repeat(np.arange(n, dtype=np.int32)[:, None], 4, axis=1)
+    return slave.nodes[local].astype(np.int32), local, np.arange(n, dtype=np.int32), shape, slave.node_area.copy()
+
+
+class ContactPass:
+    """Slave contact points against the master's triangles, with multipliers on slave nodes."""
+
+    width = 8  # cell nodes: 4 of the slave row, 4 of the master quad
+
+    def __init__(self, slave: ContactSurface, master: ContactSurface, weight: float, penalty_factor: float,
+                 modulus: float, rows) -> None:  # fmt: skip
+        """rows: (row nodes (m, 4) global, row nodes local to the slave, row of each point,
+        shape values (n, 4), weights (n,) mm^2), from ``node_points``."""
+        d = slave.device
+        self.slave, self.master, self.weight = slave, master, weight
+        self.eps = penalty_factor * modulus / slave.edge_length
+        quads, local, face, shape, w = rows
+        n_pts = len(face)
+        self.n_points = n_pts
+        # each slave node's row of (point, N_a w / A_a): its weighted average of point values
+        node_of = local[face].ravel()
+        nw = (shape * w[:, None]).ravel()
+        keep = nw != 0.0
+        node_of, nw = node_of[keep], nw[keep]
+        pts = np.repeat(np.arange(n_pts, dtype=np.int32), 4)[keep]
+        area = np.bincount(node_of, weights=nw, minlength=len(slave.nodes))
+        order = np.argsort(node_of, kind="stable")
+        offsets = np.zeros(len(slave.nodes) + 1, dtype=np.int32)
+        np.cumsum(np.bincount(node_of, minlength=len(slave.nodes)), out=offsets[1:])
+        self._offsets = wp.array(offsets, dtype=wp.int32, device=d)
+        self._points = wp.array(pts[order], dtype=wp.int32, device=d)
+        self._coef = wp.array(nw[order] / area[node_of[order]], dtype=wp.float64, device=d)
+        self._rows = wp.array(quads, dtype=wp.int32, device=d)
+        self._local = wp.array(local, dtype=wp.int32, device=d)
+        self._face_of = wp.array(face, dtype=wp.int32, device=d)
+        self._shape = wp.array(shape, dtype=kc.vec4d, device=d)
+        self._weight = wp.array(w, dtype=wp.float64, device=d)
+        self.multiplier = wp.zeros(len(slave.nodes), dtype=wp.float64, device=d)
+        self.face = wp.full(n_pts, -1, dtype=wp.int32, device=d)
+        self.conn = wp.zeros((n_pts, 8), dtype=wp.int32, device=d)
+        self.fe = wp.zeros((n_pts, 8), dtype=wp.vec3d, device=d)
+        self.ke = wp.zeros((n_pts, 64), dtype=wp.mat33d, device=d)
+        self.gap = wp.zeros(n_pts, dtype=wp.float64, device=d)
+        self.pressure = wp.zeros(n_pts, dtype=wp.float64, device=d)
+        self._nodal = wp.zeros(len(slave.nodes), dtype=wp.float64, device=d)
+
+    def evaluate(self, x_ref: wp.array, disp: wp.array, search: float) -> None:
+        wp.launch(
+            kc.surface_points,
+            dim=self.n_points,
+            inputs=[self.master.mesh.id, self.master.quads_dev, self._rows, self._local, self._face_of, self._shape,
+                    self._weight, x_ref, disp, self.multiplier, self.eps, self.weight, float(search), 0.05,
+                    self.face, self.conn, self.fe, self.ke, self.gap, self.pressure],
+            device=self.slave.device,
+        )  # fmt: skip
+
+    def nodal_average(self, values: wp.array) -> np.ndarray:
+        """sum_q N_a w_q v_q / A_a at each slave node (the weighted gap for v = g)."""
+        inputs = [self._offsets, self._points, self._coef, values, self._nodal]
+        wp.launch(kc.weighted_sums, dim=len(self.slave.nodes), inputs=inputs, device=self.slave.device)
+        return self._nodal.numpy().copy()
+
+    def cells(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cells that carry pressure: nodes (m, 8), local forces (m, 8, 3), blocks (m, 64, 3, 3)."""
+        on = self.pressure.numpy() > 0
+        return self.conn.numpy()[on], self.fe.numpy()[on], self.ke.numpy()[on]
+
+    def penetration(self) -> float:
+        """Largest weighted penetration (mm) among slave nodes that carry pressure."""
+        on = self.nodal_average(self.pressure) > 0
+        return float(max(0.0, -self.nodal_average(self.gap)[on].min())) if np.any(on) else 0.0
+
+    def augment(self) -> None:
+        lam = self.multiplier.numpy() - self.eps * self.nodal_average(self.gap)
+        self.multiplier.assign(np.maximum(lam, 0.0))
+
+
+SLOTS = 16  # segments per slave triangle kept by the first search
+
+
+class MortarPass:
+    """Segment-to-segment integration of the slave surface against the master (kernels.mortar),
+    with multipliers on slave nodes driven by their weighted gaps."""
+
+    width = 8
+
+    def __init__(self, slave: ContactSurface, master: ContactSurface, weight: float, penalty_factor: float,
+                 modulus: float, min_cos: float = 0.2, margin: float = 0.0) -> None:  # fmt: skip
+        """min_cos: triangles face each other when their normals are within acos(min_cos) of
+        opposite; margin (mm): points this close to closing add their stiffness to the tangent."""
+        d = slave.device
+        self.slave, self.master, self.weight = slave, master, weight
+        self.eps = penalty_factor * modulus / slave.edge_length
+        self.min_cos = min_cos
+        self.margin = margin
+        self._quads = wp.array(slave.quads, dtype=wp.int32, device=d)
+        self._local = slave.local_quads
+        self._local_dev = wp.array(slave.local_quads, dtype=wp.int32, device=d)
+        n_tri = 4 * len(slave.quads)
+        self._counts = wp.zeros(n_tri, dtype=wp.int32, device=d)
+        self._slot_offsets = wp.array(SLOTS * np.arange(n_tri, dtype=np.int32), dtype=wp.int32, device=d)
+        self._slot_limit = wp.full(n_tri, SLOTS, dtype=wp.int32, device=d)
+        self._slots = wp.zeros((n_tri * SLOTS, 2), dtype=wp.int32, device=d)
+        self.multiplier = wp.zeros(len(slave.nodes), dtype=wp.float64, device=d)
+        self.n_segments = 0
+        self._capacity = -1
+        self._allocate(4 * len(slave.quads))
+
+    def _allocate(self, m: int) -> None:
+        d = self.slave.device
+        self._capacity = m
+        self.segments = wp.zeros((m, 2), dtype=wp.int32, device=d)
+        self.conn = wp.zeros((m, 8), dtype=wp.int32, device=d)
+        self.fe = wp.zeros((m, 8), dtype=wp.vec3d, device=d)
+        self.ke = wp.zeros((m, 64), dtype=wp.mat33d, device=d)
+        self.nodal = wp.zeros((m, 3), dtype=kc.vec4d, device=d)
+        self.stiff = wp.zeros(m, dtype=wp.int32, device=d)
+
+    def evaluate(self, x_ref: wp.array, disp: wp.array, search: float) -> None:
+        d = self.slave.device
+        m = self.master
+        n_tri = len(self._counts)
+        args = [m.mesh.id, m.quads_dev, self._quads, x_ref, disp, float(search), self.min_cos, 1e-10]
+        # one search with SLOTS places per slave triangle; a second, sized exactly, only if too few
+        wp.launch(km.count_segments, dim=n_tri, inputs=[*args, self._slot_offsets, self._slot_limit, self._slots,
+                                                        self._counts], device=d)  # fmt: skip
+        counts = self._counts.numpy()
+        if counts.max(initial=0) > SLOTS:
+            offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
+            slots = wp.zeros((int(counts.sum()), 2), dtype=wp.int32, device=d)
+            wp.launch(km.count_segments, dim=n_tri, inputs=[*args, wp.array(offsets, dtype=wp.int32, device=d),
+                                                            self._counts, slots, self._counts], device=d)  # fmt: skip
+            found = slots.numpy()
+        else:
+            keep = np.arange(SLOTS)[None, :] < counts[:, None]
+            found = self._slots.numpy().reshape(n_tri, SLOTS, 2)[keep]
+        total = len(found)
+        if total > self._capacity:
+            self._allocate(int(1.5 * total))
+        if total:
+            wp.copy(self.segments, wp.array(found, dtype=wp.int32, device=d), count=2 * total)
+        self.n_segments = total
+        if total:
+            wp.launch(
+                km.mortar_segments,
+                dim=total,
+                inputs=[m.quads_dev, self._quads, self._local_dev, self.segments, x_ref, disp, self.multiplier,
+                        self.eps, self.weight, self.margin, self.conn, self.fe, self.ke, self.nodal,
+                        self.stiff],
+                device=d,
+            )  # fmt: skip
+
+    def cells(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pairs of a slave quad and a master quad that carry pressure, their segments summed:
+        nodes (m, 8), local forces (m, 8, 3), blocks (m, 64, 3, 3)."""
+        n = self.n_segments
+        on = np.flatnonzero(self.stiff.numpy()[:n])
+        seg = self.segments.numpy()[on]
+        key = (seg[:, 0] // 4).astype(np.int64) * len(self.master.quads) + seg[:, 1] // 4
+        uniq, inv = np.unique(key, return_inverse=True)
+        order = on[np.argsort(inv, kind="stable")].astype(np.int32)
+        offsets = np.zeros(len(uniq) + 1, dtype=np.int32)
+        np.cumsum(np.bincount(inv, minlength=len(uniq)), out=offsets[1:])
+        d = self.slave.device
+        m = len(uniq)
+        conn = wp.zeros((m, 8), dtype=wp.int32, device=d)
+        fe = wp.zeros((m, 8), dtype=wp.vec3d, device=d)
+        ke = wp.zeros((m, 64), dtype=wp.mat33d, device=d)
+        if m:
+            inputs = [wp.array(offsets, dtype=wp.int32, device=d), wp.array(order, dtype=wp.int32, device=d),
+                      self.conn, self.fe, self.ke, conn, fe, ke]  # fmt: skip
+            wp.launch(km.merge_cells, dim=(m, 64), inputs=inputs, device=d)
+        return conn.numpy(), fe.numpy(), ke.numpy()
+
+    def nodal_sums(self) -> np.ndarray:
+        """Per slave node: covered area (mm^2), int N g (mm^3) and int N p (N), (n, 3)."""
+        n = self.n_segments
+        out = np.zeros((len(self.slave.nodes), 3))
+        if n:
+            seg = self.segments.numpy()[:n, 0] // 4
+            rows = self._local[seg]  # (n, 4)
+            vals = self.nodal.numpy()[:n]  # (n, 3, 4)
+            for c in range(3):
+                out[:, c] = np.bincount(rows.ravel(), weights=vals[:, c, :].ravel(), minlength=len(out))
+        return out
+
+    def weighted_gap(self) -> np.ndarray:
+        """Each slave node's gap (mm) averaged over its covered area; +inf where uncovered."""
+        s = self.nodal_sums()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(s[:, 0] > 0, s[:, 1] / s[:, 0], np.inf)
+
+    def penetration(self) -> float:
+        """Largest weighted penetration (mm) among slave nodes that carry pressure."""
+        on = self.nodal_sums()[:, 2] > 0
+        return float(max(0.0, -self.weighted_gap()[on].min())) if np.any(on) else 0.0
+
+    def augment(self) -> None:
+        g = self.weighted_gap()
+        lam = np.where(np.isfinite(g), self.multiplier.numpy() - self.eps * np.where(np.isfinite(g), g, 0.0), 0.0)
+        self.multiplier.assign(np.maximum(lam, 0.0))
