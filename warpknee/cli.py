@@ -91,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmarks (they measure, they do not assert)")
     b.add_argument("what", choices=("kernels", "solver", "fibrils", "contact"))
     b.add_argument("--sizes", type=lambda v: [int(x) for x in v.split(",")], default=None,
-                   help="comma-separated problem sizes (elements for kernels and contact, dofs for solver)")  # fmt: skip
+                   help="comma-separated sizes (elements: kernels, contact; dofs: solver)")  # fmt: skip
     b.add_argument("--device", default="cpu")
     b.add_argument("--no-peer", action="store_true", help="skip the scikit-fem peer (kernels)")
     b.add_argument(

@@ -77,6 +77,8 @@ class NewtonSolver:
         self._du = wp.zeros(problem.n, dtype=wp.vec3d, device=problem.device)
         self._kd = wp.zeros(problem.n, dtype=wp.vec3d, device=problem.device)
         self._setups = 0
+        # called after each residual: (load factor, iteration, relative residual, linear iterations)
+        self.on_iteration = None
 
     # -- one linear solve with the current matrix --------------------------------------------
     def _solve(self, rhs: np.ndarray, stats: StepStats) -> tuple[np.ndarray, int]:
@@ -110,7 +112,13 @@ class NewtonSolver:
             prob.matrix.mv(self._kd, self._rhs)
             rhs = rhs - self._rhs.numpy()
         du, lits = self._solve(rhs, stats)
-        u = u + d + np.where(self.free, du, 0.0)
+        du = np.where(self.free, du, 0.0)
+        if not np.any(d) and opt.line_search:
+            # a load step from an equilibrium: the predictor is a Newton step like the others,
+            # and a contact closing within it must not throw the bodies deep into each other
+            u = self._line_search(u, du, ev, target)
+        else:
+            u = u + d + du
         residuals: list[float] = []
         lin: list[int] = [lits]
         reference = max(np.linalg.norm(target.force), 1e-300)
@@ -122,6 +130,8 @@ class NewtonSolver:
             residuals.append(rnorm)
             reaction = float(np.linalg.norm(ev.internal[prob.fixed])) if prob.fixed.any() else 0.0
             reference = max(reference, reaction, np.linalg.norm(ev.external), residuals[0])
+            if self.on_iteration is not None:
+                self.on_iteration(t, it, rnorm / reference, lin[-1])
             if rnorm <= opt.rtol * reference or rnorm <= opt.atol:
                 self.u, self.last = u, ev
                 return IncrementRecord(t, it, residuals, lin)

@@ -32,9 +32,10 @@ class LoadState:
     displacement: np.ndarray
     force: np.ndarray
     pressure: np.ndarray
+    prestrain: float = 1.0  # share of the ligaments' reference strains applied (0 ... 1)
 
     def copy(self) -> LoadState:
-        return LoadState(self.displacement.copy(), self.force.copy(), self.pressure.copy())
+        return LoadState(self.displacement.copy(), self.force.copy(), self.pressure.copy(), self.prestrain)
 
     def blend(self, other: LoadState, t: float) -> LoadState:
         """(1 - t) self + t other."""
@@ -42,6 +43,7 @@ class LoadState:
             (1 - t) * self.displacement + t * other.displacement,
             (1 - t) * self.force + t * other.force,
             (1 - t) * self.pressure + t * other.pressure,
+            (1 - t) * self.prestrain + t * other.prestrain,
         )
 
 
@@ -72,6 +74,7 @@ class StaticProblem:
         springs: SpringSet | None = None,
         symmetric_tangent: bool = True,
         extra_families: list | None = None,
+        body_springs: dict[int, tuple[float, float]] | None = None,
     ) -> None:
         """``symmetric_tangent=False`` keeps the non-symmetric parts of follower pressure and fixed
         body moments in the tangent (quadratic convergence, direct solver only). ``extra_families`` are
@@ -102,6 +105,9 @@ class StaticProblem:
         if self.contact is not None:
             cand = self.contact.candidate_conn(x_ext)
             seed = [expand_contributions(cand, *self._slave_args)] if len(cand) else []
+        # weak grounded springs on body dofs (index -> (N/mm, N mm/rad)): they keep a body whose
+        # contacts are still open from floating; their forces are reported, and should be small
+        self.body_springs = dict(body_springs or {})
         self._build_assembly(seed)
         self.u = wp.zeros(self.n, dtype=wp.vec3d, device=self.device)
         self.f_int = wp.zeros(self.n, dtype=wp.vec3d, device=self.device)
@@ -140,6 +146,16 @@ class StaticProblem:
             self._body_diag = wp.array(np.searchsorted(keys, rn * self.n + rn).astype(np.int32), dtype=wp.int32,
                                        device=self.device)  # fmt: skip
             self._body_blocks = wp.zeros(len(rn), dtype=wp.mat33d, device=self.device)
+            if self.body_springs:
+                idx = list(self.body_springs)
+                nodes = np.array([rigid.t_node(b) for b in idx] + [rigid.r_node(b) for b in idx], dtype=np.int64)
+                k = [self.body_springs[b][0] for b in idx] + [self.body_springs[b][1] for b in idx]
+                self._spring_nodes = nodes
+                self._spring_k = np.array(k, dtype=float)
+                self._spring_diag = wp.array(np.searchsorted(keys, nodes * self.n + nodes).astype(np.int32),
+                                             dtype=wp.int32, device=self.device)  # fmt: skip
+                eye = np.eye(3)[None] * self._spring_k[:, None, None]
+                self._spring_blocks = wp.array(eye, dtype=wp.mat33d, device=self.device)
 
     def _contact_blocks(self, conn: np.ndarray, ke: np.ndarray) -> bool:
         """Add contact blocks to the matrix; False if the pattern had to grow (evaluate again)."""
@@ -227,6 +243,8 @@ class StaticProblem:
         f_int = self.f_int.numpy().copy()
         if want_tangent:
             self.hex_gather.blocks(self.solid.ke, self.matrix, self.left_ops, self.right_ops, add=False)
+        if self.springs is not None:
+            self.springs.set_prestrain(loads.prestrain)
         for fam, gather in zip(self.families, self.family_gathers, strict=True):
             fam.evaluate(self.x_ext, self.u, want_tangent)
             gather.vectors(fam.fe, self.f_tmp)
@@ -277,4 +295,17 @@ class StaticProblem:
             self._body_blocks.assign(g)
             wp.launch(ks.add_blocks, dim=len(g), inputs=[self._body_diag, self._body_blocks, self.matrix.values],
                       device=self.device)  # fmt: skip
+        if self.body_springs:
+            internal[self._spring_nodes] += self._spring_k[:, None] * u[self._spring_nodes]
+            if want_tangent:
+                inputs = [self._spring_diag, self._spring_blocks, self.matrix.values]
+                wp.launch(ks.add_blocks, dim=len(self._spring_nodes), inputs=inputs, device=self.device)
         return Evaluation(internal - external, internal, external, None, area)
+
+    def spring_loads(self, u: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Per body index with a stabilising spring: its force (N) and generalised moment (N mm)."""
+        out = {}
+        for i, b in enumerate(self.body_springs):
+            kt, kr = self.body_springs[b]
+            out[b] = (kt * u[self._spring_nodes[i]], kr * u[self._spring_nodes[len(self.body_springs) + i]])
+        return out

@@ -24,7 +24,9 @@ class SpringSet:
             bad = self.bundles[self.owner[np.argmin(lref)]].name
             raise ValueError(f"ligament {bad}: a strand has coincident insertions")
         self.reference_length = lref
+        self.reference_strain = eref
         self.slack_length = lref / (1.0 + eref)
+        self._prestrain = 1.0
         m = len(self.ends)
         self.device = device
         self.ends_dev = wp.array(self.ends, dtype=wp.int32, device=device)
@@ -35,6 +37,14 @@ class SpringSet:
         self.ke = wp.zeros((m, 4), dtype=wp.mat33d, device=device)
         self.force = wp.zeros(m, dtype=wp.float64, device=device)
         self.strain = wp.zeros(m, dtype=wp.float64, device=device)
+
+    def set_prestrain(self, share: float) -> None:
+        """Apply ``share`` (0 ... 1) of the reference strains: L0 = Lref / (1 + share eps_ref),
+        so a prestrain step can be ramped (and cut back) like a load."""
+        if share != self._prestrain:
+            self._prestrain = float(share)
+            self.slack_length = self.reference_length / (1.0 + share * self.reference_strain)
+            self.l0.assign(self.slack_length)
 
     @property
     def conn(self) -> np.ndarray:
