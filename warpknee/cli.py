@@ -102,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("--out", default=None, help="also write the table as JSON here")
     b.set_defaults(func=_bench)
+    from warpknee.cli_knee import add_commands
+
+    add_commands(sub)
     return p
 
 

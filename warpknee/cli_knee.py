@@ -1,0 +1,95 @@
+"""The knee commands of ``warpknee``: ``mesh generate|inspect|export`` and ``study compression``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+MODELS = ("simplified", "refined")
+
+
+def add_commands(sub) -> None:
+    m = sub.add_parser("mesh", help="the parametric knee's meshes: generate, inspect, export")
+    msub = m.add_subparsers(dest="mesh_command", required=True)
+    g = msub.add_parser("generate", help="write meshes/<model>.vtu and the parameters that made it")
+    g.add_argument("model", nargs="?", choices=MODELS + ("all",), default="all")
+    g.add_argument("--out", default="meshes", help="folder (default: meshes)")
+    g.set_defaults(func=_generate)
+    i = msub.add_parser("inspect", help="counts, scaled Jacobians, watertightness, initial gaps, zones")
+    i.add_argument("model", nargs="?", choices=MODELS, default="simplified")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=_inspect)
+    e = msub.add_parser("export", help="write the mesh in another format (by suffix: .inp, .msh, .vtu, ...)")
+    e.add_argument("model", choices=MODELS)
+    e.add_argument("path", help="output file")
+    e.set_defaults(func=_export)
+    s = sub.add_parser("study", help="knee studies without muscles")
+    s.add_argument("name", choices=("compression",))
+    s.add_argument("--model", choices=MODELS, default="simplified")
+    s.add_argument("--max-force", type=float, default=2000.0, help="N (compression)")
+    s.add_argument("--levels", type=int, default=8, help="load levels (compression)")
+    s.add_argument("--device", default="cpu")
+    s.add_argument("--out", default=None, help="output folder (default: runs/<study>-<model>)")
+    s.add_argument("--json", action="store_true", help="print summary.json")
+    s.set_defaults(func=_study)
+
+
+def _knee(model: str):
+    from warpknee.knee import Knee
+
+    return Knee.parametric(model)
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from warpknee.geometry.knee.files import write_mesh
+
+    for model in MODELS if args.model == "all" else (args.model,):
+        knee = _knee(model)
+        path = write_mesh(knee, Path(args.out) / f"{model}.vtu")
+        print(f"{model}: {knee.mesh.n_elements:,} hexahedra, {knee.mesh.n_nodes:,} nodes -> {path}")
+    return 0
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    from warpknee.fe.device import init_warp
+    from warpknee.geometry.knee.files import inspect
+
+    init_warp()
+    report = inspect(_knee(args.model))
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"{args.model}: {report['elements']:,} hexahedra, {report['nodes']:,} nodes; smallest scaled Jacobian "
+          f"{report['min_scaled_jacobian']:.3f} ({report['non_positive_jacobians']} non-positive)")  # fmt: skip
+    for name, p in report["parts"].items():
+        zones = " / ".join(f"{100 * f:.1f}" for f in p.get("layer_fractions", []))
+        th = p.get("thickness_mm", {})
+        print(f"  {name:26s} {p['elements']:7,d} el.  min SJ {p['min_scaled_jacobian']:.3f}  open edges "
+              f"{p['open_edges']}  thickness {th.get('mean', 0):.2f} mm  layers % {zones}")  # fmt: skip
+    for name, c in report["contact"].items():
+        print(f"  contact {name:12s} smallest gap {c['smallest_gap_mm']:+.3f} mm, "
+              f"largest penetration {c['largest_penetration_mm']:.3f} mm")  # fmt: skip
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from warpknee.geometry.knee.files import write_mesh
+
+    print(write_mesh(_knee(args.model), args.path))
+    return 0
+
+
+def _study(args: argparse.Namespace) -> int:
+    from warpknee.fe.device import init_warp, resolve_device
+    from warpknee.studies.compression import run_compression
+    from warpknee.studies.knee_state import KneeRunOptions
+
+    init_warp()
+    out = Path(args.out or f"runs/{args.name}-{args.model}")
+    opts = KneeRunOptions(device=resolve_device(args.device))
+    summary = run_compression(_knee(args.model), out, args.max_force, args.levels, opts)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    print(f"wrote {out / 'summary.json'}, {out / 'levels.csv'} and figures in {out / 'figures'}")
+    return 0

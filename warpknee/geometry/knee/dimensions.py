@@ -1,0 +1,105 @@
+"""Dimensions of the parametric knee (METHOD section 4.2) and its two resolutions. mm, degrees.
+
+Femur frame: X anterior, Y superior, Z lateral (a right knee), origin at the knee centre, the
+midpoint of the condylar flexion axis. Bone radii are of the subchondral bone; the articular
+surface lies one cartilage thickness outside.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+
+
+@dataclass(frozen=True)
+class KneeDimensions:
+    # femoral condyles: sagittal profile a posterior arc about the flexion axis and a distal arc
+    # of twice its radius tangent to it; convex across their width
+    condyle_posterior_radius: float = 17.0
+    condyle_distal_radius: float = 34.0
+    condyle_width: float = 26.0
+    notch_width: float = 18.0
+    condyle_frontal_radius: float = 15.0
+    condyle_posterior_arc_deg: float = 110.0  # from the distal point up behind the axis
+    condyle_anterior_arc_deg: float = 15.0  # of the distal arc, in front of the distal point
+    condyle_anterior_radius: float = 12.0  # then a tighter arc rising towards the trochlea
+    condyle_anterior_end_deg: float = 70.0
+    femoral_cartilage: float = 2.0
+    edge_thickness_ratio: float = 0.6  # cartilage at the edges of a layer / at its centre
+    # trochlea: a groove on an arc about the flexion axis
+    trochlea_radius: float = 32.0
+    trochlea_half_width: float = 20.0
+    trochlea_groove_depth: float = 4.0
+    trochlea_from_deg: float = -20.0  # angle from +X towards +Y
+    trochlea_to_deg: float = 60.0
+    # tibial plateaus (centres on X = 0)
+    medial_plateau_ap: float = 40.0
+    medial_plateau_ml: float = 29.0
+    lateral_plateau_ap: float = 33.0
+    lateral_plateau_ml: float = 31.5
+    plateau_gap: float = 5.0
+    medial_slope_deg: float = 8.0
+    lateral_slope_deg: float = 10.0
+    medial_sagittal_radius: float = 80.0  # concave
+    medial_frontal_radius: float = 150.0  # concave
+    lateral_sagittal_radius: float = 23.0  # convex
+    medial_tibial_cartilage: float = 2.5
+    lateral_tibial_cartilage: float = 3.0
+    plateau_squareness: float = 0.6  # outline between a rectangle (0) and an ellipse (1)
+    # menisci: C-shaped wedges over the plateau periphery
+    meniscus_width: float = 9.0
+    meniscus_height: float = 6.5
+    meniscus_inner_height: float = 0.8
+    meniscus_min_femur_gap: float = 1.2  # the inner edge stops where the femur comes this close
+    medial_meniscus_opening_deg: float = 70.0
+    lateral_meniscus_opening_deg: float = 30.0
+    horn_length: float = 5.0
+    # patella: its articular surface fits the trochlear groove across, flat along its length
+    patella_width: float = 43.0
+    patella_height: float = 34.0
+    patella_thickness: float = 20.0
+    patella_cartilage: float = 3.5
+    patella_articular_width: float = 36.0
+    patella_articular_height: float = 28.0
+    patella_angle_deg: float = 30.0  # where on the trochlea it sits at full extension
+    # initial clearance between facing articular surfaces
+    clearance: float = 0.08
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> KneeDimensions:
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown knee dimensions: {', '.join(sorted(unknown))}")
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class Resolution:
+    name: str
+    element_size: float  # mm in-plane
+    cartilage_fractions: tuple[float, ...]  # depths of the node layers from the articular surface
+    meniscus_layers: int
+    meniscus_radial: int
+    fibrils: bool
+    depth_dependent: bool
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+RESOLUTIONS = {
+    "simplified": Resolution("simplified", 1.8, (0.0, 0.5, 1.0), 2, 3, False, False),
+    # six layers with zone boundaries at 15 % and 37.5 % of the thickness
+    "refined": Resolution("refined", 1.0, (0.0, 0.075, 0.15, 0.2625, 0.375, 0.6875, 1.0), 5, 8, True, True),
+}
+
+
+@dataclass(frozen=True)
+class KneeSpec:
+    """Everything the generated knee depends on."""
+
+    resolution: Resolution
+    dimensions: KneeDimensions = field(default_factory=KneeDimensions)

@@ -1,0 +1,25 @@
+"""Distances along rays to a quad surface (through a ``wp.Mesh`` of its triangles)."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from warpknee.kernels import raycast as kr
+
+
+def ray_distances(points: np.ndarray, quads: np.ndarray, origins: np.ndarray, directions: np.ndarray,
+                  max_distance: float = 1e4, device: str = "cpu") -> np.ndarray:  # fmt: skip
+    """Distance (mm) from each origin along its direction to the surface; NaN where it misses."""
+    tri = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]]).astype(np.int32)
+    mesh = wp.Mesh(points=wp.array(points.astype(np.float32), dtype=wp.vec3, device=device),
+                   indices=wp.array(tri.ravel(), dtype=wp.int32, device=device))  # fmt: skip
+    d = np.asarray(directions, dtype=float).reshape(-1, 3)
+    d = np.broadcast_to(d / np.linalg.norm(d, axis=1)[:, None], (len(origins), 3))
+    out = wp.zeros(len(origins), dtype=wp.float32, device=device)
+    wp.launch(kr.ray_distances, dim=len(origins),
+              inputs=[mesh.id, wp.array(np.asarray(origins, np.float32), dtype=wp.vec3, device=device),
+                      wp.array(np.ascontiguousarray(d, np.float32), dtype=wp.vec3, device=device),
+                      float(max_distance), out], device=device)  # fmt: skip
+    t = out.numpy().astype(float)
+    return np.where(t < 0, np.nan, t)

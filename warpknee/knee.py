@@ -1,0 +1,185 @@
+"""The knee model: its mesh, bones, materials, fibril networks, ligaments and contact pairs
+(METHOD section 4), built from the parametric geometry or read from meshes."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+from importlib import resources
+
+import numpy as np
+
+from warpknee.fe.builder import ProblemLayout, build_problem
+from warpknee.fe.contact import ContactOptions
+from warpknee.geometry.knee.assemble import assemble
+from warpknee.geometry.knee.dimensions import RESOLUTIONS, KneeDimensions, KneeSpec
+from warpknee.geometry.knee.parts import patella_frame
+from warpknee.geometry.mesh import HexMesh
+from warpknee.geometry.networks import Layered, cartilage_network, meniscus_network
+from warpknee.model import NeoHookean
+from warpknee.model.bodies import CARDAN, RigidBody
+from warpknee.model.fibrils import HexFibrils, Membranes
+from warpknee.model.ligaments import BodyPoint, LigamentBundle
+from warpknee.model.materials import Material, Ogden
+from warpknee.msk.jcs import KNEE_RIGHT
+
+CARTILAGE_PARTS = ("femoral cartilage medial", "femoral cartilage lateral", "trochlear cartilage",
+                   "tibial cartilage medial", "tibial cartilage lateral", "patellar cartilage")  # fmt: skip
+MENISCI = ("meniscus medial", "meniscus lateral")
+
+
+@dataclass
+class ContactSpec:
+    """A contact pair: the first surface is the slave; regions tag nodes of a surface."""
+
+    name: str
+    slave: str
+    master: str
+    modulus: float
+    regions: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # surface -> region -> nodes
+
+
+def load_ligaments(patella_centre: np.ndarray) -> list[LigamentBundle]:
+    """The bundles of ``warpknee/data/ligaments.csv``; patella points move with the patella centre."""
+    text = resources.files("warpknee.data").joinpath("ligaments.csv").read_text()
+    rows = csv.DictReader(line for line in text.splitlines() if not line.startswith("#"))
+    out = []
+    for r in rows:
+        ends = []
+        for end in ("from", "to"):
+            body = r[f"{end}_body"]
+            at = np.array([float(r[f"{end}_{c}"]) for c in "xyz"])
+            if body == "patella":
+                at = at + patella_centre
+            ends.append(BodyPoint(body, tuple(float(v) for v in at)))
+        out.append(LigamentBundle(r["name"], ((ends[0], ends[1]),), float(r["stiffness"]),
+                                  float(r["reference_strain"]), area_mm2=float(r["area"])))  # fmt: skip
+    return out
+
+
+@dataclass
+class Knee:
+    """A knee ready to be loaded: ``Knee.parametric("simplified" | "refined")``."""
+
+    name: str
+    mesh: HexMesh
+    bodies: list[RigidBody]
+    ligaments: list[LigamentBundle]
+    materials: list[tuple[Material, np.ndarray]]
+    contacts: list[ContactSpec]
+    fibrils: list[HexFibrils] = field(default_factory=list)
+    membranes: list[Membranes] = field(default_factory=list)
+    spec: KneeSpec | None = None
+    layers: dict = field(default_factory=dict)  # part -> (element layers (k, c), column normals)
+
+    @classmethod
+    def parametric(cls, resolution: str = "simplified", dimensions: KneeDimensions | None = None) -> Knee:
+        """The embedded knee at a resolution (METHOD 4.2), deterministic from its dimensions."""
+        if resolution not in RESOLUTIONS:
+            raise ValueError(f"knee resolution {resolution!r}: expected one of {', '.join(RESOLUTIONS)}")
+        spec = KneeSpec(RESOLUTIONS[resolution], dimensions or KneeDimensions())
+        mesh, info = assemble(spec)
+        return cls._from_parts(resolution, mesh, info, spec)
+
+    @classmethod
+    def _from_parts(cls, name: str, mesh: HexMesh, info: dict, spec: KneeSpec) -> Knee:
+        d, res = spec.dimensions, spec.resolution
+        centre, _, _ = patella_frame(d)
+        ns = mesh.node_sets
+        femur_nodes = np.concatenate([ns[f"{p} bone"] for p in CARTILAGE_PARTS[:3]])
+        tibia_nodes = np.concatenate([ns["tibial cartilage medial bone"], ns["tibial cartilage lateral bone"],
+                                      ns["meniscus medial horn ends"], ns["meniscus lateral horn ends"]])  # fmt: skip
+        bodies = [
+            RigidBody("femur", (0.0, 0.0, 0.0), femur_nodes),
+            RigidBody("tibia", (0.0, 0.0, 0.0), tibia_nodes, KNEE_RIGHT),
+            RigidBody("patella", tuple(float(c) for c in centre), ns["patellar cartilage bone"], CARDAN),
+        ]
+        materials, fibrils, membranes = _materials(mesh, info, res)
+        e_cart = 10.0 if res.depth_dependent else 12.0
+        contacts = []
+        for side in ("medial", "lateral"):
+            regions = {
+                f"tibial cartilage {side} articular": {
+                    "covered": ns[f"tibial plateau {side} covered"],
+                    "uncovered": ns[f"tibial plateau {side} uncovered"],
+                }
+            }
+            contacts += [
+                ContactSpec(f"tf_{side}", f"tibial cartilage {side} articular", f"femoral cartilage {side} articular",
+                            e_cart, regions),
+                ContactSpec(f"fm_{side}", f"meniscus {side} superior", f"femoral cartilage {side} articular", 10.0),
+                ContactSpec(f"mt_{side}", f"meniscus {side} inferior", f"tibial cartilage {side} articular", 10.0),
+            ]  # fmt: skip
+        contacts.append(ContactSpec("pf", "patellar cartilage articular", "trochlear cartilage articular", e_cart))
+        return cls(name, mesh, bodies, load_ligaments(centre), materials, contacts, fibrils, membranes, spec,
+                   info["layers"])  # fmt: skip
+
+    def contact_list(self, options: ContactOptions | None = None) -> list:
+        """Contact pairs in ``build_problem``'s form."""
+        base = options or ContactOptions()
+        out = []
+        for c in self.contacts:
+            opts = ContactOptions(**{**base.__dict__, "modulus": c.modulus})
+            out.append((c.name, (c.slave, self.mesh.surfaces[c.slave]), (c.master, self.mesh.surfaces[c.master]), opts))
+        return out
+
+    def build(self, device: str = "cpu", body_fixed: dict | None = None, contact: ContactOptions | None = None,
+              points: list[BodyPoint] | None = None, stabilization: dict | None = None,
+              symmetric_tangent: bool = True) -> ProblemLayout:  # fmt: skip
+        """The FE problem of this knee. body_fixed: body name -> (translation axes, rotation
+        indices) held or prescribed (the femur is always fixed)."""
+        fixed = {"femur": ([0, 1, 2], [0, 1, 2])}
+        fixed.update(body_fixed or {})
+        return build_problem(
+            self.mesh, self.materials, device, bodies=self.bodies, ligaments=self.ligaments, points=points,
+            body_fixed=fixed, fibrils=self.fibrils, membranes=self.membranes,
+            contact=self.contact_list(contact), body_springs=stabilization, symmetric_tangent=symmetric_tangent,
+        )  # fmt: skip
+
+    def counts(self) -> dict:
+        return {"elements": self.mesh.n_elements, "nodes": self.mesh.n_nodes,
+                "parts": {p: int(len(self.mesh.element_sets[p])) for p in CARTILAGE_PARTS + MENISCI}}  # fmt: skip
+
+
+def _materials(mesh: HexMesh, info: dict, res) -> tuple[list, list, list]:
+    """METHOD 4.3-4.4: simplified (isotropic neo-Hookean) or refined (depth-dependent Ogden
+    matrix with fibril networks) cartilage; menisci neo-Hookean with stiffer horns."""
+    es = mesh.element_sets
+    materials: list[tuple[Material, np.ndarray]] = []
+    fibrils: list[HexFibrils] = []
+    membranes: list[Membranes] = []
+    for part in CARTILAGE_PARTS:
+        if not res.depth_dependent:
+            materials.append((NeoHookean(E=12.0, nu=0.45), es[part]))
+            continue
+        layers, normals = info["layers"][part]
+        n_layers = layers.shape[0]
+        fr = np.asarray(res.cartilage_fractions)
+        mid = 0.5 * (fr[:-1] + fr[1:])  # element layer k's mid-depth from the articular surface
+        for k in range(n_layers):
+            materials.append((Ogden(E=10.0 + 8.0 * mid[k], nu=0.49, alpha=2.0), layers[k]))
+        if res.fibrils:
+            f, m = cartilage_network(mesh, Layered(layers, normals), name=part)
+            fibrils += f
+            membranes += m
+    for part in MENISCI:
+        materials.append((NeoHookean(E=10.0, nu=0.45), es[part]))
+        materials.append((NeoHookean(E=18.0, nu=0.45), es[f"{part} horns"]))
+        if res.fibrils:
+            layers, _ = info["layers"][part]
+            sup = mesh.surfaces[f"{part} superior"]
+            inf = mesh.surfaces[f"{part} inferior"]
+            h_top = _layer_thickness(mesh, layers[0])
+            h_bot = _layer_thickness(mesh, layers[-1])
+            f, m = meniscus_network(mesh, es[part], info["circumferential"][part], [0.0, 1.0, 0.0], [sup, inf],
+                                    [h_top, h_bot], name=part)  # fmt: skip
+            fibrils += f
+            membranes += m
+    return materials, fibrils, membranes
+
+
+def _layer_thickness(mesh: HexMesh, elements: np.ndarray) -> np.ndarray:
+    """Height (mm) of each element of a layer: its volume over its mean horizontal area."""
+    x = mesh.points[mesh.hexes[elements]]
+    top, bottom = x[:, 4:].mean(axis=1), x[:, :4].mean(axis=1)
+    return np.abs(top - bottom)[:, 1] + 1e-9
