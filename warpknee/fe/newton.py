@@ -43,6 +43,7 @@ class StepStats:
     increments: list[IncrementRecord] = field(default_factory=list)
     cutbacks: int = 0
     augmentations: int = 0
+    augmentation_failures: int = 0
     seconds: float = 0.0
     linear_seconds: float = 0.0
 
@@ -159,6 +160,15 @@ class NewtonSolver:
             alpha = float(np.clip(new, 0.1 * alpha, alpha)) if new > 0 else 0.5 * alpha
         return u + alpha * du
 
+    def _multipliers(self) -> list:
+        contact = getattr(self.problem, "contact", None)
+        return [p.multiplier.numpy().copy() for p in contact.passes] if contact is not None else []
+
+    def _restore_multipliers(self, saved: list) -> None:
+        contact = getattr(self.problem, "contact", None)
+        for p, lam in zip(contact.passes if contact is not None else [], saved, strict=True):
+            p.multiplier.assign(lam)
+
     def problem_augments(self, round_: int) -> bool:
         augment = getattr(self.problem, "augment", None)
         return bool(augment(round_)) if augment is not None else False
@@ -191,10 +201,19 @@ class NewtonSolver:
                 easy = 0
                 continue
             rounds = 0
+            saved = self._multipliers()
             while self.problem_augments(rounds):
                 # augmented Lagrangian: same load, updated contact multipliers
                 rounds += 1
-                more = self._increment(start.blend(target, t), stats, t)
+                try:
+                    more = self._increment(start.blend(target, t), stats, t)
+                except _IncrementFailed:
+                    # keep the last converged state and its multipliers (gaps just above tolerance)
+                    stats.augmentation_failures += 1
+                    self._restore_multipliers(saved)
+                    self.last = self.problem.evaluate(self.u, start.blend(target, t), want_tangent=False)
+                    break
+                saved = self._multipliers()
                 rec = IncrementRecord(t, rec.iterations + more.iterations, rec.residuals + more.residuals,
                                       rec.linear_iterations + more.linear_iterations)  # fmt: skip
             stats.augmentations += rounds

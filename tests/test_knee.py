@@ -1,0 +1,98 @@
+"""The parametric knee: geometry invariants of both resolutions and a reduced compression
+study that must obey the statics of the tibia."""
+
+import numpy as np
+import pytest
+
+from warpknee.geometry.knee.assemble import assemble
+from warpknee.geometry.knee.dimensions import KneeDimensions, KneeSpec, Resolution
+from warpknee.geometry.knee.files import inspect
+from warpknee.knee import CARTILAGE_PARTS, MENISCI, Knee
+
+REDUCED = Resolution("reduced", 3.0, (0.0, 0.5, 1.0), 2, 2, False, False)
+
+
+def _reduced() -> Knee:
+    spec = KneeSpec(REDUCED)
+    mesh, info = assemble(spec)
+    return Knee._from_parts("reduced", mesh, info, spec)
+
+
+@pytest.fixture(scope="module")
+def simplified():
+    return Knee.parametric("simplified")
+
+
+def test_simplified_knee_geometry(simplified):
+    """METHOD 4.2: >= 5,000 hexahedra, positive Jacobians, watertight parts, two layers through
+    the cartilage, no initial penetration beyond 0.05 mm between any contact surfaces."""
+    r = inspect(simplified)
+    assert r["elements"] >= 5000
+    assert r["non_positive_jacobians"] == 0 and r["min_scaled_jacobian"] > 0.1
+    for name, part in r["parts"].items():
+        assert part["open_edges"] == 0, name
+    for name in CARTILAGE_PARTS:
+        assert len(r["parts"][name]["layer_fractions"]) == 2
+    for name, c in r["contact"].items():
+        assert c["largest_penetration_mm"] <= 0.05, name
+    # the joint space closes to the clearance where femur and tibia face each other
+    assert 0.0 < r["contact"]["tf_medial"]["smallest_gap_mm"] < 0.2
+
+
+@pytest.mark.slow
+def test_refined_knee_geometry():
+    """>= 50,000 hexahedra, six layers with zone boundaries at 15 % and 37.5 % of the depth."""
+    knee = Knee.parametric("refined")
+    r = inspect(knee)
+    assert r["elements"] >= 50000 and r["non_positive_jacobians"] == 0
+    for name in CARTILAGE_PARTS:
+        fr = np.cumsum(r["parts"][name]["layer_fractions"])
+        assert fr[1] == pytest.approx(0.15, abs=0.01) and fr[3] == pytest.approx(0.375, abs=0.01)
+    assert all(c["largest_penetration_mm"] <= 0.05 for c in r["contact"].values())
+    assert knee.fibrils and knee.membranes  # depth-dependent cartilage and meniscus networks
+
+
+def test_knee_is_deterministic_and_follows_its_dimensions():
+    a, b = _reduced(), _reduced()
+    assert np.array_equal(a.mesh.points, b.mesh.points) and np.array_equal(a.mesh.hexes, b.mesh.hexes)
+    wide = KneeSpec(REDUCED, KneeDimensions(condyle_width=28.0))
+    mesh, _ = assemble(wide)
+    z = mesh.points[np.unique(mesh.surfaces["femoral cartilage lateral articular"])][:, 2]
+    assert np.ptp(z) == pytest.approx(28.0, abs=0.5)
+
+
+def test_knee_model_parts(simplified):
+    k = simplified
+    assert {b.name for b in k.bodies} == {"femur", "tibia", "patella"}
+    assert {lig.name for lig in k.ligaments} >= {"ACL-am", "PCL-pm", "MCL-superficial", "LCL", "patellar-tendon"}
+    assert {c.name for c in k.contacts} == {"tf_medial", "tf_lateral", "fm_medial", "fm_lateral", "mt_medial",
+                                           "mt_lateral", "pf"}  # fmt: skip
+    for side in ("medial", "lateral"):
+        cov = k.mesh.node_sets[f"tibial plateau {side} covered"]
+        unc = k.mesh.node_sets[f"tibial plateau {side} uncovered"]
+        assert len(cov) > 0 and len(unc) > 0 and not np.intersect1d(cov, unc).size
+    horns = np.concatenate([k.mesh.element_sets[f"{m} horns"] for m in MENISCI])
+    assert len(horns) > 0
+
+
+def test_reduced_compression_obeys_the_statics_of_the_tibia(tmp_path):
+    """100 N axial on a reduced simplified knee (3 mm elements): the tibia is in equilibrium to
+    1e-6 of the load, the contact forces on it balance the load and the ligaments' pull, the
+    stabilising spring carries next to nothing, and both compartments carry load."""
+    from warpknee.studies.compression import run_compression
+
+    knee = _reduced()
+    s = run_compression(knee, tmp_path, max_force_N=100.0, levels=1, progress=lambda *a: None, maps_at=(100.0,))
+    last = s["levels"][-1]
+    assert last["axial_force_N"] == 100.0
+    assert last["tibia_balance"]["residual_N"] < 1e-6 * 1000.0
+    c = last["contact"]
+    total = c["tf_medial"]["force_N"] + c["tf_lateral"]["force_N"]
+    assert total > 100.0  # the load plus the ligaments' pull
+    assert c["tf_medial"]["force_N"] > 0.2 * total and c["tf_lateral"]["force_N"] > 0.2 * total
+    assert 0.0 <= c["menisci_share"] < 1.0
+    st = last["statics"]
+    assert st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["other_N"] == pytest.approx(0.0, abs=1e-2)
+    assert abs(st["other_N"]) < 0.02 * total
+    assert (tmp_path / "summary.json").exists() and (tmp_path / "levels.csv").exists()
+    assert (tmp_path / "figures" / "plateau_pressure_100N.png").exists()

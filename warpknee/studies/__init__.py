@@ -1,0 +1,1 @@
+"""Studies that load the knee: compression and passive flexion (no muscles)."""

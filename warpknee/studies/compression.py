@@ -1,0 +1,78 @@
+"""``warpknee study compression``: the knee alone at full extension under axial compression
+(METHOD section 7): the femur fixed, the tibia's flexion held, its other rotations and all
+translations free, the patella free, ligaments prestrained first."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from warpknee.knee import Knee
+from warpknee.report.atomic import write_json_atomic
+
+from .figures import curves, plateau_pressure_map
+from .knee_state import KneeRun, KneeRunOptions, tibia_statics
+from .tables import write_levels_csv
+
+
+def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, levels: int = 8,
+                    options: KneeRunOptions | None = None, progress=print, maps_at=(1000.0,),
+                    increment_N: float = 100.0) -> dict:  # fmt: skip
+    """Solve the prestrain step, then each load level; write summary.json after every level
+    (nothing computed is lost if a later one fails), then the CSV table and the figures."""
+    out = Path(out)
+    options = options or KneeRunOptions()
+    t0 = time.perf_counter()
+    run = KneeRun.start(knee, options)
+    summary = {"meta": {"study": "compression", "model": knee.name, "device": options.device,
+                        "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,
+                        "max_force_N": max_force_N, "quadriceps_tone_N": options.quadriceps_tone_N,
+                        "preload_N": options.preload_N, "stabilization": list(options.stabilization)},
+               "levels": []}  # fmt: skip
+    progress(f"compression: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
+    stats = run.solve("prestrain", run.loads(axial_N=options.preload_N), increments=4)
+    loads = [options.preload_N] + list(np.linspace(0.0, max_force_N, levels + 1)[1:])
+    figures = {}
+    for k, force in enumerate(loads):
+        if k > 0:
+            # increments of at most increment_N: a joint closing under a large jump overshoots
+            steps = max(1, int(np.ceil((force - loads[k - 1]) / increment_N)))
+            stats = run.solve(f"{force:.0f} N", run.loads(axial_N=force), increments=steps)
+        level = {
+            "axial_force_N": float(force),
+            "newton_iterations": stats.newton_iterations,
+            "linear_iterations": stats.linear_iterations,
+            "augmentations": stats.augmentations,
+            "seconds": run.log[-1]["seconds"],
+            "contact": run.contact(),
+            "ligaments_N": run.ligaments(),
+            "tibia": run.tibia(),
+            "tibia_balance": run.tibia_balance(force),
+            "statics": tibia_statics(run, force),
+            "stabilization": run.stabilization(),
+        }
+        summary["levels"].append(level)
+        c = level["contact"]
+        med, lat = c["tf_medial"]["force_N"], c["tf_lateral"]["force_N"]
+        share = 100 * c["menisci_share"]
+        progress(f"  {force:7.0f} N: medial {med:7.1f} N, lateral {lat:7.1f} N, menisci {share:4.1f} %, "
+                 f"Newton {stats.newton_iterations}, {level['seconds']:.1f} s")  # fmt: skip
+        if any(abs(force - m) < 1e-6 for m in maps_at):
+            figures[f"pressure_map_{force:.0f}N"] = str(
+                plateau_pressure_map(run, out / "figures" / f"plateau_pressure_{force:.0f}N.png",
+                                     f"Tibial plateau pressure, {force:.0f} N axial ({knee.name})"))  # fmt: skip
+        summary["meta"]["wall_time_s"] = time.perf_counter() - t0
+        write_json_atomic(out / "summary.json", summary)
+    fig = out / "figures"
+    title = f"Tibial plateau pressure, {loads[-1]:.0f} N axial"
+    figures["pressure_map_final"] = str(plateau_pressure_map(run, fig / "plateau_pressure_final.png", title))
+    title = f"Compression at full extension ({knee.name})"
+    figures["curves"] = str(curves(summary["levels"], "axial_force_N", "axial force (N)", fig / "compression.png",
+                                   title))  # fmt: skip
+    summary["figures"] = figures
+    summary["meta"]["wall_time_s"] = time.perf_counter() - t0
+    write_json_atomic(out / "summary.json", summary)
+    write_levels_csv(out / "levels.csv", summary["levels"], "axial_force_N")
+    return summary

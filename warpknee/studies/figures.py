@@ -1,0 +1,69 @@
+"""Figures of the knee studies (matplotlib, no display needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.tri import Triangulation  # noqa: E402
+
+
+def plateau_pressure_map(run, path: str | Path, title: str) -> Path:
+    """Both tibial plateaus seen from above (X anterior up, Z lateral right), contact pressure
+    (MPa) from femur and menisci together, on the plateau's own triangles."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mesh = run.knee.mesh
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    vmax = 1e-9
+    data = []
+    for side in ("medial", "lateral"):
+        nodes, pressure, _ = run.plateau_pressure(side)
+        quads = mesh.surfaces[f"tibial cartilage {side} articular"]
+        local = np.searchsorted(nodes, quads)
+        tri = np.concatenate([local[:, [0, 1, 2]], local[:, [0, 2, 3]]])
+        x = mesh.points[nodes] + run.solver.u[nodes]
+        data.append((x, tri, pressure))
+        vmax = max(vmax, float(pressure.max()))
+    for x, tri, pressure in data:
+        t = Triangulation(x[:, 2], x[:, 0], tri)
+        im = ax.tripcolor(t, pressure, shading="gouraud", cmap="inferno", vmin=0.0, vmax=vmax)
+        ax.triplot(t, color="0.6", lw=0.1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("Z, medial - lateral (mm)")
+    ax.set_ylabel("X, posterior - anterior (mm)")
+    ax.set_title(title)
+    fig.colorbar(im, ax=ax, label="contact pressure (MPa)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def curves(levels: list[dict], x_key: str, x_label: str, path: str | Path, title: str) -> Path:
+    """Contact force per compartment, menisci share, contact area and peak pressure against the
+    study's load or angle."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    x = [lv[x_key] for lv in levels]
+    fig, axes = plt.subplots(2, 2, figsize=(9.5, 7))
+    for key, label in (("tf_medial", "medial"), ("tf_lateral", "lateral"), ("pf", "patellofemoral")):
+        axes[0, 0].plot(x, [lv["contact"][key]["force_N"] for lv in levels], "o-", label=label)
+        axes[1, 0].plot(x, [lv["contact"][key]["area_mm2"] for lv in levels], "o-", label=label)
+        axes[1, 1].plot(x, [lv["contact"][key]["peak_MPa"] for lv in levels], "o-", label=label)
+    axes[0, 1].plot(x, [100 * lv["contact"]["menisci_share"] for lv in levels], "o-", color="C3")
+    for ax, ylabel in zip(axes.ravel(), ("contact force (N)", "menisci share of tibial load (%)",
+                                         "contact area (mm²)", "peak pressure (MPa)"), strict=True):  # fmt: skip
+        ax.set_xlabel(x_label)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

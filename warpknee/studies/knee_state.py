@@ -1,0 +1,174 @@
+"""A loaded knee's FE problem and what a study reads off its state (METHOD 4.1, 6)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from warpknee.fe.contact import ContactOptions
+from warpknee.fe.linear import make_linear_solver
+from warpknee.fe.newton import NewtonOptions, NewtonSolver, StepStats
+from warpknee.knee import Knee
+
+COMPARTMENTS = ("medial", "lateral")
+
+
+@dataclass
+class KneeRunOptions:
+    """Solver settings shared by the knee studies."""
+
+    device: str = "cpu"
+    linear: str = "direct"
+    # converged when the free residual is below atol (N), or rtol of the largest load or
+    # reaction: 1 mN keeps the bodies in equilibrium to 1e-6 of a 1000 N load
+    rtol: float = 1e-9
+    atol: float = 1e-3
+    max_iterations: int = 30
+    gap_tolerance: float = 5e-3  # mm
+    # weak grounded springs on the free bodies (N/mm, N mm/rad): they hold a body whose contacts
+    # are still open; the loads they carry are reported
+    stabilization: tuple[float, float] = (2.0, 500.0)
+    quadriceps_tone_N: float = 20.0  # along the femoral axis on the patella, keeps it seated
+    preload_N: float = 20.0  # axial, closes the joint before the ligaments are prestrained
+
+
+@dataclass
+class KneeRun:
+    knee: Knee
+    layout: object
+    solver: NewtonSolver
+    options: KneeRunOptions
+    log: list[dict] = field(default_factory=list)
+
+    @classmethod
+    def start(cls, knee: Knee, options: KneeRunOptions, free_flexion: bool = False) -> KneeRun:
+        """Femur fixed; the tibia's flexion held (or not), its other rotations and translations
+        free; the patella free."""
+        held = ([], []) if free_flexion else ([], [0])
+        stab = {"tibia": options.stabilization, "patella": options.stabilization}
+        contact = ContactOptions(gap_tolerance=options.gap_tolerance)
+        layout = knee.build(options.device, body_fixed={"tibia": held}, contact=contact, stabilization=stab)
+        prob = layout.problem
+        solver = NewtonSolver(
+            prob,
+            make_linear_solver(options.linear),
+            NewtonOptions(rtol=options.rtol, atol=options.atol, max_iterations=options.max_iterations),
+        )
+        solver.loads.prestrain = 0.0
+        return cls(knee, layout, solver, options)
+
+    def loads(self, axial_N: float = 0.0, flexion_deg: float | None = None):
+        """Load state: tibial axial force (N, pushing the tibia up into the femur), the
+        quadriceps tone, full ligament prestrain and, if given, the tibia's flexion angle."""
+        prob, lay = self.layout.problem, self.layout
+        t = prob.zero_loads()
+        t.force[lay.translation_node("tibia"), 1] = axial_N
+        t.force[lay.translation_node("patella"), 1] = self.options.quadriceps_tone_N
+        if flexion_deg is not None:
+            t.displacement[lay.rotation_node("tibia"), 0] = np.radians(flexion_deg)
+        return t
+
+    def solve(self, name: str, target, increments: int = 1) -> StepStats:
+        t0 = time.perf_counter()
+        stats = self.solver.run_step(name, target, increments)
+        self.log.append({"step": name, "newton_iterations": stats.newton_iterations,
+                         "linear_iterations": stats.linear_iterations, "augmentations": stats.augmentations,
+                         "cutbacks": stats.cutbacks, "seconds": time.perf_counter() - t0})  # fmt: skip
+        return stats
+
+    # -- reading the state ----------------------------------------------------------------
+    def contact(self) -> dict:
+        """Per pair, then per compartment: tibial load through the menisci (covered) and
+        cartilage on cartilage (uncovered), contact areas and pressures on the tibial plateau."""
+        pairs = {p.name: p for p in self.layout.problem.contact.pairs}
+        out = {"pairs": {n: _pair_summary(p.report()) for n, p in pairs.items()}}
+        for side in COMPARTMENTS:
+            tf, mt = pairs[f"tf_{side}"], pairs[f"mt_{side}"]
+            uncovered = _resultant(tf, f"tibial cartilage {side} articular")
+            covered = _resultant(mt, f"tibial cartilage {side} articular")
+            nodes, pressure, area = self.plateau_pressure(side)
+            on = pressure > 0
+            out[f"tf_{side}"] = {
+                "force_N": float(np.linalg.norm(uncovered + covered)),
+                "covered_N": float(np.linalg.norm(covered)),
+                "uncovered_N": float(np.linalg.norm(uncovered)),
+                "area_mm2": float(area[on].sum()),
+                "peak_MPa": float(pressure.max(initial=0.0)),
+                "mean_MPa": float((pressure[on] * area[on]).sum() / area[on].sum()) if on.any() else 0.0,
+            }
+        pf = pairs["pf"].report()
+        out["pf"] = {"force_N": pf["force_magnitude_N"], "covered_N": 0.0, "uncovered_N": pf["force_magnitude_N"],
+                     "area_mm2": pf["area_mm2"], "peak_MPa": pf["peak_MPa"], "mean_MPa": pf["mean_MPa"]}  # fmt: skip
+        total = sum(out[f"tf_{s}"]["force_N"] for s in COMPARTMENTS)
+        menisci = sum(out[f"tf_{s}"]["covered_N"] for s in COMPARTMENTS)
+        out["menisci_share"] = menisci / total if total > 0 else 0.0
+        return out
+
+    def plateau_pressure(self, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Tibial plateau nodes, their contact pressure (MPa) from femur and meniscus together,
+        and their tributary areas (mm^2)."""
+        pairs = {p.name: p for p in self.layout.problem.contact.pairs}
+        name = f"tibial cartilage {side} articular"
+        force = None
+        for key in (f"tf_{side}", f"mt_{side}"):
+            pair = pairs[key]
+            nodes, f = pair.nodal_forces()[name]
+            force = f if force is None else force + f
+        surf = pairs[f"tf_{side}"].a if pairs[f"tf_{side}"].a.name == name else pairs[f"tf_{side}"].b
+        return nodes, np.linalg.norm(force, axis=1) / surf.node_area, surf.node_area
+
+    def ligaments(self) -> dict[str, float]:
+        return {n: v["force_N"] for n, v in self.layout.problem.springs.report().items()}
+
+    def tibia(self) -> dict:
+        lay, u = self.layout, self.solver.u
+        ang = np.degrees(u[lay.rotation_node("tibia")])
+        rot = {"flexion": float(ang[0]), "adduction": float(ang[1]), "internal": float(ang[2])}
+        return {"translation_mm": u[lay.translation_node("tibia")].tolist(), "rotation_deg": rot}
+
+    def stabilization(self) -> dict:
+        """Loads carried by the stabilising springs (N, N mm): should be small."""
+        prob = self.layout.problem
+        names = {prob.rigid.index[n]: n for n in prob.rigid.index}
+        return {names[b]: {"force_N": f.tolist(), "moment_Nmm": m.tolist()}
+                for b, (f, m) in prob.spring_loads(self.solver.u).items()}  # fmt: skip
+
+    def tibia_balance(self, axial_N: float) -> dict:
+        """Equilibrium of the tibia: the residual at its free dofs against the applied load."""
+        lay = self.layout
+        r = self.solver.last.residual
+        t = lay.translation_node("tibia")
+        free = ~lay.problem.fixed[t]
+        return {"residual_N": float(np.linalg.norm(r[t][free])),
+                "relative": float(np.linalg.norm(r[t][free]) / max(abs(axial_N), 1.0))}  # fmt: skip
+
+
+def tibia_statics(run: KneeRun, axial_N: float) -> dict:
+    """Forces (N, along Y) on the tibia with its cartilage and menisci as one free body: the
+    femur's contact on the plateaus and menisci, the ligaments at their tibial insertions, the
+    applied axial load and the stabilising spring. They sum to zero at equilibrium."""
+    prob, lay = run.layout.problem, run.layout
+    pairs = {p.name: p for p in prob.contact.pairs}
+    contact = np.zeros(3)
+    for side in COMPARTMENTS:
+        contact += _resultant(pairs[f"tf_{side}"], f"tibial cartilage {side} articular")
+        contact += _resultant(pairs[f"fm_{side}"], f"meniscus {side} superior")
+    tib = lay.body_index("tibia")
+    springs = prob.springs
+    fe = springs.fe.numpy()
+    on_tibia = prob.rigid.slave_of[springs.ends] == tib
+    ligaments = -(fe[on_tibia]).sum(axis=0)
+    stab = -prob.spring_loads(run.solver.u)[tib][0] if tib in prob.body_springs else np.zeros(3)
+    return {"contact_N": float(contact[1]), "ligaments_N": float(ligaments[1]), "applied_N": float(axial_N),
+            "other_N": float(stab[1])}  # fmt: skip
+
+
+def _resultant(pair, surface: str) -> np.ndarray:
+    return pair.nodal_forces()[surface][1].sum(axis=0)
+
+
+def _pair_summary(rep: dict) -> dict:
+    return {"force_N": rep["force_magnitude_N"], "area_mm2": rep["area_mm2"], "peak_MPa": rep["peak_MPa"],
+            "mean_MPa": rep["mean_MPa"]}  # fmt: skip

@@ -1,0 +1,39 @@
+"""CSV tables of the knee studies, one row per load level or angle."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+from warpknee.report.atomic import write_atomic
+
+
+def write_levels_csv(path: str | Path, levels: list[dict], x_key: str) -> None:
+    """Contact (force, covered, uncovered, area, peak, mean per compartment), menisci share,
+    tibial pose, ligament forces and solver effort per row."""
+    rows = []
+    for lv in levels:
+        row = {x_key: lv[x_key]}
+        for comp in ("tf_medial", "tf_lateral", "pf"):
+            for k, v in lv["contact"][comp].items():
+                row[f"{comp}_{k}"] = v
+        row["menisci_share"] = lv["contact"]["menisci_share"]
+        for i, axis in enumerate("xyz"):
+            row[f"tibia_{axis}_mm"] = lv["tibia"]["translation_mm"][i]
+        for k, v in lv["tibia"]["rotation_deg"].items():
+            row[f"tibia_{k}_deg"] = v
+        for k, v in lv["ligaments_N"].items():
+            row[f"{k}_N"] = v
+        row["newton_iterations"] = lv["newton_iterations"]
+        row["seconds"] = lv["seconds"]
+        rows.append(row)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+
+    def writer(tmp: str) -> None:
+        Path(tmp).write_text(buf.getvalue())
+
+    write_atomic(path, writer)
