@@ -96,3 +96,20 @@ def test_reduced_compression_obeys_the_statics_of_the_tibia(tmp_path):
     assert abs(st["other_N"]) < 0.02 * total
     assert (tmp_path / "summary.json").exists() and (tmp_path / "levels.csv").exists()
     assert (tmp_path / "figures" / "plateau_pressure_100N.png").exists()
+
+
+def test_committed_meshes_match_the_generator(simplified):
+    """meshes/simplified.vtu is what ``Knee.parametric("simplified")`` builds (regenerate with
+    ``warpknee mesh generate all --out meshes`` after changing the geometry)."""
+    import json
+    from pathlib import Path
+
+    import meshio
+
+    root = Path(__file__).resolve().parents[1] / "meshes"
+    m = meshio.read(root / "simplified.vtu")
+    assert np.allclose(m.points, simplified.mesh.points, atol=1e-9)
+    assert np.array_equal(m.cells_dict["hexahedron"], simplified.mesh.hexes)
+    meta = json.loads((root / "simplified.json").read_text())
+    assert meta["dimensions"] == simplified.spec.dimensions.to_dict()
+    assert meta["elements"] == simplified.mesh.n_elements
