@@ -63,6 +63,9 @@ def test_knee_is_deterministic_and_follows_its_dimensions():
 
 def test_knee_model_parts(simplified):
     k = simplified
+    import warpknee as wk
+
+    assert wk.Knee is Knee
     assert {b.name for b in k.bodies} == {"femur", "tibia", "patella"}
     assert {lig.name for lig in k.ligaments} >= {"ACL-am", "PCL-pm", "MCL-superficial", "LCL", "patellar-tendon"}
     assert {c.name for c in k.contacts} == {"tf_medial", "tf_lateral", "fm_medial", "fm_lateral", "mt_medial",
