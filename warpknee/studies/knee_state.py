@@ -26,7 +26,7 @@ class KneeRunOptions:
     rtol: float = 1e-9
     atol: float = 1e-3
     max_iterations: int = 30
-    gap_tolerance: float = 5e-3  # mm
+    gap_tolerance: float = 0.01  # mm, 0.5 % of the cartilage thickness
     # weak grounded springs on the free bodies (N/mm, N mm/rad): they hold a body whose contacts
     # are still open; the loads they carry are reported
     stabilization: tuple[float, float] = (2.0, 500.0)
