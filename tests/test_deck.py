@@ -272,3 +272,12 @@ def test_contact_deck_rejects_unknown_surface(tmp_path):
                     "surfaces = ['top', 'bottom']\nmodulus = 1.0\n[[steps]]\n")  # fmt: skip
     with pytest.raises(DeckError, match="contact.c.surfaces"):
         load_deck(deck)
+
+
+def test_contact_deck_rejects_unknown_formulation(tmp_path):
+    text = (ROOT / "examples" / "decks" / "stacked_blocks_contact.toml").read_text()
+    deck = tmp_path / "bad.toml"
+    deck.write_text(text.replace("[contact.interface]", "[contact.interface]\nformulation = \"gauss\""))
+    (tmp_path / "stacked_blocks.inp").write_text((ROOT / "examples" / "decks" / "stacked_blocks.inp").read_text())
+    with pytest.raises(DeckError, match="formulation"):
+        load_deck(deck)
