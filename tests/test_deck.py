@@ -277,7 +277,7 @@ def test_contact_deck_rejects_unknown_surface(tmp_path):
 def test_contact_deck_rejects_unknown_formulation(tmp_path):
     text = (ROOT / "examples" / "decks" / "stacked_blocks_contact.toml").read_text()
     deck = tmp_path / "bad.toml"
-    deck.write_text(text.replace("[contact.interface]", "[contact.interface]\nformulation = \"gauss\""))
+    deck.write_text(text.replace("[contact.interface]", '[contact.interface]\nformulation = "gauss"'))
     (tmp_path / "stacked_blocks.inp").write_text((ROOT / "examples" / "decks" / "stacked_blocks.inp").read_text())
     with pytest.raises(DeckError, match="formulation"):
         load_deck(deck)
