@@ -88,18 +88,6 @@ def _polygon_area(px: vec8d, py: vec8d, n: int):
 
 
 @wp.func
-def _slave_triangle(quads: wp.array2d(dtype=wp.int32), f: int, k: int, x: wp.array(dtype=wp.vec3d),
-                    d: wp.array(dtype=wp.vec3d)):  # fmt: skip
-    """Triangle k of slave quad f (nodes k, k + 1 and the centre), at x + d."""
-    c = wp.vec3d()
-    for a in range(4):
-        c = c + wp.float64(0.25) * (x[quads[f, a]] + d[quads[f, a]])
-    na = quads[f, k]
-    nb = quads[f, (k + 1) % 4]
-    return x[na] + d[na], x[nb] + d[nb], c
-
-
-@wp.func
 def _centre(quads: wp.array2d(dtype=wp.int32), f: int, x: wp.array(dtype=wp.vec3d)):
     c = wp.vec3d()
     for a in range(4):
@@ -135,9 +123,7 @@ def count_segments(
     and overlap it by more than min_area (relative), and list the first limit[s] of them from
     segments[offsets[s]]."""
     s = wp.tid()
-    f = s // 4
-    k = s % 4
-    a, b, c = _slave_triangle(slave_quads, f, k, x_ref, disp)
+    a, b, c = _triangle(slave_quads, s, x_ref, disp)
     lo = wp.min(wp.min(a, b), c)
     hi = wp.max(wp.max(a, b), c)
     r = wp.float64(reach)
@@ -207,7 +193,7 @@ def mortar_segments(
     ks = s % 4
     km = t % 4
     mf = t // 4
-    a0, b0, c0 = _slave_triangle(slave_quads, f, ks, x_ref, disp)
+    a0, b0, c0 = _triangle(slave_quads, s, x_ref, disp)
     pa, pb, pc = _triangle(master_quads, t, x_ref, disp)
     px, py, n, bx, cx, cy = _overlap(a0, b0, c0, pa, pb, pc)
     # reference over current area of the slave triangle: weights in reference measure
