@@ -4,6 +4,7 @@ translations free, the patella free, ligaments prestrained first."""
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -26,6 +27,10 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
     options = options or KneeRunOptions()
     t0 = time.perf_counter()
     run = KneeRun.start(knee, options)
+    if progress is print and sys.stdout.isatty():
+        # a live line per Newton iteration on a terminal: load factor, iteration, residual
+        run.solver.on_iteration = lambda t, it, r, _lin: print(
+            f"\r    increment at {t:5.3f}: Newton {it:3d}, relative residual {r:.1e}   ", end="", flush=True)  # fmt: skip
     summary = {"meta": {"study": "compression", "model": knee.name, "device": options.device,
                         "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,
                         "max_force_N": max_force_N, "quadriceps_tone_N": options.quadriceps_tone_N,
@@ -57,6 +62,8 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
         c = level["contact"]
         med, lat = c["tf_medial"]["force_N"], c["tf_lateral"]["force_N"]
         share = 100 * c["menisci_share"]
+        if run.solver.on_iteration is not None:
+            print("\r" + " " * 72 + "\r", end="")
         progress(f"  {force:7.0f} N: medial {med:7.1f} N, lateral {lat:7.1f} N, menisci {share:4.1f} %, "
                  f"Newton {stats.newton_iterations}, {level['seconds']:.1f} s")  # fmt: skip
         if any(abs(force - m) < 1e-6 for m in maps_at):
