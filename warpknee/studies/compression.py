@@ -29,8 +29,10 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
     run = KneeRun.start(knee, options)
     if progress is print and sys.stdout.isatty():
         # a live line per Newton iteration on a terminal: load factor, iteration, residual
-        run.solver.on_iteration = lambda t, it, r, _lin: print(
-            f"\r    increment at {t:5.3f}: Newton {it:3d}, relative residual {r:.1e}   ", end="", flush=True)  # fmt: skip
+        def live(t: float, it: int, r: float, _lin: int) -> None:
+            print(f"\r    increment at {t:5.3f}: Newton {it:3d}, relative residual {r:.1e}   ", end="", flush=True)
+
+        run.solver.on_iteration = live
     summary = {"meta": {"study": "compression", "model": knee.name, "device": options.device,
                         "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,
                         "max_force_N": max_force_N, "quadriceps_tone_N": options.quadriceps_tone_N,
