@@ -22,9 +22,10 @@ class KneeRunOptions:
     device: str = "cpu"
     linear: str = "direct"
     # converged when the free residual is below atol (N), or rtol of the largest load or
-    # reaction: 1 mN keeps the bodies in equilibrium to 1e-6 of a 1000 N load
+    # reaction: 5 mN keeps the bodies in equilibrium to 5e-6 of a 1000 N load (below that,
+    # Newton stalls on the contact active set)
     rtol: float = 1e-9
-    atol: float = 1e-3
+    atol: float = 5e-3
     max_iterations: int = 30
     gap_tolerance: float = 0.01  # mm, 0.5 % of the cartilage thickness
     # weak grounded springs on the free bodies (N/mm, N mm/rad): they hold a body whose contacts
