@@ -21,10 +21,10 @@ class KneeRunOptions:
 
     device: str = "cpu"
     linear: str = "direct"
-    # converged when the free residual is below atol (N), or rtol of the largest load or
-    # reaction: 5 mN keeps the bodies in equilibrium to 5e-6 of a 1000 N load (below that,
-    # Newton stalls on the contact active set)
-    rtol: float = 1e-9
+    # converged when the free residual is below atol (N) or rtol of the largest load or
+    # reaction. Newton's residual stalls near 1e-5 of the load: the tangent leaves out how the
+    # contact overlaps move as the surfaces slide (docs/contact.md)
+    rtol: float = 5e-5
     atol: float = 5e-3
     max_iterations: int = 30
     gap_tolerance: float = 0.01  # mm, 0.5 % of the cartilage thickness
