@@ -73,13 +73,12 @@ def _divisions(elements: int) -> int:
 
 
 def run_contact_bench(device: str = "cpu", out: str | None = None, sizes: list[int] | None = None) -> dict:
-    """sizes: approximate element counts (default 4,600)."""
+    """sizes: approximate element counts (default 4,590)."""
     init_warp()
     device = resolve_device(device)
     data = {"machine": machine(device), "runs": []}
     rows = []
-    for size in sizes or [4600]:
-        n = _divisions(size)
+    for n in [_divisions(size) for size in sizes] if sizes else [18]:  # 18: 4,590 hexahedra
         for augment in (False, True):
             r = _run(n, augment, device)
             layout = r.pop("layout")
