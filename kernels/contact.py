@@ -282,3 +282,21 @@ def weighted_sums(
     for k in range(offsets[i], offsets[i + 1]):
         s = s + coefficients[k] * values[points[k]]
     out[i] = s
+
+
+@wp.kernel(enable_backward=False)
+def edge_hits(mesh: wp.uint64, tri: wp.array2d(dtype=wp.int32), pts: wp.array(dtype=wp.vec3),
+               hits: wp.array(dtype=wp.int32)):  # fmt: skip
+    """hits[t] = 1 where an edge of triangle t crosses a triangle it does not share a vertex
+    with (a self-intersecting surface)."""
+    t, k = wp.tid()
+    a = tri[t, k]
+    b = tri[t, (k + 1) % 3]
+    d = pts[b] - pts[a]
+    length = wp.length(d)
+    q = wp.mesh_query_ray(mesh, pts[a], d / length, length)
+    if q.result and q.t > 1.0e-4 * length and q.t < (1.0 - 1.0e-4) * length:
+        f = q.face
+        ok = tri[f, 0] != a and tri[f, 1] != a and tri[f, 2] != a and tri[f, 0] != b and tri[f, 1] != b
+        if ok and tri[f, 2] != b:
+            hits[t] = 1

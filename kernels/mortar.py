@@ -172,7 +172,6 @@ def mortar_segments(
     multiplier: wp.array(dtype=wp.float64),
     penalty: wp.float64,
     weight: wp.float64,
-    margin: wp.float64,
     conn: wp.array2d(dtype=wp.int32),
     fe: wp.array2d(dtype=wp.vec3d),
     ke: wp.array2d(dtype=wp.mat33d),
@@ -180,7 +179,7 @@ def mortar_segments(
     stiff: wp.array(dtype=wp.int32),
 ):
     """Segment q: its cell's forces and tangent blocks (written only where some point carries
-    pressure or is within ``margin`` mm of closing: stiff[q] = 1) and its slave nodes' integrals
+    pressure: stiff[q] = 1) and its slave nodes' integrals
     nodal[q] = (int N_a w, int N_a g w, int N_a p w) (mm^2, mm^3, N).
 
     For a fixed master plane the gap is linear in x, so its x-x Hessian vanishes and its x-p
@@ -248,9 +247,7 @@ def mortar_segments(
             p = lam - penalty * g
             w_n = w_n + w * nsh
             g_n = g_n + (w * g) * nsh
-            # a point within ``margin`` of closing adds its penalty stiffness (not a force): the
-            # first iterate after a gap closes then does not overshoot deep into the other body
-            if p > -penalty * margin:
+            if p > wp.float64(0.0):
                 active = 1
                 wt = weight * w
                 nrm = wp.vec3d(dg[0], dg[1], dg[2])
@@ -262,19 +259,18 @@ def mortar_segments(
                 for r2 in range(9):
                     for c in range(9):
                         mm[r2, c] = mm[r2, c] + wt * penalty * dg[3 + r2] * dg[3 + c]
-                if p > wp.float64(0.0):
-                    p_n = p_n + (wt * p) * nsh
-                    pw = pw + wt * p
-                    xw = xw + (wt * p) * x
-                    for r2 in range(9):
-                        fm[r2] = fm[r2] + wt * p * dg[3 + r2]
+                p_n = p_n + (wt * p) * nsh
+                pw = pw + wt * p
+                xw = xw + (wt * p) * x
+                for r2 in range(9):
+                    fm[r2] = fm[r2] + wt * p * dg[3 + r2]
     nodal[q, 0] = w_n
     nodal[q, 1] = g_n
     nodal[q, 2] = p_n
     stiff[q] = active
     if active == 0:
         return
-    if pw > wp.float64(0.0):
+    if pw > wp.float64(0.0):  # always, once active
         # the gap's Hessian is affine in x: its pressure-weighted sum is the Hessian at the
         # pressure-weighted centroid
         _g, _dg, hg = plane_gap(xw / pw, pa, pb, pc)

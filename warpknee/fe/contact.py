@@ -33,7 +33,6 @@ class ContactOptions:
     search_distance: float | None = None  # mm; default 2 x the larger mean edge length
     two_pass: bool = False
     formulation: str = "mortar"
-    tangent_margin: float = 0.0  # mm: mortar points this close to closing stiffen the tangent
 
     def __post_init__(self) -> None:
         if self.formulation not in FORMULATIONS:
@@ -61,7 +60,7 @@ class ContactPair:
     def _pass(self, slave: ContactSurface, master: ContactSurface, weight: float):
         o = self.options
         if o.formulation == "mortar":
-            return MortarPass(slave, master, weight, o.penalty_factor, o.modulus, margin=o.tangent_margin)
+            return MortarPass(slave, master, weight, o.penalty_factor, o.modulus)
         return ContactPass(slave, master, weight, o.penalty_factor, o.modulus, node_points(slave))
 
     def evaluate(self, x_ref: wp.array, disp: wp.array) -> None:

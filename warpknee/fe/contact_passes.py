@@ -116,14 +116,12 @@ class MortarPass:
     width = 8
 
     def __init__(self, slave: ContactSurface, master: ContactSurface, weight: float, penalty_factor: float,
-                 modulus: float, min_cos: float = 0.2, margin: float = 0.0) -> None:  # fmt: skip
-        """min_cos: triangles face each other when their normals are within acos(min_cos) of
-        opposite; margin (mm): points this close to closing add their stiffness to the tangent."""
+                 modulus: float, min_cos: float = 0.2) -> None:  # fmt: skip
+        """min_cos: triangles face each other when their normals are within acos(min_cos) of opposite."""
         d = slave.device
         self.slave, self.master, self.weight = slave, master, weight
         self.eps = penalty_factor * modulus / slave.edge_length
         self.min_cos = min_cos
-        self.margin = margin
         self._quads = wp.array(slave.quads, dtype=wp.int32, device=d)
         self._local = slave.local_quads
         self._local_dev = wp.array(slave.local_quads, dtype=wp.int32, device=d)
@@ -176,7 +174,7 @@ class MortarPass:
                 km.mortar_segments,
                 dim=total,
                 inputs=[m.quads_dev, self._quads, self._local_dev, self.segments, x_ref, disp, self.multiplier,
-                        self.eps, self.weight, self.margin, self.conn, self.fe, self.ke, self.nodal,
+                        self.eps, self.weight, self.conn, self.fe, self.ke, self.nodal,
                         self.stiff],
                 device=d,
             )  # fmt: skip

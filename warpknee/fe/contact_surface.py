@@ -63,22 +63,6 @@ def quad_quadrature(x: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray]:
     return np.broadcast_to(shape, (len(x), len(xi), 4)).copy(), jac * wq
 
 
-@wp.kernel(enable_backward=False)
-def _edge_hits(mesh: wp.uint64, tri: wp.array2d(dtype=wp.int32), pts: wp.array(dtype=wp.vec3),
-               hits: wp.array(dtype=wp.int32)):  # fmt: skip
-    t, k = wp.tid()
-    a = tri[t, k]
-    b = tri[t, (k + 1) % 3]
-    d = pts[b] - pts[a]
-    length = wp.length(d)
-    q = wp.mesh_query_ray(mesh, pts[a], d / length, length)
-    if q.result and q.t > 1.0e-4 * length and q.t < (1.0 - 1.0e-4) * length:
-        f = q.face
-        ok = tri[f, 0] != a and tri[f, 1] != a and tri[f, 2] != a and tri[f, 0] != b and tri[f, 1] != b
-        if ok and tri[f, 2] != b:
-            hits[t] = 1
-
-
 class ContactSurface:
     """One surface of a pair: outward quads over global node ids, their triangles (a ``wp.Mesh``)
     and the nodes' tributary areas (mm^2, integral of each node's shape function)."""
@@ -108,7 +92,7 @@ class ContactSurface:
 
     def _check_self_intersection(self) -> None:
         hits = wp.zeros(len(self.tri), dtype=wp.int32, device=self.device)
-        wp.launch(_edge_hits, dim=(len(self.tri), 3), inputs=[self.mesh.id, self.tri_dev, self.positions, hits],
+        wp.launch(kc.edge_hits, dim=(len(self.tri), 3), inputs=[self.mesh.id, self.tri_dev, self.positions, hits],
                   device=self.device)  # fmt: skip
         bad = np.flatnonzero(hits.numpy())
         if bad.size:
