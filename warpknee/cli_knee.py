@@ -1,4 +1,5 @@
-"""The knee commands of ``warpknee``: ``mesh generate|inspect|export`` and ``study compression``."""
+"""The knee commands of ``warpknee``: ``stance`` (the main job), ``mesh generate|inspect|export``
+and ``study compression``."""
 
 from __future__ import annotations
 
@@ -10,6 +11,17 @@ MODELS = ("simplified", "refined")
 
 
 def add_commands(sub) -> None:
+    st = sub.add_parser("stance", help="the main job: muscle forces and the knee's response through stance")
+    st.add_argument("--cohort", default="normal", help="built-in cohort or a cohort file (docs/cohorts.md)")
+    st.add_argument("--model", choices=MODELS, default="simplified")
+    st.add_argument("--mode", choices=("local", "global"), default="global")
+    st.add_argument("--instants", default=None, help="comma-separated % of stance (default 0,5,25,50,75,100)")
+    st.add_argument("--device", default="cpu")
+    st.add_argument("--out", default=None, help="output folder (default runs/stance-<cohort>-<mode>-<model>)")
+    st.add_argument("--resume", action="store_true", help="keep the instants a previous run finished")
+    st.add_argument("--no-figures", action="store_true")
+    st.add_argument("--json", action="store_true", help="print summary.json")
+    st.set_defaults(func=_stance)
     m = sub.add_parser("mesh", help="the parametric knee's meshes: generate, inspect, export")
     msub = m.add_subparsers(dest="mesh_command", required=True)
     g = msub.add_parser("generate", help="write meshes/<model>.vtu and the parameters that made it")
@@ -33,6 +45,39 @@ def add_commands(sub) -> None:
     s.add_argument("--out", default=None, help="output folder (default: runs/<study>-<model>)")
     s.add_argument("--json", action="store_true", help="print summary.json")
     s.set_defaults(func=_study)
+
+
+def _stance(args: argparse.Namespace) -> int:
+    from warpknee.driver import DriverOptions
+    from warpknee.fe.device import init_warp, resolve_device
+    from warpknee.studies.knee_state import KneeRunOptions
+    from warpknee.studies.stance import run_stance
+
+    init_warp()
+    instants = _instants(args.instants)
+    cohort_tag = Path(args.cohort).stem
+    out = Path(args.out or f"runs/stance-{cohort_tag}-{args.mode}-{args.model}")
+    options = DriverOptions(mode=args.mode, run=KneeRunOptions(device=resolve_device(args.device)))
+    summary = run_stance(_knee(args.model), args.cohort, instants, out, options, resume=args.resume,
+                         figures=not args.no_figures)  # fmt: skip
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    failed = [i["stance_pct"] for i in summary["instants"] if not i["converged"]]
+    print(f"wrote {out / 'summary.json'}, tables in {out / 'tables'}, fields in {out / 'fields'}"
+          + (f", figures in {out / 'figures'}" if not args.no_figures else ""))  # fmt: skip
+    if failed:
+        print(f"not converged: {', '.join(f'{p:g}' for p in failed)} % (see their 'message' in summary.json)")
+        return 1
+    return 0
+
+
+def _instants(text: str | None) -> list[float] | None:
+    if not text:
+        return None
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--instants {text!r}: expected comma-separated numbers, e.g. 0,25,50") from None
 
 
 def _knee(model: str):

@@ -27,6 +27,14 @@ class NewtonOptions:
     line_search: bool = True
     max_cutbacks: int = 8
     min_increment: float = 1e-4
+    # Newton-Krylov correction: when an iteration reduces the residual by less than
+    # ``krylov_when_ratio``, the step solves the true linearisation (GMRES on finite-difference
+    # Jacobian products, preconditioned by the assembled tangent) with up to ``krylov_vectors``
+    # vectors. It repairs what the assembled tangent leaves out (mortar overlaps that move as
+    # surfaces slide, the symmetrised moment terms), which otherwise stalls soft sliding modes.
+    krylov_vectors: int = 0
+    krylov_when_ratio: float = 0.3
+    krylov_tolerance: float = 1e-3
 
 
 @dataclass
@@ -95,6 +103,72 @@ class NewtonSolver:
             raise _IncrementFailed(f"linear solver stopped at relative residual {res.relative_residual:.2e}")
         return self._du.numpy(), res.iterations
 
+    def _precondition(self, rhs: np.ndarray, stats: StepStats) -> np.ndarray:
+        """The assembled tangent's inverse applied to ``rhs`` (its factorisation reused)."""
+        self._rhs.assign(np.where(self.free, rhs, 0.0))
+        self._du.zero_()
+        res = self.linear.solve(self._rhs, self._du)
+        stats.linear_seconds += res.seconds
+        return np.where(self.free, self._du.numpy(), 0.0)
+
+    def _krylov_step(self, u: np.ndarray, ev: Evaluation, target: LoadState, rhs: np.ndarray, du0: np.ndarray,
+                     stats: StepStats) -> tuple[np.ndarray, int]:  # fmt: skip
+        """Right-preconditioned GMRES on J du = rhs with J v from finite differences of the
+        residual. The assembled tangent is the preconditioner, so the Krylov space holds only the
+        few directions it gets wrong; ``du0`` (the assembled tangent's answer) is the first
+        vector."""
+        free = self.free
+        b = np.where(free, rhs, 0.0)
+        beta = float(np.linalg.norm(b))
+        m = self.options.krylov_vectors
+        if beta == 0.0 or m <= 0:
+            return du0, 0
+        basis = [b / beta]
+        zs: list[np.ndarray] = []
+        h = np.zeros((m + 1, m))
+        y = np.zeros(0)
+        for j in range(m):
+            z = du0 / beta if j == 0 else self._precondition(basis[j], stats)
+            zs.append(z)
+            w = np.where(free, self._jacobian_product(u, ev, target, z), 0.0)
+            for i in range(j + 1):
+                h[i, j] = float(np.sum(w * basis[i]))
+                w = w - h[i, j] * basis[i]
+            h[j + 1, j] = float(np.linalg.norm(w))
+            e1 = np.zeros(j + 2)
+            e1[0] = beta
+            y, *_ = np.linalg.lstsq(h[: j + 2, : j + 1], e1, rcond=None)
+            est = float(np.linalg.norm(e1 - h[: j + 2, : j + 1] @ y))
+            if est <= self.options.krylov_tolerance * beta or h[j + 1, j] <= 1e-14 * beta:
+                break
+            basis.append(w / h[j + 1, j])
+        step = sum(c * z for c, z in zip(y, zs, strict=False))
+        return np.where(free, step, 0.0), len(zs)
+
+    def _jacobian_product(self, u: np.ndarray, ev: Evaluation, target: LoadState, z: np.ndarray) -> np.ndarray:
+        """J z (all rows) by a forward difference whose largest nodal move is 1e-5 mm."""
+        eps = 1e-5 / max(float(np.abs(z).max()), 1e-300)
+        trial = self.problem.evaluate(u + eps * z, target, want_tangent=False)
+        return (trial.residual - ev.residual) / eps
+
+    def linear_response(self, target: LoadState, force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The first-order response of the current equilibrium to an extra load ``force``
+        (extended nodes, N): the free displacement du (mm, rad) and J du on every row, which on
+        a prescribed row is the change of its reaction (where ``force`` puts nothing). Uses the
+        tangent at the current state, refined by Newton-Krylov when enabled."""
+        stats = StepStats("linear response")
+        loaded = target.copy()
+        loaded.force = loaded.force + force
+        # the load as the residual sees it: forces on body points folded into their bodies
+        rhs = -self.problem.evaluate(self.u, loaded, want_tangent=False).residual
+        ev = self.problem.evaluate(self.u, target, want_tangent=True)
+        rhs = rhs + ev.residual
+        du, _ = self._solve(rhs, stats)
+        du = np.where(self.free, du, 0.0)
+        if self.options.krylov_vectors > 0:
+            du, _ = self._krylov_step(self.u, ev, target, rhs, du, stats)
+        return du, self._jacobian_product(self.u, ev, target, du)
+
     def _norm_free(self, r: np.ndarray) -> float:
         return float(np.linalg.norm(r[self.free]))
 
@@ -139,8 +213,11 @@ class NewtonSolver:
             if it == opt.max_iterations or not np.isfinite(rnorm) or rnorm > 1e8 * reference:
                 break
             du, lits = self._solve(-ev.residual, stats)
-            lin.append(lits)
             du = np.where(self.free, du, 0.0)
+            if opt.krylov_vectors > 0 and it >= 2 and rnorm > opt.krylov_when_ratio * residuals[-2]:
+                du, k = self._krylov_step(u, ev, target, -ev.residual, du, stats)
+                lits += k
+            lin.append(lits)
             u = self._line_search(u, du, ev, target) if opt.line_search else u + du
         raise _IncrementFailed(f"no convergence in {opt.max_iterations} iterations (residual {residuals[-1]:.3e} N)")
 

@@ -27,6 +27,7 @@ class KneeRunOptions:
     rtol: float = 5e-5
     atol: float = 5e-3
     max_iterations: int = 30
+    krylov_vectors: int = 8  # Newton-Krylov correction of slow iterations (NewtonOptions)
     gap_tolerance: float = 0.01  # mm, 0.5 % of the cartilage thickness
     # weak grounded springs on the free bodies (N/mm, N mm/rad): they hold a body whose contacts
     # are still open; the loads they carry are reported
@@ -44,18 +45,25 @@ class KneeRun:
     log: list[dict] = field(default_factory=list)
 
     @classmethod
-    def start(cls, knee: Knee, options: KneeRunOptions, free_flexion: bool = False) -> KneeRun:
-        """Femur fixed; the tibia's flexion held (or not), its other rotations and translations
-        free; the patella free."""
-        held = ([], []) if free_flexion else ([], [0])
-        stab = {"tibia": options.stabilization, "patella": options.stabilization}
+    def start(cls, knee: Knee, options: KneeRunOptions, held_rotations: tuple[int, ...] = (0,),
+              points: list | None = None) -> KneeRun:  # fmt: skip
+        """Femur fixed; the tibia's JCS angles ``held_rotations`` (0 flexion, 1 adduction, 2
+        internal rotation) held or prescribed, its other angles and its translations free; the
+        patella free. ``points``: extra body points (muscle insertions)."""
+        held = ([], list(held_rotations))
+        free_angles = [i for i in range(3) if i not in held_rotations]
+        # only the free angles of the tibia need the weak stabilising spring
+        stab = {"tibia": options.stabilization if free_angles else (options.stabilization[0], 0.0),
+                "patella": options.stabilization}  # fmt: skip
         contact = ContactOptions(gap_tolerance=options.gap_tolerance)
-        layout = knee.build(options.device, body_fixed={"tibia": held}, contact=contact, stabilization=stab)
+        layout = knee.build(options.device, body_fixed={"tibia": held}, contact=contact, points=points,
+                            stabilization=stab)  # fmt: skip
         prob = layout.problem
         solver = NewtonSolver(
             prob,
             make_linear_solver(options.linear),
-            NewtonOptions(rtol=options.rtol, atol=options.atol, max_iterations=options.max_iterations),
+            NewtonOptions(rtol=options.rtol, atol=options.atol, max_iterations=options.max_iterations,
+                          krylov_vectors=options.krylov_vectors),
         )
         solver.loads.prestrain = 0.0
         return cls(knee, layout, solver, options)

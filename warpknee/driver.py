@@ -1,0 +1,264 @@
+"""The iteration at one instant of stance (METHOD section 6).
+
+prestrain the ligaments -> rotate the tibia to the instant's JCS angles -> apply the distal
+wrench -> repeat { solve the FE knee; read the unbalanced JCS moments M_u (the moments the
+prescribed rotations need); if all are below the tolerance, stop; else take the knee moment
+arms from the FE state, ask the static optimisation for muscle forces whose knee moments are
+their current ones plus M_u, and apply them }. Every FE solve starts from the last state.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from warpknee.fe.newton import ConvergenceError
+from warpknee.gait.cohort import Cohort, load_cohort
+from warpknee.gait.wrench import DistalWrench, distal_wrench
+from warpknee.knee import Knee
+from warpknee.knee_muscles import QUADRICEPS, FEKneeLeverArms, KneeMuscle, knee_muscles
+from warpknee.msk.muscles import muscle_table
+from warpknee.msk.optimize import (
+    InfeasibleDemandError,
+    OptimizationOptions,
+    build_moment_problem,
+    solve_cvxpy,
+    solve_slsqp,
+)
+from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+from warpknee.studies.results import instant_state
+
+COMPONENTS = ("flexion", "adduction", "internal")
+
+
+@dataclass
+class DriverOptions:
+    """Settings of the iteration; ``run`` holds the FE solver's."""
+
+    mode: str = "global"
+    tolerance_Nm: float = 0.1  # on every unbalanced JCS moment
+    max_iterations: int = 20
+    rotation_step_deg: float = 5.0  # largest rotation per FE increment
+    force_step_N: float = 250.0  # largest change of any applied force per FE increment
+    optimizer: str = "slsqp"  # or "cvxpy"
+    run: KneeRunOptions = field(default_factory=KneeRunOptions)
+    optimization: OptimizationOptions = field(default_factory=OptimizationOptions)
+
+
+@dataclass
+class IterationRecord:
+    iteration: int
+    unbalanced_Nm: list[float]
+    muscle_groups_N: dict[str, float]
+    newton_iterations: int
+    seconds: float
+
+    @property
+    def max_unbalanced_Nm(self) -> float:
+        return float(np.max(np.abs(self.unbalanced_Nm)))
+
+
+@dataclass
+class InstantResult:
+    """What one instant produced; ``summary()`` is the JSON form (DESIGN.md schema)."""
+
+    stance_pct: float
+    cohort: str
+    mode: str
+    model: str
+    converged: bool
+    message: str
+    history: list[IterationRecord]
+    muscles_N: dict[str, float]
+    state: dict  # contact, ligaments, tibia, patella, peaks, passive moments (studies.results)
+    wrench: dict
+    steps: list[dict]
+    wall_time_s: float
+
+    @property
+    def iterations(self) -> int:
+        return len(self.history)
+
+    @property
+    def max_unbalanced_Nm(self) -> float:
+        return self.history[-1].max_unbalanced_Nm if self.history else math.inf
+
+    def summary(self) -> dict:
+        s = self.state
+        return {
+            "stance_pct": self.stance_pct,
+            "converged": self.converged,
+            "message": self.message,
+            "iterations": self.iterations,
+            "max_unbalanced_Nm": self.max_unbalanced_Nm if self.history else None,
+            "unbalanced_Nm": dict(zip(COMPONENTS, self.history[-1].unbalanced_Nm, strict=True)) if self.history else None,
+            "muscles": self.muscles_N,
+            "ligaments": s.get("ligaments", {}),
+            "contact": s.get("contact", {}),
+            "passive_moment_Nm": s.get("passive_moment_Nm", {}),
+            "tibia_translation_mm": s.get("tibia_translation_mm", []),
+            "patella": s.get("patella", {}),
+            "peaks": s.get("peaks", {}),
+            "distal_wrench": self.wrench,
+            "history": [{"iteration": h.iteration, "max_unbalanced_Nm": h.max_unbalanced_Nm,
+                         "unbalanced_Nm": h.unbalanced_Nm, "muscle_groups_N": h.muscle_groups_N,
+                         "newton_iterations": h.newton_iterations, "seconds": h.seconds} for h in self.history],
+            "steps": self.steps,
+            "wall_time_s": self.wall_time_s,
+        }  # fmt: skip
+
+
+class InstantDriver:
+    """One instant's FE knee, its loads and the muscle iteration."""
+
+    def __init__(self, knee: Knee, cohort: Cohort, stance_pct: float, options: DriverOptions) -> None:
+        self.knee, self.cohort, self.options = knee, cohort, options
+        self.instant = cohort.instant(stance_pct)
+        self.pose = self.instant.pose
+        self.wrench: DistalWrench = distal_wrench(self.instant, cohort.body_weight_N)
+        self.muscles: list[KneeMuscle] = knee_muscles(knee, self.pose)
+        self.run = KneeRun.start(knee, options.run, held_rotations=(0, 1, 2), points=[m.point for m in self.muscles])
+        lay = self.run.layout
+        self._point_node = {m.name: lay.point_nodes[m.point] for m in self.muscles}
+        self._t_tibia, self._r_tibia = lay.translation_node("tibia"), lay.rotation_node("tibia")
+        self.angles_rad = np.radians(np.array(self.pose.knee, dtype=float))
+        self.forces_N = {m.name: 0.0 for m in self.muscles}
+
+    # -- loads ---------------------------------------------------------------------------------
+    def loads(self, angles_rad: np.ndarray, distal: float, forces: dict[str, float], preload: float = 0.0):
+        """Load state: tibial angles (rad, prescribed), ``distal`` times the distal wrench, the
+        muscle forces (N), the quadriceps tone and an axial preload (N)."""
+        run = self.run
+        t = run.loads(axial_N=preload)
+        t.displacement[self._r_tibia] = angles_rad
+        t.force[self._t_tibia] += distal * self.wrench.force_N
+        t.force[self._r_tibia] += distal * 1e3 * self.wrench.moment_Nm  # N mm, global vector
+        for m in self.muscles:
+            t.force[self._point_node[m.name]] += forces.get(m.name, 0.0) * m.direction
+        return t
+
+    def _solve(self, name: str, target, change_N: float, change_deg: float = 0.0):
+        o = self.options
+        n = max(1, math.ceil(change_N / o.force_step_N), math.ceil(change_deg / o.rotation_step_deg))
+        return self.run.solve(name, target, increments=n)
+
+    # -- the state's moments ------------------------------------------------------------------
+    def unbalanced_Nm(self) -> np.ndarray:
+        """JCS moments (N m) that the prescribed rotations supply to the tibia."""
+        return self.run.solver.last.residual[self._r_tibia] * 1e-3
+
+    def _axes(self) -> np.ndarray:
+        body = self.run.layout.rigid.bodies[self.run.layout.body_index("tibia")]
+        return body.rotation_axes.axes(body.rotation_axes.rotation(self.angles_rad, degrees=False))
+
+    def lever_arms_m(self) -> dict[str, np.ndarray]:
+        """Knee moment arms (m) at the current state. Tibial muscles: the moment of a unit force
+        at the point's current position about the tibia's current reference point. Quadriceps:
+        the change of the tibia's JCS moment per unit force, from the linearised FE knee."""
+        run, lay = self.run, self.run.layout
+        u = run.solver.u
+        axes = self._axes()
+        centre = lay.rigid.x_ref[self._t_tibia] + u[self._t_tibia]
+        arms = {}
+        for m in self.muscles:
+            if m.name in QUADRICEPS:
+                continue
+            node = self._point_node[m.name]
+            x = lay.rigid.x_ref[node] + u[node]
+            arms[m.name] = axes.T @ np.cross(x - centre, m.direction) * 1e-3
+        node = self._point_node[QUADRICEPS[0]]
+        quad = [m for m in self.muscles if m.name in QUADRICEPS]
+        sens = self.moment_sensitivity(node)  # (3 JCS, 3 force components), mm
+        for m in quad:
+            arms[m.name] = sens @ m.direction * 1e-3
+        return arms
+
+    def moment_sensitivity(self, node: int) -> np.ndarray:
+        """d(JCS moment on the tibia)/d(force at ``node``) (mm), columns per force component:
+        minus the change of the prescribed rotations' reactions, from the FE knee linearised at
+        its current state (Newton-Krylov, so sliding contact is in it)."""
+        solver = self.run.solver
+        target = solver.loads
+        out = np.zeros((3, 3))
+        for j in range(3):
+            f = np.zeros_like(solver.u)
+            f[node, j] = 1.0
+            du, dr = solver.linear_response(target, f)
+            out[:, j] = -dr[self._r_tibia]
+        return out
+
+    # -- the iteration ------------------------------------------------------------------------
+    def optimise(self, arms: dict[str, np.ndarray], target_Nm: np.ndarray):
+        """Muscle forces whose knee JCS moments equal ``target_Nm`` (and the hip and ankle
+        equations of the mode)."""
+        o = self.options
+        ins = self.instant
+        opt = replace(o.optimization, knee_extra_demand_Nm=tuple(target_Nm + np.array(ins.knee_moment)))
+        prob = build_moment_problem(self.pose, ins.hip_moment, ins.knee_moment, ins.ankle_dorsiflexion_moment_Nm,
+                                    o.mode, knee=FEKneeLeverArms(arms), options=opt)  # fmt: skip
+        return solve_cvxpy(prob) if o.optimizer == "cvxpy" else solve_slsqp(prob)
+
+    def solve(self, progress=None) -> InstantResult:
+        o = self.options
+        t0 = time.perf_counter()
+        history: list[IterationRecord] = []
+        all_forces: dict[str, float] = {}
+        say = progress or (lambda *_: None)
+        zero = np.zeros(3)
+        preload = o.run.preload_N
+        converged, message = False, ""
+        try:
+            self._solve("prestrain", self.loads(zero, 0.0, {}, preload), 0.0)
+            deg = float(np.degrees(np.abs(self.angles_rad)).max())
+            self._solve("rotate", self.loads(self.angles_rad, 0.0, {}, preload), 0.0, deg)
+            f = float(np.linalg.norm(self.wrench.force_N))
+            self._solve("distal loads", self.loads(self.angles_rad, 1.0, {}), f + preload)
+            for k in range(o.max_iterations + 1):
+                mu = self.unbalanced_Nm()
+                newton = sum(s["newton_iterations"] for s in self.run.log[-1:]) if k else 0
+                history.append(IterationRecord(k, mu.tolist(), _groups(all_forces), newton,
+                                               time.perf_counter() - t0))  # fmt: skip
+                say(history[-1])
+                if np.max(np.abs(mu)) < o.tolerance_Nm:
+                    converged, message = True, f"converged in {k} muscle iterations"
+                    break
+                if k == o.max_iterations:
+                    message = f"unbalanced moments still {np.max(np.abs(mu)):.3f} N m after {k} iterations"
+                    break
+                arms = self.lever_arms_m()
+                current = sum((arms[n] * self.forces_N[n] for n in arms), zero)
+                sol = self.optimise(arms, current + mu)
+                all_forces = sol.as_dict()
+                new = {m.name: all_forces.get(m.name, 0.0) for m in self.muscles}
+                change = max(abs(new[n] - self.forces_N[n]) for n in new)
+                self._solve(f"muscles {k + 1}", self.loads(self.angles_rad, 1.0, new), change)
+                self.forces_N = new
+        except (ConvergenceError, InfeasibleDemandError, RuntimeError) as exc:
+            message = f"{type(exc).__name__}: {exc}"
+        state = instant_state(self) if self.run.solver.last is not None else {}
+        wrench = {"force_N": self.wrench.force_N.tolist(), "moment_Nm": self.wrench.moment_Nm.tolist(),
+                  "line_offset_mm": self.wrench.line_offset_mm}  # fmt: skip
+        names = list(muscle_table()) if o.mode == "global" else sorted(set(all_forces) | set(self.forces_N))
+        muscles = {n: float(all_forces.get(n, self.forces_N.get(n, 0.0))) for n in names}
+        return InstantResult(self.instant.stance_pct, self.cohort.name, o.mode, self.knee.name, converged, message,
+                             history, muscles, state, wrench, list(self.run.log), time.perf_counter() - t0)  # fmt: skip
+
+
+def _groups(forces: dict[str, float]) -> dict[str, float]:
+    table = muscle_table()
+    out: dict[str, float] = {}
+    for n, f in forces.items():
+        g = table[n].group
+        out[g] = out.get(g, 0.0) + float(f)
+    return out
+
+
+def solve_instant(knee: Knee, cohort: str | Cohort = "normal", stance: float = 25.0, mode: str = "global",
+                  options: DriverOptions | None = None, progress=None) -> InstantResult:  # fmt: skip
+    """Muscle forces and the knee's passive response at one instant (METHOD section 6)."""
+    cohort = load_cohort(cohort) if not isinstance(cohort, Cohort) else cohort
+    options = replace(options or DriverOptions(), mode=mode)
+    return InstantDriver(knee, cohort, float(stance), options).solve(progress)
