@@ -88,13 +88,14 @@ class InstantResult:
 
     def summary(self) -> dict:
         s = self.state
+        last = self.history[-1] if self.history else None
         return {
             "stance_pct": self.stance_pct,
             "converged": self.converged,
             "message": self.message,
             "iterations": self.iterations,
             "max_unbalanced_Nm": self.max_unbalanced_Nm if self.history else None,
-            "unbalanced_Nm": dict(zip(COMPONENTS, self.history[-1].unbalanced_Nm, strict=True)) if self.history else None,
+            "unbalanced_Nm": dict(zip(COMPONENTS, last.unbalanced_Nm, strict=True)) if last else None,
             "muscles": self.muscles_N,
             "ligaments": s.get("ligaments", {}),
             "contact": s.get("contact", {}),

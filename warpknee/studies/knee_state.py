@@ -62,8 +62,12 @@ class KneeRun:
         solver = NewtonSolver(
             prob,
             make_linear_solver(options.linear),
-            NewtonOptions(rtol=options.rtol, atol=options.atol, max_iterations=options.max_iterations,
-                          krylov_vectors=options.krylov_vectors),
+            NewtonOptions(
+                rtol=options.rtol,
+                atol=options.atol,
+                max_iterations=options.max_iterations,
+                krylov_vectors=options.krylov_vectors,
+            ),
         )
         solver.loads.prestrain = 0.0
         return cls(knee, layout, solver, options)

@@ -71,7 +71,7 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
             continue
         start = time.perf_counter()
 
-        def say(h: IterationRecord, p=p) -> None:
+        def say(h: IterationRecord, p=p, start=start) -> None:
             progress(f"  {p:5.1f} % iteration {h.iteration:2d}: largest unbalanced moment "
                      f"{h.max_unbalanced_Nm:8.3f} N m  ({time.perf_counter() - start:6.1f} s)")  # fmt: skip
 

@@ -36,18 +36,35 @@ def stance_tables(out: Path, instants: list[dict]) -> dict[str, str]:
     ok = [i for i in instants if i.get("contact")]
     tables = {}
     muscles = sorted({m for i in instants for m in i["muscles"]}, key=list(muscle_table()).index)
-    tables["muscles"] = _write_csv(out / "muscles.csv", ["stance_pct"] + muscles,
-                                   [[i["stance_pct"]] + [i["muscles"].get(m, 0.0) for m in muscles] for i in instants])
+    tables["muscles"] = _write_csv(
+        out / "muscles.csv",
+        ["stance_pct"] + muscles,
+        [[i["stance_pct"]] + [i["muscles"].get(m, 0.0) for m in muscles] for i in instants],
+    )
     bundles = sorted({b for i in ok for b in i["ligaments"]})
-    tables["ligaments"] = _write_csv(out / "ligaments.csv", ["stance_pct"] + bundles,
-                                     [[i["stance_pct"]] + [i["ligaments"][b] for b in bundles] for i in ok])
+    tables["ligaments"] = _write_csv(
+        out / "ligaments.csv",
+        ["stance_pct"] + bundles,
+        [[i["stance_pct"]] + [i["ligaments"][b] for b in bundles] for i in ok],
+    )
     fields = ("force_N", "covered_N", "uncovered_N", "area_mm2", "peak_MPa", "mean_MPa")
     header = ["stance_pct"] + [f"{k}_{f}" for k in CONTACT_KEYS for f in fields] + ["menisci_share"]
     rows = [[i["stance_pct"]] + [i["contact"][k][f] for k in CONTACT_KEYS for f in fields]
             + [i["contact"]["menisci_share"]] for i in ok]  # fmt: skip
     tables["contact"] = _write_csv(out / "contact.csv", header, rows)
-    header = ["stance_pct", "converged", "iterations", "max_unbalanced_Nm", "passive_flexion_Nm",
-              "passive_adduction_Nm", "passive_internal_Nm", "tibia_x_mm", "tibia_y_mm", "tibia_z_mm", "wall_time_s"]
+    header = [
+        "stance_pct",
+        "converged",
+        "iterations",
+        "max_unbalanced_Nm",
+        "passive_flexion_Nm",
+        "passive_adduction_Nm",
+        "passive_internal_Nm",
+        "tibia_x_mm",
+        "tibia_y_mm",
+        "tibia_z_mm",
+        "wall_time_s",
+    ]
     rows = []
     for i in instants:
         pm = i.get("passive_moment_Nm") or {}
