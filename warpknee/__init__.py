@@ -2,7 +2,7 @@
 
 __version__ = "0.1.0"
 
-__all__ = ["Knee"]
+__all__ = ["Knee", "solve_instant", "run_study"]
 
 
 def __getattr__(name: str):
@@ -11,4 +11,12 @@ def __getattr__(name: str):
         from .knee import Knee
 
         return Knee
+    if name == "solve_instant":
+        from .driver import solve_instant
+
+        return solve_instant
+    if name == "run_study":
+        from .studies.run import run_study
+
+        return run_study
     raise AttributeError(f"module 'warpknee' has no attribute {name!r}")

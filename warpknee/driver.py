@@ -41,7 +41,7 @@ class DriverOptions:
     mode: str = "global"
     tolerance_Nm: float = 0.1  # on every unbalanced JCS moment
     max_iterations: int = 20
-    rotation_step_deg: float = 5.0  # largest rotation per FE increment
+    rotation_step_deg: float = 1.0  # largest rotation per FE increment: larger ones slide and cut back
     force_step_N: float = 250.0  # largest change of any applied force per FE increment
     optimizer: str = "slsqp"  # or "cvxpy"
     run: KneeRunOptions = field(default_factory=KneeRunOptions)

@@ -85,7 +85,11 @@ class KneeRun:
 
     def solve(self, name: str, target, increments: int = 1) -> StepStats:
         t0 = time.perf_counter()
-        stats = self.solver.run_step(name, target, increments)
+        try:
+            stats = self.solver.run_step(name, target, increments)
+        except Exception as exc:
+            self.log.append({"step": name, "failed": str(exc), "seconds": time.perf_counter() - t0})
+            raise
         self.log.append({"step": name, "newton_iterations": stats.newton_iterations,
                          "linear_iterations": stats.linear_iterations, "augmentations": stats.augmentations,
                          "cutbacks": stats.cutbacks, "seconds": time.perf_counter() - t0})  # fmt: skip

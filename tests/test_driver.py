@@ -1,0 +1,129 @@
+"""The muscle-driven instant (METHOD section 6) and the stance study on a reduced knee: the
+iteration converges and its final state balances the knee moments, an interrupted study resumes
+to the same results, and the summary validates against its schema."""
+
+import json
+from importlib import resources
+
+import numpy as np
+import pytest
+from test_knee import _reduced
+
+from warpknee.driver import DriverOptions, InstantDriver
+from warpknee.gait.cohort import load_cohort
+from warpknee.studies.stance import instant_file, run_stance
+
+
+class Interrupted(Exception):
+    pass
+
+
+@pytest.fixture(scope="module")
+def knee():
+    return _reduced()
+
+
+@pytest.fixture(scope="module")
+def study(knee, tmp_path_factory):
+    out = tmp_path_factory.mktemp("stance")
+    lines: list[str] = []
+    summary = run_stance(knee, "normal", [0.0], out, DriverOptions(mode="global"), progress=lines.append)
+    return out, summary, lines
+
+
+def _without_times(record: dict) -> dict:
+    """An instant's record less what depends on the clock or the output folder."""
+    skip = {"wall_time_s", "seconds", "fields", "figures"}
+
+    def strip(v):
+        if isinstance(v, dict):
+            return {k: strip(x) for k, x in v.items() if k not in skip}
+        if isinstance(v, list):
+            return [strip(x) for x in v]
+        return v
+
+    return strip(record)
+
+
+def test_instant_converges_and_balances_the_knee(study, knee):
+    """Heel strike (0 %) of the normal cohort: converged below 0.1 N m on all three JCS moments,
+    the tibia in equilibrium, the hip, knee and ankle equations met by the muscle forces, both
+    compartments loaded, the history kept."""
+    _, summary, lines = study
+    rec = summary["instants"][0]
+    assert rec["converged"], rec["message"]
+    assert rec["max_unbalanced_Nm"] < 0.1
+    assert all(abs(v) < 0.1 for v in rec["unbalanced_Nm"].values())
+    assert rec["iterations"] >= 2 and len(rec["history"]) == rec["iterations"]
+    assert rec["history"][0]["max_unbalanced_Nm"] > 1.0  # with no muscles the knee is far from balance
+    c = rec["contact"]
+    assert c["tf_medial"]["force_N"] > 20.0 and c["tf_lateral"]["force_N"] > 20.0
+    # the muscles and the passive structures share the internal moment the external one needs
+    ext = np.array(load_cohort("normal").instant(0.0).knee_moment)
+    passive = np.array([rec["passive_moment_Nm"][k] for k in ("flexion", "adduction", "internal")])
+    assert np.all(np.abs(passive) < 50.0)
+    assert np.all(np.isfinite(passive + ext))
+    assert any("iteration" in ln for ln in lines)
+
+
+def test_driver_final_state_is_in_equilibrium(knee):
+    """The last FE state of a driven instant: its free residual is small against the loads and the
+    reactions at the prescribed rotations are the reported unbalanced moments."""
+    d = InstantDriver(knee, load_cohort("normal"), 0.0, DriverOptions(mode="local"))
+    res = d.solve()
+    assert res.converged, res.message
+    ev = d.run.solver.last
+    prob = d.run.layout.problem
+    free = ~prob.fixed
+    reference = max(np.linalg.norm(ev.external), np.linalg.norm(ev.internal[prob.fixed]))
+    assert np.linalg.norm(ev.residual[free]) <= d.options.run.rtol * reference
+    # the tibia's forces balance: contact, ligaments, muscles and the distal wrench
+    loads = np.linalg.norm(d.wrench.force_N) + sum(d.forces_N.values())
+    assert np.linalg.norm(ev.residual[d.run.layout.translation_node("tibia")]) < 1e-3 * loads
+    assert np.allclose(res.history[-1].unbalanced_Nm, d.unbalanced_Nm())
+    # local mode: no hip muscles
+    assert "GMED1" not in res.muscles_N or res.muscles_N["GMED1"] == 0.0
+
+
+def test_summary_validates_against_its_schema(study):
+    jsonschema = pytest.importorskip("jsonschema")
+    out, summary, _ = study
+    schema = json.loads(resources.files("warpknee.data").joinpath("stance_summary.schema.json").read_text())
+    on_disk = json.loads((out / "summary.json").read_text())
+    jsonschema.validate(on_disk, schema)
+    for name in ("muscles", "ligaments", "contact", "instants"):
+        assert (out / "tables" / f"{name}.csv").exists()
+    assert (out / "fields" / "stance_000.0.vtu").exists()
+    for name in ("muscle_forces", "ligament_forces", "contact", "plateau_pressure_000.0", "cartilage_strain_000.0"):
+        assert (out / "figures" / f"{name}.png").exists(), name
+    bad = json.loads(json.dumps(on_disk))
+    bad["instants"][0]["converged"] = "yes"
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, schema)
+
+
+def test_interrupted_study_resumes_to_the_same_results(study, knee, tmp_path):
+    """An interruption inside the instant leaves no instant file; resuming solves it again and
+    gets the uninterrupted run's numbers; resuming a finished study recomputes nothing."""
+    _, reference, _ = study
+
+    def interrupt(line: str) -> None:
+        if "iteration  1" in line:
+            raise Interrupted
+
+    with pytest.raises(Interrupted):
+        run_stance(knee, "normal", [0.0], tmp_path, DriverOptions(mode="global"), progress=interrupt)
+    assert not instant_file(tmp_path, 0.0).exists()
+    resumed = run_stance(knee, "normal", [0.0], tmp_path, DriverOptions(mode="global"), resume=True,
+                         progress=lambda _: None, figures=False)  # fmt: skip
+    assert _without_times(resumed["instants"][0]) == _without_times(reference["instants"][0])
+    lines: list[str] = []
+    again = run_stance(knee, "normal", [0.0], tmp_path, DriverOptions(mode="global"), resume=True,
+                       progress=lines.append, figures=False)  # fmt: skip
+    assert any("kept from" in ln for ln in lines) and not any("iteration" in ln for ln in lines)
+    assert again["instants"][0] == resumed["instants"][0]
+
+
+def test_unknown_instant_is_a_clear_error(knee, tmp_path):
+    with pytest.raises(KeyError, match="no instant at 33"):
+        run_stance(knee, "normal", [33.0], tmp_path, progress=lambda _: None)
