@@ -44,6 +44,7 @@ class DriverOptions:
     rotation_step_deg: float = 1.0  # largest rotation per FE increment: larger ones slide and cut back
     force_step_N: float = 250.0  # largest change of any applied force per FE increment
     optimizer: str = "slsqp"  # or "cvxpy"
+    rotate_first: bool = False  # rotate the unloaded joint, then prestrain (the order is immaterial at equilibrium)
     run: KneeRunOptions = field(default_factory=KneeRunOptions)
     optimization: OptimizationOptions = field(default_factory=OptimizationOptions)
 
@@ -141,9 +142,9 @@ class InstantDriver:
             t.force[self._point_node[m.name]] += forces.get(m.name, 0.0) * m.direction
         return t
 
-    def _solve(self, name: str, target, change_N: float, change_deg: float = 0.0):
+    def _solve(self, name: str, target, change_N: float, change_deg: float = 0.0, at_least: int = 1):
         o = self.options
-        n = max(1, math.ceil(change_N / o.force_step_N), math.ceil(change_deg / o.rotation_step_deg))
+        n = max(at_least, math.ceil(change_N / o.force_step_N), math.ceil(change_deg / o.rotation_step_deg))
         return self.run.solve(name, target, increments=n)
 
     # -- the state's moments ------------------------------------------------------------------
@@ -202,8 +203,27 @@ class InstantDriver:
                                     o.mode, knee=FEKneeLeverArms(arms), options=opt)  # fmt: skip
         return solve_cvxpy(prob) if o.optimizer == "cvxpy" else solve_slsqp(prob)
 
-    def solve(self, progress=None) -> InstantResult:
+    def state(self) -> dict:
+        """The solver's converged state: displacements, loads and contact multipliers."""
+        solver = self.run.solver
+        return {"u": solver.u.copy(), "loads": solver.loads.copy(), "multipliers": solver._multipliers()}
+
+    def adopt(self, state: dict) -> None:
+        """Start from another driver's prestrained state of the same knee. The instants differ only
+        in where unloaded muscle points sit, which are slaves of their bodies, so the state carries
+        over exactly."""
+        solver = self.run.solver
+        solver.u = state["u"].copy()
+        solver.loads = state["loads"].copy()
+        solver._restore_multipliers(state["multipliers"])
+        solver.last = self.run.layout.problem.evaluate(solver.u, solver.loads, want_tangent=False)
+        self.run.log.append({"step": "prestrain", "reused": True, "newton_iterations": 0, "seconds": 0.0})
+
+    def solve(self, progress=None, start: dict | None = None) -> InstantResult:
+        """The instant's iteration; ``start``: a prestrained state (``state()`` of another
+        instant's driver after its prestrain) to begin from instead of solving it again."""
         o = self.options
+        self.prestrained = None
         t0 = time.perf_counter()
         history: list[IterationRecord] = []
         all_forces: dict[str, float] = {}
@@ -212,9 +232,22 @@ class InstantDriver:
         preload = o.run.preload_N
         converged, message = False, ""
         try:
-            self._solve("prestrain", self.loads(zero, 0.0, {}, preload), 0.0)
             deg = float(np.degrees(np.abs(self.angles_rad)).max())
-            self._solve("rotate", self.loads(self.angles_rad, 0.0, {}, preload), 0.0, deg)
+            if o.rotate_first:
+                # the joint unloaded, the tibia follows its prescribed angles freely; then the
+                # ligament prestrain and the preload close the joint at the instant's pose
+                rot = self.loads(self.angles_rad, 0.0, {}, 0.0)
+                rot.force[:] = 0.0
+                rot.prestrain = 0.0
+                self._solve("rotate", rot, 0.0, deg)
+                self._solve("prestrain", self.loads(self.angles_rad, 0.0, {}, preload), 0.0, at_least=4)
+            else:
+                if start is not None:
+                    self.adopt(start)
+                else:
+                    self._solve("prestrain", self.loads(zero, 0.0, {}, preload), 0.0, at_least=4)
+                self.prestrained = self.state()
+                self._solve("rotate", self.loads(self.angles_rad, 0.0, {}, preload), 0.0, deg)
             f = float(np.linalg.norm(self.wrench.force_N))
             self._solve("distal loads", self.loads(self.angles_rad, 1.0, {}), f + preload)
             for k in range(o.max_iterations + 1):

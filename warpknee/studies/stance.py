@@ -66,6 +66,7 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
 
     progress(f"stance: {cohort.name} cohort, {options.mode} mode, {knee.name} knee "
              f"({knee.mesh.n_elements:,} elements), instants {', '.join(f'{p:g}' for p in wanted)} %")  # fmt: skip
+    prestrained = None
     for p in wanted:
         if p in done:
             continue
@@ -76,7 +77,9 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
                      f"{h.max_unbalanced_Nm:8.3f} N m  ({time.perf_counter() - start:6.1f} s)")  # fmt: skip
 
         driver = InstantDriver(knee, cohort, p, options)
-        result = driver.solve(say)
+        # every instant starts from the same prestrained reference state: solve it once
+        result = driver.solve(say, start=prestrained)
+        prestrained = prestrained or driver.prestrained
         record = result.summary()
         if driver.run.solver.last is not None:
             from warpknee.deck.run import write_fields
