@@ -44,6 +44,12 @@ class DriverOptions:
     rotation_step_deg: float = 1.0  # largest rotation per FE increment: larger ones slide and cut back
     force_step_N: float = 250.0  # largest change of any applied force per FE increment
     optimizer: str = "slsqp"  # or "cvxpy"
+    # share of the optimiser's change in muscle forces applied per iteration. It starts at
+    # ``relaxation`` and halves (down to ``min_relaxation``) whenever the largest unbalanced
+    # moment grows: the knee's passive moments respond to the muscle forces, and at loaded
+    # instants the undamped iteration overshoots and oscillates
+    relaxation: float = 1.0
+    min_relaxation: float = 0.25
     rotate_first: bool = False  # rotate the unloaded joint, then prestrain (the order is immaterial at equilibrium)
     run: KneeRunOptions = field(default_factory=KneeRunOptions)
     optimization: OptimizationOptions = field(default_factory=OptimizationOptions)
@@ -231,6 +237,7 @@ class InstantDriver:
         zero = np.zeros(3)
         preload = o.run.preload_N
         converged, message = False, ""
+        w = o.relaxation
         try:
             deg = float(np.degrees(np.abs(self.angles_rad)).max())
             if o.rotate_first:
@@ -266,7 +273,9 @@ class InstantDriver:
                 current = sum((arms[n] * self.forces_N[n] for n in arms), zero)
                 sol = self.optimise(arms, current + mu)
                 all_forces = sol.as_dict()
-                new = {m.name: all_forces.get(m.name, 0.0) for m in self.muscles}
+                if k >= 1 and history[-1].max_unbalanced_Nm > history[-2].max_unbalanced_Nm:
+                    w = max(o.min_relaxation, 0.5 * w)
+                new = {m.name: (1 - w) * self.forces_N[m.name] + w * all_forces.get(m.name, 0.0) for m in self.muscles}
                 change = max(abs(new[n] - self.forces_N[n]) for n in new)
                 self._solve(f"muscles {k + 1}", self.loads(self.angles_rad, 1.0, new), change)
                 self.forces_N = new
