@@ -127,3 +127,13 @@ def test_interrupted_study_resumes_to_the_same_results(study, knee, tmp_path):
 def test_unknown_instant_is_a_clear_error(knee, tmp_path):
     with pytest.raises(KeyError, match="no instant at 33"):
         run_stance(knee, "normal", [33.0], tmp_path, progress=lambda _: None)
+
+
+@pytest.mark.parametrize("command", [["stance"], ["muscles"], ["solve"], ["bench"], ["mesh", "inspect"], ["study"]])
+def test_every_command_prints_its_help(command, capsys):
+    from warpknee.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(command + ["--help"])
+    assert exit_.value.code == 0
+    assert "usage: warpknee" in capsys.readouterr().out

@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("muscles", help="static optimisation of a cohort with the rigid-knee model")
     m.add_argument("--cohort", default="normal", help="built-in cohort name or a cohort file (docs/cohorts.md)")
     m.add_argument("--mode", choices=("local", "global"), default="global")
-    m.add_argument("--instants", default=None, help="comma-separated % of stance (default: all)")
+    m.add_argument("--instants", default=None, help="comma-separated %% of stance (default: all)")
     m.add_argument("--muscles", action="store_true", help="one column per muscle instead of per group")
     m.add_argument("--check", action="store_true", help="also solve with cvxpy/Clarabel and report the difference")
     m.add_argument("--json", action="store_true")

@@ -15,7 +15,7 @@ def add_commands(sub) -> None:
     st.add_argument("--cohort", default="normal", help="built-in cohort or a cohort file (docs/cohorts.md)")
     st.add_argument("--model", choices=MODELS, default="simplified")
     st.add_argument("--mode", choices=("local", "global"), default="global")
-    st.add_argument("--instants", default=None, help="comma-separated % of stance (default 0,5,25,50,75,100)")
+    st.add_argument("--instants", default=None, help="comma-separated %% of stance (default 0,5,25,50,75,100)")
     st.add_argument("--device", default="cpu")
     st.add_argument("--out", default=None, help="output folder (default runs/stance-<cohort>-<mode>-<model>)")
     st.add_argument("--resume", action="store_true", help="keep the instants a previous run finished")
