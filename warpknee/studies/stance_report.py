@@ -91,9 +91,11 @@ def stance_figures(out: Path, instants: list[dict], meta: dict) -> dict[str, str
     table = muscle_table()
     groups = sorted({table[m].group for i in ok for m in i["muscles"]})
     fig, ax = plt.subplots(figsize=(7.5, 4.8))
-    for g in groups:
-        ax.plot(x, [sum(f for m, f in i["muscles"].items() if table[m].group == g) / bw for i in ok], "o-", label=g)
-    ax.set(xlabel="stance (%)", ylabel="muscle force (BW)", title=f"Muscle forces by group\n{title}")
+    colours = plt.get_cmap("tab20")
+    for k, g in enumerate(groups):
+        total = [sum(f for m, f in i["muscles"].items() if table[m].group == g) / bw for i in ok]
+        ax.plot(x, total, "o-", color=colours(k % 20), label=g)
+    ax.set(xlabel="stance (%)", ylabel="muscle force (BW)", title=f"Muscle forces by group\n{title}", xlim=(-2, 102))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
     paths["muscles"] = _save(fig, fig_dir / "muscle_forces.png")
@@ -101,7 +103,7 @@ def stance_figures(out: Path, instants: list[dict], meta: dict) -> dict[str, str
     fig, ax = plt.subplots(figsize=(7.5, 4.8))
     for b in sorted(ok[0]["ligaments"]):
         ax.plot(x, [i["ligaments"][b] for i in ok], "o-", label=b)
-    ax.set(xlabel="stance (%)", ylabel="bundle force (N)", title=f"Ligament forces\n{title}")
+    ax.set(xlabel="stance (%)", ylabel="bundle force (N)", title=f"Ligament forces\n{title}", xlim=(-2, 102))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
     paths["ligaments"] = _save(fig, fig_dir / "ligament_forces.png")
@@ -124,6 +126,7 @@ def stance_figures(out: Path, instants: list[dict], meta: dict) -> dict[str, str
     axes[1, 1].set_ylabel("mean pressure (MPa)")
     for ax in axes.ravel():
         ax.set_xlabel("stance (%)")
+        ax.set_xlim(-2, 102)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.suptitle(f"Contact across stance, {title}")
