@@ -32,8 +32,8 @@ class InfeasibleDemandError(ValueError):
         self.equation, self.demand, self.shortfall = equation, demand, shortfall
         reach = demand - shortfall
         super().__init__(
-            f"{equation}: the muscles must supply {demand:.3f} N m but can reach only {reach:.3f} N m "
-            f"within their force bounds (shortfall {shortfall:.3f} N m)"
+            f"{equation}: the muscles must supply {demand:.3f} N m, but within their force bounds and with "
+            f"the other equations met the closest they come is {reach:.3f} N m (shortfall {shortfall:.3f} N m)"
         )
 
 
