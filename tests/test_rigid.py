@@ -187,3 +187,43 @@ def test_geometric_term_matches_finite_differences(rng):
     sym = 0.5 * (k_fd + k_fd.T)  # the assembled tangent keeps the symmetric part
     assert np.abs(k_body - sym).max() < 1e-6 * np.abs(k_fd).max()
     assert np.abs(skew(np.zeros(3))).max() == 0.0
+
+
+def test_newton_krylov_restores_quadratic_convergence_of_the_symmetrised_tangent():
+    """With the symmetric part of the moment terms only, plain Newton converges linearly (above).
+    The Newton-Krylov correction (GMRES on finite-difference Jacobian products, preconditioned by
+    that tangent) solves the true linearisation: quadratic again, same equilibrium, and the
+    first-order response to an extra load matches a re-solve."""
+    bodies, ligs = _hexapod()
+    results = {}
+    for krylov in (0, 8):
+        layout = build_problem(EMPTY, [], "cpu", bodies=bodies, ligaments=ligs,
+                               body_fixed={"frame": ([0, 1, 2], [0, 1, 2])}, symmetric_tangent=True)  # fmt: skip
+        prob = layout.problem
+        solver = NewtonSolver(prob, make_linear_solver("direct"),
+                              NewtonOptions(rtol=1e-11, max_iterations=40, krylov_vectors=krylov,
+                                            krylov_when_ratio=0.0))  # fmt: skip
+        target = prob.zero_loads()
+        target.force[layout.translation_node("plate")] = [40.0, -250.0, 25.0]
+        target.force[layout.rotation_node("plate")] = [800.0, -500.0, 1200.0]
+        stats = solver.run_step("load", target, increments=2)
+        results[krylov] = (solver, layout, target, stats)
+    (plain, _, _, s0), (nk, layout, target, s1) = results[0], results[8]
+    assert np.allclose(plain.u, nk.u, atol=1e-9)
+    r = np.array(s1.increments[-1].residuals)
+    r = r / r[0]
+    # quadratic down to where the finite-difference products (probe 1e-5 mm) stop being exact
+    ratios = [r[k + 1] / r[k] ** 2 for k in range(len(r) - 1) if r[k] < 1e-1 and r[k + 1] > 1e-11]
+    assert len(ratios) >= 2 and max(ratios) < 50.0, r
+    assert s1.increments[-1].iterations < s0.increments[-1].iterations
+    # linear response to 0.01 N more along x, against re-solving with it
+    extra = np.zeros_like(nk.u)
+    extra[layout.translation_node("plate"), 0] = 0.01
+    du, _ = nk.linear_response(target, extra)
+    u0 = nk.u.copy()
+    more = target.copy()
+    more.force = more.force + extra
+    nk.run_step("more", more, increments=1)
+    free = nk.free
+    change = (nk.u - u0)[free]
+    assert np.abs(du[free] - change).max() < 1e-3 * np.abs(change).max()
