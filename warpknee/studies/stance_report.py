@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import csv
-import io
 from pathlib import Path
 
 import matplotlib
@@ -14,19 +12,10 @@ import numpy as np  # noqa: E402
 from matplotlib.tri import Triangulation  # noqa: E402
 
 from warpknee.msk.muscles import muscle_table  # noqa: E402
-from warpknee.report.atomic import write_atomic  # noqa: E402
+
+from .tables import write_csv_atomic  # noqa: E402
 
 CONTACT_KEYS = ("tf_medial", "tf_lateral", "pf")
-
-
-def _write_csv(path: Path, header: list[str], rows: list[list]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(header)
-    w.writerows(rows)
-    text = buf.getvalue()
-    write_atomic(path, lambda tmp: Path(tmp).write_text(text))
-    return str(path)
 
 
 def stance_tables(out: Path, instants: list[dict]) -> dict[str, str]:
@@ -36,13 +25,13 @@ def stance_tables(out: Path, instants: list[dict]) -> dict[str, str]:
     ok = [i for i in instants if i.get("contact")]
     tables = {}
     muscles = sorted({m for i in instants for m in i["muscles"]}, key=list(muscle_table()).index)
-    tables["muscles"] = _write_csv(
+    tables["muscles"] = write_csv_atomic(
         out / "muscles.csv",
         ["stance_pct"] + muscles,
         [[i["stance_pct"]] + [i["muscles"].get(m, 0.0) for m in muscles] for i in instants],
     )
     bundles = sorted({b for i in ok for b in i["ligaments"]})
-    tables["ligaments"] = _write_csv(
+    tables["ligaments"] = write_csv_atomic(
         out / "ligaments.csv",
         ["stance_pct"] + bundles,
         [[i["stance_pct"]] + [i["ligaments"][b] for b in bundles] for i in ok],
@@ -51,7 +40,7 @@ def stance_tables(out: Path, instants: list[dict]) -> dict[str, str]:
     header = ["stance_pct"] + [f"{k}_{f}" for k in CONTACT_KEYS for f in fields] + ["menisci_share"]
     rows = [[i["stance_pct"]] + [i["contact"][k][f] for k in CONTACT_KEYS for f in fields]
             + [i["contact"]["menisci_share"]] for i in ok]  # fmt: skip
-    tables["contact"] = _write_csv(out / "contact.csv", header, rows)
+    tables["contact"] = write_csv_atomic(out / "contact.csv", header, rows)
     header = [
         "stance_pct",
         "converged",
@@ -71,7 +60,7 @@ def stance_tables(out: Path, instants: list[dict]) -> dict[str, str]:
         t = i.get("tibia_translation_mm") or [None] * 3
         rows.append([i["stance_pct"], i["converged"], i["iterations"], i["max_unbalanced_Nm"], pm.get("flexion"),
                      pm.get("adduction"), pm.get("internal"), *t, i["wall_time_s"]])  # fmt: skip
-    tables["instants"] = _write_csv(out / "instants.csv", header, rows)
+    tables["instants"] = write_csv_atomic(out / "instants.csv", header, rows)
     return tables
 
 

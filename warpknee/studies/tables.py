@@ -28,12 +28,16 @@ def write_levels_csv(path: str | Path, levels: list[dict], x_key: str) -> None:
         row["newton_iterations"] = lv["newton_iterations"]
         row["seconds"] = lv["seconds"]
         rows.append(row)
+    header = list(rows[0])
+    write_csv_atomic(path, header, [[r[k] for k in header] for r in rows])
+
+
+def write_csv_atomic(path: str | Path, header: list[str], rows: list[list]) -> str:
+    """A CSV table written in one step (temporary sibling, then rename); returns its path."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-    w.writeheader()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
     w.writerows(rows)
-
-    def writer(tmp: str) -> None:
-        Path(tmp).write_text(buf.getvalue())
-
-    write_atomic(path, writer)
+    text = buf.getvalue()
+    write_atomic(path, lambda tmp: Path(tmp).write_text(text))
+    return str(path)
