@@ -101,6 +101,36 @@ def test_reduced_compression_obeys_the_statics_of_the_tibia(tmp_path):
     assert (tmp_path / "figures" / "plateau_pressure_100N.png").exists()
 
 
+def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
+    """Passive flexion of the reduced knee to 10 degrees: the prescribed angle is reached, the
+    tibia is in equilibrium (residual, and the forces on it summing to zero), the stabilising
+    spring carries next to nothing, both compartments stay loaded, and the tables and figures
+    are written."""
+    from warpknee.studies.flexion import run_flexion
+
+    knee = _reduced()
+    s = run_flexion(knee, tmp_path, max_angle_deg=10.0, step_deg=10.0, progress=lambda *a: None,
+                    rotation_step_deg=2.0, maps_at=(10.0,))  # fmt: skip
+    assert s["meta"]["completed"], s["meta"]["message"]
+    assert [lv["flexion_deg"] for lv in s["levels"]] == [0.0, 10.0]
+    last = s["levels"][-1]
+    assert last["tibia"]["rotation_deg"]["flexion"] == pytest.approx(10.0, abs=1e-9)
+    assert last["tibia_balance"]["residual_N"] < 1e-3
+    c = last["contact"]
+    total = c["tf_medial"]["force_N"] + c["tf_lateral"]["force_N"]
+    assert c["tf_medial"]["force_N"] > 0.2 * total and c["tf_lateral"]["force_N"] > 0.2 * total
+    st = last["statics"]
+    # to the Newton tolerance: the free residual of the tibia's cartilage and menisci
+    assert st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["other_N"] == pytest.approx(0.0, abs=1e-3 * total)
+    assert abs(st["other_N"]) < 0.02 * total
+    assert np.isfinite(last["flexion_moment_Nm"])
+    assert (tmp_path / "levels.csv").read_text().count("\n") == 3
+    assert (tmp_path / "figures" / "plateau_pressure_10deg.png").exists()
+    assert (tmp_path / "figures" / "flexion.png").exists()
+    with pytest.raises(ValueError, match="step_deg"):
+        run_flexion(knee, tmp_path / "bad", max_angle_deg=90.0, step_deg=0.0)
+
+
 def test_committed_meshes_match_the_generator(simplified):
     """meshes/simplified.vtu is what ``Knee.parametric("simplified")`` builds (regenerate with
     ``warpknee mesh generate all --out meshes`` after changing the geometry)."""

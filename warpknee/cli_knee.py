@@ -37,10 +37,12 @@ def add_commands(sub) -> None:
     e.add_argument("path", help="output file")
     e.set_defaults(func=_export)
     s = sub.add_parser("study", help="knee studies without muscles")
-    s.add_argument("name", choices=("compression",))
+    s.add_argument("name", choices=("compression", "flexion"))
     s.add_argument("--model", choices=MODELS, default="simplified")
     s.add_argument("--max-force", type=float, default=2000.0, help="N (compression)")
     s.add_argument("--levels", type=int, default=8, help="load levels (compression)")
+    s.add_argument("--max-angle", type=float, default=90.0, help="degrees (flexion)")
+    s.add_argument("--step", type=float, default=15.0, help="degrees between reported angles (flexion)")
     s.add_argument("--device", default="cpu")
     s.add_argument("--out", default=None, help="output folder (default: runs/<study>-<model>)")
     s.add_argument("--json", action="store_true", help="print summary.json")
@@ -128,13 +130,17 @@ def _export(args: argparse.Namespace) -> int:
 def _study(args: argparse.Namespace) -> int:
     from warpknee.fe.device import init_warp, resolve_device
     from warpknee.studies.compression import run_compression
+    from warpknee.studies.flexion import run_flexion
     from warpknee.studies.knee_state import KneeRunOptions
 
     init_warp()
     out = Path(args.out or f"runs/{args.name}-{args.model}")
     opts = KneeRunOptions(device=resolve_device(args.device))
-    summary = run_compression(_knee(args.model), out, args.max_force, args.levels, opts)
+    if args.name == "flexion":
+        summary = run_flexion(_knee(args.model), out, args.max_angle, args.step, opts)
+    else:
+        summary = run_compression(_knee(args.model), out, args.max_force, args.levels, opts)
     if args.json:
         print(json.dumps(summary, indent=2))
     print(f"wrote {out / 'summary.json'}, {out / 'levels.csv'} and figures in {out / 'figures'}")
-    return 0
+    return 0 if summary["meta"].get("completed", True) else 1

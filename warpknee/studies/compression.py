@@ -4,7 +4,6 @@ translations free, the patella free, ligaments prestrained first."""
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
@@ -13,8 +12,8 @@ import numpy as np
 from warpknee.knee import Knee
 from warpknee.report.atomic import write_json_atomic
 
-from .figures import curves, plateau_pressure_map
-from .knee_state import KneeRun, KneeRunOptions, tibia_statics
+from .figures import curves, plateau_pressure_map, pressure_maps
+from .knee_state import KneeRun, KneeRunOptions, level_record, live_progress
 from .tables import write_levels_csv
 
 
@@ -27,12 +26,7 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
     options = options or KneeRunOptions()
     t0 = time.perf_counter()
     run = KneeRun.start(knee, options)
-    if progress is print and sys.stdout.isatty():
-        # a live line per Newton iteration on a terminal: load factor, iteration, residual
-        def live(t: float, it: int, r: float, _lin: int) -> None:
-            print(f"\r    increment at {t:5.3f}: Newton {it:3d}, relative residual {r:.1e}   ", end="", flush=True)
-
-        run.solver.on_iteration = live
+    live_progress(run, progress)
     summary = {"meta": {"study": "compression", "model": knee.name, "device": options.device,
                         "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,
                         "max_force_N": max_force_N, "quadriceps_tone_N": options.quadriceps_tone_N,
@@ -47,19 +41,7 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
             # increments of at most increment_N: a joint closing under a large jump overshoots
             steps = max(1, int(np.ceil((force - loads[k - 1]) / increment_N)))
             stats = run.solve(f"{force:.0f} N", run.loads(axial_N=force), increments=steps)
-        level = {
-            "axial_force_N": float(force),
-            "newton_iterations": stats.newton_iterations,
-            "linear_iterations": stats.linear_iterations,
-            "augmentations": stats.augmentations,
-            "seconds": run.log[-1]["seconds"],
-            "contact": run.contact(),
-            "ligaments_N": run.ligaments(),
-            "tibia": run.tibia(),
-            "tibia_balance": run.tibia_balance(force),
-            "statics": tibia_statics(run, force),
-            "stabilization": run.stabilization(),
-        }
+        level = {"axial_force_N": float(force), **level_record(run, stats, force)}
         summary["levels"].append(level)
         c = level["contact"]
         med, lat = c["tf_medial"]["force_N"], c["tf_lateral"]["force_N"]
@@ -69,9 +51,8 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
         progress(f"  {force:7.0f} N: medial {med:7.1f} N, lateral {lat:7.1f} N, menisci {share:4.1f} %, "
                  f"Newton {stats.newton_iterations}, {level['seconds']:.1f} s")  # fmt: skip
         if any(abs(force - m) < 1e-6 for m in maps_at):
-            figures[f"pressure_map_{force:.0f}N"] = str(
-                plateau_pressure_map(run, out / "figures" / f"plateau_pressure_{force:.0f}N.png",
-                                     f"Tibial plateau pressure, {force:.0f} N axial ({knee.name})"))  # fmt: skip
+            title = f"Tibial plateau pressure, {force:.0f} N axial ({knee.name})"
+            figures.update(pressure_maps(run, out / "figures", f"{force:.0f}N", title))
         summary["meta"]["wall_time_s"] = time.perf_counter() - t0
         write_json_atomic(out / "summary.json", summary)
     fig = out / "figures"

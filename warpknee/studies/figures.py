@@ -67,3 +67,16 @@ def curves(levels: list[dict], x_key: str, x_label: str, path: str | Path, title
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def pressure_maps(run, folder: str | Path, tag: str, title: str) -> dict[str, str]:
+    """The plateau pressure map (matplotlib, ``plateau_pressure_<tag>.png``) and, with pyvista
+    installed, its 3-D rendering (``plateau_pressure_<tag>_3d.png``); figure name -> path."""
+    from . import render
+
+    folder = Path(folder)
+    out = {f"pressure_map_{tag}": str(plateau_pressure_map(run, folder / f"plateau_pressure_{tag}.png", title))}
+    if render.available():
+        path = render.plateau_pressure_render(run, folder / f"plateau_pressure_{tag}_3d.png", title)
+        out[f"pressure_render_{tag}"] = str(path)
+    return out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -160,6 +161,35 @@ class KneeRun:
         free = ~lay.problem.fixed[t]
         return {"residual_N": float(np.linalg.norm(r[t][free])),
                 "relative": float(np.linalg.norm(r[t][free]) / max(abs(axial_N), 1.0))}  # fmt: skip
+
+
+def live_progress(run: KneeRun, progress) -> None:
+    """On a terminal, one rewritten line per Newton iteration: load factor, iteration, residual."""
+    if progress is print and sys.stdout.isatty():
+
+        def live(t: float, it: int, r: float, _lin: int) -> None:
+            print(f"\r    increment at {t:5.3f}: Newton {it:3d}, relative residual {r:.1e}   ", end="", flush=True)
+
+        run.solver.on_iteration = live
+
+
+def level_record(run: KneeRun, stats, axial_N: float) -> dict:
+    """What the passive studies report at one load level or angle: solver effort, contact per
+    compartment and pair, ligament forces, the tibia's pose and equilibrium, and the loads on the
+    stabilising springs. ``stats``: the StepStats of the step that reached it."""
+    return {
+        "newton_iterations": stats.newton_iterations,
+        "linear_iterations": stats.linear_iterations,
+        "augmentations": stats.augmentations,
+        "cutbacks": stats.cutbacks,
+        "seconds": run.log[-1]["seconds"],
+        "contact": run.contact(),
+        "ligaments_N": run.ligaments(),
+        "tibia": run.tibia(),
+        "tibia_balance": run.tibia_balance(axial_N),
+        "statics": tibia_statics(run, axial_N),
+        "stabilization": run.stabilization(),
+    }
 
 
 def tibia_statics(run: KneeRun, axial_N: float) -> dict:

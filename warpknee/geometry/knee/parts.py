@@ -181,17 +181,32 @@ def femur_gap(plateau: Plateau, femur: tuple[np.ndarray, np.ndarray], x: np.ndar
     return (y_low + t).reshape(x.shape) - plateau.height(x, z)
 
 
-def _room(plateau: Plateau, femur, x: np.ndarray, z: np.ndarray, h: float) -> np.ndarray:
-    """Smallest femur height above the plateau over a stencil around each (x, z): where the
-    femur is steep or ends nearby, the point straight above is not the closest one."""
-    best = femur_gap(plateau, femur, x, z)
+def _room(plateau: Plateau, femur, x: np.ndarray, z: np.ndarray, h: float, clearance: float) -> np.ndarray:
+    """Height above the plateau at (x, z) that leaves ``clearance`` (mm) to the femur along the
+    femur's normal: the vertical gap less clearance * sqrt(1 + |grad|^2), the femur's slope from
+    central differences. Faceted, the meniscus top cuts its chords under the curved femur (up to
+    about 0.1 mm at 3 mm elements): callers ask for twice the clearance they want. Where the femur
+    ends within ``h``, the point straight above is not the closest one, and the smallest
+    vertical gap over a stencil of radius h, less the clearance, is taken instead; NaN where no
+    femur is above."""
+    gap = femur_gap(plateau, femur, x, z)
+    delta = 0.25
+    slope2 = np.zeros_like(gap)
+    for dx, dz in ((1.0, 0.0), (0.0, 1.0)):
+        up = femur_gap(plateau, femur, x + delta * dx, z + delta * dz) + plateau.height(x + delta * dx, z + delta * dz)
+        dn = femur_gap(plateau, femur, x - delta * dx, z - delta * dz) + plateau.height(x - delta * dx, z - delta * dz)
+        slope2 = slope2 + ((up - dn) / (2 * delta)) ** 2
+    room = gap - clearance * np.sqrt(1.0 + slope2)
+    near_end = np.isnan(slope2)
+    best = gap.copy()
     for r in (0.5 * h, h):
         for dx, dz in ((1, 0), (-1, 0), (0, 1), (0, -1), (0.7, 0.7), (-0.7, 0.7), (0.7, -0.7), (-0.7, -0.7)):
             g = femur_gap(plateau, femur, x + r * dx, z + r * dz)
+            near_end |= np.isnan(g)
             # heights are compared at the point itself: correct for the plateau's own change
             g = g + plateau.height(x + r * dx, z + r * dz) - plateau.height(x, z)
             best = np.fmin(best, g)
-    return best
+    return np.where(near_end, best - clearance, room)
 
 
 def tibial_plateau(d: KneeDimensions, side: int, h: float, fractions, femur) -> tuple[Block, Plateau]:
@@ -235,7 +250,8 @@ def meniscus(d: KneeDimensions, plateau: Plateau, femur, h: float, n_radial: int
     z = plateau.zc + (b_out - width[:, None] * (1 - r[None, :])) * np.sin(alpha)[:, None]
     base = plateau.height(x, z) + d.clearance
     wedge = d.meniscus_inner_height + (d.meniscus_height - d.meniscus_inner_height) * r[None, :]
-    room = _room(plateau, femur, x, z, h) - 2 * d.clearance
+    # twice the clearance along the femur's normal (the facets' chord error), less the base's own
+    room = _room(plateau, femur, x, z, h, 2 * d.clearance) - d.clearance
     top = base + np.maximum(np.where(np.isnan(room), wedge, np.minimum(wedge, room)), 0.3)
     k = np.linspace(0.0, 1.0, n_layers + 1)
     grid = np.zeros((n_arc + 1, n_radial + 1, n_layers + 1, 3))

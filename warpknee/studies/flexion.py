@@ -1,0 +1,87 @@
+"""``warpknee study flexion``: the knee alone under passive flexion (METHOD section 7): the femur
+fixed, the tibia's flexion prescribed from 0 to 90 degrees, its adduction and internal rotation
+and all translations free, the patella free, ligaments prestrained first. A small axial load
+(the prestrain's preload) keeps the joint closed and the quadriceps tone keeps the patella in
+the trochlea; nothing else loads the knee."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+from warpknee.fe.newton import ConvergenceError
+from warpknee.knee import Knee
+from warpknee.report.atomic import write_json_atomic
+
+from .figures import curves, pressure_maps
+from .knee_state import KneeRun, KneeRunOptions, level_record, live_progress
+from .tables import write_levels_csv
+
+
+def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_deg: float = 15.0,
+                options: KneeRunOptions | None = None, progress=print, rotation_step_deg: float = 1.0,
+                maps_at: tuple[float, ...] = (0.0, 45.0, 90.0)) -> dict:  # fmt: skip
+    """Prestrain at full extension, then flex in levels of ``step_deg`` (degrees) up to
+    ``max_angle_deg``, each reached in increments of at most ``rotation_step_deg`` (larger ones
+    let the femur slide over the menisci and cut back). summary.json is written after every
+    level; a level that does not converge ends the study with ``meta.message`` set and
+    ``meta.completed`` false, keeping the levels before it."""
+    if not 0.0 < step_deg <= max_angle_deg:
+        raise ValueError(f"flexion study: step_deg must lie in (0, max_angle_deg], got {step_deg} and {max_angle_deg}")
+    out = Path(out)
+    options = options or KneeRunOptions()
+    t0 = time.perf_counter()
+    run = KneeRun.start(knee, options, held_rotations=(0,))
+    live_progress(run, progress)
+    axial = options.preload_N
+    summary = {"meta": {"study": "flexion", "model": knee.name, "device": options.device,
+                        "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,
+                        "max_angle_deg": max_angle_deg, "step_deg": step_deg, "axial_N": axial,
+                        "quadriceps_tone_N": options.quadriceps_tone_N, "stabilization": list(options.stabilization),
+                        "completed": False, "message": ""},
+               "levels": []}  # fmt: skip
+    progress(f"flexion: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
+    n_levels = int(math.floor(max_angle_deg / step_deg + 1e-9))
+    angles = [0.0] + [step_deg * (k + 1) for k in range(n_levels)]
+    if angles[-1] < max_angle_deg - 1e-9:
+        angles.append(float(max_angle_deg))
+    figures = {}
+    rot = run.layout.rotation_node("tibia")
+    try:
+        for k, angle in enumerate(angles):
+            target = run.loads(axial_N=axial, flexion_deg=angle)
+            if k == 0:
+                stats = run.solve("prestrain", target, increments=4)
+            else:
+                steps = max(1, math.ceil((angle - angles[k - 1]) / rotation_step_deg))
+                stats = run.solve(f"{angle:.0f} deg", target, increments=steps)
+            level = {"flexion_deg": float(angle), **level_record(run, stats, axial)}
+            # the moment the prescribed flexion needs: the knee's passive resistance (N m)
+            level["flexion_moment_Nm"] = float(run.solver.last.residual[rot][0] * 1e-3)
+            summary["levels"].append(level)
+            c = level["contact"]
+            if run.solver.on_iteration is not None:
+                print("\r" + " " * 72 + "\r", end="")
+            progress(f"  {angle:5.1f} deg: medial {c['tf_medial']['force_N']:7.1f} N, lateral "
+                     f"{c['tf_lateral']['force_N']:7.1f} N, pf {c['pf']['force_N']:6.1f} N, tibia internal "
+                     f"{level['tibia']['rotation_deg']['internal']:5.1f} deg, Newton {stats.newton_iterations}, "
+                     f"{level['seconds']:.1f} s")  # fmt: skip
+            if any(abs(angle - m) < 1e-6 for m in maps_at):
+                title = f"Tibial plateau pressure, {angle:.0f} deg flexion ({knee.name})"
+                figures.update(pressure_maps(run, out / "figures", f"{angle:.0f}deg", title))
+            summary["meta"]["wall_time_s"] = time.perf_counter() - t0
+            write_json_atomic(out / "summary.json", summary)
+        summary["meta"]["completed"] = True
+    except ConvergenceError as exc:
+        summary["meta"]["message"] = f"ConvergenceError: {exc}"
+        progress(f"  stopped: {exc}")
+    if summary["levels"]:
+        title = f"Passive flexion ({knee.name})"
+        figures["curves"] = str(curves(summary["levels"], "flexion_deg", "flexion (deg)",
+                                       out / "figures" / "flexion.png", title))  # fmt: skip
+        write_levels_csv(out / "levels.csv", summary["levels"], "flexion_deg")
+    summary["figures"] = figures
+    summary["meta"]["wall_time_s"] = time.perf_counter() - t0
+    write_json_atomic(out / "summary.json", summary)
+    return summary
