@@ -106,6 +106,7 @@ def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
     tibia is in equilibrium (residual, and the forces on it summing to zero), the stabilising
     spring carries next to nothing, both compartments stay loaded, and the tables and figures
     are written."""
+    from warpknee.studies import render
     from warpknee.studies.flexion import run_flexion
 
     knee = _reduced()
@@ -127,8 +128,33 @@ def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
     assert (tmp_path / "levels.csv").read_text().count("\n") == 3
     assert (tmp_path / "figures" / "plateau_pressure_10deg.png").exists()
     assert (tmp_path / "figures" / "flexion.png").exists()
+    if render.available():  # pyvista is in the test extra
+        assert (tmp_path / "figures" / "plateau_pressure_10deg_3d.png").stat().st_size > 10_000
     with pytest.raises(ValueError, match="step_deg"):
         run_flexion(knee, tmp_path / "bad", max_angle_deg=90.0, step_deg=0.0)
+
+
+def test_rotation_stiffness_matches_a_re_solve():
+    """The tibia's free-rotation compliance from the linearised knee predicts the rotations a
+    small extra JCS moment produces when the knee is solved again (reduced knee, 100 N axial)."""
+    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+
+    run = KneeRun.start(_reduced(), KneeRunOptions())
+    run.solve("load", run.loads(axial_N=100.0), increments=4)
+    rs = run.rotation_stiffness()
+    assert rs["angles"] == ["adduction", "internal"]
+    c = np.array(rs["compliance_deg_per_Nm"])
+    assert np.all(np.diag(c) > 0) and rs["smallest_Nm_per_deg"] > 0  # stable at 100 N
+    lay, solver = run.layout, run.solver
+    r = lay.rotation_node("tibia")
+    jcs = lay.rigid.bodies[lay.body_index("tibia")].rotation_axes
+    before = np.degrees(solver.u[r].copy())
+    target = run.loads(axial_N=100.0)
+    moment_Nm = 0.02
+    target.force[r] += 1e3 * moment_Nm * jcs.dual_basis(jcs.rotation(solver.u[r], degrees=False))[:, 2]
+    run.solve("extra internal moment", target)
+    change = np.degrees(solver.u[r]) - before
+    assert change[1:] == pytest.approx(c[:, 1] * moment_Nm, rel=0.1, abs=0.02 * abs(c[1, 1] * moment_Nm))
 
 
 def test_committed_meshes_match_the_generator(simplified):

@@ -143,4 +143,6 @@ def _study(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary, indent=2))
     print(f"wrote {out / 'summary.json'}, {out / 'levels.csv'} and figures in {out / 'figures'}")
-    return 0 if summary["meta"].get("completed", True) else 1
+    if not summary["meta"]["completed"]:
+        print(f"stopped early: {summary['meta']['message']}")
+    return 0 if summary["meta"]["completed"] else 1

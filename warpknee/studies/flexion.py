@@ -15,7 +15,7 @@ from warpknee.knee import Knee
 from warpknee.report.atomic import write_json_atomic
 
 from .figures import curves, pressure_maps
-from .knee_state import KneeRun, KneeRunOptions, level_record, live_progress
+from .knee_state import KneeRun, KneeRunOptions, level_record, live_progress, stability_note
 from .tables import write_levels_csv
 
 
@@ -74,8 +74,9 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
             write_json_atomic(out / "summary.json", summary)
         summary["meta"]["completed"] = True
     except ConvergenceError as exc:
-        summary["meta"]["message"] = f"ConvergenceError: {exc}"
-        progress(f"  stopped: {exc}")
+        note = stability_note(summary["levels"], "flexion_deg", "deg")
+        summary["meta"]["message"] = f"ConvergenceError: {exc}" + (f"; {note}" if note else "")
+        progress(f"  stopped: {summary['meta']['message']}")
     if summary["levels"]:
         title = f"Passive flexion ({knee.name})"
         figures["curves"] = str(curves(summary["levels"], "flexion_deg", "flexion (deg)",

@@ -44,6 +44,7 @@ class KneeRun:
     solver: NewtonSolver
     options: KneeRunOptions
     log: list[dict] = field(default_factory=list)
+    held_rotations: tuple[int, ...] = (0,)
 
     @classmethod
     def start(cls, knee: Knee, options: KneeRunOptions, held_rotations: tuple[int, ...] = (0,),
@@ -71,7 +72,7 @@ class KneeRun:
             ),
         )
         solver.loads.prestrain = 0.0
-        return cls(knee, layout, solver, options)
+        return cls(knee, layout, solver, options, held_rotations=tuple(held_rotations))
 
     def loads(self, axial_N: float = 0.0, flexion_deg: float | None = None):
         """Load state: tibial axial force (N, pushing the tibia up into the femur), the
@@ -153,6 +154,32 @@ class KneeRun:
         return {names[b]: {"force_N": f.tolist(), "moment_Nmm": m.tolist()}
                 for b, (f, m) in prob.spring_loads(self.solver.u).items()}  # fmt: skip
 
+    def rotation_stiffness(self) -> dict:
+        """Stiffness of the tibia's free JCS rotations at the current equilibrium (N m/deg): the
+        inverse of their compliance, each column the response of the linearised knee (tangent
+        plus Newton-Krylov) to a unit JCS moment. Its smallest eigenvalue falling towards zero
+        as the load grows is a limit point: the joint is losing that rotation's stability, and
+        load control cannot follow it further. Empty when every rotation is held."""
+        free = [i for i in range(3) if i not in self.held_rotations]
+        if not free:
+            return {}
+        lay, solver = self.layout, self.solver
+        r = lay.rotation_node("tibia")
+        body = lay.rigid.bodies[lay.body_index("tibia")]
+        jcs = body.rotation_axes
+        dual = jcs.dual_basis(jcs.rotation(solver.u[r], degrees=False))
+        compliance = np.zeros((len(free), len(free)))
+        for col, k in enumerate(free):
+            f = np.zeros_like(solver.u)
+            f[r] = 1e3 * dual[:, k]  # the moment vector (N mm) whose JCS component k is 1 N m
+            du, _ = solver.linear_response(solver.loads, f)
+            compliance[:, col] = np.degrees(du[r, free])
+        stiffness = np.linalg.inv(compliance)
+        names = ("flexion", "adduction", "internal")
+        return {"angles": [names[k] for k in free], "compliance_deg_per_Nm": compliance.tolist(),
+                "stiffness_Nm_per_deg": {names[k]: float(stiffness[i, i]) for i, k in enumerate(free)},
+                "smallest_Nm_per_deg": float(np.linalg.eigvalsh(0.5 * (stiffness + stiffness.T)).min())}  # fmt: skip
+
     def tibia_balance(self, axial_N: float) -> dict:
         """Equilibrium of the tibia: the residual at its free dofs against the applied load."""
         lay = self.layout
@@ -189,7 +216,23 @@ def level_record(run: KneeRun, stats, axial_N: float) -> dict:
         "tibia_balance": run.tibia_balance(axial_N),
         "statics": tibia_statics(run, axial_N),
         "stabilization": run.stabilization(),
+        "rotation_stiffness": run.rotation_stiffness(),
     }
+
+
+def stability_note(levels: list[dict], x_key: str, unit: str) -> str:
+    """A sentence on how the smallest free-rotation stiffness of the tibia changed over the
+    levels a study reached, for the message of a study that stopped: a stiffness that has
+    fallen towards zero means the joint was near a limit point, not that Newton stalled."""
+    k = [(lv[x_key], lv["rotation_stiffness"]["smallest_Nm_per_deg"]) for lv in levels if lv.get("rotation_stiffness")]
+    if len(k) < 2:
+        return ""
+    (x0, k0), (x1, k1) = max(k, key=lambda item: item[1]), k[-1]
+    note = (f"the tibia's smallest free-rotation stiffness went from {k0:.3g} N m/deg at {x0:g} {unit} "
+            f"to {k1:.3g} at {x1:g} {unit}")  # fmt: skip
+    if k1 < 0.25 * k0:
+        note += " (a limit point of the joint's rotational stability is near)"
+    return note
 
 
 def tibia_statics(run: KneeRun, axial_N: float) -> dict:

@@ -25,6 +25,8 @@ def write_levels_csv(path: str | Path, levels: list[dict], x_key: str) -> None:
             row[f"tibia_{k}_deg"] = v
         for k, v in lv["ligaments_N"].items():
             row[f"{k}_N"] = v
+        if lv.get("rotation_stiffness"):
+            row["rotation_stiffness_min_Nm_per_deg"] = lv["rotation_stiffness"]["smallest_Nm_per_deg"]
         if "flexion_moment_Nm" in lv:
             row["flexion_moment_Nm"] = lv["flexion_moment_Nm"]
         row["newton_iterations"] = lv["newton_iterations"]
