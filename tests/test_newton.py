@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from helpers import make_solver
 
+from warpknee.fe.newton import StepStats
 from warpknee.fe.solid import InvertedElementError
 from warpknee.geometry.generators import box_mesh
 from warpknee.model import NeoHookean, Ogden
@@ -70,3 +71,37 @@ def test_inverted_reference_mesh_is_reported():
     mesh.hexes[5] = mesh.hexes[5][[4, 5, 6, 7, 0, 1, 2, 3]]  # turned inside out
     with pytest.raises(InvertedElementError, match="element 5 .* reference mesh"):
         make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
+
+
+def test_line_search_stops_near_the_energy_minimum_along_a_stiffening_step():
+    """A block crushed by a large force: the material stiffens, so the first Newton step from
+    the unloaded state overshoots far past the energy minimum along it. The line search returns
+    a point where the directional derivative du . R is at most half its starting value (the
+    overshoot it replaces leaves it above that), and Newton then converges from there."""
+    mesh, top, _ = _block(0.0)
+    fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
+    fixed[np.isclose(mesh.points[:, 2], 0.0)] = True
+    solver = make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
+    prob = solver.problem
+    target = prob.zero_loads()
+    target.force[top, 2] = -24.0 / top.sum()  # 6 MPa nominal on the 2 x 2 mm top: 60 % of E
+    u0 = np.zeros((prob.n, 3))
+    ev = prob.evaluate(u0, target, want_tangent=True)
+    du, _ = solver._solve(-ev.residual, StepStats("first step"))
+    du = np.where(solver.free, du, 0.0)
+
+    def s(v: np.ndarray) -> float:
+        trial = prob.evaluate(v, target, want_tangent=False)
+        return np.inf if trial.inverted else float(np.sum(du * trial.residual))
+
+    s0 = float(np.sum(du * ev.residual))
+    assert s0 < 0.0
+    assert not abs(s(u0 + du)) <= 0.5 * abs(s0)  # the full step overshoots
+    u1 = solver._line_search(u0, du, ev, target)
+    assert abs(s(u1)) <= 0.5 * abs(s0)
+    assert 0.0 < np.abs(u1).max() < np.abs(du).max()
+    stats = solver.run_step("crush by force", target)
+    assert stats.cutbacks == 0 and len(stats.increments) == 1
+    # the crushed block carries the load: the internal forces at the clamped base sum to it
+    reaction = solver.last.internal[np.isclose(mesh.points[:, 2], 0.0), 2].sum()
+    assert reaction == pytest.approx(24.0, rel=1e-8)

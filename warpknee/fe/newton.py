@@ -25,6 +25,8 @@ class NewtonOptions:
     atol: float = 1e-10
     max_iterations: int = 25
     line_search: bool = True
+    line_search_tolerance: float = 0.5  # accept a step length once |du . R| falls to this share
+    line_search_evaluations: int = 8
     max_cutbacks: int = 8
     min_increment: float = 1e-4
     # Newton-Krylov correction: when an iteration reduces the residual by less than
@@ -222,19 +224,37 @@ class NewtonSolver:
         raise _IncrementFailed(f"no convergence in {opt.max_iterations} iterations (residual {residuals[-1]:.3e} N)")
 
     def _line_search(self, u: np.ndarray, du: np.ndarray, ev: Evaluation, target: LoadState) -> np.ndarray:
-        """Backtrack on the directional derivative s(a) = du . R(u + a du) (|s| <= 0.9 |s(0)|)."""
+        """Step length a in (0, 1] on the directional derivative s(a) = du . R(u + a du): the full
+        step if |s(1)| <= line_search_tolerance |s(0)|, else regula falsi on the bracket
+        [last a with s < 0, first a with s > 0]. A loose tolerance lets a step overshoot the
+        minimum along a soft, stiffening mode (a tibia sliding on its plateaus) by nearly a
+        factor of two, and the iterates then rock from side to side."""
         s0 = float(np.sum(du * ev.residual))
+        eta = self.options.line_search_tolerance
+        lo, s_lo = 0.0, s0
+        hi, s_hi = None, None
         alpha = 1.0
-        for _ in range(6):
+        for _ in range(self.options.line_search_evaluations):
             trial = self.problem.evaluate(u + alpha * du, target, want_tangent=False)
             if trial.inverted:
-                alpha *= 0.5
-                continue
-            s1 = float(np.sum(du * trial.residual))
-            if s0 >= 0.0 or abs(s1) <= 0.9 * abs(s0):
+                hi, s_hi = alpha, None
+            elif s0 >= 0.0:  # not a descent direction for the energy: nothing to search along
                 return u + alpha * du
-            new = alpha * s0 / (s0 - s1) if s0 != s1 else 0.5 * alpha
-            alpha = float(np.clip(new, 0.1 * alpha, alpha)) if new > 0 else 0.5 * alpha
+            else:
+                s1 = float(np.sum(du * trial.residual))
+                if abs(s1) <= eta * abs(s0):
+                    return u + alpha * du
+                if s1 < 0.0:
+                    if hi is None:  # still descending at the full step: take it
+                        return u + alpha * du
+                    lo, s_lo = alpha, s1
+                else:
+                    hi, s_hi = alpha, s1
+            if s_hi is None:
+                alpha = 0.5 * (lo + hi)
+            else:
+                alpha = lo + (hi - lo) * s_lo / (s_lo - s_hi)
+                alpha = float(np.clip(alpha, lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo)))
         return u + alpha * du
 
     def _multipliers(self) -> list:
