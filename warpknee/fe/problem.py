@@ -152,6 +152,8 @@ class StaticProblem:
                 k = [self.body_springs[b][0] for b in idx] + [self.body_springs[b][1] for b in idx]
                 self._spring_nodes = nodes
                 self._spring_k = np.array(k, dtype=float)
+                # where each spring is unstretched (mm, rad): the reference state unless re-anchored
+                self._spring_anchor = np.zeros((len(nodes), 3))
                 self._spring_diag = wp.array(np.searchsorted(keys, nodes * self.n + nodes).astype(np.int32),
                                              dtype=wp.int32, device=self.device)  # fmt: skip
                 eye = np.eye(3)[None] * self._spring_k[:, None, None]
@@ -296,7 +298,7 @@ class StaticProblem:
             wp.launch(ks.add_blocks, dim=len(g), inputs=[self._body_diag, self._body_blocks, self.matrix.values],
                       device=self.device)  # fmt: skip
         if self.body_springs:
-            internal[self._spring_nodes] += self._spring_k[:, None] * u[self._spring_nodes]
+            internal[self._spring_nodes] += self._spring_k[:, None] * (u[self._spring_nodes] - self._spring_anchor)
             if want_tangent:
                 inputs = [self._spring_diag, self._spring_blocks, self.matrix.values]
                 wp.launch(ks.add_blocks, dim=len(self._spring_nodes), inputs=inputs, device=self.device)
@@ -305,7 +307,17 @@ class StaticProblem:
     def spring_loads(self, u: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Per body index with a stabilising spring: its force (N) and generalised moment (N mm)."""
         out = {}
+        n = len(self.body_springs)
+        stretch = u[self._spring_nodes] - self._spring_anchor if self.body_springs else None
         for i, b in enumerate(self.body_springs):
             kt, kr = self.body_springs[b]
-            out[b] = (kt * u[self._spring_nodes[i]], kr * u[self._spring_nodes[len(self.body_springs) + i]])
+            out[b] = (kt * stretch[i], kr * stretch[n + i])
         return out
+
+    def anchor_springs(self, u: np.ndarray) -> None:
+        """Make the stabilising springs unstretched at ``u``: they keep their stiffness, which
+        holds bodies whose contacts are open, but stop pulling bodies back towards the
+        reference pose after large physiological motions (a patella that has slid 30 mm down
+        its trochlea in flexion)."""
+        if self.body_springs:
+            self._spring_anchor = u[self._spring_nodes].copy()

@@ -41,13 +41,13 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
     figures = {}
     try:
         for k, force in enumerate(loads):
-            if k == 0:
-                stats = run.solve("prestrain", run.loads(axial_N=options.preload_N), increments=4)
-            else:
-                # increments of at most increment_N: a joint closing under a large jump overshoots
-                steps = max(1, int(np.ceil((force - loads[k - 1]) / increment_N)))
-                stats = run.solve(f"{force:.0f} N", run.loads(axial_N=force), increments=steps)
-            level = {"axial_force_N": float(force), **level_record(run, stats, force)}
+            target = run.loads(axial_N=force)
+            name = "prestrain" if k == 0 else f"{force:.0f} N"
+            # increments of at most increment_N: a joint closing under a large jump overshoots
+            steps = 4 if k == 0 else max(1, int(np.ceil((force - loads[k - 1]) / increment_N)))
+            run.solve(name, target, increments=steps)
+            passes = run.settle(name, target)
+            level = {"axial_force_N": float(force), **level_record(run, force, 1 + passes)}
             summary["levels"].append(level)
             c = level["contact"]
             med, lat = c["tf_medial"]["force_N"], c["tf_lateral"]["force_N"]
@@ -55,7 +55,7 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
             if run.solver.on_iteration is not None:
                 print("\r" + " " * 72 + "\r", end="")
             progress(f"  {force:7.0f} N: medial {med:7.1f} N, lateral {lat:7.1f} N, menisci {share:4.1f} %, "
-                     f"Newton {stats.newton_iterations}, {level['seconds']:.1f} s")  # fmt: skip
+                     f"Newton {level['newton_iterations']}, {level['seconds']:.1f} s")  # fmt: skip
             if any(abs(force - m) < 1e-6 for m in maps_at):
                 title = f"Tibial plateau pressure, {force:.0f} N axial ({knee.name})"
                 figures.update(pressure_maps(run, out / "figures", f"{force:.0f}N", title))

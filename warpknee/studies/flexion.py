@@ -51,12 +51,11 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
     try:
         for k, angle in enumerate(angles):
             target = run.loads(axial_N=axial, flexion_deg=angle)
-            if k == 0:
-                stats = run.solve("prestrain", target, increments=4)
-            else:
-                steps = max(1, math.ceil((angle - angles[k - 1]) / rotation_step_deg))
-                stats = run.solve(f"{angle:.0f} deg", target, increments=steps)
-            level = {"flexion_deg": float(angle), **level_record(run, stats, axial)}
+            name = "prestrain" if k == 0 else f"{angle:.0f} deg"
+            steps = 4 if k == 0 else max(1, math.ceil((angle - angles[k - 1]) / rotation_step_deg))
+            run.solve(name, target, increments=steps)
+            passes = run.settle(name, target)
+            level = {"flexion_deg": float(angle), **level_record(run, axial, 1 + passes)}
             # the moment the prescribed flexion needs: the knee's passive resistance (N m)
             level["flexion_moment_Nm"] = float(run.solver.last.residual[rot][0] * 1e-3)
             summary["levels"].append(level)
@@ -65,7 +64,7 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
                 print("\r" + " " * 72 + "\r", end="")
             progress(f"  {angle:5.1f} deg: medial {c['tf_medial']['force_N']:7.1f} N, lateral "
                      f"{c['tf_lateral']['force_N']:7.1f} N, pf {c['pf']['force_N']:6.1f} N, tibia internal "
-                     f"{level['tibia']['rotation_deg']['internal']:5.1f} deg, Newton {stats.newton_iterations}, "
+                     f"{level['tibia']['rotation_deg']['internal']:5.1f} deg, Newton {level['newton_iterations']}, "
                      f"{level['seconds']:.1f} s")  # fmt: skip
             if any(abs(angle - m) < 1e-6 for m in maps_at):
                 title = f"Tibial plateau pressure, {angle:.0f} deg flexion ({knee.name})"

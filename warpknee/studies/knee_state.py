@@ -33,6 +33,11 @@ class KneeRunOptions:
     # weak grounded springs on the free bodies (N/mm, N mm/rad): they hold a body whose contacts
     # are still open; the loads they carry are reported
     stabilization: tuple[float, float] = (2.0, 500.0)
+    # the passive studies re-anchor the springs at each converged level and solve it again, until
+    # they carry less than these (N, N mm) or after ``settle_passes`` passes
+    settle_force_N: float = 0.2
+    settle_moment_Nmm: float = 20.0
+    settle_passes: int = 4
     quadriceps_tone_N: float = 20.0  # along the femoral axis on the patella, keeps it seated
     preload_N: float = 20.0  # axial, closes the joint before the ligaments are prestrained
 
@@ -96,6 +101,21 @@ class KneeRun:
                          "linear_iterations": stats.linear_iterations, "augmentations": stats.augmentations,
                          "cutbacks": stats.cutbacks, "seconds": time.perf_counter() - t0})  # fmt: skip
         return stats
+
+    def settle(self, name: str, target) -> int:
+        """Re-anchor the stabilising springs at the converged state and solve ``target`` again,
+        until the springs carry less than the options' thresholds: what is left is the knee's
+        own equilibrium, the springs' stiffness still in the tangent. Returns the passes made."""
+        o, prob = self.options, self.layout.problem
+        for k in range(o.settle_passes + 1):
+            loads = prob.spring_loads(self.solver.u)
+            force = max((float(np.linalg.norm(f)) for f, _ in loads.values()), default=0.0)
+            moment = max((float(np.linalg.norm(m)) for _, m in loads.values()), default=0.0)
+            if (force <= o.settle_force_N and moment <= o.settle_moment_Nmm) or k == o.settle_passes:
+                return k
+            prob.anchor_springs(self.solver.u)
+            self.solve(f"{name} (settle {k + 1})", target)
+        return o.settle_passes
 
     # -- reading the state ----------------------------------------------------------------
     def contact(self) -> dict:
@@ -200,16 +220,19 @@ def live_progress(run: KneeRun, progress) -> None:
         run.solver.on_iteration = live
 
 
-def level_record(run: KneeRun, stats, axial_N: float) -> dict:
-    """What the passive studies report at one load level or angle: solver effort, contact per
-    compartment and pair, ligament forces, the tibia's pose and equilibrium, and the loads on the
-    stabilising springs. ``stats``: the StepStats of the step that reached it."""
+def level_record(run: KneeRun, axial_N: float, steps: int = 1) -> dict:
+    """What the passive studies report at one load level or angle: solver effort (summed over
+    the last ``steps`` solves: the level's step and its settling passes), contact per
+    compartment and pair, ligament forces, the tibia's pose and equilibrium, the loads left on
+    the stabilising springs and the tibia's free-rotation stiffness."""
+    done = run.log[-steps:]
     return {
-        "newton_iterations": stats.newton_iterations,
-        "linear_iterations": stats.linear_iterations,
-        "augmentations": stats.augmentations,
-        "cutbacks": stats.cutbacks,
-        "seconds": run.log[-1]["seconds"],
+        "newton_iterations": sum(e["newton_iterations"] for e in done),
+        "linear_iterations": sum(e["linear_iterations"] for e in done),
+        "augmentations": sum(e["augmentations"] for e in done),
+        "cutbacks": sum(e["cutbacks"] for e in done),
+        "settle_passes": steps - 1,
+        "seconds": sum(e["seconds"] for e in done),
         "contact": run.contact(),
         "ligaments_N": run.ligaments(),
         "tibia": run.tibia(),
