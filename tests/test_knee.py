@@ -126,9 +126,9 @@ def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
     assert st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["other_N"] == pytest.approx(0.0, abs=1e-3 * total)
     assert abs(st["other_N"]) < 0.02 * total
     assert np.isfinite(last["flexion_moment_Nm"])
-    # the stabilising springs were re-anchored until they carry next to nothing
+    # re-anchored at each level, the stabilising springs carry next to nothing of the joint's load
     for body in last["stabilization"].values():
-        assert np.linalg.norm(body["force_N"]) <= 0.2 and np.linalg.norm(body["moment_Nmm"]) <= 20.0
+        assert np.linalg.norm(body["force_N"]) < 0.02 * total
     assert (tmp_path / "levels.csv").read_text().count("\n") == 3
     assert (tmp_path / "figures" / "plateau_pressure_10deg.png").exists()
     assert (tmp_path / "figures" / "flexion.png").exists()

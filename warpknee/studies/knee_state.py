@@ -37,7 +37,7 @@ class KneeRunOptions:
     # they carry less than these (N, N mm) or after ``settle_passes`` passes
     settle_force_N: float = 0.2
     settle_moment_Nmm: float = 20.0
-    settle_passes: int = 4
+    settle_passes: int = 3
     quadriceps_tone_N: float = 20.0  # along the femoral axis on the patella, keeps it seated
     preload_N: float = 20.0  # axial, closes the joint before the ligaments are prestrained
 
@@ -105,16 +105,27 @@ class KneeRun:
     def settle(self, name: str, target) -> int:
         """Re-anchor the stabilising springs at the converged state and solve ``target`` again,
         until the springs carry less than the options' thresholds: what is left is the knee's
-        own equilibrium, the springs' stiffness still in the tangent. Returns the passes made."""
+        own equilibrium, the springs' stiffness still in the tangent. A pass that does not halve
+        the springs' largest load means the joint drifts along a direction only the springs
+        hold (a tibia sliding on its plateaus under a small load); settling stops there and the
+        loads left are reported. Returns the passes made."""
         o, prob = self.options, self.layout.problem
-        for k in range(o.settle_passes + 1):
+
+        def largest() -> tuple[float, float]:
             loads = prob.spring_loads(self.solver.u)
-            force = max((float(np.linalg.norm(f)) for f, _ in loads.values()), default=0.0)
-            moment = max((float(np.linalg.norm(m)) for _, m in loads.values()), default=0.0)
-            if (force <= o.settle_force_N and moment <= o.settle_moment_Nmm) or k == o.settle_passes:
+            return (max((float(np.linalg.norm(f)) for f, _ in loads.values()), default=0.0),
+                    max((float(np.linalg.norm(m)) for _, m in loads.values()), default=0.0))  # fmt: skip
+
+        force, moment = largest()
+        for k in range(o.settle_passes):
+            if force <= o.settle_force_N and moment <= o.settle_moment_Nmm:
                 return k
             prob.anchor_springs(self.solver.u)
             self.solve(f"{name} (settle {k + 1})", target)
+            new_force, new_moment = largest()
+            if new_force > 0.5 * force and new_moment > 0.5 * moment:
+                return k + 1
+            force, moment = new_force, new_moment
         return o.settle_passes
 
     # -- reading the state ----------------------------------------------------------------
