@@ -83,6 +83,13 @@ def run_contact_bench(device: str = "cpu", out: str | None = None, sizes: list[i
             r = _run(n, augment, device)
             layout = r.pop("layout")
             data["runs"].append(r)
+            # a large size runs for a long time: each run is reported (and saved) as it finishes
+            print(f"{r['elements']:,} hexahedra, augmentation {'on' if augment else 'off'}: "
+                  f"{r['newton_iterations']} Newton, {r['linear_iterations']} PCG iterations, "
+                  f"penetration {r['max_penetration_mm']:.2e} mm, contact {100 * r['contact_share']:.0f} % "
+                  f"of an evaluation and {100 * r['contact_share_of_newton']:.1f} % of the solve, "
+                  f"{r['seconds']:.1f} s", flush=True)  # fmt: skip
+            save(out, data)
             rows.append([f"{r['elements']:,}", "yes" if augment else "no", str(r["newton_iterations"]),
                          str(r["augmentations"]), str(r["linear_iterations"]), f"{r['max_penetration_mm']:.2e}",
                          f"{100 * r['contact_share']:.0f} %", f"{100 * r['contact_share_of_newton']:.1f} %",

@@ -314,6 +314,26 @@ class StaticProblem:
             out[b] = (kt * stretch[i], kr * stretch[n + i])
         return out
 
+    def scale_springs(self, factor: float) -> None:
+        """Multiply the stabilising springs' stiffness by ``factor`` (anchors unchanged)."""
+        if self.body_springs:
+            self._spring_k = self._spring_k * factor
+            eye = np.eye(3)[None] * self._spring_k[:, None, None]
+            self._spring_blocks.assign(eye)
+
+    def spring_stiffness(self) -> np.ndarray:
+        """Current stiffness of each spring (translations N/mm, then rotations N mm/rad)."""
+        return self._spring_k.copy() if self.body_springs else np.zeros(0)
+
+    def set_springs(self, stiffness: np.ndarray, u: np.ndarray) -> None:
+        """Give the springs ``stiffness`` while the loads they carry at ``u`` stay as they are
+        (the anchors move to make it so)."""
+        if self.body_springs:
+            load = self._spring_k[:, None] * (u[self._spring_nodes] - self._spring_anchor)
+            self._spring_k = np.asarray(stiffness, dtype=float).copy()
+            self._spring_anchor = u[self._spring_nodes] - load / self._spring_k[:, None]
+            self._spring_blocks.assign(np.eye(3)[None] * self._spring_k[:, None, None])
+
     def anchor_springs(self, u: np.ndarray) -> None:
         """Make the stabilising springs unstretched at ``u``: they keep their stiffness, which
         holds bodies whose contacts are open, but stop pulling bodies back towards the

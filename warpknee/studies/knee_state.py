@@ -10,7 +10,7 @@ import numpy as np
 
 from warpknee.fe.contact import ContactOptions
 from warpknee.fe.linear import make_linear_solver
-from warpknee.fe.newton import NewtonOptions, NewtonSolver, StepStats
+from warpknee.fe.newton import ConvergenceError, NewtonOptions, NewtonSolver, StepStats
 from warpknee.knee import Knee
 
 COMPARTMENTS = ("medial", "lateral")
@@ -103,30 +103,35 @@ class KneeRun:
         return stats
 
     def settle(self, name: str, target) -> int:
-        """Re-anchor the stabilising springs at the converged state and solve ``target`` again,
-        until the springs carry less than the options' thresholds: what is left is the knee's
-        own equilibrium, the springs' stiffness still in the tangent. A pass that does not halve
-        the springs' largest load means the joint drifts along a direction only the springs
-        hold (a tibia sliding on its plateaus under a small load); settling stops there and the
-        loads left are reported. Returns the passes made."""
+        """Release the stabilising springs from a converged level: re-anchor them at the state,
+        soften them tenfold and solve ``target`` again, until the loads they carry fall below the
+        options' thresholds (or after ``settle_passes`` passes). A body that only the springs
+        held along some direction (a patella sliding down its trochlea) then moves on to where
+        the knee itself holds it. The springs get their stiffness back for the next step, still
+        carrying the small loads of the last pass, which are reported. A pass that fails leaves the
+        state of the one before. Returns the solves made (each logged)."""
         o, prob = self.options, self.layout.problem
+        stiffness = prob.spring_stiffness()
 
-        def largest() -> tuple[float, float]:
-            loads = prob.spring_loads(self.solver.u)
-            return (max((float(np.linalg.norm(f)) for f, _ in loads.values()), default=0.0),
-                    max((float(np.linalg.norm(m)) for _, m in loads.values()), default=0.0))  # fmt: skip
+        def small() -> bool:
+            loads = prob.spring_loads(self.solver.u).values()
+            return all(np.linalg.norm(f) <= o.settle_force_N and np.linalg.norm(m) <= o.settle_moment_Nmm
+                       for f, m in loads)  # fmt: skip
 
-        force, moment = largest()
-        for k in range(o.settle_passes):
-            if force <= o.settle_force_N and moment <= o.settle_moment_Nmm:
-                return k
-            prob.anchor_springs(self.solver.u)
-            self.solve(f"{name} (settle {k + 1})", target)
-            new_force, new_moment = largest()
-            if new_force > 0.5 * force and new_moment > 0.5 * moment:
-                return k + 1
-            force, moment = new_force, new_moment
-        return o.settle_passes
+        passes = 0
+        try:
+            while passes < o.settle_passes and not small():
+                prob.anchor_springs(self.solver.u)
+                prob.scale_springs(0.1)
+                passes += 1
+                try:
+                    self.solve(f"{name} (settle {passes})", target)
+                except ConvergenceError:
+                    # the level itself converged: keep its last settled state and report the springs' loads
+                    break
+        finally:
+            prob.set_springs(stiffness, self.solver.u)
+        return passes
 
     # -- reading the state ----------------------------------------------------------------
     def contact(self) -> dict:
@@ -238,10 +243,10 @@ def level_record(run: KneeRun, axial_N: float, steps: int = 1) -> dict:
     the stabilising springs and the tibia's free-rotation stiffness."""
     done = run.log[-steps:]
     return {
-        "newton_iterations": sum(e["newton_iterations"] for e in done),
-        "linear_iterations": sum(e["linear_iterations"] for e in done),
-        "augmentations": sum(e["augmentations"] for e in done),
-        "cutbacks": sum(e["cutbacks"] for e in done),
+        "newton_iterations": sum(e.get("newton_iterations", 0) for e in done),
+        "linear_iterations": sum(e.get("linear_iterations", 0) for e in done),
+        "augmentations": sum(e.get("augmentations", 0) for e in done),
+        "cutbacks": sum(e.get("cutbacks", 0) for e in done),
         "settle_passes": steps - 1,
         "seconds": sum(e["seconds"] for e in done),
         "contact": run.contact(),
