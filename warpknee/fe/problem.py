@@ -151,9 +151,11 @@ class StaticProblem:
                 nodes = np.array([rigid.t_node(b) for b in idx] + [rigid.r_node(b) for b in idx], dtype=np.int64)
                 k = [self.body_springs[b][0] for b in idx] + [self.body_springs[b][1] for b in idx]
                 self._spring_nodes = nodes
-                self._spring_k = np.array(k, dtype=float)
-                # where each spring is unstretched (mm, rad): the reference state unless re-anchored
-                self._spring_anchor = np.zeros((len(nodes), 3))
+                # the assembly is rebuilt when contact needs a larger pattern: keep the springs' state
+                if not hasattr(self, "_spring_k"):
+                    self._spring_k = np.array(k, dtype=float)
+                    # where each spring is unstretched (mm, rad): the reference state unless re-anchored
+                    self._spring_anchor = np.zeros((len(nodes), 3))
                 self._spring_diag = wp.array(np.searchsorted(keys, nodes * self.n + nodes).astype(np.int32),
                                              dtype=wp.int32, device=self.device)  # fmt: skip
                 eye = np.eye(3)[None] * self._spring_k[:, None, None]
@@ -308,10 +310,10 @@ class StaticProblem:
         """Per body index with a stabilising spring: its force (N) and generalised moment (N mm)."""
         out = {}
         n = len(self.body_springs)
-        stretch = u[self._spring_nodes] - self._spring_anchor if self.body_springs else None
-        for i, b in enumerate(self.body_springs):
-            kt, kr = self.body_springs[b]
-            out[b] = (kt * stretch[i], kr * stretch[n + i])
+        if n:
+            load = self._spring_k[:, None] * (u[self._spring_nodes] - self._spring_anchor)  # as evaluate applies it
+            for i, b in enumerate(self.body_springs):
+                out[b] = (load[i], load[n + i])
         return out
 
     def scale_springs(self, factor: float) -> None:
