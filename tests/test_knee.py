@@ -95,8 +95,10 @@ def test_reduced_compression_obeys_the_statics_of_the_tibia(tmp_path):
     assert c["tf_medial"]["force_N"] > 0.2 * total and c["tf_lateral"]["force_N"] > 0.2 * total
     assert 0.0 <= c["menisci_share"] < 1.0
     st = last["statics"]
-    # to the Newton tolerance: the free residual left on the tibia's cartilage and menisci
-    assert st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["other_N"] == pytest.approx(0.0, abs=2e-4 * total)
+    forces = st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["other_N"]
+    # exactly, once the Newton residual left on the tibia's cartilage and menisci is counted
+    assert forces + st["residual_N"] == pytest.approx(0.0, abs=1e-9 * total)
+    assert abs(st["residual_N"]) < 2e-4 * total  # and that residual is at the Newton tolerance
     assert abs(st["other_N"]) < 0.02 * total
     assert (tmp_path / "summary.json").exists() and (tmp_path / "levels.csv").exists()
     assert (tmp_path / "figures" / "plateau_pressure_100N.png").exists()
@@ -122,8 +124,9 @@ def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
     total = c["tf_medial"]["force_N"] + c["tf_lateral"]["force_N"]
     assert c["tf_medial"]["force_N"] > 0.2 * total and c["tf_lateral"]["force_N"] > 0.2 * total
     st = last["statics"]
-    # to the Newton tolerance: the free residual of the tibia's cartilage and menisci
-    assert st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["other_N"] == pytest.approx(0.0, abs=1e-3 * total)
+    forces = st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["other_N"]
+    assert forces + st["residual_N"] == pytest.approx(0.0, abs=1e-9 * total)
+    assert abs(st["residual_N"]) < 1e-3 * total
     assert abs(st["other_N"]) < 0.02 * total
     assert np.isfinite(last["flexion_moment_Nm"])
     # re-anchored at each level, the stabilising springs carry next to nothing of the joint's load

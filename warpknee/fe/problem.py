@@ -336,6 +336,17 @@ class StaticProblem:
             self._spring_anchor = u[self._spring_nodes] - load / self._spring_k[:, None]
             self._spring_blocks.assign(np.eye(3)[None] * self._spring_k[:, None, None])
 
+    def spring_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The springs' stiffness and anchors, to put back with ``restore_springs``."""
+        if not self.body_springs:
+            return np.zeros(0), np.zeros((0, 3))
+        return self._spring_k.copy(), self._spring_anchor.copy()
+
+    def restore_springs(self, state: tuple[np.ndarray, np.ndarray]) -> None:
+        if self.body_springs:
+            self._spring_k, self._spring_anchor = state[0].copy(), state[1].copy()
+            self._spring_blocks.assign(np.eye(3)[None] * self._spring_k[:, None, None])
+
     def anchor_springs(self, u: np.ndarray) -> None:
         """Make the stabilising springs unstretched at ``u``: they keep their stiffness, which
         holds bodies whose contacts are open, but stop pulling bodies back towards the

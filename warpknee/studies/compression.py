@@ -9,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
-from warpknee.fe.newton import ConvergenceError
 from warpknee.knee import Knee
 from warpknee.report.atomic import write_json_atomic
 
-from .figures import curves, plateau_pressure_map, pressure_maps
-from .knee_state import KneeRun, KneeRunOptions, level_record, live_progress, stability_note
+from .figures import curves, plateau_pressure_map
+from .knee_state import KneeRun, KneeRunOptions, live_progress
+from .levels import Level, sweep
 from .tables import write_levels_csv
 
 
@@ -38,34 +38,19 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
                "levels": []}  # fmt: skip
     progress(f"compression: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
     loads = [options.preload_N] + list(np.linspace(0.0, max_force_N, levels + 1)[1:])
-    figures = {}
-    try:
-        for k, force in enumerate(loads):
-            target = run.loads(axial_N=force)
-            name = "prestrain" if k == 0 else f"{force:.0f} N"
-            # increments of at most increment_N: a joint closing under a large jump overshoots
-            steps = 4 if k == 0 else max(1, int(np.ceil((force - loads[k - 1]) / increment_N)))
-            run.solve(name, target, increments=steps)
-            passes = run.settle(name, target)
-            level = {"axial_force_N": float(force), **level_record(run, force, 1 + passes)}
-            summary["levels"].append(level)
-            c = level["contact"]
-            med, lat = c["tf_medial"]["force_N"], c["tf_lateral"]["force_N"]
-            share = 100 * c["menisci_share"]
-            if run.solver.on_iteration is not None:
-                print("\r" + " " * 72 + "\r", end="")
-            progress(f"  {force:7.0f} N: medial {med:7.1f} N, lateral {lat:7.1f} N, menisci {share:4.1f} %, "
-                     f"Newton {level['newton_iterations']}, {level['seconds']:.1f} s")  # fmt: skip
-            if any(abs(force - m) < 1e-6 for m in maps_at):
-                title = f"Tibial plateau pressure, {force:.0f} N axial ({knee.name})"
-                figures.update(pressure_maps(run, out / "figures", f"{force:.0f}N", title))
-            summary["meta"]["wall_time_s"] = time.perf_counter() - t0
-            write_json_atomic(out / "summary.json", summary)
-        summary["meta"]["completed"] = True
-    except ConvergenceError as exc:
-        note = stability_note(summary["levels"], "axial_force_N", "N")
-        summary["meta"]["message"] = f"ConvergenceError: {exc}" + (f"; {note}" if note else "")
-        progress(f"  stopped: {summary['meta']['message']}")
+    # increments of at most increment_N: a joint closing under a large jump overshoots
+    plan = [Level(force, "prestrain" if k == 0 else f"{force:.0f} N", run.loads(axial_N=force),
+                  4 if k == 0 else max(1, int(np.ceil((force - loads[k - 1]) / increment_N))), f"{force:.0f}N",
+                  f"Tibial plateau pressure, {force:.0f} N axial ({knee.name})", force)
+            for k, force in enumerate(loads)]  # fmt: skip
+
+    def describe(level: dict) -> str:
+        c = level["contact"]
+        return (f"  {level['axial_force_N']:7.0f} N: medial {c['tf_medial']['force_N']:7.1f} N, lateral "
+                f"{c['tf_lateral']['force_N']:7.1f} N, menisci {100 * c['menisci_share']:4.1f} %, "
+                f"Newton {level['newton_iterations']}, {level['seconds']:.1f} s")  # fmt: skip
+
+    figures = sweep(run, plan, summary, "axial_force_N", "N", out, progress, t0, describe, maps_at)
     if not summary["levels"]:
         write_json_atomic(out / "summary.json", summary)
         return summary

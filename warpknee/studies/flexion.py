@@ -10,12 +10,12 @@ import math
 import time
 from pathlib import Path
 
-from warpknee.fe.newton import ConvergenceError
 from warpknee.knee import Knee
 from warpknee.report.atomic import write_json_atomic
 
-from .figures import curves, pressure_maps
-from .knee_state import KneeRun, KneeRunOptions, level_record, live_progress, stability_note
+from .figures import curves
+from .knee_state import KneeRun, KneeRunOptions, live_progress
+from .levels import Level, sweep
 from .tables import write_levels_csv
 
 
@@ -46,36 +46,24 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
     angles = [0.0] + [step_deg * (k + 1) for k in range(n_levels)]
     if angles[-1] < max_angle_deg - 1e-9:
         angles.append(float(max_angle_deg))
-    figures = {}
     rot = run.layout.rotation_node("tibia")
-    try:
-        for k, angle in enumerate(angles):
-            target = run.loads(axial_N=axial, flexion_deg=angle)
-            name = "prestrain" if k == 0 else f"{angle:.0f} deg"
-            steps = 4 if k == 0 else max(1, math.ceil((angle - angles[k - 1]) / rotation_step_deg))
-            run.solve(name, target, increments=steps)
-            passes = run.settle(name, target)
-            level = {"flexion_deg": float(angle), **level_record(run, axial, 1 + passes)}
-            # the moment the prescribed flexion needs: the knee's passive resistance (N m)
-            level["flexion_moment_Nm"] = float(run.solver.last.residual[rot][0] * 1e-3)
-            summary["levels"].append(level)
-            c = level["contact"]
-            if run.solver.on_iteration is not None:
-                print("\r" + " " * 72 + "\r", end="")
-            progress(f"  {angle:5.1f} deg: medial {c['tf_medial']['force_N']:7.1f} N, lateral "
-                     f"{c['tf_lateral']['force_N']:7.1f} N, pf {c['pf']['force_N']:6.1f} N, tibia internal "
-                     f"{level['tibia']['rotation_deg']['internal']:5.1f} deg, Newton {level['newton_iterations']}, "
-                     f"{level['seconds']:.1f} s")  # fmt: skip
-            if any(abs(angle - m) < 1e-6 for m in maps_at):
-                title = f"Tibial plateau pressure, {angle:.0f} deg flexion ({knee.name})"
-                figures.update(pressure_maps(run, out / "figures", f"{angle:.0f}deg", title))
-            summary["meta"]["wall_time_s"] = time.perf_counter() - t0
-            write_json_atomic(out / "summary.json", summary)
-        summary["meta"]["completed"] = True
-    except ConvergenceError as exc:
-        note = stability_note(summary["levels"], "flexion_deg", "deg")
-        summary["meta"]["message"] = f"ConvergenceError: {exc}" + (f"; {note}" if note else "")
-        progress(f"  stopped: {summary['meta']['message']}")
+    plan = [Level(angle, "prestrain" if k == 0 else f"{angle:.0f} deg", run.loads(axial_N=axial, flexion_deg=angle),
+                  4 if k == 0 else max(1, math.ceil((angle - angles[k - 1]) / rotation_step_deg)), f"{angle:.0f}deg",
+                  f"Tibial plateau pressure, {angle:.0f} deg flexion ({knee.name})", axial)
+            for k, angle in enumerate(angles)]  # fmt: skip
+
+    def flexion_moment(level: dict) -> None:
+        # the moment the prescribed flexion needs: the knee's passive resistance (N m)
+        level["flexion_moment_Nm"] = float(run.solver.last.residual[rot][0] * 1e-3)
+
+    def describe(level: dict) -> str:
+        c = level["contact"]
+        return (f"  {level['flexion_deg']:5.1f} deg: medial {c['tf_medial']['force_N']:7.1f} N, lateral "
+                f"{c['tf_lateral']['force_N']:7.1f} N, pf {c['pf']['force_N']:6.1f} N, tibia internal "
+                f"{level['tibia']['rotation_deg']['internal']:5.1f} deg, Newton {level['newton_iterations']}, "
+                f"{level['seconds']:.1f} s")  # fmt: skip
+
+    figures = sweep(run, plan, summary, "flexion_deg", "deg", out, progress, t0, describe, maps_at, flexion_moment)
     if summary["levels"]:
         title = f"Passive flexion ({knee.name})"
         figures["curves"] = str(curves(summary["levels"], "flexion_deg", "flexion (deg)",

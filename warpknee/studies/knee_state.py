@@ -121,13 +121,15 @@ class KneeRun:
         passes = 0
         try:
             while passes < o.settle_passes and not small():
+                before = prob.spring_state()
                 prob.anchor_springs(self.solver.u)
                 prob.scale_springs(0.1)
                 passes += 1
                 try:
                     self.solve(f"{name} (settle {passes})", target)
                 except ConvergenceError:
-                    # the level itself converged: keep its last settled state and report the springs' loads
+                    # the level itself converged: keep the state of the pass before, with its springs
+                    prob.restore_springs(before)
                     break
         finally:
             prob.set_springs(stiffness, self.solver.u)
@@ -277,7 +279,8 @@ def stability_note(levels: list[dict], x_key: str, unit: str) -> str:
 def tibia_statics(run: KneeRun, axial_N: float) -> dict:
     """Forces (N, along Y) on the tibia with its cartilage and menisci as one free body: the
     femur's contact on the plateaus and menisci, the ligaments at their tibial insertions, the
-    applied axial load and the stabilising spring. They sum to zero at equilibrium."""
+    applied axial load and the stabilising spring. At a converged state they sum to minus
+    ``residual_N``, the Newton residual left on that free body's unconstrained rows."""
     prob, lay = run.layout.problem, run.layout
     pairs = {p.name: p for p in prob.contact.pairs}
     contact = np.zeros(3)
@@ -290,8 +293,13 @@ def tibia_statics(run: KneeRun, axial_N: float) -> dict:
     on_tibia = prob.rigid.slave_of[springs.ends] == tib
     ligaments = -(fe[on_tibia]).sum(axis=0)
     stab = -prob.spring_loads(run.solver.u)[tib][0] if tib in prob.body_springs else np.zeros(3)
+    mesh = run.knee.mesh
+    parts = [f"tibial cartilage {side}" for side in COMPARTMENTS] + [f"meniscus {side}" for side in COMPARTMENTS]
+    nodes = np.unique(np.concatenate([mesh.hexes[mesh.element_sets[n]].ravel() for n in parts]))
+    body = np.concatenate([nodes, [lay.translation_node("tibia")]])
+    r = np.where(run.solver.free, run.solver.last.residual, 0.0)[body, 1]
     return {"contact_N": float(contact[1]), "ligaments_N": float(ligaments[1]), "applied_N": float(axial_N),
-            "other_N": float(stab[1])}  # fmt: skip
+            "other_N": float(stab[1]), "residual_N": float(r.sum())}  # fmt: skip
 
 
 def _resultant(pair, surface: str) -> np.ndarray:
