@@ -14,3 +14,18 @@ def test_solver_bench_runs(tmp_path):
     data = run_solver_bench(sizes=[600], out=str(tmp_path / "s.json"))
     assert {r["solver"] for r in data["rows"]} == {"pcg (block-jacobi)", "pcg (amg)", "direct (SuperLU)"}
     assert all(r["difference_to_first"] < 1e-6 for r in data["rows"])
+
+
+def test_contact_bench_runs_the_runs_asked_for(tmp_path):
+    """One run (here only the augmented one, as ``--augmentation on`` asks) on a tiny pair of
+    blocks: it is reported, saved, and its augmentation closes the gap to the tolerance."""
+    import json
+
+    from warpknee.bench.contact import run_contact_bench
+
+    data = run_contact_bench(out=str(tmp_path / "c.json"), sizes=[300], augment=(True,))
+    assert [r["augmentation"] for r in data["runs"]] == [True]
+    run = data["runs"][0]
+    assert run["augmentations"] >= 1 and run["max_penetration_mm"] < 0.01
+    assert data["segments_per_s"] > 0
+    assert json.loads((tmp_path / "c.json").read_text())["runs"][0]["augmentation"] is True

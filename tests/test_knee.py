@@ -78,30 +78,43 @@ def test_knee_model_parts(simplified):
     assert len(horns) > 0
 
 
-def test_reduced_compression_obeys_the_statics_of_the_tibia(tmp_path):
-    """100 N axial on a reduced simplified knee (3 mm elements): the tibia is in equilibrium to
-    1e-6 of the load, the contact forces on it balance the load and the ligaments' pull, the
-    stabilising spring carries next to nothing, and both compartments carry load."""
+def test_reduced_compression_to_1000_N_obeys_the_statics_of_the_tibia(tmp_path):
+    """0 to 1000 N axial on a reduced simplified knee (3 mm elements), in 250 N levels. Near
+    700 N the frictionless convex lateral plateau lets the tibia snap into internal rotation
+    (a limit point of load control), which the study traverses with re-anchored springs. At
+    every level the tibia is in equilibrium to 1e-6 of the load, the forces on it close, the
+    stabilising springs carry next to nothing, the equilibrium is stable (positive
+    free-rotation stiffness) and both compartments carry load."""
     from warpknee.studies.compression import run_compression
 
     knee = _reduced()
-    s = run_compression(knee, tmp_path, max_force_N=100.0, levels=1, progress=lambda *a: None, maps_at=(100.0,))
-    last = s["levels"][-1]
-    assert last["axial_force_N"] == 100.0
-    assert last["tibia_balance"]["residual_N"] < 1e-6 * 1000.0
-    c = last["contact"]
-    total = c["tf_medial"]["force_N"] + c["tf_lateral"]["force_N"]
-    assert total > 100.0  # the load plus the ligaments' pull
-    assert c["tf_medial"]["force_N"] > 0.2 * total and c["tf_lateral"]["force_N"] > 0.2 * total
-    assert 0.0 <= c["menisci_share"] < 1.0
-    st = last["statics"]
-    forces = st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["other_N"]
-    # exactly, once the Newton residual left on the tibia's cartilage and menisci is counted
-    assert forces + st["residual_N"] == pytest.approx(0.0, abs=1e-9 * total)
-    assert abs(st["residual_N"]) < 2e-4 * total  # and that residual is at the Newton tolerance
-    assert abs(st["other_N"]) < 0.02 * total
+    s = run_compression(knee, tmp_path, max_force_N=1000.0, levels=4, progress=lambda *a: None,
+                        maps_at=(1000.0,))  # fmt: skip
+    assert s["meta"]["completed"], s["meta"]["message"]
+    assert [lv["axial_force_N"] for lv in s["levels"]] == [20.0, 250.0, 500.0, 750.0, 1000.0]
+    for lv in s["levels"]:
+        force = lv["axial_force_N"]
+        assert lv["tibia_balance"]["residual_N"] < 1e-6 * max(force, 1000.0)
+        c = lv["contact"]
+        total = c["tf_medial"]["force_N"] + c["tf_lateral"]["force_N"]
+        assert total > force  # the load plus the ligaments' pull
+        assert c["tf_medial"]["force_N"] > 0.2 * total and c["tf_lateral"]["force_N"] > 0.2 * total
+        assert 0.0 <= c["menisci_share"] < 1.0
+        st = lv["statics"]
+        forces = st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["other_N"]
+        # exactly, once the Newton residual left on the tibia's cartilage and menisci is counted
+        assert forces + st["residual_N"] == pytest.approx(0.0, abs=1e-9 * total)
+        assert abs(st["residual_N"]) < 2e-4 * total  # and that residual is at the Newton tolerance
+        for body in lv["stabilization"].values():  # settled: the springs hold no load of the joint
+            assert np.linalg.norm(body["force_N"]) < 0.2 + 1e-9
+            assert np.linalg.norm(body["moment_Nmm"]) < 20.0 + 1e-9
+        assert lv["rotation_stiffness"]["smallest_Nm_per_deg"] > 0.0
+    traversed = [lv for lv in s["levels"] if lv["stabilised_solves"]]
+    assert traversed, "the limit point near 700 N was expected to need the stabilised traverse"
+    before, after = s["levels"][2], traversed[0]
+    assert after["tibia"]["rotation_deg"]["internal"] > before["tibia"]["rotation_deg"]["internal"] + 3.0
     assert (tmp_path / "summary.json").exists() and (tmp_path / "levels.csv").exists()
-    assert (tmp_path / "figures" / "plateau_pressure_100N.png").exists()
+    assert (tmp_path / "figures" / "plateau_pressure_1000N.png").exists()
 
 
 def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):

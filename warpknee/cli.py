@@ -38,7 +38,8 @@ def _bench(args: argparse.Namespace) -> int:
     if args.what == "contact":
         from warpknee.bench.contact import run_contact_bench
 
-        run_contact_bench(device=args.device, out=args.out, sizes=args.sizes)
+        augment = {"both": (False, True), "off": (False,), "on": (True,)}[args.augmentation]
+        run_contact_bench(device=args.device, out=args.out, sizes=args.sizes, augment=augment)
         return 0
     if args.what == "fibrils":
         from warpknee.bench.fibrils import run_fibril_bench
@@ -100,6 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=100_000,
         help="largest dof count for the direct solver (SuperLU fill grows fast in 3-D)",
     )
+    b.add_argument("--augmentation", choices=("both", "off", "on"), default="both",
+                   help="contact: without and with augmentation, or just one (to run them side by side)")  # fmt: skip
     b.add_argument("--out", default=None, help="also write the table as JSON here")
     b.set_defaults(func=_bench)
     from warpknee.cli_knee import add_commands

@@ -72,25 +72,27 @@ def _divisions(elements: int) -> int:
     return max(6, round((1.5 * elements) ** (1.0 / 3.0)))
 
 
-def run_contact_bench(device: str = "cpu", out: str | None = None, sizes: list[int] | None = None) -> dict:
-    """sizes: approximate element counts (default 4,590)."""
+def run_contact_bench(device: str = "cpu", out: str | None = None, sizes: list[int] | None = None,
+                      augment: tuple[bool, ...] = (False, True)) -> dict:  # fmt: skip
+    """sizes: approximate element counts (default 4,590); augment: the runs to make, without
+    (False) and with (True) augmented-Lagrangian updates."""
     init_warp()
     device = resolve_device(device)
     data = {"machine": machine(device), "runs": []}
     rows = []
     for n in [_divisions(size) for size in sizes] if sizes else [18]:  # 18: 4,590 hexahedra
-        for augment in (False, True):
-            r = _run(n, augment, device)
+        for aug in augment:
+            r = _run(n, aug, device)
             layout = r.pop("layout")
             data["runs"].append(r)
             # a large size runs for a long time: each run is reported (and saved) as it finishes
-            print(f"{r['elements']:,} hexahedra, augmentation {'on' if augment else 'off'}: "
+            print(f"{r['elements']:,} hexahedra, augmentation {'on' if aug else 'off'}: "
                   f"{r['newton_iterations']} Newton, {r['linear_iterations']} PCG iterations, "
                   f"penetration {r['max_penetration_mm']:.2e} mm, contact {100 * r['contact_share']:.0f} % "
                   f"of an evaluation and {100 * r['contact_share_of_newton']:.1f} % of the solve, "
                   f"{r['seconds']:.1f} s", flush=True)  # fmt: skip
             save(out, data)
-            rows.append([f"{r['elements']:,}", "yes" if augment else "no", str(r["newton_iterations"]),
+            rows.append([f"{r['elements']:,}", "yes" if aug else "no", str(r["newton_iterations"]),
                          str(r["augmentations"]), str(r["linear_iterations"]), f"{r['max_penetration_mm']:.2e}",
                          f"{100 * r['contact_share']:.0f} %", f"{100 * r['contact_share_of_newton']:.1f} %",
                          f"{r['seconds']:.1f}"])  # fmt: skip

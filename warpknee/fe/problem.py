@@ -316,6 +316,14 @@ class StaticProblem:
                 out[b] = (load[i], load[n + i])
         return out
 
+    def spring_energy(self, u: np.ndarray) -> float:
+        """Elastic energy (N mm) stored in the stabilising springs at ``u``: what re-anchoring
+        them there takes out of the system."""
+        if not self.body_springs:
+            return 0.0
+        stretch = u[self._spring_nodes] - self._spring_anchor
+        return float(0.5 * np.sum(self._spring_k[:, None] * stretch**2))
+
     def scale_springs(self, factor: float) -> None:
         """Multiply the stabilising springs' stiffness by ``factor`` (anchors unchanged)."""
         if self.body_springs:

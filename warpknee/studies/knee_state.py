@@ -38,6 +38,18 @@ class KneeRunOptions:
     settle_force_N: float = 0.2
     settle_moment_Nmm: float = 20.0
     settle_passes: int = 3
+    # a level that load control cannot reach, because the joint snaps through a limit point of
+    # its rotational stability, is traversed quasi-statically (``KneeRun.traverse``): springs
+    # of traverse_stiffness (N/mm, N mm/rad) at the start, anchored at the last equilibrium and
+    # re-anchored after each solve, like viscous damping over pseudo-time. Load control gives up
+    # after traverse_after_cutbacks cutbacks then; with traverse_passes 0 a failing level fails
+    traverse_stiffness: tuple[float, float] = (50.0, 5.0e4)
+    traverse_passes: int = 60
+    traverse_after_cutbacks: int = 3
+    # the passive studies then tighten each level to final_rtol (and final_atol, N): cheap from a
+    # converged state, and what the tibia's equilibrium to 1e-6 of the load needs
+    final_rtol: float = 1e-6
+    final_atol: float = 1e-6
     quadriceps_tone_N: float = 20.0  # along the femoral axis on the patella, keeps it seated
     preload_N: float = 20.0  # axial, closes the joint before the ligaments are prestrained
 
@@ -102,6 +114,78 @@ class KneeRun:
                          "cutbacks": stats.cutbacks, "seconds": time.perf_counter() - t0})  # fmt: skip
         return stats
 
+    def solve_level(self, name: str, target, increments: int = 1) -> int:
+        """Solve one level of a passive study; if load control fails (a limit point), traverse
+        it with re-anchored springs (``traverse``). Returns the solves logged."""
+        o, newton = self.options, self.solver.options
+        if o.traverse_passes <= 0:
+            self.solve(name, target, increments)
+            return 1
+        cutbacks, newton.max_cutbacks = newton.max_cutbacks, min(newton.max_cutbacks, o.traverse_after_cutbacks)
+        try:
+            self.solve(name, target, increments)
+            return 1
+        except ConvergenceError as exc:
+            failure = str(exc)
+        finally:
+            newton.max_cutbacks = cutbacks
+        return 1 + self.traverse(name, target, increments, failure)
+
+    def traverse(self, name: str, target, increments: int, failure: str = "") -> int:
+        """Reach ``target`` from the last equilibrium through a snap-through, quasi-statically.
+        The springs of the free bodies are anchored at the state with ``traverse_stiffness``, so
+        the stiffened problem has a nearby equilibrium; after each solve they are re-anchored and
+        the bodies creep on towards where the knee alone is in equilibrium, which they have
+        reached when the springs carry under the settle thresholds. A solve that fails (the
+        springs too soft for the knee's negative stiffness there) is retried from the same state
+        with springs four times stiffer; a pass whose unbalanced load fell by less than half
+        halves them (it crept too slowly). The energy the springs held before each re-anchoring,
+        which the traverse takes out of the system, is logged as ``dissipated_Nmm``. The springs
+        then get their nominal stiffness back, still carrying the small loads left. Raises
+        ConvergenceError after ``traverse_passes`` passes or at 1000 times the start stiffness.
+        Returns the solves logged (``stabilised`` set on each)."""
+        o, prob = self.options, self.layout.problem
+        nominal = prob.spring_stiffness()
+        n = len(prob.body_springs)
+        # only springs that act are used (a held angle has none): a spring on a prescribed dof
+        # would add to the reactions the driver reads
+        start = np.where(nominal > 0, np.maximum(nominal, np.repeat(o.traverse_stiffness, n)), 0.0)
+        floor = 0.1 * np.max(nominal / np.where(start > 0, start, np.inf))
+
+        def unbalanced() -> float:
+            """The springs' largest load as a multiple of the settle thresholds."""
+            return max(max(np.linalg.norm(f) / o.settle_force_N, np.linalg.norm(m) / o.settle_moment_Nmm)
+                       for f, m in prob.spring_loads(self.solver.u).values())  # fmt: skip
+
+        scale, solves, reached, last = 1.0, 0, False, np.inf
+        try:
+            for _ in range(o.traverse_passes):
+                dissipated = prob.spring_energy(self.solver.u)
+                prob.set_springs(scale * start, self.solver.u)
+                prob.anchor_springs(self.solver.u)
+                try:
+                    self.solve(f"{name} (stabilised {solves + 1})", target, 1 if reached else increments)
+                except ConvergenceError:
+                    self.log[-1].update(stabilised=True, dissipated_Nmm=dissipated)
+                    solves += 1
+                    scale *= 4.0
+                    if scale > 1e3:
+                        raise ConvergenceError("no equilibrium even with springs 1000 times stiffer") from None
+                    continue
+                self.log[-1].update(stabilised=True, dissipated_Nmm=dissipated)
+                solves, reached = solves + 1, True
+                now = unbalanced()
+                if now <= 1.0:
+                    return solves
+                if now > 0.5 * last:
+                    scale = max(0.5 * scale, floor)
+                last = now
+            raise ConvergenceError(f"the springs still carry load after {o.traverse_passes} re-anchoring passes")
+        except ConvergenceError as exc:
+            raise ConvergenceError(f"{failure}; then traversed with re-anchored springs: {exc}") from None
+        finally:
+            prob.set_springs(nominal, self.solver.u)
+
     def settle(self, name: str, target) -> int:
         """Release the stabilising springs from a converged level: re-anchor them at the state,
         soften them tenfold and solve ``target`` again, until the loads they carry fall below the
@@ -134,6 +218,22 @@ class KneeRun:
         finally:
             prob.set_springs(stiffness, self.solver.u)
         return passes
+
+    def tighten(self, name: str, target) -> bool:
+        """Solve ``target`` again from the converged state to the options' ``final_rtol`` and
+        ``final_atol``. If Newton stalls before, the state converged to the study tolerance is
+        kept. Returns whether the tighter tolerance was reached (the solve is logged either way)."""
+        newton = self.solver.options
+        saved = newton.rtol, newton.atol, newton.max_cutbacks
+        # no cutbacks: the load does not change, so a cut increment would only repeat the stall
+        newton.rtol, newton.atol, newton.max_cutbacks = self.options.final_rtol, self.options.final_atol, 0
+        try:
+            self.solve(f"{name} (tighten)", target)
+            return True
+        except ConvergenceError:
+            return False
+        finally:
+            newton.rtol, newton.atol, newton.max_cutbacks = saved
 
     # -- reading the state ----------------------------------------------------------------
     def contact(self) -> dict:
@@ -238,18 +338,24 @@ def live_progress(run: KneeRun, progress) -> None:
         run.solver.on_iteration = live
 
 
-def level_record(run: KneeRun, axial_N: float, steps: int = 1) -> dict:
+def level_record(run: KneeRun, axial_N: float, steps: int = 1, settle_passes: int | None = None) -> dict:
     """What the passive studies report at one load level or angle: solver effort (summed over
-    the last ``steps`` solves: the level's step and its settling passes), contact per
+    the last ``steps`` solves: the level's step, any stabilised traverse of it and its
+    settling passes, ``settle_passes`` of them, by default all but the first), contact per
     compartment and pair, ligament forces, the tibia's pose and equilibrium, the loads left on
-    the stabilising springs and the tibia's free-rotation stiffness."""
+    the stabilising springs and the tibia's free-rotation stiffness. A failed solve counts its
+    time only (its iterations went with it)."""
     done = run.log[-steps:]
+    stabilised = [e for e in done if e.get("stabilised")]
     return {
         "newton_iterations": sum(e.get("newton_iterations", 0) for e in done),
         "linear_iterations": sum(e.get("linear_iterations", 0) for e in done),
         "augmentations": sum(e.get("augmentations", 0) for e in done),
         "cutbacks": sum(e.get("cutbacks", 0) for e in done),
-        "settle_passes": steps - 1,
+        "settle_passes": steps - 1 if settle_passes is None else settle_passes,
+        # a traverse through a limit point: its solves and the energy (N mm) re-anchoring took out
+        "stabilised_solves": len(stabilised),
+        "stabilisation_dissipated_Nmm": sum(e["dissipated_Nmm"] for e in stabilised),
         "seconds": sum(e["seconds"] for e in done),
         "contact": run.contact(),
         "ligaments_N": run.ligaments(),

@@ -1,6 +1,7 @@
-"""The load-level loop the passive studies share: solve each level from the last, settle the
-stabilising springs, record the level, report it, draw its pressure maps and write
-summary.json, stopping at the first level that does not converge."""
+"""The load-level loop the passive studies share: solve each level from the last (through a
+limit point with stiffened springs if load control fails there), settle the stabilising
+springs, tighten the level to the final tolerance, record it, report it, draw its pressure
+maps and write summary.json, stopping at the first level that does not converge."""
 
 from __future__ import annotations
 
@@ -41,9 +42,11 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
     figures: dict[str, str] = {}
     try:
         for lv in levels:
-            run.solve(lv.name, lv.target, increments=lv.increments)
+            solves = run.solve_level(lv.name, lv.target, increments=lv.increments)
             passes = run.settle(lv.name, lv.target)
-            level = {x_key: float(lv.value), **level_record(run, lv.axial_N, 1 + passes)}
+            tight = run.tighten(lv.name, lv.target)
+            level = {x_key: float(lv.value), **level_record(run, lv.axial_N, solves + passes + 1, passes),
+                     "tightened": tight}  # fmt: skip
             if extra is not None:
                 extra(level)
             summary["levels"].append(level)
@@ -60,3 +63,9 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
         summary["meta"]["message"] = f"ConvergenceError: {exc}" + (f"; {note}" if note else "")
         progress(f"  stopped: {summary['meta']['message']}")
     return figures
+
+
+def traversed(level: dict) -> str:
+    """The progress line's note on a level reached through a limit point, or nothing."""
+    n = level.get("stabilised_solves", 0)
+    return f" (through a limit point: {n} stabilised solves)" if n else ""

@@ -11,7 +11,8 @@ from warpknee.report.atomic import write_atomic
 
 def write_levels_csv(path: str | Path, levels: list[dict], x_key: str) -> None:
     """Contact (force, covered, uncovered, area, peak, mean per compartment), menisci share,
-    tibial pose, ligament forces and solver effort per row."""
+    tibial pose, ligament forces and solver effort (Newton and linear iterations, solves of a
+    stabilised traverse through a limit point) per row."""
     rows = []
     for lv in levels:
         row = {x_key: lv[x_key]}
@@ -30,6 +31,8 @@ def write_levels_csv(path: str | Path, levels: list[dict], x_key: str) -> None:
         if "flexion_moment_Nm" in lv:
             row["flexion_moment_Nm"] = lv["flexion_moment_Nm"]
         row["newton_iterations"] = lv["newton_iterations"]
+        row["linear_iterations"] = lv["linear_iterations"]
+        row["stabilised_solves"] = lv.get("stabilised_solves", 0)
         row["seconds"] = lv["seconds"]
         rows.append(row)
     header = list(rows[0])
