@@ -196,12 +196,12 @@ class KneeRun:
         state of the one before. Returns the solves made (each logged)."""
         o, prob = self.options, self.layout.problem
         stiffness = prob.spring_stiffness()
-
-        def small() -> bool:
-            loads = prob.spring_loads(self.solver.u).values()
-            return all(np.linalg.norm(f) <= o.settle_force_N and np.linalg.norm(m) <= o.settle_moment_Nmm
-                       for f, m in loads)  # fmt: skip
-
+        small = self.springs_released
+        newton = self.solver.options
+        cutbacks = newton.max_cutbacks
+        if o.traverse_passes > 0:
+            # a pass that fails is cheap to give up: the level goes on with ``traverse``
+            newton.max_cutbacks = min(cutbacks, o.traverse_after_cutbacks)
         passes = 0
         try:
             while passes < o.settle_passes and not small():
@@ -216,8 +216,16 @@ class KneeRun:
                     prob.restore_springs(before)
                     break
         finally:
+            newton.max_cutbacks = cutbacks
             prob.set_springs(stiffness, self.solver.u)
         return passes
+
+    def springs_released(self) -> bool:
+        """Whether the stabilising springs carry under the settle thresholds: the knee alone
+        holds the bodies."""
+        o = self.options
+        return all(np.linalg.norm(f) <= o.settle_force_N and np.linalg.norm(m) <= o.settle_moment_Nmm
+                   for f, m in self.layout.problem.spring_loads(self.solver.u).values())  # fmt: skip
 
     def tighten(self, name: str, target) -> bool:
         """Solve ``target`` again from the converged state to the options' ``final_rtol`` and
