@@ -14,7 +14,7 @@ from warpknee.report.atomic import write_json_atomic
 
 from .figures import curves, plateau_pressure_map
 from .knee_state import KneeRun, KneeRunOptions, live_progress
-from .levels import Level, sweep, traversed
+from .levels import Level, progress_line, sweep
 from .tables import write_levels_csv
 
 
@@ -45,11 +45,8 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
             for k, force in enumerate(loads)]  # fmt: skip
 
     def describe(level: dict) -> str:
-        c = level["contact"]
-        return (f"  {level['axial_force_N']:7.0f} N: medial {c['tf_medial']['force_N']:7.1f} N, lateral "
-                f"{c['tf_lateral']['force_N']:7.1f} N, menisci {100 * c['menisci_share']:4.1f} %, tibia internal "
-                f"{level['tibia']['rotation_deg']['internal']:5.1f} deg, Newton {level['newton_iterations']}"
-                f"{traversed(level)}, {level['seconds']:.1f} s")  # fmt: skip
+        menisci = f"menisci {100 * level['contact']['menisci_share']:4.1f} %"
+        return progress_line(f"{level['axial_force_N']:7.0f} N", level, menisci)
 
     figures = sweep(run, plan, summary, "axial_force_N", "N", out, progress, t0, describe, maps_at)
     if not summary["levels"]:

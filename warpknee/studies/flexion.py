@@ -15,7 +15,7 @@ from warpknee.report.atomic import write_json_atomic
 
 from .figures import curves
 from .knee_state import KneeRun, KneeRunOptions, live_progress
-from .levels import Level, sweep, traversed
+from .levels import Level, progress_line, sweep
 from .tables import write_levels_csv
 
 
@@ -57,11 +57,8 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
         level["flexion_moment_Nm"] = float(run.solver.last.residual[rot][0] * 1e-3)
 
     def describe(level: dict) -> str:
-        c = level["contact"]
-        return (f"  {level['flexion_deg']:5.1f} deg: medial {c['tf_medial']['force_N']:7.1f} N, lateral "
-                f"{c['tf_lateral']['force_N']:7.1f} N, pf {c['pf']['force_N']:6.1f} N, tibia internal "
-                f"{level['tibia']['rotation_deg']['internal']:5.1f} deg, Newton {level['newton_iterations']}"
-                f"{traversed(level)}, {level['seconds']:.1f} s")  # fmt: skip
+        pf = f"pf {level['contact']['pf']['force_N']:6.1f} N"
+        return progress_line(f"{level['flexion_deg']:5.1f} deg", level, pf)
 
     figures = sweep(run, plan, summary, "flexion_deg", "deg", out, progress, t0, describe, maps_at, flexion_moment)
     if summary["levels"]:

@@ -70,7 +70,13 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
     return figures
 
 
-def traversed(level: dict) -> str:
-    """The progress line's note on a level reached through a limit point, or nothing."""
+def progress_line(head: str, level: dict, detail: str) -> str:
+    """A level's progress line: ``head`` (its value), the tibiofemoral forces, the study's
+    ``detail``, the tibia's internal rotation, the Newton iterations (and a traverse through a
+    limit point, if there was one) and the time."""
+    c = level["contact"]
     n = level.get("stabilised_solves", 0)
-    return f" (through a limit point: {n} stabilised solves)" if n else ""
+    traverse = f" (through a limit point: {n} stabilised solves)" if n else ""
+    return (f"  {head}: medial {c['tf_medial']['force_N']:7.1f} N, lateral {c['tf_lateral']['force_N']:7.1f} N, "
+            f"{detail}, tibia internal {level['tibia']['rotation_deg']['internal']:5.1f} deg, "
+            f"Newton {level['newton_iterations']}{traverse}, {level['seconds']:.1f} s")  # fmt: skip
