@@ -81,6 +81,11 @@ def test_driver_final_state_is_in_equilibrium(knee):
     loads = np.linalg.norm(d.wrench.force_N) + sum(d.forces_N.values())
     assert np.linalg.norm(ev.residual[d.run.layout.translation_node("tibia")]) < 1e-3 * loads
     assert np.allclose(res.history[-1].unbalanced_Nm, d.unbalanced_Nm())
+    # the knee alone holds the tibia and patella: the stabilising springs carry (almost) nothing
+    opts = d.options.run
+    for body, load in d.run.stabilization().items():
+        assert np.linalg.norm(load["force_N"]) <= opts.settle_force_N, body
+        assert np.linalg.norm(load["moment_Nmm"]) <= opts.settle_moment_Nmm, body
     # local mode: no hip muscles
     assert "GMED1" not in res.muscles_N or res.muscles_N["GMED1"] == 0.0
 

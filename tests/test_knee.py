@@ -177,6 +177,32 @@ def test_rotation_stiffness_matches_a_re_solve():
     assert change[1:] == pytest.approx(c[:, 1] * moment_Nm, rel=0.1, abs=0.02 * abs(c[1, 1] * moment_Nm))
 
 
+def test_springs_without_stiffness_stay_finite_when_stiffened_and_restored():
+    """With all three tibial angles prescribed (the stance driver), the tibia's rotation spring
+    has no stiffness. Stiffening the springs for a traverse and giving them back their nominal
+    stiffness must leave every anchor finite and that spring carrying nothing, while a spring
+    that does act keeps its load."""
+    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+
+    run = KneeRun.start(_reduced(), KneeRunOptions(), held_rotations=(0, 1, 2))
+    prob = run.layout.problem
+    nominal = prob.spring_stiffness()
+    assert np.any(nominal == 0) and np.any(nominal > 0)
+    u = run.solver.u.copy()
+    t = run.layout.translation_node("tibia")
+    u[t] += np.array([0.3, -0.2, 0.1])  # stretch the tibia's translation spring
+    loads = prob.spring_loads(u)
+    prob.set_springs(np.where(nominal > 0, 25.0 * nominal, 0.0), u)
+    prob.set_springs(nominal, u)
+    state = prob.spring_state()
+    assert np.all(np.isfinite(state[1]))
+    after = prob.spring_loads(u)
+    for body, (force, moment) in loads.items():
+        assert after[body][0] == pytest.approx(force, abs=1e-12)
+        assert after[body][1] == pytest.approx(moment, abs=1e-12)
+    assert np.all(np.isfinite(prob.evaluate(u, run.solver.loads, want_tangent=False).residual))
+
+
 def test_committed_meshes_match_the_generator(simplified):
     """meshes/simplified.vtu is what ``Knee.parametric("simplified")`` builds (regenerate with
     ``warpknee mesh generate all --out meshes`` after changing the geometry)."""

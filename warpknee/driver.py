@@ -110,6 +110,7 @@ class InstantResult:
             "tibia_translation_mm": s.get("tibia_translation_mm", []),
             "patella": s.get("patella", {}),
             "peaks": s.get("peaks", {}),
+            "stabilization": s.get("stabilization", {}),
             "distal_wrench": self.wrench,
             "history": [{"iteration": h.iteration, "max_unbalanced_Nm": h.max_unbalanced_Nm,
                          "unbalanced_Nm": h.unbalanced_Nm, "muscle_groups_N": h.muscle_groups_N,
@@ -148,10 +149,20 @@ class InstantDriver:
             t.force[self._point_node[m.name]] += forces.get(m.name, 0.0) * m.direction
         return t
 
-    def _solve(self, name: str, target, change_N: float, change_deg: float = 0.0, at_least: int = 1):
+    def _solve(self, name: str, target, change_N: float, change_deg: float = 0.0, at_least: int = 1) -> int:
+        """Reach ``target`` in increments of at most ``force_step_N`` and ``rotation_step_deg``.
+        Where load control cannot (the loaded compartment's cartilage and meniscus soften
+        under the first muscle forces at 25 % stance), the free bodies creep on with
+        re-anchored springs (``KneeRun.traverse``). Then the springs are released, so the
+        tibia and patella are held by the knee alone when the moments are read: a 2 N/mm spring
+        left stretched by the tibia's 5 mm of travel would carry 10 N, about 0.2 N m through
+        the contacts. Returns the solves made."""
         o = self.options
         n = max(at_least, math.ceil(change_N / o.force_step_N), math.ceil(change_deg / o.rotation_step_deg))
-        return self.run.solve(name, target, increments=n)
+        solves = self.run.solve_level(name, target, increments=n)
+        if not self.run.springs_released():
+            solves += self.run.settle(name, target)
+        return solves
 
     # -- the state's moments ------------------------------------------------------------------
     def unbalanced_Nm(self) -> np.ndarray:
@@ -257,9 +268,12 @@ class InstantDriver:
                 self._solve("rotate", self.loads(self.angles_rad, 0.0, {}, preload), 0.0, deg)
             f = float(np.linalg.norm(self.wrench.force_N))
             self._solve("distal loads", self.loads(self.angles_rad, 1.0, {}), f + preload)
+            logged = len(self.run.log)
             for k in range(o.max_iterations + 1):
                 mu = self.unbalanced_Nm()
-                newton = sum(s["newton_iterations"] for s in self.run.log[-1:]) if k else 0
+                # every solve of the muscle step: load control, a traverse, the springs' release
+                newton = sum(s.get("newton_iterations", 0) for s in self.run.log[logged:])
+                logged = len(self.run.log)
                 history.append(IterationRecord(k, mu.tolist(), _groups(all_forces), newton,
                                                time.perf_counter() - t0))  # fmt: skip
                 say(history[-1])

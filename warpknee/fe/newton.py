@@ -17,6 +17,11 @@ class ConvergenceError(RuntimeError):
     """A step could not be completed even after cutting its increment back."""
 
 
+# what a step that cannot be completed raises: no convergence, or an element that inverts in
+# even the smallest increment (a failure of the step, as a callback or a traverse sees it)
+STEP_FAILURES = (ConvergenceError, InvertedElementError)
+
+
 @dataclass
 class NewtonOptions:
     """Tolerances: converged when ||R_free|| <= rtol * reference or <= atol (N)."""

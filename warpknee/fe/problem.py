@@ -341,7 +341,9 @@ class StaticProblem:
         if self.body_springs:
             load = self._spring_k[:, None] * (u[self._spring_nodes] - self._spring_anchor)
             self._spring_k = np.asarray(stiffness, dtype=float).copy()
-            self._spring_anchor = u[self._spring_nodes] - load / self._spring_k[:, None]
+            # a spring without stiffness (on a held angle) carries nothing: anchor it at u
+            k = np.where(self._spring_k > 0, self._spring_k, np.inf)[:, None]
+            self._spring_anchor = u[self._spring_nodes] - load / k
             self._spring_blocks.assign(np.eye(3)[None] * self._spring_k[:, None, None])
 
     def spring_state(self) -> tuple[np.ndarray, np.ndarray]:

@@ -10,7 +10,7 @@ import numpy as np
 
 from warpknee.fe.contact import ContactOptions
 from warpknee.fe.linear import make_linear_solver
-from warpknee.fe.newton import ConvergenceError, NewtonOptions, NewtonSolver, StepStats
+from warpknee.fe.newton import STEP_FAILURES, ConvergenceError, NewtonOptions, NewtonSolver, StepStats
 from warpknee.knee import Knee
 
 COMPARTMENTS = ("medial", "lateral")
@@ -125,7 +125,7 @@ class KneeRun:
         try:
             self.solve(name, target, increments)
             return 1
-        except ConvergenceError as exc:
+        except STEP_FAILURES as exc:
             failure = str(exc)
         finally:
             newton.max_cutbacks = cutbacks
@@ -165,7 +165,7 @@ class KneeRun:
                 prob.anchor_springs(self.solver.u)
                 try:
                     self.solve(f"{name} (stabilised {solves + 1})", target, 1 if reached else increments)
-                except ConvergenceError:
+                except STEP_FAILURES:
                     self.log[-1].update(stabilised=True, dissipated_Nmm=dissipated)
                     solves += 1
                     scale *= 4.0
@@ -181,7 +181,7 @@ class KneeRun:
                     scale = max(0.5 * scale, floor)
                 last = now
             raise ConvergenceError(f"the springs still carry load after {o.traverse_passes} re-anchoring passes")
-        except ConvergenceError as exc:
+        except STEP_FAILURES as exc:
             raise ConvergenceError(f"{failure}; then traversed with re-anchored springs: {exc}") from None
         finally:
             prob.set_springs(nominal, self.solver.u)
@@ -211,7 +211,7 @@ class KneeRun:
                 passes += 1
                 try:
                     self.solve(f"{name} (settle {passes})", target)
-                except ConvergenceError:
+                except STEP_FAILURES:
                     # the level itself converged: keep the state of the pass before, with its springs
                     prob.restore_springs(before)
                     break
@@ -238,7 +238,7 @@ class KneeRun:
         try:
             self.solve(f"{name} (tighten)", target)
             return True
-        except ConvergenceError:
+        except STEP_FAILURES:
             return False
         finally:
             newton.rtol, newton.atol, newton.max_cutbacks = saved

@@ -10,7 +10,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from warpknee.fe.newton import ConvergenceError
+from warpknee.fe.newton import STEP_FAILURES
 from warpknee.report.atomic import write_json_atomic
 
 from .figures import pressure_maps
@@ -63,9 +63,9 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
             summary["meta"]["wall_time_s"] = time.perf_counter() - t0
             write_json_atomic(out / "summary.json", summary)
         summary["meta"]["completed"] = True
-    except ConvergenceError as exc:
+    except STEP_FAILURES as exc:
         note = stability_note(summary["levels"], x_key, unit)
-        summary["meta"]["message"] = f"ConvergenceError: {exc}" + (f"; {note}" if note else "")
+        summary["meta"]["message"] = f"{type(exc).__name__}: {exc}" + (f"; {note}" if note else "")
         progress(f"  stopped: {summary['meta']['message']}")
     return figures
 
