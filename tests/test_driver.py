@@ -86,6 +86,17 @@ def test_driver_final_state_is_in_equilibrium(knee):
     for body, load in d.run.stabilization().items():
         assert np.linalg.norm(load["force_N"]) <= opts.settle_force_N, body
         assert np.linalg.norm(load["moment_Nmm"]) <= opts.settle_moment_Nmm, body
+    # the iteration's arm of a tibial muscle predicts what a little more of its force does to
+    # the unbalanced moments when the knee is solved again (an independent re-solve)
+    arms = d.iteration_lever_arms_m()
+    geometric = d.lever_arms_m()
+    before = d.unbalanced_Nm().copy()
+    extra = dict(d.forces_N, SM=d.forces_N["SM"] + 20.0)
+    d.run.solve("a little more SM", d.loads(d.angles_rad, 1.0, extra), increments=1)
+    change = before - d.unbalanced_Nm()  # the moment the muscle now supplies beyond the last one
+    predicted = 20.0 * arms["SM"]
+    assert change == pytest.approx(predicted, abs=0.05 * np.abs(predicted).max())
+    assert np.abs(change - 20.0 * geometric["SM"]).max() > 2 * np.abs(change - predicted).max()
     # local mode: no hip muscles
     assert "GMED1" not in res.muscles_N or res.muscles_N["GMED1"] == 0.0
 

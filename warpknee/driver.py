@@ -50,6 +50,10 @@ class DriverOptions:
     # instants the undamped iteration overshoots and oscillates
     relaxation: float = 1.0
     min_relaxation: float = 0.25
+    # the iteration's knee moment arms: every muscle's from the linearised FE knee (its
+    # geometric arm plus the contacts' and ligaments' response); False: geometric arms for the
+    # tibial muscles, as METHOD 5 has them (the reported muscle moments always use those)
+    effective_lever_arms: bool = True
     rotate_first: bool = False  # rotate the unloaded joint, then prestrain (the order is immaterial at equilibrium)
     run: KneeRunOptions = field(default_factory=KneeRunOptions)
     optimization: OptimizationOptions = field(default_factory=OptimizationOptions)
@@ -195,6 +199,25 @@ class InstantDriver:
             arms[m.name] = sens @ m.direction * 1e-3
         return arms
 
+    def iteration_lever_arms_m(self) -> dict[str, np.ndarray]:
+        """The knee moment arms (m) the muscle iteration uses: the change of the tibia's JCS
+        moments per unit force of each muscle, from the linearised FE knee. For the quadriceps
+        these are ``lever_arms_m``'s. A tibial muscle's force acts on the tibia as the same force
+        at its reference point plus its moment about it, so its arm is the geometric one plus
+        the knee's response to a force at the reference point, which one linearisation per
+        force component gives for all of them: how the contacts and ligaments shift their share
+        of the moments as the muscles compress the joint. With geometric arms alone the
+        iteration ignores that response, and at loaded instants it overshoots (METHOD's arms,
+        kept with ``effective_lever_arms=False``)."""
+        arms = self.lever_arms_m()
+        if not self.options.effective_lever_arms:
+            return arms
+        response = self.moment_sensitivity(self._t_tibia) * 1e-3  # (3 JCS, 3 force components), m
+        for m in self.muscles:
+            if m.name not in QUADRICEPS:
+                arms[m.name] = arms[m.name] + response @ m.direction
+        return arms
+
     def moment_sensitivity(self, node: int) -> np.ndarray:
         """d(JCS moment on the tibia)/d(force at ``node``) (mm), columns per force component:
         minus the change of the prescribed rotations' reactions, from the FE knee linearised at
@@ -283,7 +306,7 @@ class InstantDriver:
                 if k == o.max_iterations:
                     message = f"unbalanced moments still {np.max(np.abs(mu)):.3f} N m after {k} iterations"
                     break
-                arms = self.lever_arms_m()
+                arms = self.iteration_lever_arms_m()
                 current = sum((arms[n] * self.forces_N[n] for n in arms), zero)
                 sol = self.optimise(arms, current + mu)
                 all_forces = sol.as_dict()
