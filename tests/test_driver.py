@@ -153,3 +153,30 @@ def test_every_command_prints_its_help(command, capsys):
         main(command + ["--help"])
     assert exit_.value.code == 0
     assert "usage: warpknee" in capsys.readouterr().out
+
+
+def test_an_unreachable_knee_demand_steps_to_the_closest_one(knee):
+    """Where the linearised knee demand is out of the muscles' reach, the iteration's step goes
+    to the closest demand they reach on that equation, and says by how much it fell short;
+    the other equations are still met. Arms here are made up: the hamstrings adduct the knee
+    by 1 mm, so none can supply 5 N m of adduction."""
+    from warpknee.knee_muscles import QUADRICEPS
+    from warpknee.msk.optimize import InfeasibleDemandError
+
+    d = InstantDriver(knee, load_cohort("normal"), 50.0, DriverOptions(mode="local"))
+    hamstrings = {"BFLH", "BFSH", "SM", "ST", "SR", "GA"}
+    internal = {"SM": 0.005, "ST": 0.005, "BFLH": -0.005, "BFSH": -0.005}
+    arms = {m.name: np.array([-0.04 if m.name in QUADRICEPS else 0.03, 0.001 if m.name in hamstrings else 0.0,
+                              internal.get(m.name, 0.0)]) for m in d.muscles}  # fmt: skip
+    target = np.array([-20.0, 5.0, 0.2])
+    sol, short = d.optimise_closest(arms, target)
+    assert isinstance(short, InfeasibleDemandError)
+    assert short.equation == "knee adduction" and 0.0 < short.shortfall < 5.0
+    forces = sol.as_dict()
+    supplied = sum((arms[n] * forces.get(n, 0.0) for n in arms), np.zeros(3))
+    assert supplied == pytest.approx([-20.0, 5.0 - short.shortfall, 0.2], abs=1e-4)
+    # a reachable demand is met as asked, with nothing to report
+    sol, short = d.optimise_closest(arms, np.array([-20.0, 0.1, 0.2]))
+    assert short is None
+    supplied = sum((arms[n] * sol.as_dict().get(n, 0.0) for n in arms), np.zeros(3))
+    assert supplied == pytest.approx([-20.0, 0.1, 0.2], abs=1e-4)

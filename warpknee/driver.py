@@ -66,6 +66,7 @@ class IterationRecord:
     muscle_groups_N: dict[str, float]
     newton_iterations: int
     seconds: float
+    note: str = ""  # how the muscle step that led here was taken, if not plainly
 
     @property
     def max_unbalanced_Nm(self) -> float:
@@ -118,7 +119,8 @@ class InstantResult:
             "distal_wrench": self.wrench,
             "history": [{"iteration": h.iteration, "max_unbalanced_Nm": h.max_unbalanced_Nm,
                          "unbalanced_Nm": h.unbalanced_Nm, "muscle_groups_N": h.muscle_groups_N,
-                         "newton_iterations": h.newton_iterations, "seconds": h.seconds} for h in self.history],
+                         "newton_iterations": h.newton_iterations, "seconds": h.seconds,
+                         **({"note": h.note} if h.note else {})} for h in self.history],
             "steps": self.steps,
             "wall_time_s": self.wall_time_s,
         }  # fmt: skip
@@ -243,6 +245,25 @@ class InstantDriver:
                                     o.mode, knee=FEKneeLeverArms(arms), options=opt)  # fmt: skip
         return solve_cvxpy(prob) if o.optimizer == "cvxpy" else solve_slsqp(prob)
 
+    def optimise_closest(self, arms: dict[str, np.ndarray], target_Nm: np.ndarray):
+        """``optimise``, or, where a knee equation's demand is out of the muscles' reach at this
+        linearisation, the muscle forces for the closest demand they reach on it (each knee
+        equation moved by its shortfall, one at a time). Returns the solution and the first
+        InfeasibleDemandError met (None if the demand was feasible). Hip and ankle equations
+        are the gait's own and are never moved."""
+        target = np.array(target_Nm, dtype=float)
+        first = None
+        for _ in range(len(COMPONENTS) + 1):
+            try:
+                return self.optimise(arms, target), first
+            except InfeasibleDemandError as exc:
+                part = exc.equation.split()
+                if part[0] != "knee" or part[-1] not in COMPONENTS:
+                    raise
+                first = first or exc
+                target[COMPONENTS.index(part[-1])] -= exc.shortfall
+        raise first
+
     def state(self) -> dict:
         """The solver's converged state: displacements, loads and contact multipliers."""
         solver = self.run.solver
@@ -292,13 +313,16 @@ class InstantDriver:
             f = float(np.linalg.norm(self.wrench.force_N))
             self._solve("distal loads", self.loads(self.angles_rad, 1.0, {}), f + preload)
             logged = len(self.run.log)
+            shortfalls: list[float] = []
+            note = ""
             for k in range(o.max_iterations + 1):
                 mu = self.unbalanced_Nm()
                 # every solve of the muscle step: load control, a traverse, the springs' release
                 newton = sum(s.get("newton_iterations", 0) for s in self.run.log[logged:])
                 logged = len(self.run.log)
                 history.append(IterationRecord(k, mu.tolist(), _groups(all_forces), newton,
-                                               time.perf_counter() - t0))  # fmt: skip
+                                               time.perf_counter() - t0, note))  # fmt: skip
+                note = ""
                 say(history[-1])
                 if np.max(np.abs(mu)) < o.tolerance_Nm:
                     converged, message = True, f"converged in {k} muscle iterations"
@@ -308,7 +332,14 @@ class InstantDriver:
                     break
                 arms = self.iteration_lever_arms_m()
                 current = sum((arms[n] * self.forces_N[n] for n in arms), zero)
-                sol = self.optimise(arms, current + mu)
+                sol, short = self.optimise_closest(arms, current + mu)
+                if short is not None:
+                    # the linearised demand is out of reach: step to the closest the muscles
+                    # come; the iteration converges only where the knee then balances
+                    if shortfalls and abs(short.shortfall) >= shortfalls[-1]:
+                        raise short
+                    shortfalls.append(abs(short.shortfall))
+                    note = f"out of reach, stepped to the closest demand: {short}"
                 all_forces = sol.as_dict()
                 if k >= 1 and history[-1].max_unbalanced_Nm > history[-2].max_unbalanced_Nm:
                     w = max(o.min_relaxation, 0.5 * w)
