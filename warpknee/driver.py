@@ -157,18 +157,15 @@ class InstantDriver:
 
     def _solve(self, name: str, target, change_N: float, change_deg: float = 0.0, at_least: int = 1) -> int:
         """Reach ``target`` in increments of at most ``force_step_N`` and ``rotation_step_deg``.
-        Where load control cannot (the loaded compartment's cartilage and meniscus soften
-        under the first muscle forces at 25 % stance), the free bodies creep on with
-        re-anchored springs (``KneeRun.traverse``). Then the springs are released, so the
-        tibia and patella are held by the knee alone when the moments are read: a 2 N/mm spring
-        left stretched by the tibia's 5 mm of travel would carry 10 N, about 0.2 N m through
-        the contacts. Returns the solves made."""
+        Where load control cannot, the free bodies creep on with re-anchored springs, and the
+        springs are then released (``KneeRun.reach_released``), so the tibia and patella are
+        held by the knee alone when the moments are read. A 2 N/mm spring left stretched by
+        the tibia's 5 mm of travel carries 10 N; at 25 % stance it moved the first unbalanced
+        moment by 0.8 N m. Returns the solves made."""
         o = self.options
         n = max(at_least, math.ceil(change_N / o.force_step_N), math.ceil(change_deg / o.rotation_step_deg))
-        solves = self.run.solve_level(name, target, increments=n)
-        if not self.run.springs_released():
-            solves += self.run.settle(name, target)
-        return solves
+        solves, passes = self.run.reach_released(name, target, increments=n)
+        return solves + passes
 
     # -- the state's moments ------------------------------------------------------------------
     def unbalanced_Nm(self) -> np.ndarray:

@@ -131,6 +131,19 @@ class KneeRun:
             newton.max_cutbacks = cutbacks
         return 1 + self.traverse(name, target, increments, failure)
 
+    def reach_released(self, name: str, target, increments: int = 1) -> tuple[int, int]:
+        """Reach ``target`` (``solve_level``) and release the stabilising springs (``settle``), so
+        the knee alone holds the free bodies. Load control can converge just past a limit point
+        with the weak springs holding the knee, and softening them then fails: if the springs
+        are still loaded, the bodies creep on (``traverse``) and are settled again. Returns the
+        solves and the settle passes made."""
+        solves = self.solve_level(name, target, increments)
+        passes = self.settle(name, target)
+        if not self.springs_released() and self.options.traverse_passes > 0:
+            solves += self.traverse(name, target, 1, "settling left the springs loaded")
+            passes += self.settle(name, target)
+        return solves, passes
+
     def traverse(self, name: str, target, increments: int, failure: str = "") -> int:
         """Reach ``target`` from the last equilibrium through a snap-through, quasi-statically.
         The springs of the free bodies are anchored at the state with ``traverse_stiffness``, so

@@ -42,13 +42,7 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
     figures: dict[str, str] = {}
     try:
         for lv in levels:
-            solves = run.solve_level(lv.name, lv.target, increments=lv.increments)
-            passes = run.settle(lv.name, lv.target)
-            if not run.springs_released() and run.options.traverse_passes > 0:
-                # load control converged with the springs holding the knee past a limit point,
-                # and softening them failed: creep on to where the knee alone holds it
-                solves += run.traverse(lv.name, lv.target, 1, "settling left the springs loaded")
-                passes += run.settle(lv.name, lv.target)
+            solves, passes = run.reach_released(lv.name, lv.target, increments=lv.increments)
             tight = run.tighten(lv.name, lv.target)
             level = {x_key: float(lv.value), **level_record(run, lv.axial_N, solves + passes + 1, passes),
                      "tightened": tight}  # fmt: skip
