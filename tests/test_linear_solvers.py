@@ -43,3 +43,56 @@ def test_pcg_matches_direct(preconditioner, device, rng):
     assert err <= 1e-8
     if preconditioner == "amg":
         assert stats.iterations < 100
+
+
+class _Csr:
+    """A matrix in the one form DirectSolver.setup reads."""
+
+    def __init__(self, a):
+        self.a = a
+
+    def to_scipy(self):
+        return self.a
+
+
+def _solve_direct(a, b, **options):
+    solver = make_linear_solver("direct", **options)
+    solver.setup(_Csr(a))
+    x = wp.zeros(len(b) // 3, dtype=wp.vec3d, device="cpu")
+    stats = solver.solve(wp.array(b.reshape(-1, 3), dtype=wp.vec3d, device="cpu"), x)
+    return x.numpy().reshape(-1), stats, solver
+
+
+def test_direct_symmetric_mode_matches_partial_pivoting(rng):
+    """The default symmetric-mode factorisation (minimum degree on A^T + A, diagonal pivots)
+    gives the answer of COLAMD with partial pivoting on an FE tangent, with less fill."""
+    import scipy.sparse as sp
+
+    mesh = box_mesh((6.0, 6.0, 2.5), (10, 10, 4), distortion=0.2, seed=3)
+    fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
+    fixed[np.isclose(mesh.points[:, 2], 0.0)] = True
+    solver = make_solver(mesh, Ogden(E=10.0, nu=0.49), fixed)
+    prob = solver.problem
+    prob.evaluate(solver.u, prob.zero_loads(), want_tangent=True)
+    prob.matrix.apply_dirichlet(prob.fixed_dev)
+    a = sp.csc_matrix(prob.matrix.to_scipy())
+    b = rng.standard_normal(a.shape[0])
+    x_sym, stats, sym = _solve_direct(a, b)
+    x_lu, _, lu = _solve_direct(a, b, ordering="COLAMD", diag_pivot_thresh=1.0, symmetric=False)
+    assert sym.fallbacks == 0 and stats.relative_residual < 1e-12
+    assert np.linalg.norm(x_sym - x_lu) <= 1e-10 * np.linalg.norm(x_lu)
+    assert sym._lu.L.nnz + sym._lu.U.nnz < lu._lu.L.nnz + lu._lu.U.nnz
+
+
+def test_direct_solver_pivots_off_a_zero_diagonal():
+    """A symmetric indefinite matrix with zero diagonal entries (a saddle point) is still
+    solved accurately: the threshold leaves the diagonal where its pivot is too small."""
+    import scipy.sparse as sp
+
+    k = sp.diags([4.0, 5.0, 6.0])
+    b_ = sp.csr_matrix(np.array([[1.0, 2.0, 0.0], [0.0, 1.0, 3.0], [1.0, 0.0, 1.0]]))
+    a = sp.bmat([[k, b_.T], [b_, None]]).tocsc()  # zero lower-right block
+    b = np.arange(1.0, 7.0)
+    x, stats, _ = _solve_direct(a, b)
+    assert np.allclose(a @ x, b, rtol=0, atol=1e-12)
+    assert stats.relative_residual < 1e-12
