@@ -180,3 +180,37 @@ def test_an_unreachable_knee_demand_steps_to_the_closest_one(knee):
     assert short is None
     supplied = sum((arms[n] * sol.as_dict().get(n, 0.0) for n in arms), np.zeros(3))
     assert supplied == pytest.approx([-20.0, 0.1, 0.2], abs=1e-4)
+
+
+def test_a_muscle_step_the_knee_cannot_finish_keeps_the_equilibrium_it_reached(knee):
+    """If load control fails part of the way through a muscle step (simulated here: every
+    increment past 60 % of the first muscle step fails), the equilibrium reached is kept with
+    that share of the change in forces, the iteration goes on from it, and the forces reported
+    are the ones the FE model carries."""
+    from warpknee.fe import newton
+
+    d = InstantDriver(knee, load_cohort("normal"), 0.0, DriverOptions(mode="local"))
+    solver = d.run.solver
+    run_step, increment = solver.run_step, solver._increment
+    current = {}
+
+    def step(name, target, increments=1):
+        current["name"] = name
+        return run_step(name, target, increments)
+
+    def stalling(target, stats, t):
+        if current["name"] == "muscles 1" and t > 0.6:
+            raise newton._IncrementFailed("simulated stall")
+        return increment(target, stats, t)
+
+    solver.run_step, solver._increment = step, stalling
+    res = d.solve()
+    assert res.converged, res.message
+    first = next(s for s in d.run.log if s["step"] == "muscles 1")
+    assert first["reached"] == pytest.approx(0.5)
+    assert "reached 50% of the step" in res.history[1].note
+    assert not any(s.get("stabilised") for s in d.run.log)  # kept, not traversed
+    # what the FE model carries is what is reported
+    carried = d.loads(d.angles_rad, 1.0, res.muscles_N)
+    assert np.allclose(carried.force, solver.loads.force, rtol=0, atol=1e-9)
+    assert all(res.muscles_N[n] == pytest.approx(f) for n, f in d.forces_N.items())

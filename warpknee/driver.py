@@ -54,6 +54,10 @@ class DriverOptions:
     # geometric arm plus the contacts' and ligaments' response); False: geometric arms for the
     # tibial muscles, as METHOD 5 has them (the reported muscle moments always use those)
     effective_lever_arms: bool = True
+    # a muscle step that load control cannot finish keeps the equilibrium it reached, with that
+    # share of the step's change in forces, if it got at least this far (the next iteration
+    # goes on from there); below it, or for the other steps, the step is traversed
+    least_step_share: float = 0.25
     rotate_first: bool = False  # rotate the unloaded joint, then prestrain (the order is immaterial at equilibrium)
     run: KneeRunOptions = field(default_factory=KneeRunOptions)
     optimization: OptimizationOptions = field(default_factory=OptimizationOptions)
@@ -155,17 +159,19 @@ class InstantDriver:
             t.force[self._point_node[m.name]] += forces.get(m.name, 0.0) * m.direction
         return t
 
-    def _solve(self, name: str, target, change_N: float, change_deg: float = 0.0, at_least: int = 1) -> int:
+    def _solve(self, name: str, target, change_N: float, change_deg: float = 0.0, at_least: int = 1,
+               least_share: float = 1.0) -> tuple[int, float]:  # fmt: skip
         """Reach ``target`` in increments of at most ``force_step_N`` and ``rotation_step_deg``.
         Where load control cannot, the free bodies creep on with re-anchored springs, and the
         springs are then released (``KneeRun.reach_released``), so the tibia and patella are
         held by the knee alone when the moments are read. A 2 N/mm spring left stretched by
         the tibia's 5 mm of travel carries 10 N; at 25 % stance it moved the first unbalanced
-        moment by 0.8 N m. Returns the solves made."""
+        moment by 0.8 N m. Where load control fails past ``least_share`` of the way, that
+        equilibrium is kept. Returns the solves made and the share of the step reached."""
         o = self.options
         n = max(at_least, math.ceil(change_N / o.force_step_N), math.ceil(change_deg / o.rotation_step_deg))
-        solves, passes = self.run.reach_released(name, target, increments=n)
-        return solves + passes
+        solves, passes, share = self.run.reach_released(name, target, increments=n, least_share=least_share)
+        return solves + passes, share
 
     # -- the state's moments ------------------------------------------------------------------
     def unbalanced_Nm(self) -> np.ndarray:
@@ -337,13 +343,24 @@ class InstantDriver:
                         raise short
                     shortfalls.append(abs(short.shortfall))
                     note = f"out of reach, stepped to the closest demand: {short}"
-                all_forces = sol.as_dict()
                 if k >= 1 and history[-1].max_unbalanced_Nm > history[-2].max_unbalanced_Nm:
                     w = max(o.min_relaxation, 0.5 * w)
-                new = {m.name: (1 - w) * self.forces_N[m.name] + w * all_forces.get(m.name, 0.0) for m in self.muscles}
+                # the forces applied: every muscle's (the hip's too, in global mode) moves the
+                # share w of the way to the optimiser's; those on the knee load the FE model
+                proposed = sol.as_dict()
+                names = set(all_forces) | set(proposed)
+                step = {n: (1 - w) * all_forces.get(n, 0.0) + w * proposed.get(n, 0.0) for n in names}
+                new = {m.name: step.get(m.name, 0.0) for m in self.muscles}
                 change = max(abs(new[n] - self.forces_N[n]) for n in new)
-                self._solve(f"muscles {k + 1}", self.loads(self.angles_rad, 1.0, new), change)
-                self.forces_N = new
+                _, share = self._solve(f"muscles {k + 1}", self.loads(self.angles_rad, 1.0, new), change,
+                                       least_share=o.least_step_share)  # fmt: skip
+                if share < 1.0:
+                    # loads are linear in the forces: the equilibrium reached holds this blend
+                    step = {n: all_forces.get(n, 0.0) + share * (step[n] - all_forces.get(n, 0.0)) for n in names}
+                    part = f"the FE solve reached {share:.0%} of the step's change in forces, kept"
+                    note = f"{note}; {part}" if note else part
+                all_forces = step
+                self.forces_N = {m.name: all_forces.get(m.name, 0.0) for m in self.muscles}
         except (ConvergenceError, InfeasibleDemandError, RuntimeError) as exc:
             message = f"{type(exc).__name__}: {exc}"
         state = instant_state(self) if self.run.solver.last is not None else {}

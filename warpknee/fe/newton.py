@@ -87,6 +87,7 @@ class NewtonSolver:
         self.u = np.zeros((problem.n, 3))
         self.loads = problem.zero_loads()
         self.last: Evaluation | None = None
+        self.reached = 1.0  # share of the last step done (run_step)
         self.free = ~problem.fixed
         self._near_null = problem.near_null_space()
         self._rhs = wp.zeros(problem.n, dtype=wp.vec3d, device=problem.device)
@@ -276,9 +277,12 @@ class NewtonSolver:
         return bool(augment(round_)) if augment is not None else False
 
     def run_step(self, name: str, target: LoadState, increments: int = 1) -> StepStats:
-        """Ramp loads linearly from the current state to ``target`` in ``increments`` parts."""
+        """Ramp loads linearly from the current state to ``target`` in ``increments`` parts.
+        ``reached`` is then the share of the step done: 1 after success; after a failure, the
+        load factor of the converged state the solver was left at."""
         opt = self.options
         stats = StepStats(name)
+        self.reached = 0.0
         t0 = time.perf_counter()
         start = self.loads.copy()
         done, dt = 0.0, 1.0 / max(1, int(increments))
@@ -322,6 +326,7 @@ class NewtonSolver:
             stats.increments.append(rec)
             done = t
             self.loads = start.blend(target, t)
+            self.reached = done
             easy = easy + 1 if rec.iterations <= 5 else 0
             if easy >= 2 and dt < nominal:
                 dt, easy = min(2 * dt, nominal), 0

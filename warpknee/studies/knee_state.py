@@ -114,35 +114,47 @@ class KneeRun:
                          "cutbacks": stats.cutbacks, "seconds": time.perf_counter() - t0})  # fmt: skip
         return stats
 
-    def solve_level(self, name: str, target, increments: int = 1) -> int:
+    def solve_level(self, name: str, target, increments: int = 1, least_share: float = 1.0) -> tuple[int, float]:
         """Solve one level of a passive study; if load control fails (a limit point), traverse
-        it with re-anchored springs (``traverse``). Returns the solves logged."""
+        it with re-anchored springs (``traverse``). Where load control fails after converging
+        at least ``least_share`` of the way (a load factor), that equilibrium is kept instead
+        of traversing. Returns the solves logged and the share of the level reached."""
         o, newton = self.options, self.solver.options
-        if o.traverse_passes <= 0:
+        if o.traverse_passes <= 0 and least_share >= 1.0:
             self.solve(name, target, increments)
-            return 1
+            return 1, 1.0
         cutbacks, newton.max_cutbacks = newton.max_cutbacks, min(newton.max_cutbacks, o.traverse_after_cutbacks)
         try:
             self.solve(name, target, increments)
-            return 1
+            return 1, 1.0
         except STEP_FAILURES as exc:
             failure = str(exc)
+            if self.solver.reached >= least_share:
+                self.log[-1]["reached"] = self.solver.reached
+                return 1, self.solver.reached
+            if o.traverse_passes <= 0:
+                raise
         finally:
             newton.max_cutbacks = cutbacks
-        return 1 + self.traverse(name, target, increments, failure)
+        return 1 + self.traverse(name, target, increments, failure), 1.0
 
-    def reach_released(self, name: str, target, increments: int = 1) -> tuple[int, int]:
+    def reach_released(self, name: str, target, increments: int = 1,
+                       least_share: float = 1.0) -> tuple[int, int, float]:  # fmt: skip
         """Reach ``target`` (``solve_level``) and release the stabilising springs (``settle``), so
         the knee alone holds the free bodies. Load control can converge just past a limit point
         with the weak springs holding the knee, and softening them then fails: if the springs
-        are still loaded, the bodies creep on (``traverse``) and are settled again. Returns the
-        solves and the settle passes made."""
-        solves = self.solve_level(name, target, increments)
+        are still loaded, the bodies creep on (``traverse``) and are settled again. With
+        ``least_share`` below 1, a load-control failure past that share keeps the equilibrium
+        reached, and it is the one released (at its loads, ``solver.loads``). Returns the
+        solves, the settle passes made and the share of ``target`` reached."""
+        solves, share = self.solve_level(name, target, increments, least_share)
+        if share < 1.0:
+            target = self.solver.loads.copy()
         passes = self.settle(name, target)
         if not self.springs_released() and self.options.traverse_passes > 0:
             solves += self.traverse(name, target, 1, "settling left the springs loaded")
             passes += self.settle(name, target)
-        return solves, passes
+        return solves, passes, share
 
     def traverse(self, name: str, target, increments: int, failure: str = "") -> int:
         """Reach ``target`` from the last equilibrium through a snap-through, quasi-statically.

@@ -42,7 +42,7 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
     figures: dict[str, str] = {}
     try:
         for lv in levels:
-            solves, passes = run.reach_released(lv.name, lv.target, increments=lv.increments)
+            solves, passes, _ = run.reach_released(lv.name, lv.target, increments=lv.increments)
             tight = run.tighten(lv.name, lv.target)
             level = {x_key: float(lv.value), **level_record(run, lv.axial_N, solves + passes + 1, passes),
                      "tightened": tight}  # fmt: skip

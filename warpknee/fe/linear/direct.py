@@ -22,7 +22,9 @@ class DirectSolver(LinearSolver):
     (threshold 1) throws away the symmetric ordering's benefit: on the simplified knee's
     tangent (30,147 dofs) it fills L + U with 25.7 million entries and takes 5.9 s, COLAMD
     with partial pivoting 18.8 million and 2.6 s, the symmetric mode 5.1 million and 0.32 s
-    (scipy 1.17, one core). If the symmetric-mode factorisation fails (an exactly zero pivot)
+    (scipy 1.17, one core). The mode only chooses the ordering and prefers diagonal pivots, so
+    a non-symmetric tangent (follower pressures, fixed body moments) is factorised exactly as
+    well. If the symmetric-mode factorisation fails (an exactly zero pivot)
     or its answer's residual exceeds ``check_residual``, the matrix is factorised again with
     COLAMD and partial pivoting.
 
