@@ -66,6 +66,23 @@ def test_inverted_element_stops_with_its_id():
     assert "element" in str(info.value) and "inverted" in str(info.value)
 
 
+def test_a_step_that_does_not_converge_names_the_worst_node_and_the_share_reached():
+    """Two Newton iterations cannot finish 20 % compression with shear: the error says where
+    the largest residual sits (through ``describe_node`` when set) and ``reached`` the share of
+    the step done (none of it here: no cutbacks)."""
+    from warpknee.fe.newton import ConvergenceError
+
+    mesh, top, fixed = _block()
+    solver = make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
+    solver.options.max_iterations, solver.options.max_cutbacks = 2, 0
+    target = solver.problem.zero_loads()
+    target.displacement[top] = [0.25, 0.0, -0.2]
+    solver.describe_node = lambda node: f"mesh node {node} at {mesh.points[node].round(2).tolist()}"
+    with pytest.raises(ConvergenceError, match=r"largest .* N \(N mm on a rotation\) at mesh node \d+ at \["):
+        solver.run_step("crush and shear", target)
+    assert solver.reached == 0.0 and np.all(solver.u == 0.0)
+
+
 def test_inverted_reference_mesh_is_reported():
     mesh, _, fixed = _block(0.0)
     mesh.hexes[5] = mesh.hexes[5][[4, 5, 6, 7, 0, 1, 2, 3]]  # turned inside out

@@ -96,6 +96,8 @@ class NewtonSolver:
         self._setups = 0
         # called after each residual: (load factor, iteration, relative residual, linear iterations)
         self.on_iteration = None
+        # names a node in failure messages (a body, a part and place); default "node i"
+        self.describe_node = None
 
     # -- one linear solve with the current matrix --------------------------------------------
     def _solve(self, rhs: np.ndarray, stats: StepStats) -> tuple[np.ndarray, int]:
@@ -227,7 +229,12 @@ class NewtonSolver:
                 lits += k
             lin.append(lits)
             u = self._line_search(u, du, ev, target) if opt.line_search else u + du
-        raise _IncrementFailed(f"no convergence in {opt.max_iterations} iterations (residual {residuals[-1]:.3e} N)")
+        r = np.where(self.free, ev.residual, 0.0)
+        worst = int(np.argmax(np.linalg.norm(r, axis=1)))
+        where = self.describe_node(worst) if self.describe_node is not None else f"node {worst}"
+        worst_text = f"largest {np.linalg.norm(r[worst]):.3e} N (N mm on a rotation) at {where}"
+        raise _IncrementFailed(f"no convergence in {opt.max_iterations} iterations (residual {residuals[-1]:.3e} N, "
+                               f"{worst_text})")  # fmt: skip
 
     def _line_search(self, u: np.ndarray, du: np.ndarray, ev: Evaluation, target: LoadState) -> np.ndarray:
         """Step length a in (0, 1] on the directional derivative s(a) = du . R(u + a du): the full

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -89,6 +90,7 @@ class KneeRun:
             ),
         )
         solver.loads.prestrain = 0.0
+        solver.describe_node = node_names(knee, layout)
         return cls(knee, layout, solver, options, held_rotations=tuple(held_rotations))
 
     def loads(self, axial_N: float = 0.0, flexion_deg: float | None = None):
@@ -359,6 +361,30 @@ class KneeRun:
         free = ~lay.problem.fixed[t]
         return {"residual_N": float(np.linalg.norm(r[t][free])),
                 "relative": float(np.linalg.norm(r[t][free]) / max(abs(axial_N), 1.0))}  # fmt: skip
+
+
+def node_names(knee: Knee, layout) -> Callable[[int], str]:
+    """A function naming a node of the knee's problem for messages: a body's translation or
+    rotation, a muscle point on a body, or a mesh node with its part and place (mm)."""
+    rigid = layout.rigid
+    mesh = knee.mesh
+    part = np.full(mesh.n_nodes, -1, dtype=np.int64)
+    names = [n for n in mesh.element_sets if n != "all"]
+    for i, name in enumerate(names):
+        nodes = np.unique(mesh.hexes[mesh.element_sets[name]])
+        part[nodes[part[nodes] < 0]] = i
+
+    def name(node: int) -> str:
+        if node >= rigid.r_base:
+            return f"the {rigid.bodies[node - rigid.r_base].name}'s rotation"
+        if node >= rigid.t_base:
+            return f"the {rigid.bodies[node - rigid.t_base].name}'s translation"
+        if node >= rigid.point_base:
+            return f"point {node - rigid.point_base} on the {rigid.bodies[rigid.slave_of[node]].name}"
+        x = ", ".join(f"{v:.1f}" for v in mesh.points[node])
+        return f"node {node} of the {names[part[node]] if part[node] >= 0 else 'mesh'} at ({x}) mm"
+
+    return name
 
 
 def live_progress(run: KneeRun, progress) -> None:
