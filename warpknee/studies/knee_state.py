@@ -63,6 +63,8 @@ class KneeRun:
     options: KneeRunOptions
     log: list[dict] = field(default_factory=list)
     held_rotations: tuple[int, ...] = (0,)
+    # told, in words, when a solve takes another way (load control failed: kept or traversed)
+    notify: Callable[[str], None] | None = None
 
     @classmethod
     def start(cls, knee: Knee, options: KneeRunOptions, held_rotations: tuple[int, ...] = (0,),
@@ -133,12 +135,18 @@ class KneeRun:
             failure = str(exc)
             if self.solver.reached >= least_share:
                 self.log[-1]["reached"] = self.solver.reached
+                self._tell(f"{failure}; the equilibrium at {self.solver.reached:.0%} of the way is kept")
                 return 1, self.solver.reached
             if o.traverse_passes <= 0:
                 raise
         finally:
             newton.max_cutbacks = cutbacks
+        self._tell(f"{failure}; traversing it with re-anchored springs")
         return 1 + self.traverse(name, target, increments, failure), 1.0
+
+    def _tell(self, text: str) -> None:
+        if self.notify is not None:
+            self.notify(text)
 
     def reach_released(self, name: str, target, increments: int = 1,
                        least_share: float = 1.0) -> tuple[int, int, float]:  # fmt: skip

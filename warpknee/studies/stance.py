@@ -77,6 +77,7 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
                      f"{h.max_unbalanced_Nm:8.3f} N m  ({time.perf_counter() - start:6.1f} s)")  # fmt: skip
 
         driver = InstantDriver(knee, cohort, p, options)
+        driver.run.notify = lambda text, p=p: progress(f"  {p:5.1f} %   {text}")
         # every instant starts from the same prestrained reference state: solve it once
         result = driver.solve(say, start=prestrained)
         prestrained = prestrained or driver.prestrained
