@@ -177,9 +177,10 @@ def mortar_segments(
     ke: wp.array2d(dtype=wp.mat33d),
     nodal: wp.array2d(dtype=wp.vec4d),
     stiff: wp.array(dtype=wp.int32),
+    want_tangent: int,
 ):
-    """Segment q: its cell's forces and tangent blocks (written only where some point carries
-    pressure: stiff[q] = 1) and its slave nodes' integrals
+    """Segment q: its cell's forces and, if ``want_tangent``, tangent blocks (written only where
+    some point carries pressure: stiff[q] = 1) and its slave nodes' integrals
     nodal[q] = (int N_a w, int N_a g w, int N_a p w) (mm^2, mm^3, N).
 
     For a fixed master plane the gap is linear in x, so its x-x Hessian vanishes and its x-p
@@ -251,14 +252,15 @@ def mortar_segments(
                 active = 1
                 wt = weight * w
                 nrm = wp.vec3d(dg[0], dg[1], dg[2])
-                for a in range(4):
-                    for b in range(4):
-                        ss[a, b] = ss[a, b] + wt * penalty * nsh[a] * nsh[b]
-                    for c in range(9):
-                        sm[a, c] = sm[a, c] + wt * penalty * nsh[a] * dg[3 + c]
-                for r2 in range(9):
-                    for c in range(9):
-                        mm[r2, c] = mm[r2, c] + wt * penalty * dg[3 + r2] * dg[3 + c]
+                if want_tangent != 0:
+                    for a in range(4):
+                        for b in range(4):
+                            ss[a, b] = ss[a, b] + wt * penalty * nsh[a] * nsh[b]
+                        for c in range(9):
+                            sm[a, c] = sm[a, c] + wt * penalty * nsh[a] * dg[3 + c]
+                    for r2 in range(9):
+                        for c in range(9):
+                            mm[r2, c] = mm[r2, c] + wt * penalty * dg[3 + r2] * dg[3 + c]
                 p_n = p_n + (wt * p) * nsh
                 pw = pw + wt * p
                 xw = xw + (wt * p) * x
@@ -269,6 +271,18 @@ def mortar_segments(
     nodal[q, 2] = p_n
     stiff[q] = active
     if active == 0:
+        return
+    if want_tangent == 0:
+        for a in range(4):
+            conn[q, a] = slave_quads[f, a]
+            conn[q, 4 + a] = master_quads[mf, a]
+            fe[q, a] = -p_n[a] * nrm
+        for j in range(4):
+            cm = _coefficients(4 + j, wp.vec4d(), km)
+            fj = wp.vec3d()
+            for zb in range(1, 4):
+                fj = fj + cm[zb] * wp.vec3d(fm[3 * (zb - 1)], fm[3 * (zb - 1) + 1], fm[3 * (zb - 1) + 2])
+            fe[q, 4 + j] = -fj
         return
     if pw > wp.float64(0.0):  # always, once active
         # the gap's Hessian is affine in x: its pressure-weighted sum is the Hessian at the
@@ -314,6 +328,24 @@ def mortar_segments(
                 for zb in range(1, 4):
                     blk = blk + (ci[za] * cm[zb]) * _block(mm, za - 1, zb - 1)
             ke[q, 8 * (4 + i) + 4 + j] = blk
+
+
+@wp.kernel(enable_backward=False)
+def merge_cell_forces(
+    offsets: wp.array(dtype=wp.int32),
+    order: wp.array(dtype=wp.int32),
+    conn: wp.array2d(dtype=wp.int32),
+    fe: wp.array2d(dtype=wp.vec3d),
+    conn_out: wp.array2d(dtype=wp.int32),
+    fe_out: wp.array2d(dtype=wp.vec3d),
+):
+    """``merge_cells`` for the nodes and forces only (a residual without its tangent)."""
+    i, k = wp.tid()
+    conn_out[i, k] = conn[order[offsets[i]], k]
+    f = wp.vec3d()
+    for j in range(offsets[i], offsets[i + 1]):
+        f = f + fe[order[j], k]
+    fe_out[i, k] = f
 
 
 @wp.kernel(enable_backward=False)

@@ -102,6 +102,54 @@ def test_node_to_surface_tangent_against_finite_differences():
             assert np.abs(col - k[:, 3 * node + c]).max() < 1e-6 * max(np.abs(col).max(), 1.0)
 
 
+@pytest.mark.parametrize("formulation", ["mortar", "node-to-surface"])
+def test_a_residual_without_the_tangent_has_the_same_forces(formulation):
+    """Line searches and finite-difference Jacobian products evaluate the residual without the
+    contact tangent: the forces must be those of the full evaluation, bit for bit."""
+    solver, pair, top, p = _stacked((3, 3, 2), (4, 4, 2), formulation=formulation)
+    prob = solver.problem
+    u = np.zeros((prob.n, 3))
+    u[:, 2] = -0.02 * p[:, 2]
+    u[solver.upper, 2] -= 0.01
+    u[solver.upper, 0] += 0.01 * p[solver.upper, 1]
+    loads = prob.zero_loads()
+    with_tangent = prob.evaluate(u.copy(), loads, True).residual.copy()
+    without = prob.evaluate(u.copy(), loads, False).residual
+    assert np.abs(with_tangent).max() > 1e-3  # the bodies press on each other
+    assert np.array_equal(with_tangent, without)
+    if formulation == "mortar":
+        with pytest.raises(RuntimeError, match="without them"):
+            pair.passes[0].cells(want_tangent=True)
+
+
+def test_a_perturbed_residual_reuses_the_last_search():
+    """A finite-difference product perturbs the state by a hair: integrating the segments of the
+    search made at the base state gives the residual of a fresh search, and a state the last
+    search was not made at is searched again. (The upper block is slid off the lower one's
+    grid lines: where edges coincide, slivers of overlap come and go with any perturbation,
+    and the fresh search's residual jumps by 5e-6 of the contact forces, which a finite
+    difference would divide by its 1e-5 mm step.)"""
+    solver, pair, top, p = _stacked((3, 3, 2), (4, 4, 2))
+    prob = solver.problem
+    u = np.zeros((prob.n, 3))
+    u[:, 2] = -0.02 * p[:, 2]
+    u[solver.upper, 2] -= 0.01
+    u[solver.upper, :2] += [0.013, 0.021]
+    loads = prob.zero_loads()
+    prob.evaluate(u, loads, True)
+    z = np.random.default_rng(3).standard_normal(u.shape) * 1e-6
+    reused = prob.evaluate(u + z, loads, False, searched_at=u).residual.copy()
+    fresh = prob.evaluate(u + z, loads, False).residual
+    assert np.abs(fresh).max() > 1e-3
+    assert np.array_equal(reused, fresh)
+    # the last search was at u + z now: a product about u searches again
+    n = pair.passes[0].n_segments
+    far = u.copy()
+    far[solver.upper, 0] += 0.8  # slid off part of the lower block
+    prob.evaluate(far, loads, False, searched_at=u)
+    assert pair.passes[0].n_segments != n
+
+
 def test_mortar_segment_tangent_against_finite_differences():
     """A tilted slave quad inside one master triangle (so the overlap polygons are the slave's
     own triangles and move with it): forces and the exact tangent of all its segments against

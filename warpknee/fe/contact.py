@@ -63,11 +63,14 @@ class ContactPair:
             return MortarPass(slave, master, weight, o.penalty_factor, o.modulus)
         return ContactPass(slave, master, weight, o.penalty_factor, o.modulus, node_points(slave))
 
-    def evaluate(self, x_ref: wp.array, disp: wp.array) -> None:
-        self.a.refit(x_ref, disp)
-        self.b.refit(x_ref, disp)
+    def evaluate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool = True, search: bool = True) -> None:
+        """Forces (and blocks if ``want_tangent``) at ``disp``; ``search`` False integrates the
+        segments of the last search again (mortar passes; the others always search)."""
+        if search:
+            self.a.refit(x_ref, disp)
+            self.b.refit(x_ref, disp)
         for p in self.passes:
-            p.evaluate(x_ref, disp, self.search)
+            p.evaluate(x_ref, disp, self.search, want_tangent, search)
 
     def penetration(self) -> float:
         """Largest penetration (mm) where force is carried."""
@@ -80,7 +83,7 @@ class ContactPair:
     def nodal_forces(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Per surface: (global node ids, contact force on each node (N), (n, 3)) from all passes."""
         out = {}
-        cells = [p.cells() for p in self.passes]
+        cells = [p.cells(want_tangent=False) for p in self.passes]
         for s in (self.a, self.b):
             f = np.zeros((len(s.nodes), 3))
             for conn, fe, _ in cells:
@@ -174,14 +177,15 @@ class ContactSet:
         for pair in self.pairs:
             pair.augment()
 
-    def evaluate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool = True) -> None:
+    def evaluate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool = True, search: bool = True) -> None:
         for pair in self.pairs:
-            pair.evaluate(x_ref, disp)
+            pair.evaluate(x_ref, disp, want_tangent, search)
 
-    def local(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Active cells (m, k), their local forces (m, k, 3) and blocks (m, k*k, 3, 3); cells of
-        narrower passes are padded with their first node and zeros."""
-        cells = [p.cells() for p in self.passes]
+    def local(self, want_tangent: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Active cells (m, k), their local forces (m, k, 3) and blocks (m, k*k, 3, 3) (None
+        unless ``want_tangent``); cells of narrower passes are padded with their first node and
+        zeros."""
+        cells = [p.cells(want_tangent) for p in self.passes]
         k = max(p.width for p in self.passes)
         conns, fes, kes = [], [], []
         for (conn, fe, ke), p in zip(cells, self.passes, strict=True):
@@ -195,9 +199,10 @@ class ContactSet:
             c[:, :w] = conn
             f = np.zeros((len(conn), k, 3))
             f[:, :w] = fe
-            b = np.zeros((len(conn), k, k, 3, 3))
-            b[:, :w, :w] = ke.reshape(len(conn), w, w, 3, 3)
             conns.append(c)
             fes.append(f)
-            kes.append(b.reshape(len(conn), k * k, 3, 3))
-        return np.concatenate(conns), np.concatenate(fes), np.concatenate(kes)
+            if want_tangent:
+                b = np.zeros((len(conn), k, k, 3, 3))
+                b[:, :w, :w] = ke.reshape(len(conn), w, w, 3, 3)
+                kes.append(b.reshape(len(conn), k * k, 3, 3))
+        return np.concatenate(conns), np.concatenate(fes), np.concatenate(kes) if want_tangent else None

@@ -75,7 +75,9 @@ class ContactPass:
         self.pressure = wp.zeros(n_pts, dtype=wp.float64, device=d)
         self._nodal = wp.zeros(len(slave.nodes), dtype=wp.float64, device=d)
 
-    def evaluate(self, x_ref: wp.array, disp: wp.array, search: float) -> None:
+    def evaluate(self, x_ref: wp.array, disp: wp.array, search: float, want_tangent: bool = True,
+                 search_again: bool = True) -> None:  # fmt: skip
+        # one kernel searches and gives forces and blocks together: the flags change nothing
         wp.launch(
             kc.surface_points,
             dim=self.n_points,
@@ -91,10 +93,11 @@ class ContactPass:
         wp.launch(kc.weighted_sums, dim=len(self.slave.nodes), inputs=inputs, device=self.slave.device)
         return self._nodal.numpy().copy()
 
-    def cells(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Cells that carry pressure: nodes (m, 8), local forces (m, 8, 3), blocks (m, 64, 3, 3)."""
+    def cells(self, want_tangent: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Cells that carry pressure: nodes (m, 8), local forces (m, 8, 3), blocks (m, 64, 3, 3)
+        (None unless ``want_tangent``)."""
         on = self.pressure.numpy() > 0
-        return self.conn.numpy()[on], self.fe.numpy()[on], self.ke.numpy()[on]
+        return self.conn.numpy()[on], self.fe.numpy()[on], self.ke.numpy()[on] if want_tangent else None
 
     def penetration(self) -> float:
         """Largest weighted penetration (mm) among slave nodes that carry pressure."""
@@ -133,6 +136,8 @@ class MortarPass:
         self.multiplier = wp.zeros(len(slave.nodes), dtype=wp.float64, device=d)
         self.n_segments = 0
         self._capacity = -1
+        self._searched = False  # whether segments from a search are held
+        self._has_tangent = True  # whether the last evaluation computed the blocks
         self._allocate(4 * len(slave.quads))
 
     def _allocate(self, m: int) -> None:
@@ -145,9 +150,18 @@ class MortarPass:
         self.nodal = wp.zeros((m, 3), dtype=kc.vec4d, device=d)
         self.stiff = wp.zeros(m, dtype=wp.int32, device=d)
 
-    def evaluate(self, x_ref: wp.array, disp: wp.array, search: float) -> None:
+    def evaluate(self, x_ref: wp.array, disp: wp.array, search: float, want_tangent: bool = True,
+                 search_again: bool = True) -> None:  # fmt: skip
+        """Search and integrate the segments; their tangent blocks only if ``want_tangent`` (a
+        line search or a finite-difference Jacobian product needs the forces alone). With
+        ``search_again`` False the segments of the last search are integrated again."""
         d = self.slave.device
         m = self.master
+        self._has_tangent = bool(want_tangent)
+        if not search_again and self._searched:
+            self._integrate(x_ref, disp, want_tangent)
+            return
+        self._searched = True
         n_tri = len(self._counts)
         args = [m.mesh.id, m.quads_dev, self._quads, x_ref, disp, float(search), self.min_cos, 1e-10]
         # one search with SLOTS places per slave triangle; a second, sized exactly, only if too few
@@ -169,19 +183,26 @@ class MortarPass:
         if total:
             wp.copy(self.segments, wp.array(found, dtype=wp.int32, device=d), count=2 * total)
         self.n_segments = total
+        self._integrate(x_ref, disp, want_tangent)
+
+    def _integrate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool) -> None:
+        total, d, m = self.n_segments, self.slave.device, self.master
         if total:
             wp.launch(
                 km.mortar_segments,
                 dim=total,
                 inputs=[m.quads_dev, self._quads, self._local_dev, self.segments, x_ref, disp, self.multiplier,
                         self.eps, self.weight, self.conn, self.fe, self.ke, self.nodal,
-                        self.stiff],
+                        self.stiff, int(want_tangent)],
                 device=d,
             )  # fmt: skip
 
-    def cells(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def cells(self, want_tangent: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Pairs of a slave quad and a master quad that carry pressure, their segments summed:
-        nodes (m, 8), local forces (m, 8, 3), blocks (m, 64, 3, 3)."""
+        nodes (m, 8), local forces (m, 8, 3), blocks (m, 64, 3, 3) (None unless
+        ``want_tangent``; the last evaluation must then have computed them)."""
+        if want_tangent and not self._has_tangent:
+            raise RuntimeError("contact blocks asked for after an evaluation without them")
         n = self.n_segments
         on = np.flatnonzero(self.stiff.numpy()[:n])
         seg = self.segments.numpy()[on]
@@ -194,10 +215,14 @@ class MortarPass:
         m = len(uniq)
         conn = wp.zeros((m, 8), dtype=wp.int32, device=d)
         fe = wp.zeros((m, 8), dtype=wp.vec3d, device=d)
+        where = [wp.array(offsets, dtype=wp.int32, device=d), wp.array(order, dtype=wp.int32, device=d)]
+        if not want_tangent:
+            if m:
+                wp.launch(km.merge_cell_forces, dim=(m, 8), inputs=[*where, self.conn, self.fe, conn, fe], device=d)
+            return conn.numpy(), fe.numpy(), None
         ke = wp.zeros((m, 64), dtype=wp.mat33d, device=d)
         if m:
-            inputs = [wp.array(offsets, dtype=wp.int32, device=d), wp.array(order, dtype=wp.int32, device=d),
-                      self.conn, self.fe, self.ke, conn, fe, ke]  # fmt: skip
+            inputs = [*where, self.conn, self.fe, self.ke, conn, fe, ke]
             wp.launch(km.merge_cells, dim=(m, 64), inputs=inputs, device=d)
         return conn.numpy(), fe.numpy(), ke.numpy()
 

@@ -158,7 +158,7 @@ class NewtonSolver:
     def _jacobian_product(self, u: np.ndarray, ev: Evaluation, target: LoadState, z: np.ndarray) -> np.ndarray:
         """J z (all rows) by a forward difference whose largest nodal move is 1e-5 mm."""
         eps = 1e-5 / max(float(np.abs(z).max()), 1e-300)
-        trial = self.problem.evaluate(u + eps * z, target, want_tangent=False)
+        trial = self.problem.evaluate(u + eps * z, target, want_tangent=False, searched_at=u)
         return (trial.residual - ev.residual) / eps
 
     def linear_response(self, target: LoadState, force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

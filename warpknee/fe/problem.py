@@ -82,6 +82,7 @@ class StaticProblem:
         ``ke`` and ``evaluate(x_ref, u, want_tangent)``."""
         self.symmetric_tangent = bool(symmetric_tangent)
         self.timing = {"evaluate_s": 0.0, "contact_s": 0.0, "evaluations": 0}
+        self._searched_u: np.ndarray | None = None  # the displacement of the last contact search
         self.solid = solid
         self.rigid = rigid
         self.springs = springs
@@ -219,19 +220,25 @@ class StaticProblem:
         """Move slave rows of ``u`` (in place) with their bodies; returns (axes, r) or None."""
         return self.rigid.kinematics(u) if self.rigid is not None else None
 
-    def evaluate(self, u: np.ndarray, loads: LoadState, want_tangent: bool) -> Evaluation:
+    def evaluate(self, u: np.ndarray, loads: LoadState, want_tangent: bool,
+                 searched_at: np.ndarray | None = None) -> Evaluation:  # fmt: skip
         """Residual (and, if asked, the tangent in ``self.matrix``) at ``u``.
 
-        Slave rows of ``u`` are overwritten from their bodies' rows.
+        Slave rows of ``u`` are overwritten from their bodies' rows. ``searched_at``: a state
+        ``u`` is a tiny perturbation of (a finite-difference product); if the last contact
+        search was made there, its segments are integrated again without a new search, which
+        is half the cost of a residual on the knee and keeps the difference free of segments
+        that appear or vanish.
         """
         t_start = time.perf_counter()
         try:
-            return self._evaluate(u, loads, want_tangent)
+            return self._evaluate(u, loads, want_tangent, searched_at)
         finally:
             self.timing["evaluate_s"] += time.perf_counter() - t_start
             self.timing["evaluations"] += 1
 
-    def _evaluate(self, u: np.ndarray, loads: LoadState, want_tangent: bool) -> Evaluation:
+    def _evaluate(self, u: np.ndarray, loads: LoadState, want_tangent: bool,
+                  searched_at: np.ndarray | None = None) -> Evaluation:  # fmt: skip
         kin = self.kinematics(u)
         self.u.assign(u)
         self.solid.evaluate(self.u, want_tangent)
@@ -257,8 +264,12 @@ class StaticProblem:
                 gather.blocks(fam.ke, self.matrix, self.left_ops, self.right_ops, add=True)
         if self.contact is not None:
             t_contact = time.perf_counter()
-            self.contact.evaluate(self.x_ext, self.u, want_tangent)
-            c_conn, c_fe, c_ke = self.contact.local()
+            last = self._searched_u
+            search = searched_at is None or last is None or not np.array_equal(searched_at, last)
+            self.contact.evaluate(self.x_ext, self.u, want_tangent, search)
+            if search:
+                self._searched_u = u.copy()
+            c_conn, c_fe, c_ke = self.contact.local(want_tangent)
             np.add.at(f_int, c_conn.ravel(), c_fe.reshape(-1, 3))
             if want_tangent and len(c_conn) and not self._contact_blocks(c_conn, c_ke):
                 return self._evaluate(u, loads, want_tangent)  # pattern grew: assemble again
