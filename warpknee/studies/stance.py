@@ -75,6 +75,8 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
         def say(h: IterationRecord, p=p, start=start) -> None:
             progress(f"  {p:5.1f} % iteration {h.iteration:2d}: largest unbalanced moment "
                      f"{h.max_unbalanced_Nm:8.3f} N m  ({time.perf_counter() - start:6.1f} s)")  # fmt: skip
+            if h.note:
+                progress(f"  {p:5.1f} %   {h.note}")
 
         driver = InstantDriver(knee, cohort, p, options)
         driver.run.notify = lambda text, p=p: progress(f"  {p:5.1f} %   {text}")
