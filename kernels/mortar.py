@@ -272,17 +272,19 @@ def mortar_segments(
     stiff[q] = active
     if active == 0:
         return
+    # forces: slave nodes along the normal, master nodes through the plane's coefficients
+    nsh0 = wp.vec4d()
+    for a in range(4):
+        conn[q, a] = slave_quads[f, a]
+        conn[q, 4 + a] = master_quads[mf, a]
+        fe[q, a] = -p_n[a] * nrm
+    for j in range(4):
+        cm = _coefficients(4 + j, nsh0, km)
+        fj = wp.vec3d()
+        for zb in range(1, 4):
+            fj = fj + cm[zb] * wp.vec3d(fm[3 * (zb - 1)], fm[3 * (zb - 1) + 1], fm[3 * (zb - 1) + 2])
+        fe[q, 4 + j] = -fj
     if want_tangent == 0:
-        for a in range(4):
-            conn[q, a] = slave_quads[f, a]
-            conn[q, 4 + a] = master_quads[mf, a]
-            fe[q, a] = -p_n[a] * nrm
-        for j in range(4):
-            cm = _coefficients(4 + j, wp.vec4d(), km)
-            fj = wp.vec3d()
-            for zb in range(1, 4):
-                fj = fj + cm[zb] * wp.vec3d(fm[3 * (zb - 1)], fm[3 * (zb - 1) + 1], fm[3 * (zb - 1) + 2])
-            fe[q, 4 + j] = -fj
         return
     if pw > wp.float64(0.0):  # always, once active
         # the gap's Hessian is affine in x: its pressure-weighted sum is the Hessian at the
@@ -294,21 +296,12 @@ def mortar_segments(
         for r2 in range(3):
             for c in range(9):
                 hxp[r2, c] = hg[r2, 3 + c]
-    for a in range(4):
-        conn[q, a] = slave_quads[f, a]
-        conn[q, 4 + a] = master_quads[mf, a]
-        fe[q, a] = -p_n[a] * nrm
     nn = wp.outer(nrm, nrm)
-    nsh0 = wp.vec4d()
     for a in range(4):
         for b in range(4):
             ke[q, 8 * a + b] = ss[a, b] * nn
     for j in range(4):
         cm = _coefficients(4 + j, nsh0, km)
-        fj = wp.vec3d()
-        for zb in range(1, 4):
-            fj = fj + cm[zb] * wp.vec3d(fm[3 * (zb - 1)], fm[3 * (zb - 1) + 1], fm[3 * (zb - 1) + 2])
-        fe[q, 4 + j] = -fj
         for a in range(4):
             blk = wp.mat33d()
             for zb in range(1, 4):
