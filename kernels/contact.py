@@ -8,10 +8,13 @@ triangles about its centre c = (p0 + p1 + p2 + p3) / 4: for a flat quad this dis
 uniform load to its nodes exactly as the bilinear quad does, where a split along one diagonal
 would give its ends twice the share of the others. The gap g is float64: the signed distance of
 x from the triangle's plane (outward normal of the master). The point carries a pressure
-p = max(0, lambda - eps g) over its weight w (mm^2), from the potential (w / 2 eps)
-<lambda - eps g>^2, whose exact Hessian w eps dg dg^T - w p d2g is the tangent: symmetric, and
-including the rotation of the master face and the sliding of the projection point, so Newton
-converges quadratically while the active set is fixed.
+p = h(z), z = lambda - eps g, over its weight w (mm^2), from the potential (w / eps) H(z) with
+H' = h. The ramp h is max(0, z) with its kink rounded over a band of width ``width`` (MPa):
+h = (z + width/2)^2 / (2 width) for |z| < width/2 (``smoothed_pressure``), so the pressure and
+its slope are continuous through first touch, and a point that grazes the master switches its
+stiffness on gradually instead of all at once. The exact Hessian w eps h'(z) dg dg^T - w p d2g
+is the tangent: symmetric, and including the rotation of the master face and the sliding of
+the projection point, so Newton converges quadratically.
 """
 
 import warp as wp
@@ -21,6 +24,22 @@ wp.set_module_options({"max_unroll": 1})
 mat3x12 = wp.types.matrix(shape=(3, 12), dtype=wp.float64)
 mat12 = wp.types.matrix(shape=(12, 12), dtype=wp.float64)
 vec12 = wp.types.vector(length=12, dtype=wp.float64)
+
+
+@wp.func
+def smoothed_pressure(z: wp.float64, width: wp.float64):
+    """Contact pressure h(z) (MPa) and its slope dh/dz for z = lambda - eps g (MPa): max(0, z)
+    with the kink at z = 0 replaced by a parabola over |z| < width / 2 (width 0: the plain ramp).
+    Above the band h = z exactly, so a patch in full contact is unchanged."""
+    half = wp.float64(0.5) * width
+    if z >= half:
+        if z > wp.float64(0.0):
+            return z, wp.float64(1.0)
+        return wp.float64(0.0), wp.float64(0.0)
+    if z <= -half:
+        return wp.float64(0.0), wp.float64(0.0)
+    s = z + half
+    return s * s / (wp.float64(2.0) * width), s / width
 
 
 @wp.func
@@ -187,6 +206,7 @@ def surface_points(
     disp: wp.array(dtype=wp.vec3d),
     multiplier: wp.array(dtype=wp.float64),
     penalty: wp.float64,
+    width: wp.float64,
     weight: wp.float64,
     max_distance: wp.float32,
     keep_tolerance: wp.float64,
@@ -243,12 +263,12 @@ def surface_points(
         return
     g, dg, hg = plane_gap(x, pa, pb, pc)
     gap[q] = g
-    p = lam - penalty * g
+    p, slope = smoothed_pressure(lam - penalty * g, width)
     if p <= wp.float64(0.0):
         return
     pressure[q] = p
     wt = weight * point_weight[q]
-    kz = (wt * penalty) * wp.outer(dg, dg) - (wt * p) * hg
+    kz = (wt * penalty * slope) * wp.outer(dg, dg) - (wt * p) * hg
     for a in range(8):
         ca = _coefficients(a, nsh, k)
         fa = wp.vec3d()

@@ -5,9 +5,10 @@ A segment is one slave triangle s and one master triangle t whose projections al
 overlap: the master triangle is clipped against s in s's plane (Sutherland-Hodgman), the
 overlap polygon is fanned into triangles, and each carries a three-point rule (exact for the
 products of linear functions that the mortar integrals hold). Each point x on s carries the
-pressure p = max(0, lambda(x) - eps g), g the signed distance of x from t's plane and lambda
-interpolated from the slave nodes' multipliers; its potential (w / 2 eps) <lambda - eps g>^2
-has the exact Hessian (contact.plane_gap) with the point held at its place on s. Weights are
+pressure p = h(lambda(x) - eps g) (contact.smoothed_pressure: max(0, .) with its kink rounded
+over a band of ``width`` MPa), g the signed distance of x from t's plane and lambda
+interpolated from the slave nodes' multipliers; its potential (w / eps) H(lambda - eps g),
+H' = h, has the exact Hessian (contact.plane_gap) with the point held at its place on s. Weights are
 in reference area (mm^2): nominal pressure, the same measure as the nodes' tributary areas.
 
 A segment's cell is [slave quad's 4 nodes, master quad's 4 nodes]: forces (8), blocks (64).
@@ -15,7 +16,7 @@ A segment's cell is [slave quad's 4 nodes, master quad's 4 nodes]: forces (8), b
 
 import warp as wp
 
-from .contact import _coefficients, _triangle, plane_gap, plane_gap_gradient
+from .contact import _coefficients, _triangle, plane_gap, plane_gap_gradient, smoothed_pressure
 
 wp.set_module_options({"max_unroll": 1})
 
@@ -171,6 +172,7 @@ def mortar_segments(
     disp: wp.array(dtype=wp.vec3d),
     multiplier: wp.array(dtype=wp.float64),
     penalty: wp.float64,
+    width: wp.float64,
     weight: wp.float64,
     conn: wp.array2d(dtype=wp.int32),
     fe: wp.array2d(dtype=wp.vec3d),
@@ -203,9 +205,9 @@ def mortar_segments(
     w_n = wp.vec4d()
     g_n = wp.vec4d()
     p_n = wp.vec4d()
-    ss = mat44d()  # sum w eps N_a N_b
-    sm = mat49d()  # sum w eps N_a dg/dp
-    mm = mat99d()  # sum w (eps dg/dp dg/dp^T - p d2g/dp2)
+    ss = mat44d()  # sum w eps h' N_a N_b
+    sm = mat49d()  # sum w eps h' N_a dg/dp
+    mm = mat99d()  # sum w (eps h' dg/dp dg/dp^T - p d2g/dp2)
     fm = vec9d()  # sum w p dg/dp
     hxp = mat49d()  # d2g/dx dp (rows 0-2 used), constant over the segment
     nrm = wp.vec3d()
@@ -245,7 +247,7 @@ def mortar_segments(
                 x = x + nsh[a] * (x_ref[node] + disp[node])
                 lam = lam + nsh[a] * multiplier[slave_local[f, a]]
             g, dg = plane_gap_gradient(x, pa, pb, pc)
-            p = lam - penalty * g
+            p, slope = smoothed_pressure(lam - penalty * g, width)
             w_n = w_n + w * nsh
             g_n = g_n + (w * g) * nsh
             if p > wp.float64(0.0):
@@ -253,14 +255,15 @@ def mortar_segments(
                 wt = weight * w
                 nrm = wp.vec3d(dg[0], dg[1], dg[2])
                 if want_tangent != 0:
+                    ks_ = wt * penalty * slope
                     for a in range(4):
                         for b in range(4):
-                            ss[a, b] = ss[a, b] + wt * penalty * nsh[a] * nsh[b]
+                            ss[a, b] = ss[a, b] + ks_ * nsh[a] * nsh[b]
                         for c in range(9):
-                            sm[a, c] = sm[a, c] + wt * penalty * nsh[a] * dg[3 + c]
+                            sm[a, c] = sm[a, c] + ks_ * nsh[a] * dg[3 + c]
                     for r2 in range(9):
                         for c in range(9):
-                            mm[r2, c] = mm[r2, c] + wt * penalty * dg[3 + r2] * dg[3 + c]
+                            mm[r2, c] = mm[r2, c] + ks_ * dg[3 + r2] * dg[3 + c]
                 p_n = p_n + (wt * p) * nsh
                 pw = pw + wt * p
                 xw = xw + (wt * p) * x

@@ -15,7 +15,7 @@ from warpknee.geometry.mesh import HexMesh
 from warpknee.model import NeoHookean
 
 
-def _stacked(lower_div, upper_div, gap=0.0, two_pass=False, augmentations=10, formulation="mortar"):
+def _stacked(lower_div, upper_div, gap=0.0, two_pass=False, augmentations=10, formulation="mortar", smoothing=0.0):
     lo = box_mesh((2.0, 2.0, 1.0), lower_div)
     up = box_mesh((2.0, 2.0, 1.0), upper_div, origin=(0.0, 0.0, 1.0 + gap))
     mesh = HexMesh(np.vstack([lo.points, up.points]), np.vstack([lo.hexes, up.hexes + lo.n_nodes]))
@@ -31,7 +31,8 @@ def _stacked(lower_div, upper_div, gap=0.0, two_pass=False, augmentations=10, fo
     fixed[top, 2] = True
     sa = ContactSurface("lower top", mesh.surface_from_nodes(top_lo), p, "cpu")
     sb = ContactSurface("upper bottom", mesh.surface_from_nodes(bot_up), p, "cpu")
-    opts = ContactOptions(modulus=10.0, two_pass=two_pass, max_augmentations=augmentations, formulation=formulation)
+    opts = ContactOptions(modulus=10.0, two_pass=two_pass, max_augmentations=augmentations, formulation=formulation,
+                          smoothing=smoothing)  # fmt: skip
     pair = ContactPair("blocks", sa, sb, opts)
     layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.3), mesh.element_sets["all"])], "cpu", fixed_mesh=fixed)
     prob = StaticProblem(layout.problem.solid, fixed, None, None, None, True, [ContactSet([pair])])
@@ -41,20 +42,22 @@ def _stacked(lower_div, upper_div, gap=0.0, two_pass=False, augmentations=10, fo
 
 
 @pytest.mark.parametrize(
-    ("lower", "upper", "two_pass", "formulation", "tolerance"),
+    ("lower", "upper", "two_pass", "formulation", "tolerance", "smoothing"),
     [
-        ((4, 4, 2), (4, 4, 2), False, "mortar", 1e-6),
-        ((4, 4, 2), (5, 5, 2), False, "mortar", 1e-6),
-        ((5, 5, 2), (7, 7, 2), False, "mortar", 1e-6),
-        ((6, 6, 2), (4, 4, 2), True, "mortar", 1e-6),
-        ((4, 4, 2), (4, 4, 2), True, "node-to-surface", 1e-3),
+        ((4, 4, 2), (4, 4, 2), False, "mortar", 1e-6, 0.0),
+        ((4, 4, 2), (5, 5, 2), False, "mortar", 1e-6, 0.0),
+        ((5, 5, 2), (7, 7, 2), False, "mortar", 1e-6, 0.0),
+        ((5, 5, 2), (7, 7, 2), False, "mortar", 1e-6, 1e-3),
+        ((6, 6, 2), (4, 4, 2), True, "mortar", 1e-6, 0.0),
+        ((4, 4, 2), (4, 4, 2), True, "node-to-surface", 1e-3, 0.0),
     ],
 )
-def test_contact_patch_test(lower, upper, two_pass, formulation, tolerance):
+def test_contact_patch_test(lower, upper, two_pass, formulation, tolerance, smoothing):
     """Stacked blocks, meshes matching or not, under uniform compression carry a uniform
     pressure. Mortar contact holds it to round-off on any pair of meshes; node-to-surface only
-    on matching ones (non-matching: 2-4 % at the nodes, see docs/contact.md)."""
-    solver, pair, top, _ = _stacked(lower, upper, two_pass=two_pass, formulation=formulation)
+    on matching ones (non-matching: 2-4 % at the nodes, see docs/contact.md). A smoothed kink
+    (pressure above its band everywhere here) leaves the answer as it is."""
+    solver, pair, top, _ = _stacked(lower, upper, two_pass=two_pass, formulation=formulation, smoothing=smoothing)
     target = solver.problem.zero_loads()
     target.displacement[top, 2] = -0.1
     solver.run_step("press", target, increments=2)
@@ -77,8 +80,10 @@ def test_separated_bodies_carry_exactly_zero():
     assert np.abs(solver.last.internal[top, 2]).max() < 1e-12  # round-off of the elastic blocks only
 
 
-def test_node_to_surface_tangent_against_finite_differences():
-    solver, pair, top, p = _stacked((3, 3, 2), (4, 4, 2), formulation="node-to-surface")
+@pytest.mark.parametrize("smoothing", [0.0, 0.03])
+def test_node_to_surface_tangent_against_finite_differences(smoothing):
+    """With smoothing 0.03 mm the points' z = lambda - eps g lie inside the rounded band."""
+    solver, pair, top, p = _stacked((3, 3, 2), (4, 4, 2), formulation="node-to-surface", smoothing=smoothing)
     prob = solver.problem
     u = np.zeros((prob.n, 3))
     upper = solver.upper
@@ -89,6 +94,10 @@ def test_node_to_surface_tangent_against_finite_differences():
     loads = prob.zero_loads()
     prob.evaluate(u.copy(), loads, True)
     k = prob.matrix.to_scipy().toarray()
+    if smoothing:
+        pts = pair.passes[0]
+        z = -pts.eps * pts.gap.numpy()
+        assert np.any(np.abs(z) < 0.5 * pts.band), "no point inside the rounded band"
     nodes = np.concatenate([pair.a.nodes[:4], pair.b.nodes[:4]])
     h = 1e-7
     for node in nodes:
@@ -150,18 +159,20 @@ def test_a_perturbed_residual_reuses_the_last_search():
     assert pair.passes[0].n_segments != n
 
 
-def test_mortar_segment_tangent_against_finite_differences():
+@pytest.mark.parametrize("smoothing", [0.0, 0.03])
+def test_mortar_segment_tangent_against_finite_differences(smoothing):
     """A tilted slave quad inside one master triangle (so the overlap polygons are the slave's
     own triangles and move with it): forces and the exact tangent of all its segments against
     central differences. Where overlaps move across master edges, the tangent leaves out the
-    polygons' motion; Newton still converges fast (the tests below)."""
+    polygons' motion; Newton still converges fast (the tests below). With smoothing 0.03 mm
+    (a band of 30 MPa) every point's z = lambda - eps g (about 10 MPa) is on the rounded part."""
     rng = np.random.default_rng(0)
     slave = np.array([[0.45, 0.1, 0], [0.55, 0.1, 0], [0.55, 0.2, 0], [0.45, 0.2, 0]], float)
     master = np.array([[0, 0, 0.01], [0, 1, 0.01], [1, 1, 0.01], [1, 0, 0.01]], float)  # outward: -z
     pts = np.vstack([slave, master]) + rng.normal(scale=0.002, size=(8, 3))
     sl = ContactSurface("s", np.array([[0, 1, 2, 3]]), pts, "cpu")
     ms = ContactSurface("m", np.array([[4, 5, 6, 7]]), pts, "cpu")
-    mp = MortarPass(sl, ms, 1.0, 10.0, 10.0)
+    mp = MortarPass(sl, ms, 1.0, 10.0, 10.0, smoothing=smoothing)
     mp.multiplier.assign(np.array([0.3, 0.1, 0.2, 0.25]))
     x_ref = wp.array(pts, dtype=wp.vec3d)
 
@@ -189,9 +200,10 @@ def test_mortar_segment_tangent_against_finite_differences():
     assert np.allclose(k, k.T, atol=1e-12)
 
 
-@pytest.mark.parametrize("formulation", ["mortar", "node-to-surface"])
-def test_quadratic_convergence_with_settled_active_set(formulation):
-    solver, pair, top, _ = _stacked((3, 3, 2), (4, 4, 2), augmentations=0, formulation=formulation)
+@pytest.mark.parametrize(("formulation", "smoothing"), [("mortar", 0.0), ("node-to-surface", 0.0), ("mortar", 0.01)])
+def test_quadratic_convergence_with_settled_active_set(formulation, smoothing):
+    solver, pair, top, _ = _stacked((3, 3, 2), (4, 4, 2), augmentations=0, formulation=formulation,
+                                    smoothing=smoothing)  # fmt: skip
     target = solver.problem.zero_loads()
     target.displacement[top, 2] = -0.1
     stats = solver.run_step("press", target, increments=2)
@@ -199,6 +211,38 @@ def test_quadratic_convergence_with_settled_active_set(formulation):
     r = r / r[0]
     ratios = [r[k + 1] / r[k] ** 2 for k in range(len(r) - 1) if r[k] < 1e-2 and r[k + 1] > 1e-12]
     assert ratios and max(ratios) < 100.0, r
+
+
+def test_smoothed_pressure_is_continuous_with_its_slope():
+    """The rounded ramp: h and h' against the closed form, continuous at both ends of the band
+    and the plain ramp outside it (and for width 0)."""
+    from warpknee.kernels.contact import smoothed_pressure
+
+    @wp.kernel
+    def ramp(z: wp.array(dtype=wp.float64), width: wp.float64, h: wp.array(dtype=wp.float64),
+             dh: wp.array(dtype=wp.float64)):  # fmt: skip
+        i = wp.tid()
+        a, b = smoothed_pressure(z[i], width)
+        h[i] = a
+        dh[i] = b
+
+    def run(zs, width):
+        z = wp.array(zs, dtype=wp.float64)
+        h, dh = wp.zeros(len(zs), dtype=wp.float64), wp.zeros(len(zs), dtype=wp.float64)
+        wp.launch(ramp, dim=len(zs), inputs=[z, float(width), h, dh])
+        return h.numpy(), dh.numpy()
+
+    w = 2.0
+    z = np.array([-3.0, -1.0 - 1e-12, -1.0 + 1e-12, -0.5, 0.0, 0.5, 1.0 - 1e-12, 1.0 + 1e-12, 4.0])
+    h, dh = run(z, w)
+    inside = np.abs(z) < 1.0
+    expect = np.where(inside, (z + 1.0) ** 2 / (2 * w), np.maximum(z, 0.0))
+    slope = np.where(inside, (z + 1.0) / w, (z > 0).astype(float))
+    assert np.allclose(h, expect, atol=1e-11) and np.allclose(dh, slope, atol=1e-11)
+    h0, dh0 = run(np.array([-1.0, 0.0, 2.0]), 0.0)
+    assert np.array_equal(h0, [0.0, 0.0, 2.0]) and np.array_equal(dh0, [0.0, 0.0, 1.0])
+    with pytest.raises(ValueError, match="smoothing"):
+        ContactOptions(smoothing=-0.1)
 
 
 def test_bad_surfaces_are_rejected():

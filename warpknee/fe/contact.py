@@ -33,8 +33,14 @@ class ContactOptions:
     search_distance: float | None = None  # mm; default 2 x the larger mean edge length
     two_pass: bool = False
     formulation: str = "mortar"
+    # mm of gap over which a point's pressure rises smoothly from zero at first touch (0: the
+    # plain kink). It keeps Newton from cycling when a soft sliding mode moves points across the
+    # edge of a contact patch; above the band the law is unchanged.
+    smoothing: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.smoothing) and self.smoothing >= 0.0):
+            raise ValueError(f"contact smoothing must be a gap >= 0 mm, got {self.smoothing!r}")
         if self.formulation not in FORMULATIONS:
             raise ValueError(f"contact formulation {self.formulation!r}: expected one of {', '.join(FORMULATIONS)}")
 
@@ -60,8 +66,8 @@ class ContactPair:
     def _pass(self, slave: ContactSurface, master: ContactSurface, weight: float):
         o = self.options
         if o.formulation == "mortar":
-            return MortarPass(slave, master, weight, o.penalty_factor, o.modulus)
-        return ContactPass(slave, master, weight, o.penalty_factor, o.modulus, node_points(slave))
+            return MortarPass(slave, master, weight, o.penalty_factor, o.modulus, smoothing=o.smoothing)
+        return ContactPass(slave, master, weight, o.penalty_factor, o.modulus, node_points(slave), o.smoothing)
 
     def evaluate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool = True, search: bool = True) -> None:
         """Forces (and blocks if ``want_tangent``) at ``disp``; ``search`` False integrates the

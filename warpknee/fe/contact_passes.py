@@ -11,6 +11,8 @@ Two formulations differ only in where the contact points lie (the kernel is shar
 - node-to-surface: one point per slave node with its tributary area (one query per node).
 
 The penalty is eps = penalty_factor * modulus / h (MPa/mm), h the slave's mean edge length.
+``smoothing`` (mm) rounds the pressure's kink at first touch over a band of that much gap: the
+kernels' width is eps * smoothing (MPa).
 """
 
 from __future__ import annotations
@@ -39,12 +41,13 @@ class ContactPass:
     width = 8  # cell nodes: 4 of the slave row, 4 of the master quad
 
     def __init__(self, slave: ContactSurface, master: ContactSurface, weight: float, penalty_factor: float,
-                 modulus: float, rows) -> None:  # fmt: skip
+                 modulus: float, rows, smoothing: float = 0.0) -> None:  # fmt: skip
         """rows: (row nodes (m, 4) global, row nodes local to the slave, row of each point,
         shape values (n, 4), weights (n,) mm^2), from ``node_points``."""
         d = slave.device
         self.slave, self.master, self.weight = slave, master, weight
         self.eps = penalty_factor * modulus / slave.edge_length
+        self.band = self.eps * smoothing  # MPa: width of the pressure ramp's rounded kink
         quads, local, face, shape, w = rows
         n_pts = len(face)
         self.n_points = n_pts
@@ -82,7 +85,7 @@ class ContactPass:
             kc.surface_points,
             dim=self.n_points,
             inputs=[self.master.mesh.id, self.master.quads_dev, self._rows, self._local, self._face_of, self._shape,
-                    self._weight, x_ref, disp, self.multiplier, self.eps, self.weight, float(search), 0.05,
+                    self._weight, x_ref, disp, self.multiplier, self.eps, self.band, self.weight, float(search), 0.05,
                     self.face, self.conn, self.fe, self.ke, self.gap, self.pressure],
             device=self.slave.device,
         )  # fmt: skip
@@ -119,11 +122,12 @@ class MortarPass:
     width = 8
 
     def __init__(self, slave: ContactSurface, master: ContactSurface, weight: float, penalty_factor: float,
-                 modulus: float, min_cos: float = 0.2) -> None:  # fmt: skip
+                 modulus: float, min_cos: float = 0.2, smoothing: float = 0.0) -> None:  # fmt: skip
         """min_cos: triangles face each other when their normals are within acos(min_cos) of opposite."""
         d = slave.device
         self.slave, self.master, self.weight = slave, master, weight
         self.eps = penalty_factor * modulus / slave.edge_length
+        self.band = self.eps * smoothing  # MPa: width of the pressure ramp's rounded kink
         self.min_cos = min_cos
         self._quads = wp.array(slave.quads, dtype=wp.int32, device=d)
         self._local = slave.local_quads
@@ -192,7 +196,7 @@ class MortarPass:
                 km.mortar_segments,
                 dim=total,
                 inputs=[m.quads_dev, self._quads, self._local_dev, self.segments, x_ref, disp, self.multiplier,
-                        self.eps, self.weight, self.conn, self.fe, self.ke, self.nodal,
+                        self.eps, self.band, self.weight, self.conn, self.fe, self.ke, self.nodal,
                         self.stiff, int(want_tangent)],
                 device=d,
             )  # fmt: skip

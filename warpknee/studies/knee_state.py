@@ -31,6 +31,8 @@ class KneeRunOptions:
     max_iterations: int = 30
     krylov_vectors: int = 8  # Newton-Krylov correction of slow iterations (NewtonOptions)
     gap_tolerance: float = 0.01  # mm, 0.5 % of the cartilage thickness
+    # mm of gap over which contact pressure rises smoothly at first touch (ContactOptions)
+    contact_smoothing: float = 0.0
     # weak grounded springs on the free bodies (N/mm, N mm/rad): they hold a body whose contacts
     # are still open; the loads they carry are reported
     stabilization: tuple[float, float] = (2.0, 500.0)
@@ -77,7 +79,7 @@ class KneeRun:
         # only the free angles of the tibia need the weak stabilising spring
         stab = {"tibia": options.stabilization if free_angles else (options.stabilization[0], 0.0),
                 "patella": options.stabilization}  # fmt: skip
-        contact = ContactOptions(gap_tolerance=options.gap_tolerance)
+        contact = ContactOptions(gap_tolerance=options.gap_tolerance, smoothing=options.contact_smoothing)
         layout = knee.build(options.device, body_fixed={"tibia": held}, contact=contact, points=points,
                             stabilization=stab)  # fmt: skip
         prob = layout.problem
