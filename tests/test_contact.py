@@ -15,7 +15,8 @@ from warpknee.geometry.mesh import HexMesh
 from warpknee.model import NeoHookean
 
 
-def _stacked(lower_div, upper_div, gap=0.0, two_pass=False, augmentations=10, formulation="mortar", smoothing=0.0):
+def _stacked(lower_div, upper_div, gap=0.0, two_pass=False, augmentations=10, formulation="mortar", smoothing=0.0,
+             merge_boundary=False):  # fmt: skip
     lo = box_mesh((2.0, 2.0, 1.0), lower_div)
     up = box_mesh((2.0, 2.0, 1.0), upper_div, origin=(0.0, 0.0, 1.0 + gap))
     mesh = HexMesh(np.vstack([lo.points, up.points]), np.vstack([lo.hexes, up.hexes + lo.n_nodes]))
@@ -32,7 +33,7 @@ def _stacked(lower_div, upper_div, gap=0.0, two_pass=False, augmentations=10, fo
     sa = ContactSurface("lower top", mesh.surface_from_nodes(top_lo), p, "cpu")
     sb = ContactSurface("upper bottom", mesh.surface_from_nodes(bot_up), p, "cpu")
     opts = ContactOptions(modulus=10.0, two_pass=two_pass, max_augmentations=augmentations, formulation=formulation,
-                          smoothing=smoothing)  # fmt: skip
+                          smoothing=smoothing, merge_boundary=merge_boundary)  # fmt: skip
     pair = ContactPair("blocks", sa, sb, opts)
     layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.3), mesh.element_sets["all"])], "cpu", fixed_mesh=fixed)
     prob = StaticProblem(layout.problem.solid, fixed, None, None, None, True, [ContactSet([pair])])
@@ -42,22 +43,25 @@ def _stacked(lower_div, upper_div, gap=0.0, two_pass=False, augmentations=10, fo
 
 
 @pytest.mark.parametrize(
-    ("lower", "upper", "two_pass", "formulation", "tolerance", "smoothing"),
+    ("lower", "upper", "two_pass", "formulation", "tolerance", "smoothing", "merge"),
     [
-        ((4, 4, 2), (4, 4, 2), False, "mortar", 1e-6, 0.0),
-        ((4, 4, 2), (5, 5, 2), False, "mortar", 1e-6, 0.0),
-        ((5, 5, 2), (7, 7, 2), False, "mortar", 1e-6, 0.0),
-        ((5, 5, 2), (7, 7, 2), False, "mortar", 1e-6, 1e-3),
-        ((6, 6, 2), (4, 4, 2), True, "mortar", 1e-6, 0.0),
-        ((4, 4, 2), (4, 4, 2), True, "node-to-surface", 1e-3, 0.0),
+        ((4, 4, 2), (4, 4, 2), False, "mortar", 1e-6, 0.0, False),
+        ((4, 4, 2), (5, 5, 2), False, "mortar", 1e-6, 0.0, False),
+        ((5, 5, 2), (7, 7, 2), False, "mortar", 1e-6, 0.0, False),
+        ((5, 5, 2), (7, 7, 2), False, "mortar", 1e-6, 1e-3, False),
+        ((5, 5, 2), (7, 7, 2), False, "mortar", 1e-6, 0.0, True),
+        ((6, 6, 2), (4, 4, 2), True, "mortar", 1e-6, 0.0, False),
+        ((4, 4, 2), (4, 4, 2), True, "node-to-surface", 1e-3, 0.0, False),
     ],
 )
-def test_contact_patch_test(lower, upper, two_pass, formulation, tolerance, smoothing):
+def test_contact_patch_test(lower, upper, two_pass, formulation, tolerance, smoothing, merge):
     """Stacked blocks, meshes matching or not, under uniform compression carry a uniform
     pressure. Mortar contact holds it to round-off on any pair of meshes; node-to-surface only
     on matching ones (non-matching: 2-4 % at the nodes, see docs/contact.md). A smoothed kink
-    (pressure above its band everywhere here) leaves the answer as it is."""
-    solver, pair, top, _ = _stacked(lower, upper, two_pass=two_pass, formulation=formulation, smoothing=smoothing)
+    (pressure above its band everywhere here) and boundary nodes merged into their interior
+    neighbours leave the answer as it is."""
+    solver, pair, top, _ = _stacked(lower, upper, two_pass=two_pass, formulation=formulation, smoothing=smoothing,
+                                    merge_boundary=merge)  # fmt: skip
     target = solver.problem.zero_loads()
     target.displacement[top, 2] = -0.1
     solver.run_step("press", target, increments=2)
@@ -211,6 +215,34 @@ def test_quadratic_convergence_with_settled_active_set(formulation, smoothing):
     r = r / r[0]
     ratios = [r[k + 1] / r[k] ** 2 for k in range(len(r) - 1) if r[k] < 1e-2 and r[k + 1] > 1e-12]
     assert ratios and max(ratios) < 100.0, r
+
+
+def test_boundary_merge_on_a_grid():
+    """A 3 x 3 grid of quads (16 nodes, 4 interior): an edge node takes the mean of its two
+    interior neighbours' multipliers, a corner node its one's; the gathered constraints hold all
+    the nodes' sums (nothing is lost) and only the interior nodes are constraints."""
+    from warpknee.fe.contact_passes import boundary_merge
+
+    ids = np.arange(16).reshape(4, 4)
+    quads = np.array([[ids[i, j], ids[i + 1, j], ids[i + 1, j + 1], ids[i, j + 1]] for i in range(3) for j in range(3)])
+    gather, scatter = boundary_merge(quads, 16, True)
+    interior = [5, 6, 9, 10]
+    lam = np.zeros(16)
+    lam[interior] = [1.0, 2.0, 3.0, 4.0]
+    out = scatter @ lam
+    assert out[0] == 1.0 and out[15] == 4.0 and out[1] == 1.5 and out[4] == 2.0  # corners, edges
+    assert np.allclose(out[interior], lam[interior])
+    sums = np.random.default_rng(1).random(16)
+    assert (gather @ sums).sum() == pytest.approx(sums.sum())
+    assert set(np.flatnonzero(np.asarray(gather.sum(axis=1)).ravel())) == set(interior)
+    g0, s0 = boundary_merge(quads, 16, False)
+    assert (g0 != sp_identity(16)).nnz == 0 and (s0 != sp_identity(16)).nnz == 0
+
+
+def sp_identity(n):
+    import scipy.sparse as sp
+
+    return sp.identity(n, format="csr")
 
 
 def test_smoothed_pressure_is_continuous_with_its_slope():

@@ -37,6 +37,9 @@ class ContactOptions:
     # plain kink). It keeps Newton from cycling when a soft sliding mode moves points across the
     # edge of a contact patch; above the band the law is unchanged.
     smoothing: float = 0.0
+    # mortar: the slave's boundary nodes take their multipliers from interior neighbours
+    # (contact_passes.boundary_merge) instead of carrying constraints of their own
+    merge_boundary: bool = False
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.smoothing) and self.smoothing >= 0.0):
@@ -66,7 +69,8 @@ class ContactPair:
     def _pass(self, slave: ContactSurface, master: ContactSurface, weight: float):
         o = self.options
         if o.formulation == "mortar":
-            return MortarPass(slave, master, weight, o.penalty_factor, o.modulus, smoothing=o.smoothing)
+            return MortarPass(slave, master, weight, o.penalty_factor, o.modulus, smoothing=o.smoothing,
+                              merge_boundary=o.merge_boundary)  # fmt: skip
         return ContactPass(slave, master, weight, o.penalty_factor, o.modulus, node_points(slave), o.smoothing)
 
     def evaluate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool = True, search: bool = True) -> None:

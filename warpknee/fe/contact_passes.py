@@ -13,11 +13,19 @@ Two formulations differ only in where the contact points lie (the kernel is shar
 The penalty is eps = penalty_factor * modulus / h (MPa/mm), h the slave's mean edge length.
 ``smoothing`` (mm) rounds the pressure's kink at first touch over a band of that much gap: the
 kernels' width is eps * smoothing (MPa).
+
+With ``merge_boundary`` (mortar), the slave surface's boundary nodes carry no constraint of
+their own: each one's multiplier is the mean of its interior neighbours' (the nodes it shares a
+face with that are not on the boundary), and its weighted gap is shared among them in the same
+proportions. This is the boundary modification of the multiplier space of mortar methods
+(Wohlmuth 2000; Popp et al. 2012). An edge of the slave, such as a meniscus's thin inner rim,
+then cannot pile up a multiplier of its own trying to close a gap the master wraps around.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 import warp as wp
 
 from warpknee.kernels import contact as kc
@@ -115,6 +123,40 @@ class ContactPass:
 SLOTS = 16  # segments per slave triangle kept by the first search
 
 
+def boundary_merge(local_quads: np.ndarray, n: int, merge: bool) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """(gather, scatter), both (n, n), for a surface of ``n`` nodes and quads ``local_quads``.
+    gather @ node sums gives each constraint's sums: row a of an interior node is a plus
+    1 / |I(b)| of every boundary node b whose interior neighbours I(b) include a; a merged
+    boundary node's row is empty. scatter @ constraint multipliers gives every node's: its own
+    on an interior node, the mean over I(b) on a merged boundary node. A boundary node without
+    interior neighbours (a strip one face wide) keeps its own constraint. Without ``merge``
+    both are the identity."""
+    eye = sp.identity(n, format="csr")
+    if not merge:
+        return eye, eye
+    q = np.asarray(local_quads)
+    edges = np.sort(np.stack([q, np.roll(q, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+    uniq, counts = np.unique(edges, axis=0, return_counts=True)
+    boundary = np.zeros(n, dtype=bool)
+    boundary[uniq[counts == 1].ravel()] = True
+    # node pairs sharing a face: (b, a) with b on the boundary and a interior
+    pairs = np.stack(np.meshgrid(np.arange(4), np.arange(4), indexing="ij"), axis=-1).reshape(-1, 2)
+    nb = q[:, pairs[:, 0]].ravel()
+    na = q[:, pairs[:, 1]].ravel()
+    keep = boundary[nb] & ~boundary[na]
+    link = sp.csr_matrix((np.ones(int(keep.sum())), (nb[keep], na[keep])), shape=(n, n))
+    link.data[:] = 1.0  # duplicates (shared by two faces) count once
+    link.sum_duplicates()
+    link.data[:] = 1.0
+    degree = np.asarray(link.sum(axis=1)).ravel()
+    merged = boundary & (degree > 0)
+    share = sp.diags(np.where(merged, 1.0 / np.maximum(degree, 1.0), 0.0)) @ link  # rows: merged b
+    own = sp.diags((~merged).astype(float))
+    scatter = (own + share).tocsr()
+    gather = (own + share.T).tocsr()
+    return gather, scatter
+
+
 class MortarPass:
     """Segment-to-segment integration of the slave surface against the master (kernels.mortar),
     with multipliers on slave nodes driven by their weighted gaps."""
@@ -122,9 +164,12 @@ class MortarPass:
     width = 8
 
     def __init__(self, slave: ContactSurface, master: ContactSurface, weight: float, penalty_factor: float,
-                 modulus: float, min_cos: float = 0.2, smoothing: float = 0.0) -> None:  # fmt: skip
+                 modulus: float, min_cos: float = 0.2, smoothing: float = 0.0,
+                 merge_boundary: bool = False) -> None:  # fmt: skip
         """min_cos: triangles face each other when their normals are within acos(min_cos) of opposite."""
         d = slave.device
+        # constraint rows (gather of node sums) and multiplier copies (scatter), slave-local
+        self._gather, self._scatter = boundary_merge(slave.local_quads, len(slave.nodes), merge_boundary)
         self.slave, self.master, self.weight = slave, master, weight
         self.eps = penalty_factor * modulus / slave.edge_length
         self.band = self.eps * smoothing  # MPa: width of the pressure ramp's rounded kink
@@ -248,12 +293,23 @@ class MortarPass:
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(s[:, 0] > 0, s[:, 1] / s[:, 0], np.inf)
 
+    def constraint_gap(self) -> tuple[np.ndarray, np.ndarray]:
+        """The gaps the multipliers drive to zero: per constraint (a slave node, or with
+        ``merge_boundary`` an interior node with its share of its boundary neighbours'), the gap
+        (mm) averaged over its covered area (+inf where uncovered) and the force it carries (N)."""
+        s = self._gather @ self.nodal_sums()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(s[:, 0] > 0, s[:, 1] / s[:, 0], np.inf), s[:, 2]
+
     def penetration(self) -> float:
-        """Largest weighted penetration (mm) among slave nodes that carry pressure."""
-        on = self.nodal_sums()[:, 2] > 0
-        return float(max(0.0, -self.weighted_gap()[on].min())) if np.any(on) else 0.0
+        """Largest weighted penetration (mm) among the constraints that carry pressure."""
+        g, force = self.constraint_gap()
+        on = force > 0
+        return float(max(0.0, -g[on].min())) if np.any(on) else 0.0
 
     def augment(self) -> None:
-        g = self.weighted_gap()
+        g, _ = self.constraint_gap()
         lam = np.where(np.isfinite(g), self.multiplier.numpy() - self.eps * np.where(np.isfinite(g), g, 0.0), 0.0)
-        self.multiplier.assign(np.maximum(lam, 0.0))
+        # a merged boundary node's row is empty (g = inf): its multiplier is copied from its
+        # interior neighbours'
+        self.multiplier.assign(self._scatter @ np.maximum(lam, 0.0))

@@ -33,6 +33,8 @@ class KneeRunOptions:
     gap_tolerance: float = 0.01  # mm, 0.5 % of the cartilage thickness
     # mm of gap over which contact pressure rises smoothly at first touch (ContactOptions)
     contact_smoothing: float = 0.0
+    # slave boundary nodes without constraints of their own (ContactOptions.merge_boundary)
+    merge_boundary: bool = False
     # weak grounded springs on the free bodies (N/mm, N mm/rad): they hold a body whose contacts
     # are still open; the loads they carry are reported
     stabilization: tuple[float, float] = (2.0, 500.0)
@@ -79,7 +81,8 @@ class KneeRun:
         # only the free angles of the tibia need the weak stabilising spring
         stab = {"tibia": options.stabilization if free_angles else (options.stabilization[0], 0.0),
                 "patella": options.stabilization}  # fmt: skip
-        contact = ContactOptions(gap_tolerance=options.gap_tolerance, smoothing=options.contact_smoothing)
+        contact = ContactOptions(gap_tolerance=options.gap_tolerance, smoothing=options.contact_smoothing,
+                                 merge_boundary=options.merge_boundary)  # fmt: skip
         layout = knee.build(options.device, body_fixed={"tibia": held}, contact=contact, points=points,
                             stabilization=stab)  # fmt: skip
         prob = layout.problem
