@@ -369,3 +369,152 @@ def merge_cells(
     for j in range(offsets[i], offsets[i + 1]):
         b = b + ke[order[j], k]
     ke_out[i, k] = b
+
+
+mat83d = wp.types.matrix(shape=(8, 3), dtype=wp.float64)
+vec4d = wp.vec4d
+
+
+@wp.func
+def _row(x: mat83d, b: int):
+    return wp.vec3d(x[b, 0], x[b, 1], x[b, 2])
+
+
+@wp.func
+def _split_triangle(x: mat83d, base: int, k: int):
+    """Triangle k of the centre split of the quad whose nodes are rows base..base+3 of x."""
+    c = wp.float64(0.25) * (_row(x, base) + _row(x, base + 1) + _row(x, base + 2) + _row(x, base + 3))
+    return _row(x, base + k), _row(x, base + (k + 1) % 4), c
+
+
+@wp.func
+def segment_forces(x: mat83d, lam: vec4d, ks: int, km: int, ref_area: wp.float64, penalty: wp.float64,
+                   width: wp.float64, weight: wp.float64):  # fmt: skip
+    """The forces of one segment (rows: its cell's 8 nodes, as ``mortar_segments`` writes them)
+    as a function of the cell's current node positions x (rows 0-3 the slave quad, 4-7 the
+    master quad) and the slave nodes' multipliers: the same integration, overlap clipping
+    included, so that differentiating it gives the overlaps' motion as well."""
+    a0, b0, c0 = _split_triangle(x, 0, ks)
+    pa, pb, pc = _split_triangle(x, 4, km)
+    px, py, n, bx, cx, cy = _overlap(a0, b0, c0, pa, pb, pc)
+    ratio = ref_area / (bx * cy)
+    p_n = vec4d()
+    fm = vec9d()
+    nrm = wp.vec3d()
+    for i in range(1, n - 1):
+        ex0 = px[i] - px[0]
+        ey0 = py[i] - py[0]
+        tri_area = wp.abs(wp.float64(0.5) * (ex0 * (py[i + 1] - py[0]) - (px[i + 1] - px[0]) * ey0))
+        for r in range(3):
+            l0 = wp.float64(1.0) / wp.float64(6.0)
+            l1 = wp.float64(1.0) / wp.float64(6.0)
+            l2 = wp.float64(1.0) / wp.float64(6.0)
+            if r == 0:
+                l0 = wp.float64(2.0) / wp.float64(3.0)
+            elif r == 1:
+                l1 = wp.float64(2.0) / wp.float64(3.0)
+            else:
+                l2 = wp.float64(2.0) / wp.float64(3.0)
+            ux = l0 * px[0] + l1 * px[i] + l2 * px[i + 1]
+            uy = l0 * py[0] + l1 * py[i] + l2 * py[i + 1]
+            w = tri_area / wp.float64(3.0) * ratio
+            lc = uy / cy
+            lb = (ux - cx * lc) / bx
+            la = wp.float64(1.0) - lb - lc
+            quarter = lc * wp.float64(0.25)
+            nsh = wp.vec4d(quarter, quarter, quarter, quarter)
+            nsh[ks] = nsh[ks] + la
+            nsh[(ks + 1) % 4] = nsh[(ks + 1) % 4] + lb
+            xp = wp.vec3d()
+            lm = wp.float64(0.0)
+            for a in range(4):
+                xp = xp + nsh[a] * _row(x, a)
+                lm = lm + nsh[a] * lam[a]
+            g, dg = plane_gap_gradient(xp, pa, pb, pc)
+            p, _slope = smoothed_pressure(lm - penalty * g, width)
+            if p > wp.float64(0.0):
+                wt = weight * w
+                nrm = wp.vec3d(dg[0], dg[1], dg[2])
+                p_n = p_n + (wt * p) * nsh
+                for r2 in range(9):
+                    fm[r2] = fm[r2] + wt * p * dg[3 + r2]
+    f = mat83d()
+    nsh0 = wp.vec4d()
+    for a in range(4):
+        fa = -p_n[a] * nrm
+        for i in range(3):
+            f[a, i] = fa[i]
+    for j in range(4):
+        cm = _coefficients(4 + j, nsh0, km)
+        fj = wp.vec3d()
+        for zb in range(1, 4):
+            fj = fj + cm[zb] * wp.vec3d(fm[3 * (zb - 1)], fm[3 * (zb - 1) + 1], fm[3 * (zb - 1) + 2])
+        for i in range(3):
+            f[4 + j, i] = -fj[i]
+    return f
+
+
+@wp.kernel(enable_backward=False)
+def mortar_segment_jacobian(
+    master_quads: wp.array2d(dtype=wp.int32),
+    slave_quads: wp.array2d(dtype=wp.int32),
+    slave_local: wp.array2d(dtype=wp.int32),
+    segments: wp.array2d(dtype=wp.int32),
+    x_ref: wp.array(dtype=wp.vec3d),
+    disp: wp.array(dtype=wp.vec3d),
+    multiplier: wp.array(dtype=wp.float64),
+    penalty: wp.float64,
+    width: wp.float64,
+    weight: wp.float64,
+    step: wp.float64,
+    stiff: wp.array(dtype=wp.int32),
+    ke: wp.array2d(dtype=wp.mat33d),
+):
+    """Segment q (one that carries pressure): its tangent blocks as forward differences of
+    ``segment_forces`` with node moves of ``step`` mm (25 integrations of the segment; the
+    truncation error, step times the forces' second derivative, is 1e-6 of a block at 1e-6 mm),
+    written over ``mortar_segments``' blocks.
+    Unlike those, they include how the overlap polygons move as the surfaces slide (and are not
+    symmetric)."""
+    q = wp.tid()
+    if stiff[q] == 0:
+        return
+    s = segments[q, 0]
+    t = segments[q, 1]
+    f = s // 4
+    ks = s % 4
+    km = t % 4
+    mf = t // 4
+    x = mat83d()
+    lam = vec4d()
+    for a in range(4):
+        ns = slave_quads[f, a]
+        nm = master_quads[mf, a]
+        lam[a] = multiplier[slave_local[f, a]]
+        for i in range(3):
+            x[a, i] = x_ref[ns][i] + disp[ns][i]
+            x[4 + a, i] = x_ref[nm][i] + disp[nm][i]
+    xa = x_ref[slave_quads[f, ks]]
+    ref_area = wp.length(wp.cross(x_ref[slave_quads[f, (ks + 1) % 4]] - xa, _centre(slave_quads, f, x_ref) - xa))
+    base = segment_forces(x, lam, ks, km, ref_area, penalty, width, weight)
+    for b in range(8):
+        d0 = mat83d()
+        d1 = mat83d()
+        d2 = mat83d()
+        for j in range(3):
+            xp = x + mat83d()  # a copy
+            xp[b, j] = x[b, j] + step
+            d = (segment_forces(xp, lam, ks, km, ref_area, penalty, width, weight) - base) / step
+            if j == 0:
+                d0 = d
+            elif j == 1:
+                d1 = d
+            else:
+                d2 = d
+        for a in range(8):
+            blk = wp.mat33d()
+            for i in range(3):
+                blk[i, 0] = d0[a, i]
+                blk[i, 1] = d1[a, i]
+                blk[i, 2] = d2[a, i]
+            ke[q, 8 * a + b] = blk

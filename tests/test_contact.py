@@ -204,6 +204,56 @@ def test_mortar_segment_tangent_against_finite_differences(smoothing):
     assert np.allclose(k, k.T, atol=1e-12)
 
 
+def _segment_system(slave, master, overlap_tangent, multipliers):
+    """Forces and tangent of one slave quad against one master quad as functions of the 24
+    node coordinates."""
+    pts = np.vstack([slave, master])
+    sl = ContactSurface("s", np.array([[0, 1, 2, 3]]), pts, "cpu")
+    ms = ContactSurface("m", np.array([[4, 5, 6, 7]]), pts, "cpu")
+    mp = MortarPass(sl, ms, 1.0, 10.0, 10.0, overlap_tangent=overlap_tangent)
+    mp.multiplier.assign(np.asarray(multipliers, float))
+    x_ref = wp.array(pts, dtype=wp.vec3d)
+
+    def evaluate(u):
+        d = wp.array(u.reshape(8, 3), dtype=wp.vec3d)
+        sl.refit(x_ref, d)
+        ms.refit(x_ref, d)
+        mp.evaluate(x_ref, d, 2.0)
+        conn, fe, ke = mp.cells()
+        f, k = np.zeros(24), np.zeros((24, 24))
+        dofs = (3 * conn[:, :, None] + np.arange(3)).reshape(len(conn), 24)
+        blocks = ke.reshape(len(conn), 8, 8, 3, 3).transpose(0, 1, 3, 2, 4).reshape(len(conn), 24, 24)
+        for q in range(len(conn)):
+            np.add.at(f, dofs[q], fe[q].ravel())
+            k[np.ix_(dofs[q], dofs[q])] += blocks[q]
+        return f, k
+
+    return evaluate, mp
+
+
+def test_overlap_tangent_includes_the_overlaps_motion():
+    """A slave quad across the four triangles of a warped master quad (its overlaps move over
+    the master's edges as the nodes move): the analytic blocks miss that motion, the forward
+    differences of each segment's forces (``overlap_tangent``) do not. Both are checked against
+    central differences of the total forces."""
+    rng = np.random.default_rng(4)
+    slave = np.array([[0.2, 0.25, 0], [0.75, 0.2, 0], [0.8, 0.7, 0], [0.25, 0.8, 0]], float)
+    master = np.array([[0, 0, 0.01], [0, 1, 0.03], [1, 1, -0.02], [1, 0, 0.015]], float)  # warped, outward -z
+    slave = slave + rng.normal(scale=0.01, size=(4, 3))
+    u = np.zeros(24)
+    u[2:12:3] = 0.05  # the slave pressed into the master
+    errors = {}
+    for overlap in (False, True):
+        evaluate, mp = _segment_system(slave, master, overlap, [0.3, 0.1, 0.2, 0.25])
+        _, k = evaluate(u)
+        assert mp.n_segments > 4  # the slave's triangles overlap several master triangles
+        h = 1e-6
+        fd = np.stack([(evaluate(u + h * e)[0] - evaluate(u - h * e)[0]) / (2 * h) for e in np.eye(24)], axis=1)
+        errors[overlap] = np.abs(fd - k).max() / np.abs(fd).max()
+    assert errors[True] < 1e-5, errors
+    assert errors[False] > 100 * errors[True], errors  # the analytic blocks hold the overlaps fixed
+
+
 @pytest.mark.parametrize(("formulation", "smoothing"), [("mortar", 0.0), ("node-to-surface", 0.0), ("mortar", 0.01)])
 def test_quadratic_convergence_with_settled_active_set(formulation, smoothing):
     solver, pair, top, _ = _stacked((3, 3, 2), (4, 4, 2), augmentations=0, formulation=formulation,
@@ -447,3 +497,19 @@ def test_sphere_on_thin_bonded_layer():
             assert f == pytest.approx(np.pi * radius * e_oed * d**2 / h, rel=0.10)
     slope = np.log(forces[-1] / forces[0]) / np.log(depths[-1] / depths[0])
     assert 1.5 < slope < 2.2
+
+
+def test_augmenting_only_at_the_step_end_reaches_the_same_state():
+    """Augmented-Lagrangian rounds after the last increment only: the same force to within what
+    the gap tolerance allows, the tolerance met, with fewer Newton iterations."""
+    out = {}
+    for each in (True, False):
+        solver, pair, top, _ = _stacked((4, 4, 2), (5, 5, 2))
+        solver.options.augment_each_increment = each
+        target = solver.problem.zero_loads()
+        target.displacement[top, 2] = -0.1
+        stats = solver.run_step("press", target, increments=4)
+        out[each] = (solver.last.internal[top, 2].sum(), stats.newton_iterations, pair.penetration())
+    # both states meet the gap tolerance (1e-3 mm of a 0.1 mm squeeze); they differ by as much
+    assert out[False][0] == pytest.approx(out[True][0], rel=1e-3)
+    assert out[False][2] < 1e-3 and out[False][1] < out[True][1], out

@@ -40,6 +40,9 @@ class ContactOptions:
     # mortar: the slave's boundary nodes take their multipliers from interior neighbours
     # (contact_passes.boundary_merge) instead of carrying constraints of their own
     merge_boundary: bool = False
+    # mortar: tangent blocks by forward differences of each segment's forces, which include how
+    # the overlap polygons move as the surfaces slide (the analytic blocks hold them fixed)
+    overlap_tangent: bool = False
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.smoothing) and self.smoothing >= 0.0):
@@ -70,7 +73,7 @@ class ContactPair:
         o = self.options
         if o.formulation == "mortar":
             return MortarPass(slave, master, weight, o.penalty_factor, o.modulus, smoothing=o.smoothing,
-                              merge_boundary=o.merge_boundary)  # fmt: skip
+                              merge_boundary=o.merge_boundary, overlap_tangent=o.overlap_tangent)  # fmt: skip
         return ContactPass(slave, master, weight, o.penalty_factor, o.modulus, node_points(slave), o.smoothing)
 
     def evaluate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool = True, search: bool = True) -> None:

@@ -123,6 +123,11 @@ class ContactPass:
 SLOTS = 16  # segments per slave triangle kept by the first search
 
 
+# node move of the segments' forward differences: 1e-6 mm is 1e-7 of the knee's coordinates
+# (round-off 1e-9 of a block, truncation about 1e-6), and far below any element or overlap size
+FD_STEP_MM = 1e-6
+
+
 def boundary_merge(local_quads: np.ndarray, n: int, merge: bool) -> tuple[sp.csr_matrix, sp.csr_matrix]:
     """(gather, scatter), both (n, n), for a surface of ``n`` nodes and quads ``local_quads``.
     gather @ node sums gives each constraint's sums: row a of an interior node is a plus
@@ -165,8 +170,11 @@ class MortarPass:
 
     def __init__(self, slave: ContactSurface, master: ContactSurface, weight: float, penalty_factor: float,
                  modulus: float, min_cos: float = 0.2, smoothing: float = 0.0,
-                 merge_boundary: bool = False) -> None:  # fmt: skip
-        """min_cos: triangles face each other when their normals are within acos(min_cos) of opposite."""
+                 merge_boundary: bool = False, overlap_tangent: bool = False) -> None:  # fmt: skip
+        """min_cos: triangles face each other when their normals are within acos(min_cos) of opposite.
+        overlap_tangent: the segments' blocks by forward differences of their forces
+        (kernels.mortar.mortar_segment_jacobian), which include the overlaps' motion."""
+        self.overlap_tangent = bool(overlap_tangent)
         d = slave.device
         # constraint rows (gather of node sums) and multiplier copies (scatter), slave-local
         self._gather, self._scatter = boundary_merge(slave.local_quads, len(slave.nodes), merge_boundary)
@@ -245,6 +253,14 @@ class MortarPass:
                         self.stiff, int(want_tangent)],
                 device=d,
             )  # fmt: skip
+            if want_tangent and self.overlap_tangent:
+                wp.launch(
+                    km.mortar_segment_jacobian,
+                    dim=total,
+                    inputs=[m.quads_dev, self._quads, self._local_dev, self.segments, x_ref, disp, self.multiplier,
+                            self.eps, self.band, self.weight, FD_STEP_MM, self.stiff, self.ke],
+                    device=d,
+                )  # fmt: skip
 
     def cells(self, want_tangent: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Pairs of a slave quad and a master quad that carry pressure, their segments summed:

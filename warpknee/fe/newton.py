@@ -34,6 +34,10 @@ class NewtonOptions:
     line_search_evaluations: int = 8
     max_cutbacks: int = 8
     min_increment: float = 1e-4
+    # augmented-Lagrangian rounds after every increment, or (False) only after the step's last:
+    # the increments before it are a path to the step's end, and for frictionless elastic
+    # contact their gaps need not be closed to the tolerance (each round costs Newton iterations)
+    augment_each_increment: bool = True
     # Newton-Krylov correction: when an iteration reduces the residual by less than
     # ``krylov_when_ratio``, the step solves the true linearisation (GMRES on finite-difference
     # Jacobian products, preconditioned by the assembled tangent) with up to ``krylov_vectors``
@@ -315,7 +319,8 @@ class NewtonSolver:
                 continue
             rounds = 0
             saved = self._multipliers()
-            while self.problem_augments(rounds):
+            last = t >= 1.0 - 1e-12
+            while (last or opt.augment_each_increment) and self.problem_augments(rounds):
                 # augmented Lagrangian: same load, updated contact multipliers
                 rounds += 1
                 try:

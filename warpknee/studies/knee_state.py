@@ -35,6 +35,10 @@ class KneeRunOptions:
     contact_smoothing: float = 0.0
     # slave boundary nodes without constraints of their own (ContactOptions.merge_boundary)
     merge_boundary: bool = False
+    # mortar tangent with the overlaps' motion (ContactOptions.overlap_tangent)
+    overlap_tangent: bool = False
+    # augmented-Lagrangian rounds after every increment of a step, or only after its last
+    augment_each_increment: bool = True
     # weak grounded springs on the free bodies (N/mm, N mm/rad): they hold a body whose contacts
     # are still open; the loads they carry are reported
     stabilization: tuple[float, float] = (2.0, 500.0)
@@ -82,7 +86,8 @@ class KneeRun:
         stab = {"tibia": options.stabilization if free_angles else (options.stabilization[0], 0.0),
                 "patella": options.stabilization}  # fmt: skip
         contact = ContactOptions(gap_tolerance=options.gap_tolerance, smoothing=options.contact_smoothing,
-                                 merge_boundary=options.merge_boundary)  # fmt: skip
+                                 merge_boundary=options.merge_boundary,
+                                 overlap_tangent=options.overlap_tangent)  # fmt: skip
         layout = knee.build(options.device, body_fixed={"tibia": held}, contact=contact, points=points,
                             stabilization=stab)  # fmt: skip
         prob = layout.problem
@@ -94,6 +99,7 @@ class KneeRun:
                 atol=options.atol,
                 max_iterations=options.max_iterations,
                 krylov_vectors=options.krylov_vectors,
+                augment_each_increment=options.augment_each_increment,
             ),
         )
         solver.loads.prestrain = 0.0

@@ -53,6 +53,11 @@ class KneeDimensions:
     medial_meniscus_opening_deg: float = 70.0
     lateral_meniscus_opening_deg: float = 30.0
     horn_length: float = 5.0
+    # the horns taper towards their roots: the peripheral height falls smoothly to
+    # horn_end_height over the last horn_taper_length of arc (a full-height end face tied to
+    # the tibia is a wall whose top edge the flexed condyle would press on)
+    horn_taper_length: float = 10.0
+    horn_end_height: float = 2.0
     # patella: its articular surface fits the trochlear groove across, flat along its length
     patella_width: float = 43.0
     patella_height: float = 34.0

@@ -249,7 +249,14 @@ def meniscus(d: KneeDimensions, plateau: Plateau, femur, h: float, n_radial: int
     x = (a_out - width[:, None] * (1 - r[None, :])) * np.cos(alpha)[:, None]
     z = plateau.zc + (b_out - width[:, None] * (1 - r[None, :])) * np.sin(alpha)[:, None]
     base = plateau.height(x, z) + d.clearance
-    wedge = d.meniscus_inner_height + (d.meniscus_height - d.meniscus_inner_height) * r[None, :]
+    # peripheral height along the arc: full, tapering smoothly to horn_end_height at the roots
+    rim = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x[:, -1]), np.diff(z[:, -1])))])
+    to_end = np.minimum(rim, rim[-1] - rim) / max(d.horn_taper_length, 1e-9)
+    t = np.clip(to_end, 0.0, 1.0)
+    t = t * t * (3.0 - 2.0 * t)  # smoothstep
+    end_height = max(min(d.horn_end_height, d.meniscus_height), d.meniscus_inner_height)
+    height = end_height + (d.meniscus_height - end_height) * t
+    wedge = d.meniscus_inner_height + (height[:, None] - d.meniscus_inner_height) * r[None, :]
     # twice the clearance along the femur's normal (the facets' chord error), less the base's own
     room = _room(plateau, femur, x, z, h, 2 * d.clearance) - d.clearance
     top = base + np.maximum(np.where(np.isnan(room), wedge, np.minimum(wedge, room)), 0.3)
