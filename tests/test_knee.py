@@ -79,9 +79,10 @@ def test_knee_model_parts(simplified):
 
 
 def test_reduced_compression_to_1000_N_obeys_the_statics_of_the_tibia(tmp_path):
-    """0 to 1000 N axial on a reduced simplified knee (3 mm elements), in 250 N levels. Near
-    700 N the frictionless convex lateral plateau lets the tibia snap into internal rotation
-    (a limit point of load control), which the study traverses with re-anchored springs. At
+    """0 to 1000 N axial on a reduced simplified knee (3 mm elements), in 250 N levels. (With
+    the analytic contact tangent and full-height horns the tibia snapped into internal rotation
+    near 700 N, a limit point the study traversed; with the overlaps' tangent and tapered horns
+    load control goes straight through. The traverse is tested on its own below.) At
     every level the tibia is in equilibrium to 1e-6 of the load, the forces on it close, the
     stabilising springs carry next to nothing, the equilibrium is stable (positive
     free-rotation stiffness) and both compartments carry load."""
@@ -109,12 +110,35 @@ def test_reduced_compression_to_1000_N_obeys_the_statics_of_the_tibia(tmp_path):
             assert np.linalg.norm(body["force_N"]) < 0.2 + 1e-9
             assert np.linalg.norm(body["moment_Nmm"]) < 20.0 + 1e-9
         assert lv["rotation_stiffness"]["smallest_Nm_per_deg"] > 0.0
-    traversed = [lv for lv in s["levels"] if lv["stabilised_solves"]]
-    assert traversed, "the limit point near 700 N was expected to need the stabilised traverse"
-    before, after = s["levels"][2], traversed[0]
-    assert after["tibia"]["rotation_deg"]["internal"] > before["tibia"]["rotation_deg"]["internal"] + 3.0
     assert (tmp_path / "summary.json").exists() and (tmp_path / "levels.csv").exists()
     assert (tmp_path / "figures" / "plateau_pressure_1000N.png").exists()
+
+
+def test_the_traverse_reaches_the_equilibrium_load_control_reaches():
+    """``KneeRun.traverse`` (re-anchored springs over pseudo-time, for levels load control cannot
+    reach) ends where load control and the springs' release end: the reduced knee at 300 N
+    axial, the tibia's translation within 0.05 mm and its rotations within 0.2 degrees; every
+    traverse solve is stabilised and the springs end released."""
+    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+
+    knee = _reduced()
+    ends = []
+    for traverse in (False, True):
+        run = KneeRun.start(knee, KneeRunOptions())
+        run.solve("prestrain", run.loads(axial_N=20.0), 4)
+        target = run.loads(axial_N=300.0)
+        if traverse:
+            first = len(run.log)
+            assert run.traverse("300 N", target, 2) >= 1
+            assert all(e.get("stabilised") for e in run.log[first:])
+        else:
+            run.reach_released("300 N", target, 2)
+        assert run.springs_released()
+        lay = run.layout
+        u = run.solver.u
+        ends.append((u[lay.translation_node("tibia")].copy(), np.degrees(u[lay.rotation_node("tibia")])))
+    (t0, r0), (t1, r1) = ends
+    assert np.abs(t1 - t0).max() < 0.05 and np.abs(r1 - r0).max() < 0.2, ends
 
 
 def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):

@@ -34,11 +34,12 @@ class KneeRunOptions:
     # mm of gap over which contact pressure rises smoothly at first touch (ContactOptions)
     contact_smoothing: float = 0.0
     # slave boundary nodes without constraints of their own (ContactOptions.merge_boundary)
-    merge_boundary: bool = False
-    # mortar tangent with the overlaps' motion (ContactOptions.overlap_tangent)
-    overlap_tangent: bool = False
+    merge_boundary: bool = True
+    # mortar tangent with the overlaps' motion (ContactOptions.overlap_tangent): on the loaded
+    # stance instants the analytic blocks were off by 37 % along Newton's direction
+    overlap_tangent: bool = True
     # augmented-Lagrangian rounds after every increment of a step, or only after its last
-    augment_each_increment: bool = True
+    augment_each_increment: bool = False
     # weak grounded springs on the free bodies (N/mm, N mm/rad): they hold a body whose contacts
     # are still open; the loads they carry are reported
     stabilization: tuple[float, float] = (2.0, 500.0)
