@@ -122,3 +122,33 @@ def test_line_search_stops_near_the_energy_minimum_along_a_stiffening_step():
     # the crushed block carries the load: the internal forces at the clamped base sum to it
     reaction = solver.last.internal[np.isclose(mesh.points[:, 2], 0.0), 2].sum()
     assert reaction == pytest.approx(24.0, rel=1e-8)
+
+
+def test_iterations_of_failed_increments_are_counted():
+    """Newton iterations spent in increments that fail are counted (``failed_iterations``), not
+    lost: two iterations cannot finish 20 % compression with shear in one increment, so a step
+    with three cutbacks fails four increments of two iterations each."""
+    from warpknee.fe.newton import ConvergenceError, _IncrementFailed
+
+    mesh, top, fixed = _block()
+    solver = make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
+    target = solver.problem.zero_loads()
+    target.displacement[top] = [0.25, 0.0, -0.2]
+    with pytest.raises(_IncrementFailed) as info:
+        solver._increment(target, StepStats("x"), 1.0, max_iterations=2)
+    assert info.value.iterations == 2
+    solver.options.max_iterations, solver.options.max_cutbacks = 2, 3
+    stats = StepStats("x")
+    original = solver._increment
+
+    def record(*args, **kwargs):
+        try:
+            return original(*args, **kwargs)
+        except _IncrementFailed as exc:
+            stats.failed_iterations += exc.iterations
+            raise
+
+    solver._increment = record
+    with pytest.raises(ConvergenceError):
+        solver.run_step("crush and shear", target)
+    assert stats.failed_iterations == 8

@@ -38,6 +38,9 @@ class NewtonOptions:
     # the increments before it are a path to the step's end, and for frictionless elastic
     # contact their gaps need not be closed to the tolerance (each round costs Newton iterations)
     augment_each_increment: bool = True
+    # Newton iterations an augmentation round may take before it is given up (the state and
+    # multipliers before it kept); None: max_iterations
+    augment_max_iterations: int | None = None
     # Newton-Krylov correction: when an iteration reduces the residual by less than
     # ``krylov_when_ratio``, the step solves the true linearisation (GMRES on finite-difference
     # Jacobian products, preconditioned by the assembled tangent) with up to ``krylov_vectors``
@@ -63,6 +66,8 @@ class StepStats:
     cutbacks: int = 0
     augmentations: int = 0
     augmentation_failures: int = 0
+    # Newton iterations of increments and augmentation rounds that failed (not in the records)
+    failed_iterations: int = 0
     seconds: float = 0.0
     linear_seconds: float = 0.0
 
@@ -76,9 +81,10 @@ class StepStats:
 
 
 class _IncrementFailed(Exception):
-    def __init__(self, reason: str, inverted: tuple[int, float] | None = None) -> None:
+    def __init__(self, reason: str, inverted: tuple[int, float] | None = None, iterations: int = 0) -> None:
         super().__init__(reason)
         self.inverted = inverted
+        self.iterations = iterations
 
 
 class NewtonSolver:
@@ -186,8 +192,20 @@ class NewtonSolver:
     def _norm_free(self, r: np.ndarray) -> float:
         return float(np.linalg.norm(r[self.free]))
 
-    def _increment(self, target: LoadState, stats: StepStats, t: float) -> IncrementRecord:
+    def _increment(self, target: LoadState, stats: StepStats, t: float, max_iterations: int | None = None
+                   ) -> IncrementRecord:  # fmt: skip
+        """One increment to ``target``; ``max_iterations`` caps its Newton iterations (default
+        the options'). A failure carries the iterations it spent."""
+        try:
+            return self._increment_iterations(target, stats, t, max_iterations or self.options.max_iterations)
+        except _IncrementFailed as exc:
+            exc.iterations = self._spent
+            raise
+
+    def _increment_iterations(self, target: LoadState, stats: StepStats, t: float, max_iterations: int
+                              ) -> IncrementRecord:  # fmt: skip
         opt = self.options
+        self._spent = 0
         prob = self.problem
         u = self.u.copy()
         # predictor: move constrained dofs to their targets, correct the free ones linearly
@@ -211,7 +229,8 @@ class NewtonSolver:
         residuals: list[float] = []
         lin: list[int] = [lits]
         reference = max(np.linalg.norm(target.force), 1e-300)
-        for it in range(1, opt.max_iterations + 1):
+        for it in range(1, max_iterations + 1):
+            self._spent = it
             ev = prob.evaluate(u, target, want_tangent=True)
             if ev.inverted:
                 raise _IncrementFailed("inverted element", ev.inverted)
@@ -224,7 +243,7 @@ class NewtonSolver:
             if rnorm <= opt.rtol * reference or rnorm <= opt.atol:
                 self.u, self.last = u, ev
                 return IncrementRecord(t, it, residuals, lin)
-            if it == opt.max_iterations or not np.isfinite(rnorm) or rnorm > 1e8 * reference:
+            if it == max_iterations or not np.isfinite(rnorm) or rnorm > 1e8 * reference:
                 break
             du, lits = self._solve(-ev.residual, stats)
             du = np.where(self.free, du, 0.0)
@@ -237,7 +256,7 @@ class NewtonSolver:
         worst = int(np.argmax(np.linalg.norm(r, axis=1)))
         where = self.describe_node(worst) if self.describe_node is not None else f"node {worst}"
         worst_text = f"largest {np.linalg.norm(r[worst]):.3e} N (N mm on a rotation) at {where}"
-        raise _IncrementFailed(f"no convergence in {opt.max_iterations} iterations (residual {residuals[-1]:.3e} N, "
+        raise _IncrementFailed(f"no convergence in {max_iterations} iterations (residual {residuals[-1]:.3e} N, "
                                f"{worst_text})")  # fmt: skip
 
     def _line_search(self, u: np.ndarray, du: np.ndarray, ev: Evaluation, target: LoadState) -> np.ndarray:
@@ -305,6 +324,7 @@ class NewtonSolver:
             try:
                 rec = self._increment(start.blend(target, t), stats, t)
             except _IncrementFailed as exc:
+                stats.failed_iterations += exc.iterations
                 stats.cutbacks += 1
                 if stats.cutbacks > opt.max_cutbacks or dt / 2 < opt.min_increment:
                     stats.seconds = time.perf_counter() - t0
@@ -324,9 +344,10 @@ class NewtonSolver:
                 # augmented Lagrangian: same load, updated contact multipliers
                 rounds += 1
                 try:
-                    more = self._increment(start.blend(target, t), stats, t)
-                except _IncrementFailed:
+                    more = self._increment(start.blend(target, t), stats, t, opt.augment_max_iterations)
+                except _IncrementFailed as exc:
                     # keep the last converged state and its multipliers (gaps just above tolerance)
+                    stats.failed_iterations += exc.iterations
                     stats.augmentation_failures += 1
                     self._restore_multipliers(saved)
                     self.last = self.problem.evaluate(self.u, start.blend(target, t), want_tangent=False)

@@ -127,7 +127,9 @@ class KneeRun:
             raise
         self.log.append({"step": name, "newton_iterations": stats.newton_iterations,
                          "linear_iterations": stats.linear_iterations, "augmentations": stats.augmentations,
-                         "cutbacks": stats.cutbacks, "seconds": time.perf_counter() - t0})  # fmt: skip
+                         "cutbacks": stats.cutbacks, "augmentation_failures": stats.augmentation_failures,
+                         "failed_newton_iterations": stats.failed_iterations,
+                         "seconds": time.perf_counter() - t0})  # fmt: skip
         return stats
 
     def solve_level(self, name: str, target, increments: int = 1, least_share: float = 1.0) -> tuple[int, float]:
