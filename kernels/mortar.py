@@ -162,6 +162,32 @@ def _block(m: mat99d, i: int, j: int):
     return b
 
 
+@wp.func
+def _point_shape(px: vec8d, py: vec8d, i: int, r: int, bx: wp.float64, cx: wp.float64, cy: wp.float64, ks: int):
+    """Point r of the interior three-point rule (barycentric (2/3, 1/6, 1/6) and its rotations)
+    on fan triangle (0, i, i + 1) of the overlap polygon, as shape values of the slave quad's
+    nodes (its place on slave triangle ks, whose frame has b at (bx, 0) and c at (cx, cy))."""
+    l0 = wp.float64(1.0) / wp.float64(6.0)
+    l1 = wp.float64(1.0) / wp.float64(6.0)
+    l2 = wp.float64(1.0) / wp.float64(6.0)
+    if r == 0:
+        l0 = wp.float64(2.0) / wp.float64(3.0)
+    elif r == 1:
+        l1 = wp.float64(2.0) / wp.float64(3.0)
+    else:
+        l2 = wp.float64(2.0) / wp.float64(3.0)
+    ux = l0 * px[0] + l1 * px[i] + l2 * px[i + 1]
+    uy = l0 * py[0] + l1 * py[i] + l2 * py[i + 1]
+    lc = uy / cy
+    lb = (ux - cx * lc) / bx
+    la = wp.float64(1.0) - lb - lc
+    quarter = lc * wp.float64(0.25)
+    nsh = wp.vec4d(quarter, quarter, quarter, quarter)
+    nsh[ks] = nsh[ks] + la
+    nsh[(ks + 1) % 4] = nsh[(ks + 1) % 4] + lb
+    return nsh
+
+
 @wp.kernel(enable_backward=False)
 def mortar_segments(
     master_quads: wp.array2d(dtype=wp.int32),
@@ -219,27 +245,8 @@ def mortar_segments(
         ey0 = py[i] - py[0]
         tri_area = wp.abs(wp.float64(0.5) * (ex0 * (py[i + 1] - py[0]) - (px[i + 1] - px[0]) * ey0))
         for r in range(3):
-            # interior three-point rule: barycentric (2/3, 1/6, 1/6) and its rotations
-            l0 = wp.float64(1.0) / wp.float64(6.0)
-            l1 = wp.float64(1.0) / wp.float64(6.0)
-            l2 = wp.float64(1.0) / wp.float64(6.0)
-            if r == 0:
-                l0 = wp.float64(2.0) / wp.float64(3.0)
-            elif r == 1:
-                l1 = wp.float64(2.0) / wp.float64(3.0)
-            else:
-                l2 = wp.float64(2.0) / wp.float64(3.0)
-            ux = l0 * px[0] + l1 * px[i] + l2 * px[i + 1]
-            uy = l0 * py[0] + l1 * py[i] + l2 * py[i + 1]
+            nsh = _point_shape(px, py, i, r, bx, cx, cy, ks)
             w = tri_area / wp.float64(3.0) * ratio
-            # the point's place on the slave triangle, as shape values of the slave quad's nodes
-            lc = uy / cy
-            lb = (ux - cx * lc) / bx
-            la = wp.float64(1.0) - lb - lc
-            quarter = lc * wp.float64(0.25)
-            nsh = wp.vec4d(quarter, quarter, quarter, quarter)
-            nsh[ks] = nsh[ks] + la
-            nsh[(ks + 1) % 4] = nsh[(ks + 1) % 4] + lb
             x = wp.vec3d()
             lam = wp.float64(0.0)
             for a in range(4):
@@ -406,25 +413,8 @@ def segment_forces(x: mat83d, lam: vec4d, ks: int, km: int, ref_area: wp.float64
         ey0 = py[i] - py[0]
         tri_area = wp.abs(wp.float64(0.5) * (ex0 * (py[i + 1] - py[0]) - (px[i + 1] - px[0]) * ey0))
         for r in range(3):
-            l0 = wp.float64(1.0) / wp.float64(6.0)
-            l1 = wp.float64(1.0) / wp.float64(6.0)
-            l2 = wp.float64(1.0) / wp.float64(6.0)
-            if r == 0:
-                l0 = wp.float64(2.0) / wp.float64(3.0)
-            elif r == 1:
-                l1 = wp.float64(2.0) / wp.float64(3.0)
-            else:
-                l2 = wp.float64(2.0) / wp.float64(3.0)
-            ux = l0 * px[0] + l1 * px[i] + l2 * px[i + 1]
-            uy = l0 * py[0] + l1 * py[i] + l2 * py[i + 1]
+            nsh = _point_shape(px, py, i, r, bx, cx, cy, ks)
             w = tri_area / wp.float64(3.0) * ratio
-            lc = uy / cy
-            lb = (ux - cx * lc) / bx
-            la = wp.float64(1.0) - lb - lc
-            quarter = lc * wp.float64(0.25)
-            nsh = wp.vec4d(quarter, quarter, quarter, quarter)
-            nsh[ks] = nsh[ks] + la
-            nsh[(ks + 1) % 4] = nsh[(ks + 1) % 4] + lb
             xp = wp.vec3d()
             lm = wp.float64(0.0)
             for a in range(4):

@@ -163,6 +163,33 @@ def test_a_perturbed_residual_reuses_the_last_search():
     assert pair.passes[0].n_segments != n
 
 
+def _segment_system(slave, master, overlap_tangent, multipliers, smoothing=0.0, reach=2.0):
+    """Forces and tangent of one slave quad against one master quad as functions of the 24
+    node coordinates (search ``reach`` mm)."""
+    pts = np.vstack([slave, master])
+    sl = ContactSurface("s", np.array([[0, 1, 2, 3]]), pts, "cpu")
+    ms = ContactSurface("m", np.array([[4, 5, 6, 7]]), pts, "cpu")
+    mp = MortarPass(sl, ms, 1.0, 10.0, 10.0, smoothing=smoothing, overlap_tangent=overlap_tangent)
+    mp.multiplier.assign(np.asarray(multipliers, float))
+    x_ref = wp.array(pts, dtype=wp.vec3d)
+
+    def evaluate(u):
+        d = wp.array(u.reshape(8, 3), dtype=wp.vec3d)
+        sl.refit(x_ref, d)
+        ms.refit(x_ref, d)
+        mp.evaluate(x_ref, d, reach)
+        conn, fe, ke = mp.cells()
+        f, k = np.zeros(24), np.zeros((24, 24))
+        dofs = (3 * conn[:, :, None] + np.arange(3)).reshape(len(conn), 24)
+        blocks = ke.reshape(len(conn), 8, 8, 3, 3).transpose(0, 1, 3, 2, 4).reshape(len(conn), 24, 24)
+        for q in range(len(conn)):
+            np.add.at(f, dofs[q], fe[q].ravel())
+            k[np.ix_(dofs[q], dofs[q])] += blocks[q]
+        return f, k
+
+    return evaluate, mp
+
+
 @pytest.mark.parametrize("smoothing", [0.0, 0.03])
 def test_mortar_segment_tangent_against_finite_differences(smoothing):
     """A tilted slave quad inside one master triangle (so the overlap polygons are the slave's
@@ -174,25 +201,7 @@ def test_mortar_segment_tangent_against_finite_differences(smoothing):
     slave = np.array([[0.45, 0.1, 0], [0.55, 0.1, 0], [0.55, 0.2, 0], [0.45, 0.2, 0]], float)
     master = np.array([[0, 0, 0.01], [0, 1, 0.01], [1, 1, 0.01], [1, 0, 0.01]], float)  # outward: -z
     pts = np.vstack([slave, master]) + rng.normal(scale=0.002, size=(8, 3))
-    sl = ContactSurface("s", np.array([[0, 1, 2, 3]]), pts, "cpu")
-    ms = ContactSurface("m", np.array([[4, 5, 6, 7]]), pts, "cpu")
-    mp = MortarPass(sl, ms, 1.0, 10.0, 10.0, smoothing=smoothing)
-    mp.multiplier.assign(np.array([0.3, 0.1, 0.2, 0.25]))
-    x_ref = wp.array(pts, dtype=wp.vec3d)
-
-    def evaluate(u):
-        d = wp.array(u.reshape(8, 3), dtype=wp.vec3d)
-        sl.refit(x_ref, d)
-        ms.refit(x_ref, d)
-        mp.evaluate(x_ref, d, 0.5)
-        conn, fe, ke = mp.cells()
-        f, k = np.zeros(24), np.zeros((24, 24))
-        dofs = (3 * conn[:, :, None] + np.arange(3)).reshape(len(conn), 24)
-        blocks = ke.reshape(len(conn), 8, 8, 3, 3).transpose(0, 1, 3, 2, 4).reshape(len(conn), 24, 24)
-        for q in range(len(conn)):
-            np.add.at(f, dofs[q], fe[q].ravel())
-            k[np.ix_(dofs[q], dofs[q])] += blocks[q]
-        return f, k
+    evaluate, mp = _segment_system(pts[:4], pts[4:], False, [0.3, 0.1, 0.2, 0.25], smoothing=smoothing, reach=0.5)
 
     u = np.zeros(24)
     u[2:12:3] = 0.02  # the slave nodes 0.01 mm into the master
@@ -202,33 +211,6 @@ def test_mortar_segment_tangent_against_finite_differences(smoothing):
     fd = np.stack([(evaluate(u + h * e)[0] - evaluate(u - h * e)[0]) / (2 * h) for e in np.eye(24)], axis=1)
     assert np.abs(fd - k).max() < 1e-8 * np.abs(k).max()
     assert np.allclose(k, k.T, atol=1e-12)
-
-
-def _segment_system(slave, master, overlap_tangent, multipliers):
-    """Forces and tangent of one slave quad against one master quad as functions of the 24
-    node coordinates."""
-    pts = np.vstack([slave, master])
-    sl = ContactSurface("s", np.array([[0, 1, 2, 3]]), pts, "cpu")
-    ms = ContactSurface("m", np.array([[4, 5, 6, 7]]), pts, "cpu")
-    mp = MortarPass(sl, ms, 1.0, 10.0, 10.0, overlap_tangent=overlap_tangent)
-    mp.multiplier.assign(np.asarray(multipliers, float))
-    x_ref = wp.array(pts, dtype=wp.vec3d)
-
-    def evaluate(u):
-        d = wp.array(u.reshape(8, 3), dtype=wp.vec3d)
-        sl.refit(x_ref, d)
-        ms.refit(x_ref, d)
-        mp.evaluate(x_ref, d, 2.0)
-        conn, fe, ke = mp.cells()
-        f, k = np.zeros(24), np.zeros((24, 24))
-        dofs = (3 * conn[:, :, None] + np.arange(3)).reshape(len(conn), 24)
-        blocks = ke.reshape(len(conn), 8, 8, 3, 3).transpose(0, 1, 3, 2, 4).reshape(len(conn), 24, 24)
-        for q in range(len(conn)):
-            np.add.at(f, dofs[q], fe[q].ravel())
-            k[np.ix_(dofs[q], dofs[q])] += blocks[q]
-        return f, k
-
-    return evaluate, mp
 
 
 def test_overlap_tangent_includes_the_overlaps_motion():
