@@ -149,10 +149,8 @@ def boundary_merge(local_quads: np.ndarray, n: int, merge: bool) -> tuple[sp.csr
     nb = q[:, pairs[:, 0]].ravel()
     na = q[:, pairs[:, 1]].ravel()
     keep = boundary[nb] & ~boundary[na]
-    link = sp.csr_matrix((np.ones(int(keep.sum())), (nb[keep], na[keep])), shape=(n, n))
-    link.data[:] = 1.0  # duplicates (shared by two faces) count once
-    link.sum_duplicates()
-    link.data[:] = 1.0
+    link = sp.csr_matrix((np.ones(int(keep.sum())), (nb[keep], na[keep])), shape=(n, n))  # sums duplicates
+    link.data[:] = 1.0  # a pair shared by two faces counts once
     degree = np.asarray(link.sum(axis=1)).ravel()
     merged = boundary & (degree > 0)
     share = sp.diags(np.where(merged, 1.0 / np.maximum(degree, 1.0), 0.0)) @ link  # rows: merged b
