@@ -48,6 +48,9 @@ class KneeRunOptions:
     settle_force_N: float = 0.2
     settle_moment_Nmm: float = 20.0
     settle_passes: int = 3
+    # near a limit point, tightening a settled level can move the bodies onto the springs again
+    # (``reach_tightened``): they are released and the level tightened again, this many rounds
+    release_rounds: int = 3
     # a level that load control cannot reach, because the joint snaps through a limit point of
     # its rotational stability, is traversed quasi-statically (``KneeRun.traverse``): springs
     # of traverse_stiffness (N/mm, N mm/rad) at the start, anchored at the last equilibrium and
@@ -179,6 +182,22 @@ class KneeRun:
             solves += self.traverse(name, target, 1, "settling left the springs loaded")
             passes += self.settle(name, target)
         return solves, passes, share
+
+    def reach_tightened(self, name: str, target, increments: int = 1) -> tuple[int, int, bool]:
+        """``reach_released``, then ``tighten``, as the passive studies solve each level. Near a
+        limit point of the joint, the equilibrium at the study tolerance can lie far from the
+        exact one: a residual r leaves a body r/k from it, and the stiffness k falls towards zero
+        there. Tightening then moves the bodies on, onto the springs again; they are released
+        again and the level tightened again, up to ``release_rounds`` rounds. Returns the solves
+        logged (tightening included), the settle passes and whether the last tightening reached
+        the final tolerance."""
+        solves, passes, _ = self.reach_released(name, target, increments)
+        tight, rounds = self.tighten(name, target), 1
+        while not self.springs_released() and rounds < self.options.release_rounds:
+            more, more_passes, _ = self.reach_released(name, target)
+            solves, passes = solves + more, passes + more_passes
+            tight, rounds = self.tighten(name, target), rounds + 1
+        return solves + rounds, passes, tight
 
     def traverse(self, name: str, target, increments: int, failure: str = "") -> int:
         """Reach ``target`` from the last equilibrium through a snap-through, quasi-statically.

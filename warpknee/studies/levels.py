@@ -1,7 +1,8 @@
 """The load-level loop the passive studies share: solve each level from the last (through a
 limit point with stiffened springs if load control fails there), settle the stabilising
-springs, tighten the level to the final tolerance, record it, report it, draw its pressure
-maps and write summary.json, stopping at the first level that does not converge."""
+springs, tighten the level to the final tolerance (releasing the springs again if that loads
+them), record it, report it, draw its pressure maps and write summary.json, stopping at the
+first level that does not converge."""
 
 from __future__ import annotations
 
@@ -42,9 +43,8 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
     figures: dict[str, str] = {}
     try:
         for lv in levels:
-            solves, passes, _ = run.reach_released(lv.name, lv.target, increments=lv.increments)
-            tight = run.tighten(lv.name, lv.target)
-            level = {x_key: float(lv.value), **level_record(run, lv.axial_N, solves + passes + 1, passes),
+            solves, passes, tight = run.reach_tightened(lv.name, lv.target, increments=lv.increments)
+            level = {x_key: float(lv.value), **level_record(run, lv.axial_N, solves + passes, passes),
                      "tightened": tight}  # fmt: skip
             if extra is not None:
                 extra(level)
