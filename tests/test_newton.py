@@ -124,6 +124,33 @@ def test_line_search_stops_near_the_energy_minimum_along_a_stiffening_step():
     assert reaction == pytest.approx(24.0, rel=1e-8)
 
 
+def test_line_search_out_of_evaluations_returns_a_tested_state_that_does_not_invert():
+    """A block crushed by 50 MPa nominal (five times E): the first Newton step inverts elements
+    from 15 % of its length. Bisection towards that bound runs out of its evaluations with
+    the next point untested; the search returns the last tested length that neither inverts
+    an element nor raises the energy, for every evaluation budget that tests one."""
+    mesh, top, _ = _block(0.0)
+    fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
+    fixed[np.isclose(mesh.points[:, 2], 0.0)] = True
+    solver = make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
+    prob = solver.problem
+    target = prob.zero_loads()
+    target.force[top, 2] = -200.0 / top.sum()
+    u0 = np.zeros((prob.n, 3))
+    ev = prob.evaluate(u0, target, want_tangent=True)
+    du, _ = solver._solve(-ev.residual, StepStats("first step"))
+    du = np.where(solver.free, du, 0.0)
+    assert prob.evaluate(u0 + 0.2 * du, target, want_tangent=False).inverted
+    assert not prob.evaluate(u0 + 0.1 * du, target, want_tangent=False).inverted
+    s0 = float(np.sum(du * ev.residual))
+    for evaluations in range(5, 10):  # 1, 1/2, 1/4 and 1/8 invert; 1/16 is the first that does not
+        solver.options.line_search_evaluations = evaluations
+        u1 = solver._line_search(u0, du, ev, target)
+        trial = prob.evaluate(u1, target, want_tangent=False)
+        assert not trial.inverted, evaluations
+        assert s0 < np.sum(du * trial.residual) < 0.0 and np.abs(u1).max() >= 0.0625 * np.abs(du).max()
+
+
 def test_iterations_of_failed_increments_are_counted():
     """Newton iterations spent in increments that fail are counted (``failed_iterations``), not
     lost: two iterations cannot finish 20 % compression with shear in one increment, so a step

@@ -264,7 +264,9 @@ class NewtonSolver:
         step if |s(1)| <= line_search_tolerance |s(0)|, else regula falsi on the bracket
         [last a with s < 0, first a with s > 0]. A loose tolerance lets a step overshoot the
         minimum along a soft, stiffening mode (a tibia sliding on its plateaus) by nearly a
-        factor of two, and the iterates then rock from side to side."""
+        factor of two, and the iterates then rock from side to side. A step length that inverts
+        an element bounds the bracket from above; a search that runs out of evaluations there
+        returns its last tested length that did not."""
         s0 = float(np.sum(du * ev.residual))
         eta = self.options.line_search_tolerance
         lo, s_lo = 0.0, s0
@@ -291,6 +293,11 @@ class NewtonSolver:
             else:
                 alpha = lo + (hi - lo) * s_lo / (s_lo - s_hi)
                 alpha = float(np.clip(alpha, lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo)))
+        if s_hi is None and lo > 0.0:
+            # out of evaluations with the bracket's far end inverted: the next bisection point
+            # is untested and may invert too (a crushed element ends the increment); the near
+            # end is a tested state that lowers the energy
+            return u + lo * du
         return u + alpha * du
 
     def _multipliers(self) -> list:
