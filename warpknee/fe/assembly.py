@@ -20,12 +20,30 @@ class GatherAssembler:
         self.device = device
         self.n_nodes = pattern.n_nodes
         self.n_blocks = pattern.n_blocks
+        self._keys = pattern.keys()
+        self._offsets = bmap.offsets
         self.block_offsets = wp.array(bmap.offsets, dtype=wp.int32, device=device)
         self.block_slots = wp.array(bmap.slots, dtype=wp.int32, device=device)
         self.block_left = wp.array(bmap.left, dtype=wp.int32, device=device)
         self.block_right = wp.array(bmap.right, dtype=wp.int32, device=device)
         self.node_offsets = wp.array(nmap.offsets, dtype=wp.int32, device=device)
         self.node_slots = wp.array(nmap.slots, dtype=wp.int32, device=device)
+
+    def move_to(self, pattern: BlockPattern) -> None:
+        """Gather into ``pattern``, a superset of the current one (contact grew it). Its keys
+        keep their order, so each block's contributions keep theirs: only the offsets move,
+        and the family's contributions need not be sorted again."""
+        keys = pattern.keys()
+        where = np.searchsorted(keys, self._keys)
+        if np.any(keys[np.minimum(where, len(keys) - 1)] != self._keys):
+            raise ValueError("the new pattern must hold every block of the old one")
+        counts = np.zeros(pattern.n_blocks, dtype=np.int64)
+        counts[where] = np.diff(self._offsets)
+        offsets = np.zeros(pattern.n_blocks + 1, dtype=np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        self._keys, self._offsets = keys, offsets.astype(np.int32)
+        self.n_blocks = pattern.n_blocks
+        self.block_offsets = wp.array(self._offsets, dtype=wp.int32, device=self.device)
 
     def vectors(self, local: wp.array, out: wp.array) -> None:
         """out[n] = sum of the family's local vectors at node n (no rigid reduction)."""

@@ -16,7 +16,7 @@ from .assembly import GatherAssembler
 from .matrix import BlockMatrix
 from .rigid import RigidCoupling
 from .solid import HexSolid, rigid_body_modes
-from .sparsity import build_pattern, expand_contributions
+from .sparsity import expand_contributions, pattern_from_keys, pattern_keys
 from .springs import SpringSet
 
 
@@ -102,10 +102,12 @@ class StaticProblem:
         self.contact = next((f for f in self.families if getattr(f, "dynamic", False)), None)
         self.families = [f for f in self.families if f is not self.contact]
         self._slave_args = (rigid.slave_of, rigid.t_base, rigid.r_base) if rigid else (None, 0, 0)
-        seed = []
+        seed = np.zeros(0, dtype=np.int64)
         if self.contact is not None:
             cand = self.contact.candidate_conn(x_ext)
-            seed = [expand_contributions(cand, *self._slave_args)] if len(cand) else []
+            if len(cand):
+                c = expand_contributions(cand, *self._slave_args)
+                seed = np.unique(c.rows * self.n + c.cols)
         # weak grounded springs on body dofs (index -> (N/mm, N mm/rad)): they keep a body whose
         # contacts are still open from floating; their forces are reported, and should be small
         self.body_springs = dict(body_springs or {})
@@ -125,21 +127,34 @@ class StaticProblem:
             self.kf_sym = wp.zeros((nf, 16), dtype=wp.mat33d, device=self.device)
             self.face_area = wp.zeros(nf, dtype=wp.float64, device=self.device)
 
-    def _build_assembly(self, extra: list) -> None:
-        """Pattern, matrix and gather maps for all fixed families plus ``extra`` contributions."""
-        mesh = self.solid.mesh
-        families = [(mesh.hexes, expand_contributions(mesh.hexes, *self._slave_args))]
-        if len(self.faces):
-            families.append((self.faces, expand_contributions(self.faces, *self._slave_args)))
-        for fam in self.families:
-            families.append((fam.conn, expand_contributions(fam.conn, *self._slave_args)))
-        self._extra_contributions = list(extra)
-        self.pattern = build_pattern(self.n, [c for _, c in families] + self._extra_contributions)
+    def _build_assembly(self, extra_keys: np.ndarray) -> None:
+        """Pattern, matrix and gather maps for all fixed families plus the contact blocks
+        ``extra_keys`` (sorted unique block keys, row * n + col). The first call builds the
+        fixed families' gather maps; a later one (contact grew the pattern) moves them onto the
+        larger pattern, which costs a search over the blocks instead of a sort of every
+        contribution."""
+        first = not hasattr(self, "_fixed_keys")
+        if first:
+            mesh = self.solid.mesh
+            families = [(mesh.hexes, expand_contributions(mesh.hexes, *self._slave_args))]
+            if len(self.faces):
+                families.append((self.faces, expand_contributions(self.faces, *self._slave_args)))
+            for fam in self.families:
+                families.append((fam.conn, expand_contributions(fam.conn, *self._slave_args)))
+            self._fixed_keys = pattern_keys(self.n, [c for _, c in families])
+        self._extra_keys = extra_keys
+        self.pattern = pattern_from_keys(self.n, np.union1d(self._fixed_keys, extra_keys))
         self.matrix = BlockMatrix(self.pattern, self.device)
-        gathers = [GatherAssembler(self.pattern, conn, c, self.device) for conn, c in families]
-        self.hex_gather = gathers.pop(0)
-        self.face_gather = gathers.pop(0) if len(self.faces) else None
-        self.family_gathers = gathers
+        if first:
+            gathers = [GatherAssembler(self.pattern, conn, c, self.device) for conn, c in families]
+            self.hex_gather = gathers.pop(0)
+            self.face_gather = gathers.pop(0) if len(self.faces) else None
+            self.family_gathers = gathers
+        else:
+            for gather in [self.hex_gather, self.face_gather, *self.family_gathers]:
+                if gather is not None:
+                    gather.move_to(self.pattern)
+        self.pattern_builds = getattr(self, "pattern_builds", 0) + 1
         rigid = self.rigid
         if rigid is not None and rigid.bodies:
             keys = self.pattern.keys()
@@ -162,17 +177,24 @@ class StaticProblem:
                 eye = np.eye(3)[None] * self._spring_k[:, None, None]
                 self._spring_blocks = wp.array(eye, dtype=wp.mat33d, device=self.device)
 
-    def _contact_blocks(self, conn: np.ndarray, ke: np.ndarray) -> bool:
-        """Add contact blocks to the matrix; False if the pattern had to grow (evaluate again)."""
+    def _contact_gather(self, conn: np.ndarray):
+        """Where the contact's local blocks go in the pattern, growing the pattern first if
+        some block is not in it yet (a contact cell that was not a candidate before): its
+        contributions, their destination blocks and the order that sorts them."""
         contrib = expand_contributions(conn, *self._slave_args)
         keys = self.pattern.keys()
         want = contrib.rows * self.n + contrib.cols
         dest = np.searchsorted(keys, want)
-        dest_clip = np.minimum(dest, len(keys) - 1)
-        if np.any(keys[dest_clip] != want):
-            self._build_assembly(self._extra_contributions + [contrib])
-            return False
-        order = np.argsort(dest, kind="stable")
+        missing = keys[np.minimum(dest, len(keys) - 1)] != want
+        if np.any(missing):
+            self._build_assembly(np.union1d(self._extra_keys, want[missing]))
+            keys = self.pattern.keys()
+            dest = np.searchsorted(keys, want)
+        return contrib, dest, np.argsort(dest, kind="stable")
+
+    def _add_contact_blocks(self, gather, ke: np.ndarray) -> None:
+        """Add the contact's local blocks ``ke`` to the matrix (``gather`` from _contact_gather)."""
+        contrib, dest, order = gather
         offsets = np.zeros(self.pattern.n_blocks + 1, dtype=np.int32)
         np.cumsum(np.bincount(dest, minlength=self.pattern.n_blocks), out=offsets[1:])
         d = self.device
@@ -188,7 +210,6 @@ class StaticProblem:
             self.matrix.values,
         ]
         wp.launch(ks.gather_blocks_transformed, dim=self.pattern.n_blocks, inputs=inputs, device=d)
-        return True
 
     def augment(self, round_: int) -> bool:
         """Augmented-Lagrangian update of the contact multipliers while the largest penetration
@@ -246,6 +267,19 @@ class StaticProblem:
         if worst[1] <= 0.0:
             nan = np.full((self.n, 3), np.nan)
             return Evaluation(nan, nan, nan, worst)
+        contact_gather, c_conn = None, None
+        if self.contact is not None:
+            t_contact = time.perf_counter()
+            last = self._searched_u
+            search = searched_at is None or last is None or not np.array_equal(searched_at, last)
+            self.contact.evaluate(self.x_ext, self.u, want_tangent, search)
+            if search:
+                self._searched_u = u.copy()
+            c_conn, c_fe, c_ke = self.contact.local(want_tangent)
+            if want_tangent and len(c_conn):
+                # before anything is assembled: a contact cell new to the pattern grows it
+                contact_gather = self._contact_gather(c_conn)
+            self.timing["contact_s"] += time.perf_counter() - t_contact
         if want_tangent and kin is not None:
             left, right = self.rigid.operators(*kin)
             self.left_ops.assign(left)
@@ -262,18 +296,10 @@ class StaticProblem:
             f_int += self.f_tmp.numpy()
             if want_tangent:
                 gather.blocks(fam.ke, self.matrix, self.left_ops, self.right_ops, add=True)
-        if self.contact is not None:
-            t_contact = time.perf_counter()
-            last = self._searched_u
-            search = searched_at is None or last is None or not np.array_equal(searched_at, last)
-            self.contact.evaluate(self.x_ext, self.u, want_tangent, search)
-            if search:
-                self._searched_u = u.copy()
-            c_conn, c_fe, c_ke = self.contact.local(want_tangent)
+        if c_conn is not None:
             np.add.at(f_int, c_conn.ravel(), c_fe.reshape(-1, 3))
-            if want_tangent and len(c_conn) and not self._contact_blocks(c_conn, c_ke):
-                return self._evaluate(u, loads, want_tangent)  # pattern grew: assemble again
-            self.timing["contact_s"] += time.perf_counter() - t_contact
+            if contact_gather is not None:
+                self._add_contact_blocks(contact_gather, c_ke)
         f_ext = np.array(loads.force, dtype=float)
         moments = np.zeros((0, 3))
         if self.rigid is not None and self.rigid.bodies:

@@ -88,11 +88,20 @@ def expand_contributions(conn: np.ndarray, slave_of: np.ndarray | None = None, t
     return Contributions(*(np.concatenate([p[i] for p in parts]) for i in range(5)))
 
 
-def build_pattern(n_nodes: int, families: list[Contributions]) -> BlockPattern:
-    """Union pattern of all contributions plus every diagonal block (constrained and slave rows
-    keep an identity there)."""
+def pattern_keys(n_nodes: int, families: list[Contributions]) -> np.ndarray:
+    """Sorted unique block keys (row * n_nodes + col) of the contributions plus every diagonal
+    block (constrained and slave rows keep an identity there)."""
     diag = np.arange(n_nodes, dtype=np.int64) * (n_nodes + 1)
-    keys = np.unique(np.concatenate([f.rows * n_nodes + f.cols for f in families] + [diag]))
+    return np.unique(np.concatenate([f.rows * n_nodes + f.cols for f in families] + [diag]))
+
+
+def build_pattern(n_nodes: int, families: list[Contributions]) -> BlockPattern:
+    """Union pattern of all contributions plus every diagonal block."""
+    return pattern_from_keys(n_nodes, pattern_keys(n_nodes, families))
+
+
+def pattern_from_keys(n_nodes: int, keys: np.ndarray) -> BlockPattern:
+    """The pattern of sorted unique block keys."""
     rows = (keys // n_nodes).astype(np.int32)
     cols = (keys % n_nodes).astype(np.int32)
     offsets = np.zeros(n_nodes + 1, dtype=np.int32)

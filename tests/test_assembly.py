@@ -1,0 +1,47 @@
+"""Block patterns and gather maps: a pattern grown by contact keeps every gather map exact."""
+
+import numpy as np
+import pytest
+
+from warpknee.fe.assembly import GatherAssembler
+from warpknee.fe.sparsity import expand_contributions, pattern_from_keys, pattern_keys
+from warpknee.geometry.generators import box_mesh
+
+
+def test_gather_maps_moved_to_a_grown_pattern_equal_maps_built_on_it():
+    """Hexahedra of a block, some of their nodes tied to a rigid body (so local blocks feed
+    body rows through the slave maps), gathered into their own pattern and then moved onto a
+    pattern grown by random extra blocks (as contact grows it): offsets, slots and slave maps
+    equal those of a gather built on the grown pattern from scratch, and no extra block gets a
+    contribution."""
+    mesh = box_mesh((3.0, 2.0, 1.0), (3, 2, 2))
+    n_mesh = mesh.n_nodes
+    slave_of = np.full(n_mesh + 2, -1)
+    slave_of[np.flatnonzero(np.isclose(mesh.points[:, 2], 1.0))] = 0  # the top face rides body 0
+    n = n_mesh + 2  # the body's translation and rotation nodes
+    contrib = expand_contributions(mesh.hexes, slave_of, n_mesh, n_mesh + 1)
+    keys = pattern_keys(n, [contrib])
+    small = pattern_from_keys(n, keys)
+    rng = np.random.default_rng(3)
+    extra = np.unique(rng.integers(0, n, 40) * n + rng.integers(0, n, 40))
+    grown = pattern_from_keys(n, np.union1d(keys, extra))
+    assert grown.n_blocks > small.n_blocks
+
+    moved = GatherAssembler(small, mesh.hexes, contrib, "cpu")
+    moved.move_to(grown)
+    fresh = GatherAssembler(grown, mesh.hexes, contrib, "cpu")
+    assert moved.n_blocks == fresh.n_blocks == grown.n_blocks
+    for name in ("block_offsets", "block_slots", "block_left", "block_right"):
+        assert np.array_equal(getattr(moved, name).numpy(), getattr(fresh, name).numpy()), name
+    counts = np.diff(moved.block_offsets.numpy())
+    new_blocks = ~np.isin(grown.keys(), keys)
+    assert new_blocks.any() and not counts[new_blocks].any()
+
+
+def test_moving_a_gather_map_to_a_pattern_without_its_blocks_is_refused():
+    mesh = box_mesh((1.0, 1.0, 1.0), (2, 1, 1))
+    contrib = expand_contributions(mesh.hexes)
+    keys = pattern_keys(mesh.n_nodes, [contrib])
+    gather = GatherAssembler(pattern_from_keys(mesh.n_nodes, keys), mesh.hexes, contrib, "cpu")
+    with pytest.raises(ValueError, match="every block of the old one"):
+        gather.move_to(pattern_from_keys(mesh.n_nodes, keys[:-3]))
