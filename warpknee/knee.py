@@ -125,15 +125,17 @@ class Knee:
 
     def build(self, device: str = "cpu", body_fixed: dict | None = None, contact: ContactOptions | None = None,
               points: list[BodyPoint] | None = None, stabilization: dict | None = None,
-              symmetric_tangent: bool = True) -> ProblemLayout:  # fmt: skip
+              symmetric_tangent: bool = True, mean_dilatation: bool = True) -> ProblemLayout:  # fmt: skip
         """The FE problem of this knee. body_fixed: body name -> (translation axes, rotation
-        indices) held or prescribed (the femur is always fixed)."""
+        indices) held or prescribed (the femur is always fixed); mean_dilatation: the
+        locking-free hexahedron (False: full integration)."""
         fixed = {"femur": ([0, 1, 2], [0, 1, 2])}
         fixed.update(body_fixed or {})
         return build_problem(
             self.mesh, self.materials, device, bodies=self.bodies, ligaments=self.ligaments, points=points,
             body_fixed=fixed, fibrils=self.fibrils, membranes=self.membranes,
             contact=self.contact_list(contact), body_springs=stabilization, symmetric_tangent=symmetric_tangent,
+            mean_dilatation=mean_dilatation,
         )  # fmt: skip
 
     def counts(self) -> dict:

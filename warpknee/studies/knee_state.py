@@ -38,6 +38,11 @@ class KneeRunOptions:
     # mortar tangent with the overlaps' motion (ContactOptions.overlap_tangent): on the loaded
     # stance instants the analytic blocks were off by 37 % along Newton's direction
     overlap_tangent: bool = True
+    # the hexahedra: mean dilatation (locking-free) or full integration. Mean dilatation resists
+    # only the element's mean volume change, so under a concentrated contact a Gauss point's
+    # volume can collapse: at 25 % stance it fell to 0.40 and an element of the medial femoral
+    # cartilage inverted in the first muscle step, which completes with full integration
+    mean_dilatation: bool = True
     # augmented-Lagrangian rounds after every increment of a step, or only after its last
     augment_each_increment: bool = False
     # weak grounded springs on the free bodies (N/mm, N mm/rad): they hold a body whose contacts
@@ -93,7 +98,7 @@ class KneeRun:
                                  merge_boundary=options.merge_boundary,
                                  overlap_tangent=options.overlap_tangent)  # fmt: skip
         layout = knee.build(options.device, body_fixed={"tibia": held}, contact=contact, points=points,
-                            stabilization=stab)  # fmt: skip
+                            stabilization=stab, mean_dilatation=options.mean_dilatation)  # fmt: skip
         prob = layout.problem
         solver = NewtonSolver(
             prob,
