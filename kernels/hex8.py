@@ -1,14 +1,21 @@
 """Eight-node hexahedron: internal force, consistent tangent, energy and stress recovery.
 
-Two formulations share one kernel:
+Two formulations, and blends of them, share one kernel, set by ``mean_dilatation`` (m, the
+share of the volumetric potential taken on the element's mean dilatation):
 
-* ``mean_dilatation = 1`` (default): the Q1/P0 mean-dilatation element. The volumetric potential
-  is evaluated once per element at theta = v_e / V_e (current over reference volume) and the rest
-  of the energy at the 2x2x2 Gauss points. It is the displacement form of the three-field
+* ``m = 1`` (default): the Q1/P0 mean-dilatation element. The volumetric potential is evaluated
+  once per element at theta = v_e / V_e (current over reference volume) and the rest of the
+  energy at the 2x2x2 Gauss points. It is the displacement form of the three-field
   Simo-Taylor-Pister element with element-constant pressure and dilatation, so it is free of
   volumetric locking, exact for homogeneous states and has a *symmetric* consistent tangent
-  (unlike F-bar), which keeps PCG applicable.
-* ``mean_dilatation = 0``: the plain fully integrated element, kept as the locking reference.
+  (unlike F-bar), which keeps PCG applicable. It resists only the element's mean volume change:
+  under a concentrated contact load one Gauss point's volume can collapse while another's grows.
+* ``m = 0``: the plain fully integrated element (the volumetric potential at each Gauss point),
+  kept as the locking reference.
+* ``0 < m < 1``: the energy m V U(theta) + (1 - m) sum_q w_q U(J_q). Each part is exact for
+  homogeneous states and has its own consistent tangent, so the blend keeps both properties;
+  the Gauss points feel (1 - m) of the bulk modulus, which stops their volumes collapsing and
+  locks far less than full integration.
 
 Node order is VTK's (0-3 bottom face counter-clockwise, 4-7 top). Lengths in mm, stresses in MPa.
 """
@@ -124,7 +131,7 @@ def hex_local(
     disp: wp.array(dtype=wp.vec3d),
     model: wp.array(dtype=wp.int32),
     params: wp.array2d(dtype=wp.float64),
-    mean_dilatation: int,
+    mean_dilatation: wp.float64,
     want_tangent: int,
     fe: wp.array2d(dtype=wp.vec3d),
     ke: wp.array2d(dtype=wp.mat33d),
@@ -177,10 +184,14 @@ def hex_local(
     e_tot = wp.float64(0.0)
     u1_el = wp.float64(0.0)
     u2_el = wp.float64(0.0)
-    if mean_dilatation != 0:
+    m_el = mean_dilatation  # share of the volumetric potential on the mean dilatation
+    m_pt = wp.float64(1.0) - m_el  # and on the Gauss points
+    if m_el > wp.float64(0.0):
         theta = vol_cur / vol_ref
         u0, u1_el, u2_el = vol_law(mdl, theta, kvol)
-        e_tot += vol_ref * u0
+        u1_el = m_el * u1_el
+        u2_el = m_el * u2_el
+        e_tot += vol_ref * m_el * u0
         for a in range(8):
             fe[e, a] = wp.vec3d(dv[3 * a], dv[3 * a + 1], dv[3 * a + 2]) * u1_el
 
@@ -194,18 +205,18 @@ def hex_local(
         jf = wp.determinant(f)
         wa, p, amat = dev_law(mdl, f, mu, alpha)
         e_tot += wa * w0
-        if mean_dilatation == 0:
+        if m_pt > wp.float64(0.0):
             u0, u1, u2 = vol_law(mdl, jf, kvol)
-            pv, av = vol_point_stress_tangent(f, u1, u2)
+            pv, av = vol_point_stress_tangent(f, m_pt * u1, m_pt * u2)
             p += pv
             amat += av
-            e_tot += u0 * w0
+            e_tot += m_pt * u0 * w0
         geo = wp.float64(0.0)
-        if mean_dilatation != 0:
-            geo = u1_el * jf * w0  # element-constant pressure U'(theta) acting on this point's volume
+        if m_el > wp.float64(0.0):
+            geo = u1_el * jf * w0  # element-constant pressure m U'(theta) acting on this point's volume
         add_gauss_point(fe, ke, e, xi, j0it, w0, p, amat, want_tangent, geo, wp.transpose(wp.inverse(f)))
     energy[e] = e_tot
-    if want_tangent != 0 and mean_dilatation != 0:
+    if want_tangent != 0 and m_el > wp.float64(0.0):
         c = u2_el / vol_ref
         for a in range(8):
             dva = wp.vec3d(dv[3 * a], dv[3 * a + 1], dv[3 * a + 2])
@@ -241,7 +252,7 @@ def hex_stress(
     disp: wp.array(dtype=wp.vec3d),
     model: wp.array(dtype=wp.int32),
     params: wp.array2d(dtype=wp.float64),
-    mean_dilatation: int,
+    mean_dilatation: wp.float64,
     cauchy: wp.array(dtype=wp.mat33d),
     log_strain: wp.array(dtype=wp.mat33d),
     jac: wp.array(dtype=wp.float64),
@@ -273,11 +284,9 @@ def hex_stress(
         jf = wp.determinant(f)
         wa, p, amat = dev_law(mdl, f, mu, alpha)
         s = p * wp.transpose(f) / jf
-        if mean_dilatation != 0:
-            s += u1_el * wp.identity(n=3, dtype=wp.float64)
-        else:
-            v0, v1, v2 = vol_law(mdl, jf, kvol)
-            s += v1 * wp.identity(n=3, dtype=wp.float64)
+        v0, v1, v2 = vol_law(mdl, jf, kvol)
+        vol = mean_dilatation * u1_el + (wp.float64(1.0) - mean_dilatation) * v1
+        s += vol * wp.identity(n=3, dtype=wp.float64)
         sig += s * w0
         lam, nv = eig_sym3(f * wp.transpose(f))
         h = wp.mat33d()

@@ -34,7 +34,7 @@ def element_local(x_ref, u, model, params, mean_dilatation, device="cpu"):
         inputs=[conn, wp.array(x_ref, dtype=wp.vec3d, device=device), wp.array(u, dtype=wp.vec3d, device=device),
                 wp.array([model], dtype=wp.int32, device=device),
                 wp.array(np.asarray(params, dtype=float).reshape(1, 3), dtype=wp.float64, device=device),
-                int(mean_dilatation), 1, fe, ke, en, jm],
+                float(mean_dilatation), 1, fe, ke, en, jm],
         device=device,
     )  # fmt: skip
     k = ke.numpy()[0].reshape(8, 8, 3, 3).transpose(0, 2, 1, 3).reshape(24, 24)

@@ -28,7 +28,7 @@ def _fd_tangent(x, u, model, params, md, h=1e-6):
 
 
 @pytest.mark.parametrize("model,alpha", CASES)
-@pytest.mark.parametrize("mean_dilatation", [True, False])
+@pytest.mark.parametrize("mean_dilatation", [True, False, 0.7], ids=["mean-dilatation", "full", "blend-0.7"])
 def test_random_state(model, alpha, mean_dilatation, rng):
     x = UNIT_CUBE + 0.1 * rng.standard_normal((8, 3))
     u = 0.2 * rng.standard_normal((8, 3))

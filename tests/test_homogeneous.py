@@ -80,7 +80,7 @@ def test_follower_pressure_uniaxial(make):
 
 
 @pytest.mark.parametrize("make", MATERIALS, ids=["neo-hookean", "ogden-a2", "ogden-a6"])
-@pytest.mark.parametrize("mean_dilatation", [True, False])
+@pytest.mark.parametrize("mean_dilatation", [True, False, 0.7], ids=["mean-dilatation", "full", "blend-0.7"])
 def test_patch_test_distorted_mesh(make, mean_dilatation, rng):
     """Boundary nodes on an affine map: interior nodes and stresses reproduce it to round-off."""
     material = make(12.0, 0.49)

@@ -125,10 +125,11 @@ class Knee:
 
     def build(self, device: str = "cpu", body_fixed: dict | None = None, contact: ContactOptions | None = None,
               points: list[BodyPoint] | None = None, stabilization: dict | None = None,
-              symmetric_tangent: bool = True, mean_dilatation: bool = True) -> ProblemLayout:  # fmt: skip
+              symmetric_tangent: bool = True, mean_dilatation: bool | float = True) -> ProblemLayout:  # fmt: skip
         """The FE problem of this knee. body_fixed: body name -> (translation axes, rotation
         indices) held or prescribed (the femur is always fixed); mean_dilatation: the
-        locking-free hexahedron (False: full integration)."""
+        hexahedron's share of the volumetric potential on the mean dilatation (True: the
+        locking-free element, False: full integration, kernels/hex8.py)."""
         fixed = {"femur": ([0, 1, 2], [0, 1, 2])}
         fixed.update(body_fixed or {})
         return build_problem(

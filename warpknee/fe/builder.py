@@ -52,7 +52,7 @@ def build_problem(
     points: list[BodyPoint] | None = None,
     body_fixed: dict[str, tuple[list[int], list[int]]] | None = None,
     pressure_faces: np.ndarray | None = None,
-    mean_dilatation: bool = True,
+    mean_dilatation: bool | float = True,
     symmetric_tangent: bool = True,
     fibrils: list[HexFibrils] | None = None,
     membranes: list[Membranes] | None = None,

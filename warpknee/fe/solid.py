@@ -74,11 +74,16 @@ class HexSolid:
         model: np.ndarray,
         params: np.ndarray,
         device: str,
-        mean_dilatation: bool = True,
+        mean_dilatation: bool | float = True,
     ) -> None:
         self.mesh = mesh
         self.device = device
-        self.mean_dilatation = int(bool(mean_dilatation))
+        # share of the volumetric potential on the element's mean dilatation (kernels/hex8.py):
+        # True 1 (locking-free), False 0 (full integration), or a blend in between
+        share = float(mean_dilatation)
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"mean_dilatation must be a bool or a share in [0, 1], got {mean_dilatation!r}")
+        self.mean_dilatation = share
         m = mesh.n_elements
         self.conn = wp.array(mesh.hexes, dtype=wp.int32, device=device)
         self.x_ref = wp.array(mesh.points, dtype=wp.vec3d, device=device)
