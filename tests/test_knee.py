@@ -114,21 +114,23 @@ def test_reduced_compression_to_1000_N_obeys_the_statics_of_the_tibia(tmp_path):
     assert (tmp_path / "figures" / "plateau_pressure_1000N.png").exists()
 
 
-def test_the_knee_runs_with_either_hexahedron():
-    """``KneeRunOptions.mean_dilatation`` picks the knee's element: mean dilatation by default,
-    full integration on request. Full integration locks a little at the cartilage's and
-    menisci's nu = 0.45, so after the prestrain step the tibia has moved up by less (0.61
-    against 0.64 mm on this reduced knee), but by less than 10 % less."""
+def test_the_knee_runs_with_any_hexahedron_blend():
+    """``KneeRunOptions.mean_dilatation`` picks the knee's element: 0.9 of the volumetric
+    potential on the mean dilatation by default, or pure mean dilatation (1) or full
+    integration (0). Full integration locks a little at the cartilage's and menisci's
+    nu = 0.45, so after the prestrain step the tibia has moved up by less (0.61 against
+    0.64 mm on this reduced knee), but by less than 10 % less; the default lies between."""
     from warpknee.studies.knee_state import KneeRun, KneeRunOptions
 
+    assert KneeRunOptions().mean_dilatation == 0.9
     knee = _reduced()
     lift = []
-    for mean_dilatation in (True, False):
-        run = KneeRun.start(knee, KneeRunOptions(mean_dilatation=mean_dilatation))
-        assert run.layout.problem.solid.mean_dilatation == int(mean_dilatation)
+    for share in (1.0, 0.9, 0.0):
+        run = KneeRun.start(knee, KneeRunOptions(mean_dilatation=share))
+        assert run.layout.problem.solid.mean_dilatation == share
         run.solve("prestrain", run.loads(axial_N=20.0), 4)
         lift.append(run.solver.u[run.layout.translation_node("tibia"), 1])
-    assert 0.9 * lift[0] < lift[1] < lift[0]
+    assert 0.9 * lift[0] < lift[2] < lift[1] < lift[0]
 
 
 def test_the_traverse_reaches_the_equilibrium_load_control_reaches():

@@ -38,11 +38,13 @@ class KneeRunOptions:
     # mortar tangent with the overlaps' motion (ContactOptions.overlap_tangent): on the loaded
     # stance instants the analytic blocks were off by 37 % along Newton's direction
     overlap_tangent: bool = True
-    # the hexahedra: mean dilatation (locking-free) or full integration. Mean dilatation resists
-    # only the element's mean volume change, so under a concentrated contact a Gauss point's
-    # volume can collapse: at 25 % stance it fell to 0.40 and an element of the medial femoral
-    # cartilage inverted in the first muscle step, which completes with full integration
-    mean_dilatation: bool = True
+    # the hexahedra's share of the volumetric potential on the element's mean dilatation, the
+    # rest on the Gauss points (kernels/hex8.py; 1: locking-free, 0: full integration). Mean
+    # dilatation alone resists only the element's mean volume change, so under a concentrated
+    # contact a Gauss point's volume can collapse: at 25 % stance it fell to 0.40 and an element
+    # of the medial femoral cartilage inverted in the first muscle step, which completes with
+    # 0.9 (Gauss points at 0.45, a tip deflection within 4 % of the locking-free one at nu 0.45)
+    mean_dilatation: float = 0.9
     # augmented-Lagrangian rounds after every increment of a step, or only after its last
     augment_each_increment: bool = False
     # weak grounded springs on the free bodies (N/mm, N mm/rad): they hold a body whose contacts
