@@ -67,15 +67,18 @@ def test_instant_converges_and_balances_the_knee(study, knee):
 
 
 def test_driver_final_state_is_in_equilibrium(knee):
-    """The last FE state of a driven instant: its free residual is small against the loads and the
-    reactions at the prescribed rotations are the reported unbalanced moments."""
+    """The last FE state of a driven instant: its free residual is within Newton's tolerance of
+    the loads (the applied forces, or the reduced external forces or reactions where larger:
+    NewtonSolver's reference) and the reactions at the prescribed rotations are the reported
+    unbalanced moments."""
     d = InstantDriver(knee, load_cohort("normal"), 0.0, DriverOptions(mode="local"))
     res = d.solve()
     assert res.converged, res.message
     ev = d.run.solver.last
     prob = d.run.layout.problem
     free = ~prob.fixed
-    reference = max(np.linalg.norm(ev.external), np.linalg.norm(ev.internal[prob.fixed]))
+    applied = np.linalg.norm(d.run.solver.loads.force)
+    reference = max(applied, np.linalg.norm(ev.external), np.linalg.norm(ev.internal[prob.fixed]))
     assert np.linalg.norm(ev.residual[free]) <= d.options.run.rtol * reference
     # the tibia's forces balance: contact, ligaments, muscles and the distal wrench
     loads = np.linalg.norm(d.wrench.force_N) + sum(d.forces_N.values())
