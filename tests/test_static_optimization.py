@@ -95,3 +95,21 @@ def test_muscle_roles_are_physiological():
     assert s["VL"] > 100 and s["VIM"] > 100 and s["BFSH"] < 1.0
     s = solve_slsqp(_problem("normal", 75.0, "local")).as_dict()
     assert s["SO"] > 500 and s["TA"] < 1.0
+
+
+def test_a_problem_slsqp_cannot_finish_goes_to_cvxpy():
+    """SLSQP allowed two iterations gives up on 25 % stance (global mode); ``solve_muscles``
+    then returns cvxpy/Clarabel's answer to the same problem and says so, and takes SLSQP's
+    own when it converges."""
+    from warpknee.msk.optimize import solve_muscles
+
+    prob = _problem("normal", 25.0, "global")
+    with pytest.raises(RuntimeError, match="SLSQP did not converge"):
+        solve_slsqp(prob, max_iterations=2)
+    sol = solve_muscles(prob, max_iterations=2)
+    assert sol.method == "cvxpy after slsqp"
+    assert _rel(sol.forces_N, solve_cvxpy(prob).forces_N) <= 1e-9
+    assert sol.max_residual_Nm < 1e-6
+    assert solve_muscles(prob).method == "slsqp"
+    with pytest.raises(ValueError, match="optimizer must be"):
+        solve_muscles(prob, "ipopt")

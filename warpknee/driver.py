@@ -25,8 +25,7 @@ from warpknee.msk.optimize import (
     InfeasibleDemandError,
     OptimizationOptions,
     build_moment_problem,
-    solve_cvxpy,
-    solve_slsqp,
+    solve_muscles,
 )
 from warpknee.studies.knee_state import KneeRun, KneeRunOptions
 from warpknee.studies.results import instant_state
@@ -43,7 +42,7 @@ class DriverOptions:
     max_iterations: int = 20
     rotation_step_deg: float = 1.0  # largest rotation per FE increment: larger ones slide and cut back
     force_step_N: float = 250.0  # largest change of any applied force per FE increment
-    optimizer: str = "slsqp"  # or "cvxpy"
+    optimizer: str = "slsqp"  # or "cvxpy"; where SLSQP does not converge, cvxpy solves the step
     # share of the optimiser's change in muscle forces applied per iteration. It starts at
     # ``relaxation`` and halves (down to ``min_relaxation``) whenever the largest unbalanced
     # moment grows: the knee's passive moments respond to the muscle forces, and at loaded
@@ -145,6 +144,7 @@ class InstantDriver:
         self._t_tibia, self._r_tibia = lay.translation_node("tibia"), lay.rotation_node("tibia")
         self.angles_rad = np.radians(np.array(self.pose.knee, dtype=float))
         self.forces_N = {m.name: 0.0 for m in self.muscles}
+        self.optimizer_fallbacks = 0  # muscle problems SLSQP left to cvxpy/Clarabel
 
     # -- loads ---------------------------------------------------------------------------------
     def loads(self, angles_rad: np.ndarray, distal: float, forces: dict[str, float], preload: float = 0.0):
@@ -246,7 +246,10 @@ class InstantDriver:
         opt = replace(o.optimization, knee_extra_demand_Nm=tuple(target_Nm + np.array(ins.knee_moment)))
         prob = build_moment_problem(self.pose, ins.hip_moment, ins.knee_moment, ins.ankle_dorsiflexion_moment_Nm,
                                     o.mode, knee=FEKneeLeverArms(arms), options=opt)  # fmt: skip
-        return solve_cvxpy(prob) if o.optimizer == "cvxpy" else solve_slsqp(prob)
+        sol = solve_muscles(prob, o.optimizer)
+        if sol.method != o.optimizer:
+            self.optimizer_fallbacks += 1
+        return sol
 
     def optimise_closest(self, arms: dict[str, np.ndarray], target_Nm: np.ndarray):
         """``optimise``, or, where a knee equation's demand is out of the muscles' reach at this
@@ -335,14 +338,18 @@ class InstantDriver:
                     break
                 arms = self.iteration_lever_arms_m()
                 current = sum((arms[n] * self.forces_N[n] for n in arms), zero)
+                fallbacks = self.optimizer_fallbacks
                 sol, short = self.optimise_closest(arms, current + mu)
+                if self.optimizer_fallbacks > fallbacks:
+                    note = "SLSQP did not converge; cvxpy/Clarabel solved the muscle problem"
                 if short is not None:
                     # the linearised demand is out of reach: step to the closest the muscles
                     # come; the iteration converges only where the knee then balances
                     if shortfalls and abs(short.shortfall) >= shortfalls[-1]:
                         raise short
                     shortfalls.append(abs(short.shortfall))
-                    note = f"out of reach, stepped to the closest demand: {short}"
+                    part = f"out of reach, stepped to the closest demand: {short}"
+                    note = f"{note}; {part}" if note else part
                 if k >= 1 and history[-1].max_unbalanced_Nm > history[-2].max_unbalanced_Nm:
                     w = max(o.min_relaxation, 0.5 * w)
                 # the forces applied: every muscle's (the hip's too, in global mode) moves the

@@ -196,6 +196,26 @@ def solve_slsqp(problem: MomentProblem, ftol: float = 1e-13, max_iterations: int
                           float(np.sum(x**3)), resid)  # fmt: skip
 
 
+def solve_muscles(problem: MomentProblem, optimizer: str = "slsqp", max_iterations: int = 500) -> MuscleSolution:
+    """The problem with ``optimizer`` ("slsqp" or "cvxpy"). Where SLSQP does not converge in
+    ``max_iterations`` (seen at 100 % stance, a demand at the edge of the muscles' reach, once
+    the knee's arms come from the FE state), the same convex problem goes to cvxpy/Clarabel,
+    whose interior point does not depend on an active set; ``method`` of the solution says
+    which solved it ("cvxpy after slsqp")."""
+    if optimizer == "cvxpy":
+        return solve_cvxpy(problem)
+    if optimizer != "slsqp":
+        raise ValueError(f"optimizer must be 'slsqp' or 'cvxpy', got {optimizer!r}")
+    try:
+        return solve_slsqp(problem, max_iterations=max_iterations)
+    except RuntimeError as exc:
+        if "SLSQP did not converge" not in str(exc):
+            raise
+    solution = solve_cvxpy(problem)
+    solution.method = "cvxpy after slsqp"
+    return solution
+
+
 def _polish(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Newton's method on the KKT equations of SLSQP's active set (SQP's local phase, run to
     round-off): the cubic objective is so flat near zero that SLSQP's own stopping test leaves
