@@ -90,22 +90,30 @@ def test_inverted_reference_mesh_is_reported():
         make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
 
 
-def test_line_search_stops_near_the_energy_minimum_along_a_stiffening_step():
-    """A block crushed by a large force: the material stiffens, so the first Newton step from
-    the unloaded state overshoots far past the energy minimum along it. The line search returns
-    a point where the directional derivative du . R is at most half its starting value (the
-    overshoot it replaces leaves it above that), and Newton then converges from there."""
+def _crushed_block_first_step(force_N: float):
+    """A block on a clamped base under ``force_N`` spread over its 2 x 2 mm top, and the first
+    Newton step from the unloaded state: (mesh, solver, target, u0, evaluation at u0, step)."""
     mesh, top, _ = _block(0.0)
     fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
     fixed[np.isclose(mesh.points[:, 2], 0.0)] = True
     solver = make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
     prob = solver.problem
     target = prob.zero_loads()
-    target.force[top, 2] = -24.0 / top.sum()  # 6 MPa nominal on the 2 x 2 mm top: 60 % of E
+    target.force[top, 2] = -force_N / top.sum()
     u0 = np.zeros((prob.n, 3))
     ev = prob.evaluate(u0, target, want_tangent=True)
     du, _ = solver._solve(-ev.residual, StepStats("first step"))
-    du = np.where(solver.free, du, 0.0)
+    return mesh, solver, target, u0, ev, np.where(solver.free, du, 0.0)
+
+
+def test_line_search_stops_near_the_energy_minimum_along_a_stiffening_step():
+    """A block crushed by a large force: the material stiffens, so the first Newton step from
+    the unloaded state overshoots far past the energy minimum along it. The line search returns
+    a point where the directional derivative du . R is at most half its starting value (the
+    overshoot it replaces leaves it above that), and Newton then converges from there."""
+    # 6 MPa nominal on the 2 x 2 mm top: 60 % of E
+    mesh, solver, target, u0, ev, du = _crushed_block_first_step(24.0)
+    prob = solver.problem
 
     def s(v: np.ndarray) -> float:
         trial = prob.evaluate(v, target, want_tangent=False)
@@ -129,17 +137,8 @@ def test_line_search_out_of_evaluations_returns_a_tested_state_that_does_not_inv
     from 15 % of its length. Bisection towards that bound runs out of its evaluations with
     the next point untested; the search returns the last tested length that neither inverts
     an element nor raises the energy, for every evaluation budget that tests one."""
-    mesh, top, _ = _block(0.0)
-    fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
-    fixed[np.isclose(mesh.points[:, 2], 0.0)] = True
-    solver = make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
+    _, solver, target, u0, ev, du = _crushed_block_first_step(200.0)
     prob = solver.problem
-    target = prob.zero_loads()
-    target.force[top, 2] = -200.0 / top.sum()
-    u0 = np.zeros((prob.n, 3))
-    ev = prob.evaluate(u0, target, want_tangent=True)
-    du, _ = solver._solve(-ev.residual, StepStats("first step"))
-    du = np.where(solver.free, du, 0.0)
     assert prob.evaluate(u0 + 0.2 * du, target, want_tangent=False).inverted
     assert not prob.evaluate(u0 + 0.1 * du, target, want_tangent=False).inverted
     s0 = float(np.sum(du * ev.residual))
