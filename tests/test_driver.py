@@ -217,3 +217,45 @@ def test_a_muscle_step_the_knee_cannot_finish_keeps_the_equilibrium_it_reached(k
     carried = d.loads(d.angles_rad, 1.0, res.muscles_N)
     assert np.allclose(carried.force, solver.loads.force, rtol=0, atol=1e-9)
     assert all(res.muscles_N[n] == pytest.approx(f) for n, f in d.forces_N.items())
+
+
+def _scripted_driver(knee, unbalanced: list[list[float]], reachable: bool):
+    """A driver whose FE solves are skipped and whose unbalanced moments follow ``unbalanced``
+    one muscle iteration after another; every muscle step's demand is out of reach unless
+    ``reachable``. It tests the iteration's bookkeeping, not the knee."""
+    from types import SimpleNamespace
+
+    from warpknee.msk.optimize import InfeasibleDemandError
+
+    d = InstantDriver(knee, load_cohort("normal"), 100.0, DriverOptions(mode="local"))
+    moments = iter(np.array(m) for m in unbalanced)
+    d._solve = lambda *a, **k: (0, 1.0)
+    d.unbalanced_Nm = lambda: next(moments)
+    d.iteration_lever_arms_m = lambda: {m.name: np.zeros(3) for m in d.muscles}
+    short = None if reachable else InfeasibleDemandError("knee internal", 1.0, 0.5)
+    d.optimise_closest = lambda arms, target: (SimpleNamespace(as_dict=lambda: {"ST": 10.0}), short)
+    return d
+
+
+def test_out_of_reach_steps_go_on_while_the_iteration_makes_progress(knee):
+    """Steps to the closest reachable demand continue while the largest unbalanced moment
+    keeps reaching new lows, even when it rises for one iteration on the way (toe-off went
+    6.76, 6.90, 3.90 N m); the instant converges once the knee balances."""
+    path = [[6.76, 0, 0], [0, 6.90, 0], [3.90, 0, 0], [0, 0, 4.2], [1.0, 0, 0], [0.05, 0, 0]]
+    res = _scripted_driver(knee, path, reachable=False).solve()
+    assert res.converged, res.message
+    assert res.message == "converged in 5 muscle iterations"
+    assert all("out of reach" in h.note for h in res.history[1:])
+
+
+def test_out_of_reach_steps_stop_once_the_iteration_stalls(knee):
+    """Two out-of-reach iterations in a row without a new low of the largest unbalanced moment
+    stop the instant with the InfeasibleDemandError, and its history is kept."""
+    path = [[6.76, 0, 0], [0, 3.0, 0], [3.5, 0, 0], [0, 0, 3.2], [1.0, 0, 0]]
+    res = _scripted_driver(knee, path, reachable=False).solve()
+    assert not res.converged
+    assert res.message.startswith("InfeasibleDemandError: knee internal")
+    assert [h.max_unbalanced_Nm for h in res.history] == pytest.approx([6.76, 3.0, 3.5, 3.2])
+    # a reachable demand is never stopped by it: the same path runs on to its iteration limit
+    res = _scripted_driver(knee, path + [[2.0, 0, 0]] * 20, reachable=True).solve()
+    assert res.message.startswith("unbalanced moments still")

@@ -57,6 +57,12 @@ class DriverOptions:
     # share of the step's change in forces, if it got at least this far (the next iteration
     # goes on from there); below it, or for the other steps, the step is traversed
     least_step_share: float = 0.25
+    # a step to the closest reachable demand is taken while the iteration still makes progress:
+    # the instant stops with the InfeasibleDemandError once this many iterations in a row have
+    # not lowered the smallest largest-unbalanced-moment reached so far. The shortfall moves
+    # between the knee's equations as its state changes (toe-off: adduction, then internal
+    # rotation), so comparing one step's shortfall with the last one's stops live iterations
+    out_of_reach_patience: int = 2
     rotate_first: bool = False  # rotate the unloaded joint, then prestrain (the order is immaterial at equilibrium)
     run: KneeRunOptions = field(default_factory=KneeRunOptions)
     optimization: OptimizationOptions = field(default_factory=OptimizationOptions)
@@ -319,7 +325,6 @@ class InstantDriver:
             f = float(np.linalg.norm(self.wrench.force_N))
             self._solve("distal loads", self.loads(self.angles_rad, 1.0, {}), f + preload)
             logged = len(self.run.log)
-            shortfalls: list[float] = []
             note = ""
             for k in range(o.max_iterations + 1):
                 mu = self.unbalanced_Nm()
@@ -345,9 +350,8 @@ class InstantDriver:
                 if short is not None:
                     # the linearised demand is out of reach: step to the closest the muscles
                     # come; the iteration converges only where the knee then balances
-                    if shortfalls and abs(short.shortfall) >= shortfalls[-1]:
+                    if _iterations_since_best(history) >= o.out_of_reach_patience:
                         raise short
-                    shortfalls.append(abs(short.shortfall))
                     part = f"out of reach, stepped to the closest demand: {short}"
                     note = f"{note}; {part}" if note else part
                 if k >= 1 and history[-1].max_unbalanced_Nm > history[-2].max_unbalanced_Nm:
@@ -377,6 +381,12 @@ class InstantDriver:
         muscles = {n: float(all_forces.get(n, self.forces_N.get(n, 0.0))) for n in names}
         return InstantResult(self.instant.stance_pct, self.cohort.name, o.mode, self.knee.name, converged, message,
                              history, muscles, state, wrench, list(self.run.log), time.perf_counter() - t0)  # fmt: skip
+
+
+def _iterations_since_best(history: list[IterationRecord]) -> int:
+    """How many iterations ago the largest unbalanced moment was at its smallest so far."""
+    sizes = [h.max_unbalanced_Nm for h in history]
+    return len(sizes) - 1 - int(np.argmin(sizes))
 
 
 def _groups(forces: dict[str, float]) -> dict[str, float]:
