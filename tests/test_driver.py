@@ -11,7 +11,7 @@ from test_knee import _reduced
 
 from warpknee.driver import DriverOptions, InstantDriver
 from warpknee.gait.cohort import load_cohort
-from warpknee.studies.stance import instant_file, run_stance
+from warpknee.studies.stance import checkpoint_file, instant_file, run_stance
 
 
 class Interrupted(Exception):
@@ -122,8 +122,10 @@ def test_summary_validates_against_its_schema(study):
 
 
 def test_interrupted_study_resumes_to_the_same_results(study, knee, tmp_path):
-    """An interruption inside the instant leaves no instant file; resuming solves it again and
-    gets the uninterrupted run's numbers; resuming a finished study recomputes nothing."""
+    """An interruption inside the instant, after its first muscle step, leaves no instant file
+    but the instant's checkpoint; resuming goes on from that muscle step (no prestrain, no
+    first step again) and gets the uninterrupted run's numbers; resuming a finished study
+    recomputes nothing."""
     _, reference, _ = study
 
     def interrupt(line: str) -> None:
@@ -133,8 +135,13 @@ def test_interrupted_study_resumes_to_the_same_results(study, knee, tmp_path):
     with pytest.raises(Interrupted):
         run_stance(knee, "normal", [0.0], tmp_path, DriverOptions(mode="global"), progress=interrupt)
     assert not instant_file(tmp_path, 0.0).exists()
+    assert checkpoint_file(tmp_path, 0.0).exists()
+    lines: list[str] = []
     resumed = run_stance(knee, "normal", [0.0], tmp_path, DriverOptions(mode="global"), resume=True,
-                         progress=lambda _: None, figures=False)  # fmt: skip
+                         progress=lines.append, figures=False)  # fmt: skip
+    assert any("going on from" in ln for ln in lines)
+    assert not any("iteration  0" in ln for ln in lines) and any("iteration  1" in ln for ln in lines)
+    assert not checkpoint_file(tmp_path, 0.0).exists()  # the instant is done: its record is what counts
     assert _without_times(resumed["instants"][0]) == _without_times(reference["instants"][0])
     lines: list[str] = []
     again = run_stance(knee, "normal", [0.0], tmp_path, DriverOptions(mode="global"), resume=True,
@@ -259,3 +266,14 @@ def test_out_of_reach_steps_stop_once_the_iteration_stalls(knee):
     # a reachable demand is never stopped by it: the same path runs on to its iteration limit
     res = _scripted_driver(knee, path + [[2.0, 0, 0]] * 20, reachable=True).solve()
     assert res.message.startswith("unbalanced moments still")
+
+
+def test_a_checkpoint_of_another_instant_is_a_clear_error(knee, tmp_path):
+    """A driver refuses to go on from a checkpoint written for another instant, and says which
+    file and what differs."""
+    f = tmp_path / "partial.npz"
+    res = _scripted_driver(knee, [[1.0, 0, 0], [0.01, 0, 0]], reachable=True).solve(checkpoint=f)
+    assert res.converged and f.exists()
+    other = InstantDriver(knee, load_cohort("normal"), 50.0, DriverOptions(mode="local"))
+    with pytest.raises(ValueError, match=r"partial.npz: a checkpoint of another computation \(stance_pct differ"):
+        other.solve(checkpoint=f)

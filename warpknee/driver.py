@@ -285,54 +285,96 @@ class InstantDriver:
         """Start from another driver's prestrained state of the same knee. The instants differ only
         in where unloaded muscle points sit, which are slaves of their bodies, so the state carries
         over exactly."""
+        self._set_state(state)
+        self.run.log.append({"step": "prestrain", "reused": True, "newton_iterations": 0, "seconds": 0.0})
+
+    def _set_state(self, state: dict) -> None:
         solver = self.run.solver
         solver.u = state["u"].copy()
         solver.loads = state["loads"].copy()
         solver._restore_multipliers(state["multipliers"])
         solver.last = self.run.layout.problem.evaluate(solver.u, solver.loads, want_tangent=False)
-        self.run.log.append({"step": "prestrain", "reused": True, "newton_iterations": 0, "seconds": 0.0})
 
-    def solve(self, progress=None, start: dict | None = None) -> InstantResult:
+    # -- checkpoints ---------------------------------------------------------------------------
+    def _identity(self) -> dict:
+        """What a checkpoint must match to be continued: the knee, the instant and the options."""
+        o = self.options
+        return {"model": self.knee.name, "cohort": self.cohort.name, "stance_pct": self.instant.stance_pct,
+                "mode": o.mode, "tolerance_Nm": o.tolerance_Nm, "dofs": int(self.run.solver.u.size),
+                "options": repr(o)}  # fmt: skip
+
+    def _save(self, path, it: _Iteration, elapsed_s: float) -> None:
+        """Write the iteration's state to ``path`` (a checkpoint), if one is asked for."""
+        if path is None:
+            return
+        from warpknee.report.checkpoint import write_checkpoint
+
+        arrays = _state_arrays("", self.state())
+        arrays.update(zip(("spring_k", "spring_anchor"), self.run.layout.problem.spring_state(), strict=True))
+        if self.prestrained is not None:
+            arrays.update(_state_arrays("prestrained_", self.prestrained))
+        pre = self.prestrained["loads"].prestrain if self.prestrained else None
+        info = {"identity": self._identity(), "iteration": it.as_dict(), "log": self.run.log,
+                "forces_N": self.forces_N, "optimizer_fallbacks": self.optimizer_fallbacks, "elapsed_s": elapsed_s,
+                "prestrain": {"": self.run.solver.loads.prestrain, "prestrained_": pre}}  # fmt: skip
+        write_checkpoint(path, arrays, info)
+
+    def _resume(self, path) -> tuple[_Iteration, float] | None:
+        """Restore the state a checkpoint at ``path`` holds; None where there is none. A checkpoint
+        of another knee, instant or options is an error that names the file and what differs."""
+        from pathlib import Path
+
+        from warpknee.report.checkpoint import read_checkpoint
+
+        if path is None or not Path(path).exists():
+            return None
+        arrays, info = read_checkpoint(path)
+        mine = self._identity()
+        differ = [k for k in mine if info["identity"].get(k) != mine[k]]
+        if differ:
+            raise ValueError(f"{path}: a checkpoint of another computation ({', '.join(differ)} differ); "
+                             "remove it to start this instant afresh")  # fmt: skip
+        prestrain = info["prestrain"]
+        self._set_state(_arrays_state("", arrays, prestrain[""], self.run.layout.problem))
+        self.run.layout.problem.restore_springs((arrays["spring_k"], arrays["spring_anchor"]))
+        if "prestrained_u" in arrays:
+            self.prestrained = _arrays_state("prestrained_", arrays, prestrain["prestrained_"],
+                                             self.run.layout.problem)  # fmt: skip
+        self.run.log[:] = info["log"]
+        self.forces_N = {m.name: float(info["forces_N"].get(m.name, 0.0)) for m in self.muscles}
+        self.optimizer_fallbacks = int(info["optimizer_fallbacks"])
+        return _Iteration.from_dict(info["iteration"]), float(info["elapsed_s"])
+
+    def solve(self, progress=None, start: dict | None = None, checkpoint=None) -> InstantResult:
         """The instant's iteration; ``start``: a prestrained state (``state()`` of another
-        instant's driver after its prestrain) to begin from instead of solving it again."""
+        instant's driver after its prestrain) to begin from instead of solving it again.
+        ``checkpoint``: a file (``.npz``) to which the state is written after the distal loads
+        and after every muscle step; if it exists, the instant goes on from the state it holds,
+        and the result is the uninterrupted one."""
         o = self.options
         self.prestrained = None
         t0 = time.perf_counter()
-        history: list[IterationRecord] = []
-        all_forces: dict[str, float] = {}
         say = progress or (lambda *_: None)
         zero = np.zeros(3)
-        preload = o.run.preload_N
         converged, message = False, ""
-        w = o.relaxation
+        it = _Iteration(history=[], all_forces={}, relaxation=o.relaxation)
         try:
-            deg = float(np.degrees(np.abs(self.angles_rad)).max())
-            if o.rotate_first:
-                # the joint unloaded, the tibia follows its prescribed angles freely; then the
-                # ligament prestrain and the preload close the joint at the instant's pose
-                rot = self.loads(self.angles_rad, 0.0, {}, 0.0)
-                rot.force[:] = 0.0
-                rot.prestrain = 0.0
-                self._solve("rotate", rot, 0.0, deg)
-                self._solve("prestrain", self.loads(self.angles_rad, 0.0, {}, preload), 0.0, at_least=4)
+            resumed = self._resume(checkpoint)
+            if resumed is not None:
+                it, elapsed = resumed
+                t0 -= elapsed
             else:
-                if start is not None:
-                    self.adopt(start)
-                else:
-                    self._solve("prestrain", self.loads(zero, 0.0, {}, preload), 0.0, at_least=4)
-                self.prestrained = self.state()
-                self._solve("rotate", self.loads(self.angles_rad, 0.0, {}, preload), 0.0, deg)
-            f = float(np.linalg.norm(self.wrench.force_N))
-            self._solve("distal loads", self.loads(self.angles_rad, 1.0, {}), f + preload)
-            logged = len(self.run.log)
-            note = ""
-            for k in range(o.max_iterations + 1):
+                self._load_the_instant(start)
+                it.logged = len(self.run.log)
+                self._save(checkpoint, it, time.perf_counter() - t0)
+            history, w = it.history, it.relaxation
+            for k in range(it.next, o.max_iterations + 1):
                 mu = self.unbalanced_Nm()
                 # every solve of the muscle step: load control, a traverse, the springs' release
-                newton = sum(s.get("newton_iterations", 0) for s in self.run.log[logged:])
-                logged = len(self.run.log)
-                history.append(IterationRecord(k, mu.tolist(), _groups(all_forces), newton,
-                                               time.perf_counter() - t0, note))  # fmt: skip
+                newton = sum(s.get("newton_iterations", 0) for s in self.run.log[it.logged :])
+                it.logged = len(self.run.log)
+                history.append(IterationRecord(k, mu.tolist(), _groups(it.all_forces), newton,
+                                               time.perf_counter() - t0, it.note))  # fmt: skip
                 note = ""
                 say(history[-1])
                 if np.max(np.abs(mu)) < o.tolerance_Nm:
@@ -359,6 +401,7 @@ class InstantDriver:
                 # the forces applied: every muscle's (the hip's too, in global mode) moves the
                 # share w of the way to the optimiser's; those on the knee load the FE model
                 proposed = sol.as_dict()
+                all_forces = it.all_forces
                 names = set(all_forces) | set(proposed)
                 step = {n: (1 - w) * all_forces.get(n, 0.0) + w * proposed.get(n, 0.0) for n in names}
                 new = {m.name: step.get(m.name, 0.0) for m in self.muscles}
@@ -370,10 +413,12 @@ class InstantDriver:
                     step = {n: all_forces.get(n, 0.0) + share * (step[n] - all_forces.get(n, 0.0)) for n in names}
                     part = f"the FE solve reached {share:.0%} of the step's change in forces, kept"
                     note = f"{note}; {part}" if note else part
-                all_forces = step
-                self.forces_N = {m.name: all_forces.get(m.name, 0.0) for m in self.muscles}
+                it.all_forces, it.relaxation, it.note, it.next = step, w, note, k + 1
+                self.forces_N = {m.name: step.get(m.name, 0.0) for m in self.muscles}
+                self._save(checkpoint, it, time.perf_counter() - t0)
         except (ConvergenceError, InfeasibleDemandError, RuntimeError) as exc:
             message = f"{type(exc).__name__}: {exc}"
+        all_forces, history = it.all_forces, it.history
         state = instant_state(self) if self.run.solver.last is not None else {}
         wrench = {"force_N": self.wrench.force_N.tolist(), "moment_Nm": self.wrench.moment_Nm.tolist(),
                   "line_offset_mm": self.wrench.line_offset_mm}  # fmt: skip
@@ -381,6 +426,68 @@ class InstantDriver:
         muscles = {n: float(all_forces.get(n, self.forces_N.get(n, 0.0))) for n in names}
         return InstantResult(self.instant.stance_pct, self.cohort.name, o.mode, self.knee.name, converged, message,
                              history, muscles, state, wrench, list(self.run.log), time.perf_counter() - t0)  # fmt: skip
+
+    def _load_the_instant(self, start: dict | None) -> None:
+        """METHOD 6 steps 1 to 3: prestrain, rotate, apply the distal loads (no muscle forces)."""
+        o = self.options
+        zero = np.zeros(3)
+        preload = o.run.preload_N
+        deg = float(np.degrees(np.abs(self.angles_rad)).max())
+        if o.rotate_first:
+            # the joint unloaded, the tibia follows its prescribed angles freely; then the
+            # ligament prestrain and the preload close the joint at the instant's pose
+            rot = self.loads(self.angles_rad, 0.0, {}, 0.0)
+            rot.force[:] = 0.0
+            rot.prestrain = 0.0
+            self._solve("rotate", rot, 0.0, deg)
+            self._solve("prestrain", self.loads(self.angles_rad, 0.0, {}, preload), 0.0, at_least=4)
+        else:
+            if start is not None:
+                self.adopt(start)
+            else:
+                self._solve("prestrain", self.loads(zero, 0.0, {}, preload), 0.0, at_least=4)
+            self.prestrained = self.state()
+            self._solve("rotate", self.loads(self.angles_rad, 0.0, {}, preload), 0.0, deg)
+        f = float(np.linalg.norm(self.wrench.force_N))
+        self._solve("distal loads", self.loads(self.angles_rad, 1.0, {}), f + preload)
+
+
+@dataclass
+class _Iteration:
+    """Where the muscle iteration stands: what a checkpoint carries besides the FE state."""
+
+    history: list[IterationRecord]
+    all_forces: dict[str, float]  # N, every muscle's (the hip's too in global mode)
+    relaxation: float
+    note: str = ""  # how the step that led to the next record was taken
+    next: int = 0  # the iteration to record next
+    logged: int = 0  # FE steps logged when the last record was made
+
+    def as_dict(self) -> dict:
+        return {"history": [vars(h) for h in self.history], "all_forces": self.all_forces,
+                "relaxation": self.relaxation, "note": self.note, "next": self.next, "logged": self.logged}  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, d: dict) -> _Iteration:
+        return cls([IterationRecord(**h) for h in d["history"]], dict(d["all_forces"]), float(d["relaxation"]),
+                   d["note"], int(d["next"]), int(d["logged"]))  # fmt: skip
+
+
+def _state_arrays(prefix: str, state: dict) -> dict[str, np.ndarray]:
+    loads = state["loads"]
+    out = {f"{prefix}u": state["u"], f"{prefix}displacement": loads.displacement, f"{prefix}force": loads.force,
+           f"{prefix}pressure": loads.pressure}  # fmt: skip
+    out.update({f"{prefix}multiplier_{i}": m for i, m in enumerate(state["multipliers"])})
+    return out
+
+
+def _arrays_state(prefix: str, arrays: dict[str, np.ndarray], prestrain: float, problem) -> dict:
+    loads = problem.zero_loads()
+    loads.displacement, loads.force = arrays[f"{prefix}displacement"].copy(), arrays[f"{prefix}force"].copy()
+    loads.pressure, loads.prestrain = arrays[f"{prefix}pressure"].copy(), float(prestrain)
+    n = sum(1 for k in arrays if k.startswith(f"{prefix}multiplier_"))
+    return {"u": arrays[f"{prefix}u"].copy(), "loads": loads,
+            "multipliers": [arrays[f"{prefix}multiplier_{i}"] for i in range(n)]}  # fmt: skip
 
 
 def _iterations_since_best(history: list[IterationRecord]) -> int:

@@ -3,7 +3,9 @@
 Each instant is solved from the reference state by the driver (``warpknee.driver``). After each
 one its summary goes to ``instants/stance_PPP.json`` and its fields to ``fields/stance_PPP.vtu``,
 and ``summary.json`` is rewritten, all atomically: an interrupted study keeps every finished
-instant, and ``resume=True`` continues without recomputing them. Tables and figures are drawn
+instant, and ``resume=True`` continues without recomputing them. While an instant runs, its
+state after every muscle step is in ``instants/stance_PPP.partial.npz``: a resumed study goes
+on from there (a refined-knee instant can take longer than one sitting). Tables and figures are drawn
 from the summaries at the end.
 """
 
@@ -27,6 +29,11 @@ SIX_INSTANTS = (0.0, 5.0, 25.0, 50.0, 75.0, 100.0)
 
 def instant_file(out: Path, pct: float) -> Path:
     return out / "instants" / f"stance_{pct:05.1f}.json"
+
+
+def checkpoint_file(out: Path, pct: float) -> Path:
+    """Where an unfinished instant keeps its state after every muscle step (``--resume``)."""
+    return out / "instants" / f"stance_{pct:05.1f}.partial.npz"
 
 
 def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
@@ -80,8 +87,14 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
 
         driver = InstantDriver(knee, cohort, p, options)
         driver.run.notify = lambda text, p=p: progress(f"  {p:5.1f} %   {text}")
+        partial = checkpoint_file(out, p)
+        if partial.exists():
+            if resume:
+                progress(f"  {p:5.1f} %: going on from {partial}")
+            else:
+                partial.unlink()
         # every instant starts from the same prestrained reference state: solve it once
-        result = driver.solve(say, start=prestrained)
+        result = driver.solve(say, start=prestrained, checkpoint=partial)
         prestrained = prestrained or driver.prestrained
         record = result.summary()
         if driver.run.solver.last is not None:
@@ -105,6 +118,7 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
                                                              f"Tibial cartilage strain, {p:g} % stance")),
             }  # fmt: skip
         write_json_atomic(instant_file(out, p), {"meta": meta, "instant": record})
+        partial.unlink(missing_ok=True)
         done[p] = record
         write_summary()
         c = record["contact"]

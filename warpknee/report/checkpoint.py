@@ -1,0 +1,38 @@
+"""Checkpoints of long computations: named arrays and a JSON record in one ``.npz`` file,
+written atomically, so that an interrupted instant of a study goes on where it stopped."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import write_atomic
+
+_INFO = "__info__"
+
+
+def write_checkpoint(path: str | Path, arrays: dict[str, np.ndarray], info: dict) -> None:
+    """Write ``arrays`` and the JSON-serialisable ``info`` to ``path`` (replacing it at once)."""
+    if _INFO in arrays:
+        raise ValueError(f"checkpoint {path}: the array name {_INFO!r} is reserved")
+    text = np.frombuffer(json.dumps(info, allow_nan=False).encode(), dtype=np.uint8)
+
+    def w(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **{_INFO: text}, **{k: np.asarray(v) for k, v in arrays.items()})
+
+    write_atomic(path, w, suffix=".npz")
+
+
+def read_checkpoint(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
+    """The arrays and the record ``write_checkpoint`` wrote; a clear error names the file if it
+    is not one."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files if k != _INFO}
+            info = json.loads(data[_INFO].tobytes().decode())
+    except (OSError, ValueError, KeyError) as exc:
+        raise ValueError(f"{path}: not a readable checkpoint ({exc})") from exc
+    return arrays, info
