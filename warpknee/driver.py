@@ -27,7 +27,7 @@ from warpknee.msk.optimize import (
     build_moment_problem,
     solve_muscles,
 )
-from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+from warpknee.studies.knee_state import KneeRun, KneeRunOptions, arrays_state, state_arrays
 from warpknee.studies.results import instant_state
 
 COMPONENTS = ("flexion", "adduction", "internal")
@@ -285,15 +285,8 @@ class InstantDriver:
         """Start from another driver's prestrained state of the same knee. The instants differ only
         in where unloaded muscle points sit, which are slaves of their bodies, so the state carries
         over exactly."""
-        self._set_state(state)
+        self.run.set_state(state)
         self.run.log.append({"step": "prestrain", "reused": True, "newton_iterations": 0, "seconds": 0.0})
-
-    def _set_state(self, state: dict) -> None:
-        solver = self.run.solver
-        solver.u = state["u"].copy()
-        solver.loads = state["loads"].copy()
-        solver._restore_multipliers(state["multipliers"])
-        solver.last = self.run.layout.problem.evaluate(solver.u, solver.loads, want_tangent=False)
 
     # -- checkpoints ---------------------------------------------------------------------------
     def _identity(self) -> dict:
@@ -309,14 +302,12 @@ class InstantDriver:
             return
         from warpknee.report.checkpoint import write_checkpoint
 
-        arrays = _state_arrays("", self.state())
-        arrays.update(zip(("spring_k", "spring_anchor"), self.run.layout.problem.spring_state(), strict=True))
+        arrays = self.run.snapshot()
         if self.prestrained is not None:
-            arrays.update(_state_arrays("prestrained_", self.prestrained))
-        pre = self.prestrained["loads"].prestrain if self.prestrained else None
+            arrays.update(state_arrays("prestrained_", self.prestrained))
         info = {"identity": self._identity(), "iteration": it.as_dict(), "log": self.run.log,
-                "forces_N": self.forces_N, "optimizer_fallbacks": self.optimizer_fallbacks, "elapsed_s": elapsed_s,
-                "prestrain": {"": self.run.solver.loads.prestrain, "prestrained_": pre}}  # fmt: skip
+                "forces_N": self.forces_N, "optimizer_fallbacks": self.optimizer_fallbacks,
+                "elapsed_s": elapsed_s}  # fmt: skip
         write_checkpoint(path, arrays, info)
 
     def _resume(self, path) -> tuple[_Iteration, float] | None:
@@ -334,12 +325,9 @@ class InstantDriver:
         if differ:
             raise ValueError(f"{path}: a checkpoint of another computation ({', '.join(differ)} differ); "
                              "remove it to start this instant afresh")  # fmt: skip
-        prestrain = info["prestrain"]
-        self._set_state(_arrays_state("", arrays, prestrain[""], self.run.layout.problem))
-        self.run.layout.problem.restore_springs((arrays["spring_k"], arrays["spring_anchor"]))
+        self.run.restore(arrays)
         if "prestrained_u" in arrays:
-            self.prestrained = _arrays_state("prestrained_", arrays, prestrain["prestrained_"],
-                                             self.run.layout.problem)  # fmt: skip
+            self.prestrained = arrays_state("prestrained_", arrays, self.run.layout.problem)
         self.run.log[:] = info["log"]
         self.forces_N = {m.name: float(info["forces_N"].get(m.name, 0.0)) for m in self.muscles}
         self.optimizer_fallbacks = int(info["optimizer_fallbacks"])
@@ -471,23 +459,6 @@ class _Iteration:
     def from_dict(cls, d: dict) -> _Iteration:
         return cls([IterationRecord(**h) for h in d["history"]], dict(d["all_forces"]), float(d["relaxation"]),
                    d["note"], int(d["next"]), int(d["logged"]))  # fmt: skip
-
-
-def _state_arrays(prefix: str, state: dict) -> dict[str, np.ndarray]:
-    loads = state["loads"]
-    out = {f"{prefix}u": state["u"], f"{prefix}displacement": loads.displacement, f"{prefix}force": loads.force,
-           f"{prefix}pressure": loads.pressure}  # fmt: skip
-    out.update({f"{prefix}multiplier_{i}": m for i, m in enumerate(state["multipliers"])})
-    return out
-
-
-def _arrays_state(prefix: str, arrays: dict[str, np.ndarray], prestrain: float, problem) -> dict:
-    loads = problem.zero_loads()
-    loads.displacement, loads.force = arrays[f"{prefix}displacement"].copy(), arrays[f"{prefix}force"].copy()
-    loads.pressure, loads.prestrain = arrays[f"{prefix}pressure"].copy(), float(prestrain)
-    n = sum(1 for k in arrays if k.startswith(f"{prefix}multiplier_"))
-    return {"u": arrays[f"{prefix}u"].copy(), "loads": loads,
-            "multipliers": [arrays[f"{prefix}multiplier_{i}"] for i in range(n)]}  # fmt: skip
 
 
 def _iterations_since_best(history: list[IterationRecord]) -> int:

@@ -295,6 +295,28 @@ class KneeRun:
             prob.set_springs(stiffness, self.solver.u)
         return passes
 
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """The solver's state as named arrays, for a checkpoint: displacements, loads, contact
+        multipliers and the stabilising springs (``restore`` puts it back)."""
+        solver = self.solver
+        state = {"u": solver.u, "loads": solver.loads, "multipliers": solver._multipliers()}
+        arrays = state_arrays("", state)
+        arrays.update(zip(("spring_k", "spring_anchor"), self.layout.problem.spring_state(), strict=True))
+        return arrays
+
+    def restore(self, arrays: dict[str, np.ndarray]) -> None:
+        """Put back a ``snapshot``: the solver's state, and its evaluation there."""
+        self.set_state(arrays_state("", arrays, self.layout.problem))
+        self.layout.problem.restore_springs((arrays["spring_k"], arrays["spring_anchor"]))
+
+    def set_state(self, state: dict) -> None:
+        """Displacements, loads and contact multipliers (``{"u", "loads", "multipliers"}``)."""
+        solver = self.solver
+        solver.u = state["u"].copy()
+        solver.loads = state["loads"].copy()
+        solver._restore_multipliers(state["multipliers"])
+        solver.last = self.layout.problem.evaluate(solver.u, solver.loads, want_tangent=False)
+
     def springs_released(self) -> bool:
         """Whether the stabilising springs carry under the settle thresholds: the knee alone
         holds the bodies."""
@@ -409,6 +431,25 @@ class KneeRun:
         free = ~lay.problem.fixed[t]
         return {"residual_N": float(np.linalg.norm(r[t][free])),
                 "relative": float(np.linalg.norm(r[t][free]) / max(abs(axial_N), 1.0))}  # fmt: skip
+
+
+def state_arrays(prefix: str, state: dict) -> dict[str, np.ndarray]:
+    """A solver state (``{"u", "loads", "multipliers"}``) as named arrays, names led by ``prefix``."""
+    loads = state["loads"]
+    out = {f"{prefix}u": state["u"], f"{prefix}displacement": loads.displacement, f"{prefix}force": loads.force,
+           f"{prefix}pressure": loads.pressure, f"{prefix}prestrain": np.array(loads.prestrain)}  # fmt: skip
+    out.update({f"{prefix}multiplier_{i}": m for i, m in enumerate(state["multipliers"])})
+    return {k: np.array(v, copy=True) for k, v in out.items()}
+
+
+def arrays_state(prefix: str, arrays: dict[str, np.ndarray], problem) -> dict:
+    """The solver state ``state_arrays`` wrote with ``prefix``."""
+    loads = problem.zero_loads()
+    loads.displacement, loads.force = arrays[f"{prefix}displacement"].copy(), arrays[f"{prefix}force"].copy()
+    loads.pressure, loads.prestrain = arrays[f"{prefix}pressure"].copy(), float(arrays[f"{prefix}prestrain"])
+    n = sum(1 for k in arrays if k.startswith(f"{prefix}multiplier_"))
+    return {"u": arrays[f"{prefix}u"].copy(), "loads": loads,
+            "multipliers": [arrays[f"{prefix}multiplier_{i}"] for i in range(n)]}  # fmt: skip
 
 
 def node_names(knee: Knee, layout) -> Callable[[int], str]:
