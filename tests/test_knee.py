@@ -261,3 +261,39 @@ def test_committed_meshes_match_the_generator(simplified):
     meta = json.loads((root / "simplified.json").read_text())
     assert meta["dimensions"] == simplified.spec.dimensions.to_dict()
     assert meta["elements"] == simplified.mesh.n_elements
+
+
+def test_an_interrupted_passive_study_resumes_to_the_same_levels(tmp_path):
+    """A compression study interrupted after its prestrain level goes on from the checkpoint
+    with ``resume`` (the prestrain is not solved again) and ends with the uninterrupted run's
+    levels; the checkpoint is gone once the study ends, and one of another study is refused."""
+    from warpknee.studies.compression import run_compression
+    from warpknee.studies.levels import CHECKPOINT
+
+    knee = _reduced()
+    quiet = lambda *a: None  # noqa: E731
+    ref = run_compression(knee, tmp_path / "ref", max_force_N=250.0, levels=1, progress=quiet, maps_at=())
+
+    class Interrupted(Exception):
+        pass
+
+    def interrupt(line: str) -> None:
+        if line.lstrip().startswith("20 N"):
+            raise Interrupted
+
+    out = tmp_path / "cut"
+    with pytest.raises(Interrupted):
+        run_compression(knee, out, max_force_N=250.0, levels=1, progress=interrupt, maps_at=())
+    assert (out / CHECKPOINT).exists()
+    with pytest.raises(ValueError, match="a checkpoint of another study"):
+        run_compression(knee, out, max_force_N=500.0, levels=1, progress=quiet, maps_at=(), resume=True)
+    lines: list[str] = []
+    again = run_compression(knee, out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(), resume=True)
+    assert any("going on from" in ln and "after 1 of 2 levels" in ln for ln in lines)
+    assert not (out / CHECKPOINT).exists()
+    assert again["meta"]["completed"]
+
+    def without_times(levels):
+        return [{k: v for k, v in lv.items() if k != "seconds"} for lv in levels]
+
+    assert without_times(again["levels"]) == without_times(ref["levels"])

@@ -18,7 +18,11 @@ def add_commands(sub) -> None:
     st.add_argument("--instants", default=None, help="comma-separated %% of stance (default 0,5,25,50,75,100)")
     st.add_argument("--device", default="cpu")
     st.add_argument("--out", default=None, help="output folder (default runs/stance-<cohort>-<mode>-<model>)")
-    st.add_argument("--resume", action="store_true", help="keep the instants a previous run finished")
+    st.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the instants a previous run finished, go on from the last muscle step of an unfinished one",
+    )
     st.add_argument("--no-figures", action="store_true")
     st.add_argument("--json", action="store_true", help="print summary.json")
     st.set_defaults(func=_stance)
@@ -45,6 +49,7 @@ def add_commands(sub) -> None:
     s.add_argument("--step", type=float, default=15.0, help="degrees between reported angles (flexion)")
     s.add_argument("--device", default="cpu")
     s.add_argument("--out", default=None, help="output folder (default: runs/<study>-<model>)")
+    s.add_argument("--resume", action="store_true", help="go on from the last level an interrupted run finished")
     s.add_argument("--json", action="store_true", help="print summary.json")
     s.set_defaults(func=_study)
 
@@ -137,9 +142,9 @@ def _study(args: argparse.Namespace) -> int:
     out = Path(args.out or f"runs/{args.name}-{args.model}")
     opts = KneeRunOptions(device=resolve_device(args.device))
     if args.name == "flexion":
-        summary = run_flexion(_knee(args.model), out, args.max_angle, args.step, opts)
+        summary = run_flexion(_knee(args.model), out, args.max_angle, args.step, opts, resume=args.resume)
     else:
-        summary = run_compression(_knee(args.model), out, args.max_force, args.levels, opts)
+        summary = run_compression(_knee(args.model), out, args.max_force, args.levels, opts, resume=args.resume)
     if args.json:
         print(json.dumps(summary, indent=2))
     print(f"wrote {out / 'summary.json'}, {out / 'levels.csv'} and figures in {out / 'figures'}")

@@ -14,17 +14,18 @@ from warpknee.report.atomic import write_json_atomic
 
 from .figures import curves, plateau_pressure_map
 from .knee_state import KneeRun, KneeRunOptions, live_progress
-from .levels import Level, progress_line, sweep
+from .levels import Level, elapsed_s, progress_line, sweep
 from .tables import write_levels_csv
 
 
 def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, levels: int = 8,
                     options: KneeRunOptions | None = None, progress=print, maps_at=(1000.0,),
-                    increment_N: float = 100.0) -> dict:  # fmt: skip
+                    increment_N: float = 100.0, resume: bool = False) -> dict:  # fmt: skip
     """Solve the prestrain step, then each load level; write summary.json after every level
     (nothing computed is lost if a later one fails), then the CSV table and the figures. A level
     that does not converge ends the study with ``meta.message`` set (with the trend of the
-    tibia's rotational stiffness) and ``meta.completed`` false."""
+    tibia's rotational stiffness) and ``meta.completed`` false. ``resume``: go on from the
+    checkpoint an interrupted run of the same study left in ``out`` (``levels.sweep``)."""
     out = Path(out)
     options = options or KneeRunOptions()
     t0 = time.perf_counter()
@@ -48,7 +49,7 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
         menisci = f"menisci {100 * level['contact']['menisci_share']:4.1f} %"
         return progress_line(f"{level['axial_force_N']:7.0f} N", level, menisci)
 
-    figures = sweep(run, plan, summary, "axial_force_N", "N", out, progress, t0, describe, maps_at)
+    figures = sweep(run, plan, summary, "axial_force_N", "N", out, progress, t0, describe, maps_at, resume=resume)
     if not summary["levels"]:
         write_json_atomic(out / "summary.json", summary)
         return summary
@@ -59,7 +60,7 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
     figures["curves"] = str(curves(summary["levels"], "axial_force_N", "axial force (N)", fig / "compression.png",
                                    title))  # fmt: skip
     summary["figures"] = figures
-    summary["meta"]["wall_time_s"] = time.perf_counter() - t0
+    summary["meta"]["wall_time_s"] = elapsed_s(summary, t0)
     write_json_atomic(out / "summary.json", summary)
     write_levels_csv(out / "levels.csv", summary["levels"], "axial_force_N")
     return summary

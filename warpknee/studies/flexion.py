@@ -15,18 +15,19 @@ from warpknee.report.atomic import write_json_atomic
 
 from .figures import curves
 from .knee_state import KneeRun, KneeRunOptions, live_progress
-from .levels import Level, progress_line, sweep
+from .levels import Level, elapsed_s, progress_line, sweep
 from .tables import write_levels_csv
 
 
 def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_deg: float = 15.0,
                 options: KneeRunOptions | None = None, progress=print, rotation_step_deg: float = 1.0,
-                maps_at: tuple[float, ...] = (0.0, 45.0, 90.0)) -> dict:  # fmt: skip
+                maps_at: tuple[float, ...] = (0.0, 45.0, 90.0), resume: bool = False) -> dict:  # fmt: skip
     """Prestrain at full extension, then flex in levels of ``step_deg`` (degrees) up to
     ``max_angle_deg``, each reached in increments of at most ``rotation_step_deg`` (larger ones
     let the femur slide over the menisci and cut back). summary.json is written after every
     level; a level that does not converge ends the study with ``meta.message`` set and
-    ``meta.completed`` false, keeping the levels before it."""
+    ``meta.completed`` false, keeping the levels before it. ``resume``: go on from the
+    checkpoint an interrupted run of the same study left in ``out`` (``levels.sweep``)."""
     if not 0.0 < step_deg <= max_angle_deg:
         raise ValueError(f"flexion study: step_deg must lie in (0, max_angle_deg], got {step_deg} and {max_angle_deg}")
     out = Path(out)
@@ -60,13 +61,15 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
         pf = f"pf {level['contact']['pf']['force_N']:6.1f} N"
         return progress_line(f"{level['flexion_deg']:5.1f} deg", level, pf)
 
-    figures = sweep(run, plan, summary, "flexion_deg", "deg", out, progress, t0, describe, maps_at, flexion_moment)
+    figures = sweep(
+        run, plan, summary, "flexion_deg", "deg", out, progress, t0, describe, maps_at, flexion_moment, resume=resume
+    )
     if summary["levels"]:
         title = f"Passive flexion ({knee.name})"
         figures["curves"] = str(curves(summary["levels"], "flexion_deg", "flexion (deg)",
                                        out / "figures" / "flexion.png", title))  # fmt: skip
         write_levels_csv(out / "levels.csv", summary["levels"], "flexion_deg")
     summary["figures"] = figures
-    summary["meta"]["wall_time_s"] = time.perf_counter() - t0
+    summary["meta"]["wall_time_s"] = elapsed_s(summary, t0)
     write_json_atomic(out / "summary.json", summary)
     return summary

@@ -2,7 +2,9 @@
 limit point with stiffened springs if load control fails there), settle the stabilising
 springs, tighten the level to the final tolerance (releasing the springs again if that loads
 them), record it, report it, draw its pressure maps and write summary.json, stopping at the
-first level that does not converge."""
+first level that does not converge. After every level the solver's state goes to a checkpoint,
+``levels.partial.npz`` in the output folder, from which ``resume`` goes on (a refined-knee
+study can take longer than one sitting); it is removed when the sweep ends."""
 
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from pathlib import Path
 
 from warpknee.fe.newton import STEP_FAILURES
 from warpknee.report.atomic import write_json_atomic
+from warpknee.report.checkpoint import read_checkpoint, write_checkpoint
 
 from .figures import pressure_maps
 from .knee_state import KneeRun, level_record, stability_note
@@ -33,35 +36,76 @@ class Level:
     axial_N: float
 
 
+CHECKPOINT = "levels.partial.npz"
+
+
+def elapsed_s(summary: dict, t0: float) -> float:
+    """Wall time of a study (s): this sitting's since ``t0`` plus the earlier sittings' of a
+    resumed one."""
+    return time.perf_counter() - t0 + summary["meta"].get("earlier_sittings_s", 0.0)
+
+
 def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: str, out: Path,
           progress, t0: float, describe: Callable[[dict], str], maps_at: tuple[float, ...] = (),
-          extra: Callable[[dict], None] | None = None) -> dict[str, str]:  # fmt: skip
+          extra: Callable[[dict], None] | None = None, resume: bool = False) -> dict[str, str]:  # fmt: skip
     """Solve the levels in order into ``summary["levels"]`` (``x_key``: the value's key, in
     ``unit``). ``describe`` gives the progress line of a level's record, ``extra`` adds
     study-specific fields to it. Sets ``meta.completed``, or ``meta.message`` with the trend of
-    the tibia's rotational stiffness when a level fails. Returns the pressure maps drawn."""
+    the tibia's rotational stiffness when a level fails. With ``resume``, a checkpoint of the
+    same study in ``out`` is continued after its last level. Returns the pressure maps drawn."""
     figures: dict[str, str] = {}
+    checkpoint = out / CHECKPOINT
+    identity = _identity(run, levels, summary)
+    start = 0
+    if checkpoint.exists():
+        if resume:
+            arrays, info = read_checkpoint(checkpoint)
+            if info["identity"] != identity:
+                differ = [k for k in identity if info["identity"].get(k) != identity[k]]
+                raise ValueError(f"{checkpoint}: a checkpoint of another study ({', '.join(differ)} differ); "
+                                 "remove it to start afresh")  # fmt: skip
+            run.restore(arrays)
+            run.log[:] = info["log"]
+            summary["levels"][:] = info["levels"]
+            figures.update(info["figures"])
+            summary["meta"]["earlier_sittings_s"] = info["elapsed_s"] - (time.perf_counter() - t0)
+            start = len(summary["levels"])
+            progress(f"  going on from {checkpoint} after {start} of {len(levels)} levels")
+        else:
+            checkpoint.unlink()
     try:
-        for lv in levels:
+        for lv in levels[start:]:
             solves, passes, tight = run.reach_tightened(lv.name, lv.target, increments=lv.increments)
             level = {x_key: float(lv.value), **level_record(run, lv.axial_N, solves + passes, passes),
                      "tightened": tight}  # fmt: skip
             if extra is not None:
                 extra(level)
             summary["levels"].append(level)
+            if any(abs(lv.value - m) < 1e-6 for m in maps_at):
+                figures.update(pressure_maps(run, out / "figures", lv.map_tag, lv.map_title))
+            summary["meta"]["wall_time_s"] = elapsed_s(summary, t0)
+            write_json_atomic(out / "summary.json", summary)
+            info = {"identity": identity, "levels": summary["levels"], "log": run.log, "figures": figures,
+                    "elapsed_s": summary["meta"]["wall_time_s"]}  # fmt: skip
+            write_checkpoint(checkpoint, run.snapshot(), info)
+            # reported once it is saved
             if run.solver.on_iteration is not None:
                 print("\r" + " " * 72 + "\r", end="")
             progress(describe(level))
-            if any(abs(lv.value - m) < 1e-6 for m in maps_at):
-                figures.update(pressure_maps(run, out / "figures", lv.map_tag, lv.map_title))
-            summary["meta"]["wall_time_s"] = time.perf_counter() - t0
-            write_json_atomic(out / "summary.json", summary)
         summary["meta"]["completed"] = True
     except STEP_FAILURES as exc:
         note = stability_note(summary["levels"], x_key, unit)
         summary["meta"]["message"] = f"{type(exc).__name__}: {exc}" + (f"; {note}" if note else "")
         progress(f"  stopped: {summary['meta']['message']}")
+    checkpoint.unlink(missing_ok=True)
     return figures
+
+
+def _identity(run: KneeRun, levels: list[Level], summary: dict) -> dict:
+    """What a study's checkpoint must match to be continued."""
+    meta = {k: v for k, v in summary["meta"].items() if k not in ("completed", "message", "wall_time_s")}
+    return {"meta": meta, "levels": [float(lv.value) for lv in levels], "options": repr(run.options),
+            "dofs": int(run.solver.u.size)}  # fmt: skip
 
 
 def progress_line(head: str, level: dict, detail: str) -> str:
