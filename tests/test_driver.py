@@ -2,6 +2,7 @@
 iteration converges and its final state balances the knee moments, an interrupted study resumes
 to the same results, and the summary validates against its schema."""
 
+import itertools
 import json
 from importlib import resources
 
@@ -235,7 +236,8 @@ def _scripted_driver(knee, unbalanced: list[list[float]], reachable: bool):
     from warpknee.msk.optimize import InfeasibleDemandError
 
     d = InstantDriver(knee, load_cohort("normal"), 100.0, DriverOptions(mode="local"))
-    moments = iter(np.array(m) for m in unbalanced)
+    # the last moments stay (the state's report reads them again)
+    moments = itertools.chain((np.array(m) for m in unbalanced), itertools.repeat(np.array(unbalanced[-1])))
     d._solve = lambda *a, **k: (0, 1.0)
     d.unbalanced_Nm = lambda: next(moments)
     d.iteration_lever_arms_m = lambda: {m.name: np.zeros(3) for m in d.muscles}
@@ -277,3 +279,30 @@ def test_a_checkpoint_of_another_instant_is_a_clear_error(knee, tmp_path):
     other = InstantDriver(knee, load_cohort("normal"), 50.0, DriverOptions(mode="local"))
     with pytest.raises(ValueError, match=r"partial.npz: a checkpoint of another computation \(stance_pct differ"):
         other.solve(checkpoint=f)
+
+
+def test_an_instant_interrupted_while_loading_goes_on_from_its_last_phase(knee, tmp_path):
+    """The checkpoint is written after the prestrain and after the rotation too: an instant
+    interrupted in its distal-loads solve solves neither again when it goes on."""
+    f = tmp_path / "partial.npz"
+    solved: list[str] = []
+
+    def solve_or_stop(name, *a, **k):
+        if name == "distal loads" and not f.with_suffix(".stopped").exists():
+            f.with_suffix(".stopped").touch()
+            raise Interrupted
+        solved.append(name)
+        return 0, 1.0
+
+    path = [[1.0, 0, 0], [0.01, 0, 0]]
+    first = _scripted_driver(knee, path, reachable=True)
+    first._solve = solve_or_stop
+    with pytest.raises(Interrupted):
+        first.solve(checkpoint=f)
+    assert solved == ["prestrain", "rotate"]
+    solved.clear()
+    again = _scripted_driver(knee, path, reachable=True)
+    again._solve = solve_or_stop
+    res = again.solve(checkpoint=f)
+    assert res.converged and again.prestrained is not None
+    assert solved == ["distal loads", "muscles 1"]

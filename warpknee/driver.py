@@ -336,8 +336,8 @@ class InstantDriver:
     def solve(self, progress=None, start: dict | None = None, checkpoint=None) -> InstantResult:
         """The instant's iteration; ``start``: a prestrained state (``state()`` of another
         instant's driver after its prestrain) to begin from instead of solving it again.
-        ``checkpoint``: a file (``.npz``) to which the state is written after the distal loads
-        and after every muscle step; if it exists, the instant goes on from the state it holds,
+        ``checkpoint``: a file (``.npz``) to which the state is written after the prestrain,
+        the rotation, the distal loads and every muscle step; if it exists, the instant goes on from the state it holds,
         and the result is the uninterrupted one."""
         o = self.options
         self.prestrained = None
@@ -351,9 +351,11 @@ class InstantDriver:
             if resumed is not None:
                 it, elapsed = resumed
                 t0 -= elapsed
-            else:
-                self._load_the_instant(start)
-                it.logged = len(self.run.log)
+            for k, phase in enumerate(self._loading_phases(start)):
+                if k < it.loaded:
+                    continue
+                phase()
+                it.loaded, it.logged = k + 1, len(self.run.log)
                 self._save(checkpoint, it, time.perf_counter() - t0)
             history, w = it.history, it.relaxation
             for k in range(it.next, o.max_iterations + 1):
@@ -415,29 +417,42 @@ class InstantDriver:
         return InstantResult(self.instant.stance_pct, self.cohort.name, o.mode, self.knee.name, converged, message,
                              history, muscles, state, wrench, list(self.run.log), time.perf_counter() - t0)  # fmt: skip
 
-    def _load_the_instant(self, start: dict | None) -> None:
-        """METHOD 6 steps 1 to 3: prestrain, rotate, apply the distal loads (no muscle forces)."""
+    def _loading_phases(self, start: dict | None) -> list:
+        """METHOD 6 steps 1 to 3 as three solves, in order: prestrain, rotate, apply the distal
+        loads (no muscle forces); ``start``: a prestrained state to adopt instead of solving it."""
         o = self.options
         zero = np.zeros(3)
         preload = o.run.preload_N
         deg = float(np.degrees(np.abs(self.angles_rad)).max())
-        if o.rotate_first:
+
+        def rotate_unloaded() -> None:
             # the joint unloaded, the tibia follows its prescribed angles freely; then the
             # ligament prestrain and the preload close the joint at the instant's pose
             rot = self.loads(self.angles_rad, 0.0, {}, 0.0)
             rot.force[:] = 0.0
             rot.prestrain = 0.0
             self._solve("rotate", rot, 0.0, deg)
+
+        def prestrain_rotated() -> None:
             self._solve("prestrain", self.loads(self.angles_rad, 0.0, {}, preload), 0.0, at_least=4)
-        else:
+
+        def prestrain() -> None:
             if start is not None:
                 self.adopt(start)
             else:
                 self._solve("prestrain", self.loads(zero, 0.0, {}, preload), 0.0, at_least=4)
             self.prestrained = self.state()
+
+        def rotate() -> None:
             self._solve("rotate", self.loads(self.angles_rad, 0.0, {}, preload), 0.0, deg)
-        f = float(np.linalg.norm(self.wrench.force_N))
-        self._solve("distal loads", self.loads(self.angles_rad, 1.0, {}), f + preload)
+
+        def distal_loads() -> None:
+            f = float(np.linalg.norm(self.wrench.force_N))
+            self._solve("distal loads", self.loads(self.angles_rad, 1.0, {}), f + preload)
+
+        if o.rotate_first:
+            return [rotate_unloaded, prestrain_rotated, distal_loads]
+        return [prestrain, rotate, distal_loads]
 
 
 @dataclass
@@ -450,15 +465,17 @@ class _Iteration:
     note: str = ""  # how the step that led to the next record was taken
     next: int = 0  # the iteration to record next
     logged: int = 0  # FE steps logged when the last record was made
+    loaded: int = 0  # loading phases done (prestrain, rotate, distal loads)
 
     def as_dict(self) -> dict:
         return {"history": [vars(h) for h in self.history], "all_forces": self.all_forces,
-                "relaxation": self.relaxation, "note": self.note, "next": self.next, "logged": self.logged}  # fmt: skip
+                "relaxation": self.relaxation, "note": self.note, "next": self.next, "logged": self.logged,
+                "loaded": self.loaded}  # fmt: skip
 
     @classmethod
     def from_dict(cls, d: dict) -> _Iteration:
         return cls([IterationRecord(**h) for h in d["history"]], dict(d["all_forces"]), float(d["relaxation"]),
-                   d["note"], int(d["next"]), int(d["logged"]))  # fmt: skip
+                   d["note"], int(d["next"]), int(d["logged"]), int(d.get("loaded", 3)))  # fmt: skip
 
 
 def _iterations_since_best(history: list[IterationRecord]) -> int:
