@@ -259,12 +259,17 @@ def test_out_of_reach_steps_go_on_while_the_iteration_makes_progress(knee):
 
 def test_out_of_reach_steps_stop_once_the_iteration_stalls(knee):
     """Two out-of-reach iterations in a row without a new low of the largest unbalanced moment
-    stop the instant with the InfeasibleDemandError, and its history is kept."""
+    (below 0.9 of the last) stop the instant with the InfeasibleDemandError, and its history
+    is kept."""
     path = [[6.76, 0, 0], [0, 3.0, 0], [3.5, 0, 0], [0, 0, 3.2], [1.0, 0, 0]]
     res = _scripted_driver(knee, path, reachable=False).solve()
     assert not res.converged
     assert res.message.startswith("InfeasibleDemandError: knee internal")
     assert [h.max_unbalanced_Nm for h in res.history] == pytest.approx([6.76, 3.0, 3.5, 3.2])
+    # creeping towards the closest reach is no progress either (toe-off: 0.936, 0.935 N m)
+    creep = [[6.76, 0, 0], [0, 0.936, 0], [0.935, 0, 0], [0, 0, 0.934], [0.933, 0, 0]]
+    res = _scripted_driver(knee, creep, reachable=False).solve()
+    assert res.message.startswith("InfeasibleDemandError") and len(res.history) == 4
     # a reachable demand is never stopped by it: the same path runs on to its iteration limit
     res = _scripted_driver(knee, path + [[2.0, 0, 0]] * 20, reachable=True).solve()
     assert res.message.startswith("unbalanced moments still")

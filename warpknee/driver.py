@@ -59,10 +59,13 @@ class DriverOptions:
     least_step_share: float = 0.25
     # a step to the closest reachable demand is taken while the iteration still makes progress:
     # the instant stops with the InfeasibleDemandError once this many iterations in a row have
-    # not lowered the smallest largest-unbalanced-moment reached so far. The shortfall moves
-    # between the knee's equations as its state changes (toe-off: adduction, then internal
-    # rotation), so comparing one step's shortfall with the last one's stops live iterations
+    # not brought the largest unbalanced moment below out_of_reach_progress times its smallest
+    # value so far. The shortfall moves between the knee's equations as its state changes
+    # (toe-off: adduction, then internal rotation), so comparing one step's shortfall with the
+    # last one's stops live iterations; an iteration that creeps towards its closest reach
+    # (toe-off: 0.936, 0.935 N m) makes no progress
     out_of_reach_patience: int = 2
+    out_of_reach_progress: float = 0.9
     rotate_first: bool = False  # rotate the unloaded joint, then prestrain (the order is immaterial at equilibrium)
     run: KneeRunOptions = field(default_factory=KneeRunOptions)
     optimization: OptimizationOptions = field(default_factory=OptimizationOptions)
@@ -382,7 +385,7 @@ class InstantDriver:
                 if short is not None:
                     # the linearised demand is out of reach: step to the closest the muscles
                     # come; the iteration converges only where the knee then balances
-                    if _iterations_since_best(history) >= o.out_of_reach_patience:
+                    if _iterations_without_progress(history, o.out_of_reach_progress) >= o.out_of_reach_patience:
                         raise short
                     part = f"out of reach, stepped to the closest demand: {short}"
                     note = f"{note}; {part}" if note else part
@@ -478,10 +481,14 @@ class _Iteration:
                    d["note"], int(d["next"]), int(d["logged"]), int(d.get("loaded", 3)))  # fmt: skip
 
 
-def _iterations_since_best(history: list[IterationRecord]) -> int:
-    """How many iterations ago the largest unbalanced moment was at its smallest so far."""
-    sizes = [h.max_unbalanced_Nm for h in history]
-    return len(sizes) - 1 - int(np.argmin(sizes))
+def _iterations_without_progress(history: list[IterationRecord], factor: float) -> int:
+    """Iterations since the largest unbalanced moment last fell below ``factor`` times its
+    smallest value before."""
+    best, last = math.inf, 0
+    for i, h in enumerate(history):
+        if h.max_unbalanced_Nm < factor * best:
+            best, last = h.max_unbalanced_Nm, i
+    return len(history) - 1 - last
 
 
 def _groups(forces: dict[str, float]) -> dict[str, float]:
