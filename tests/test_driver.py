@@ -139,8 +139,9 @@ def test_interrupted_study_resumes_to_the_same_results(study, knee, tmp_path):
     assert checkpoint_file(tmp_path, 0.0).exists()
     lines: list[str] = []
     resumed = run_stance(knee, "normal", [0.0], tmp_path, DriverOptions(mode="global"), resume=True,
-                         progress=lines.append, figures=False)  # fmt: skip
+                         progress=lines.append, figures=False, verbose=True)  # fmt: skip
     assert any("going on from" in ln for ln in lines)
+    assert any("solve muscles 2" in ln and "Newton" in ln for ln in lines), lines  # verbose: every FE solve
     assert not any("iteration  0" in ln for ln in lines) and any("iteration  1" in ln for ln in lines)
     assert not checkpoint_file(tmp_path, 0.0).exists()  # the instant is done: its record is what counts
     assert _without_times(resumed["instants"][0]) == _without_times(reference["instants"][0])

@@ -24,6 +24,7 @@ def add_commands(sub) -> None:
         help="keep the instants a previous run finished, go on from the last muscle step of an unfinished one",
     )
     st.add_argument("--no-figures", action="store_true")
+    st.add_argument("--verbose", action="store_true", help="a line for every FE solve (long runs: the refined knee)")
     st.add_argument("--json", action="store_true", help="print summary.json")
     st.set_defaults(func=_stance)
     m = sub.add_parser("mesh", help="the parametric knee's meshes: generate, inspect, export")
@@ -66,7 +67,7 @@ def _stance(args: argparse.Namespace) -> int:
     out = Path(args.out or f"runs/stance-{cohort_tag}-{args.mode}-{args.model}")
     options = DriverOptions(mode=args.mode, run=KneeRunOptions(device=resolve_device(args.device)))
     summary = run_stance(_knee(args.model), args.cohort, instants, out, options, resume=args.resume,
-                         figures=not args.no_figures)  # fmt: skip
+                         figures=not args.no_figures, verbose=args.verbose)  # fmt: skip
     if args.json:
         print(json.dumps(summary, indent=2))
     failed = [i["stance_pct"] for i in summary["instants"] if not i["converged"]]

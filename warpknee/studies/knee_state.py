@@ -84,6 +84,8 @@ class KneeRun:
     held_rotations: tuple[int, ...] = (0,)
     # told, in words, when a solve takes another way (load control failed: kept or traversed)
     notify: Callable[[str], None] | None = None
+    # told of every FE solve as it is logged (its log entry): long runs' progress
+    on_solve: Callable[[dict], None] | None = None
 
     @classmethod
     def start(cls, knee: Knee, options: KneeRunOptions, held_rotations: tuple[int, ...] = (0,),
@@ -134,13 +136,19 @@ class KneeRun:
             stats = self.solver.run_step(name, target, increments)
         except Exception as exc:
             self.log.append({"step": name, "failed": str(exc), "seconds": time.perf_counter() - t0})
+            self._solved()
             raise
         self.log.append({"step": name, "newton_iterations": stats.newton_iterations,
                          "linear_iterations": stats.linear_iterations, "augmentations": stats.augmentations,
                          "cutbacks": stats.cutbacks, "augmentation_failures": stats.augmentation_failures,
                          "failed_newton_iterations": stats.failed_iterations,
                          "seconds": time.perf_counter() - t0})  # fmt: skip
+        self._solved()
         return stats
+
+    def _solved(self) -> None:
+        if self.on_solve is not None:
+            self.on_solve(self.log[-1])
 
     def solve_level(self, name: str, target, increments: int = 1, least_share: float = 1.0) -> tuple[int, float]:
         """Solve one level of a passive study; if load control fails (a limit point), traverse

@@ -21,6 +21,7 @@ from warpknee.driver import DriverOptions, InstantDriver, IterationRecord
 from warpknee.gait.cohort import Cohort, load_cohort
 from warpknee.knee import Knee
 from warpknee.report.atomic import write_json_atomic
+from warpknee.studies.knee_state import live_progress
 
 from .stance_report import stance_figures, stance_tables
 
@@ -29,6 +30,12 @@ SIX_INSTANTS = (0.0, 5.0, 25.0, 50.0, 75.0, 100.0)
 
 def instant_file(out: Path, pct: float) -> Path:
     return out / "instants" / f"stance_{pct:05.1f}.json"
+
+
+def _solve_line(pct: float, entry: dict) -> str:
+    """One FE solve of an instant, from its log entry."""
+    how = f"failed ({entry['failed']})" if "failed" in entry else f"Newton {entry.get('newton_iterations', 0)}"
+    return f"  {pct:5.1f} %     solve {entry['step']}: {how}, {entry['seconds']:.1f} s"
 
 
 def checkpoint_file(out: Path, pct: float) -> Path:
@@ -43,9 +50,10 @@ def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
 
 
 def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: str | Path = "runs/stance",
-               options: DriverOptions | None = None, resume: bool = False,
-               progress: Callable[[str], None] = print, figures: bool = True) -> dict:  # fmt: skip
-    """Solve the instants (stance %) in turn; returns the summary (also in ``out/summary.json``)."""
+               options: DriverOptions | None = None, resume: bool = False, progress: Callable[[str], None] = print,
+               figures: bool = True, verbose: bool = False) -> dict:  # fmt: skip
+    """Solve the instants (stance %) in turn; returns the summary (also in ``out/summary.json``).
+    ``verbose``: a progress line for every FE solve too (its Newton iterations and seconds)."""
     out = Path(out)
     cohort = load_cohort(cohort) if not isinstance(cohort, Cohort) else cohort
     options = options or DriverOptions()
@@ -87,6 +95,9 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
 
         driver = InstantDriver(knee, cohort, p, options)
         driver.run.notify = lambda text, p=p: progress(f"  {p:5.1f} %   {text}")
+        if verbose:
+            driver.run.on_solve = lambda e, p=p: progress(_solve_line(p, e))
+        live_progress(driver.run, progress)
         partial = checkpoint_file(out, p)
         if partial.exists():
             if resume:
