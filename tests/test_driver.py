@@ -228,7 +228,7 @@ def test_a_muscle_step_the_knee_cannot_finish_keeps_the_equilibrium_it_reached(k
     assert all(res.muscles_N[n] == pytest.approx(f) for n, f in d.forces_N.items())
 
 
-def _scripted_driver(knee, unbalanced: list[list[float]], reachable: bool):
+def _scripted_driver(knee, unbalanced: list[list[float]], reachable: bool, **options):
     """A driver whose FE solves are skipped and whose unbalanced moments follow ``unbalanced``
     one muscle iteration after another; every muscle step's demand is out of reach unless
     ``reachable``. It tests the iteration's bookkeeping, not the knee."""
@@ -236,7 +236,7 @@ def _scripted_driver(knee, unbalanced: list[list[float]], reachable: bool):
 
     from warpknee.msk.optimize import InfeasibleDemandError
 
-    d = InstantDriver(knee, load_cohort("normal"), 100.0, DriverOptions(mode="local"))
+    d = InstantDriver(knee, load_cohort("normal"), 100.0, DriverOptions(mode="local", **options))
     # the last moments stay (the state's report reads them again)
     moments = itertools.chain((np.array(m) for m in unbalanced), itertools.repeat(np.array(unbalanced[-1])))
     d._solve = lambda *a, **k: (0, 1.0)
@@ -289,7 +289,8 @@ def test_a_checkpoint_of_another_instant_is_a_clear_error(knee, tmp_path):
 
 def test_an_instant_interrupted_while_loading_goes_on_from_its_last_phase(knee, tmp_path):
     """The checkpoint is written after the prestrain and after the rotation too: an instant
-    interrupted in its distal-loads solve solves neither again when it goes on."""
+    interrupted in its distal-loads solve solves neither again when it goes on, also under
+    other solver options."""
     f = tmp_path / "partial.npz"
     solved: list[str] = []
 
@@ -307,8 +308,10 @@ def test_an_instant_interrupted_while_loading_goes_on_from_its_last_phase(knee, 
         first.solve(checkpoint=f)
     assert solved == ["prestrain", "rotate"]
     solved.clear()
-    again = _scripted_driver(knee, path, reachable=True)
+    # it goes on under other solver options too, and its history says so
+    again = _scripted_driver(knee, path, reachable=True, force_step_N=100.0)
     again._solve = solve_or_stop
     res = again.solve(checkpoint=f)
     assert res.converged and again.prestrained is not None
     assert solved == ["distal loads", "muscles 1"]
+    assert "other options" in res.history[0].note

@@ -96,3 +96,55 @@ def test_direct_solver_pivots_off_a_zero_diagonal():
     x, stats, _ = _solve_direct(a, b)
     assert np.allclose(a @ x, b, rtol=0, atol=1e-12)
     assert stats.relative_residual < 1e-12
+
+
+def _tangent(u_scale: float):
+    """The tangent (Dirichlet rows applied) of a compressed Ogden block at a share of 8 %."""
+    import scipy.sparse as sp
+
+    mesh = box_mesh((6.0, 6.0, 2.5), (10, 10, 4), distortion=0.2, seed=3)
+    p = mesh.points
+    fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
+    fixed[np.isclose(p[:, 2], 0.0)] = True
+    top = np.isclose(p[:, 2], 2.5)
+    fixed[top, 2] = True
+    solver = make_solver(mesh, Ogden(E=10.0, nu=0.49), fixed)
+    prob = solver.problem
+    target = prob.zero_loads()
+    target.displacement[top, 2] = -0.2 * u_scale
+    if u_scale:
+        solver.run_step("compress", target)
+    prob.evaluate(solver.u, target, want_tangent=True)
+    prob.matrix.apply_dirichlet(prob.fixed_dev)
+    return sp.csc_matrix(prob.matrix.to_scipy())
+
+
+def test_reused_factorisation_solves_a_later_tangent_to_its_tolerance(rng):
+    """With ``reuse_factorization`` a new tangent is solved by GMRES on the last factorisation:
+    as accurate as a fresh factorisation (to the tolerance), without factorising again while
+    the tangent is near the factorised one; a tangent far from it is factorised afresh."""
+    a0, a1 = _tangent(0.9), _tangent(1.0)
+    b = rng.standard_normal(a0.shape[0])
+    solver = make_linear_solver("direct", reuse_factorization=True, reuse_tolerance=1e-11)
+    x = wp.zeros(len(b) // 3, dtype=wp.vec3d, device="cpu")
+    rhs = wp.array(b.reshape(-1, 3), dtype=wp.vec3d, device="cpu")
+    solver.setup(_Csr(a0))
+    solver.solve(rhs, x)
+    solver.setup(_Csr(a1))
+    stats = solver.solve(rhs, x)
+    exact, _, _ = _solve_direct(a1, b)
+    assert solver.factorisations == 1 and solver.reused_solves == 1, (stats, solver.factorisations)
+    assert 1 < stats.iterations <= 10
+    assert np.linalg.norm(a1 @ x.numpy().reshape(-1) - b) <= 1e-10 * np.linalg.norm(b)
+    assert np.linalg.norm(x.numpy().reshape(-1) - exact) <= 1e-8 * np.linalg.norm(exact)
+    # the preconditioner is the factorised (earlier) matrix's inverse
+    solver.precondition(rhs, x)
+    assert np.allclose(a0 @ x.numpy().reshape(-1), b, rtol=0, atol=1e-9 * np.linalg.norm(b))
+    # the unloaded block's tangent is too far from it for GMRES in 2 iterations: factorised afresh
+    tight = make_linear_solver("direct", reuse_factorization=True, reuse_max_iterations=2, reuse_tolerance=1e-12)
+    tight.setup(_Csr(a1))
+    tight.solve(rhs, x)
+    tight.setup(_Csr(_tangent(0.0)))
+    stats = tight.solve(rhs, x)
+    assert tight.factorisations == 2 and tight.reused_solves == 0
+    assert stats.relative_residual < 1e-12

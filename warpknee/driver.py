@@ -293,11 +293,12 @@ class InstantDriver:
 
     # -- checkpoints ---------------------------------------------------------------------------
     def _identity(self) -> dict:
-        """What a checkpoint must match to be continued: the knee, the instant and the options."""
+        """What a checkpoint must match to be continued: the knee, the instant, the mode and the
+        tolerance. Other options (the solvers') may differ: the instant then goes on under the
+        new ones, and its history says so."""
         o = self.options
         return {"model": self.knee.name, "cohort": self.cohort.name, "stance_pct": self.instant.stance_pct,
-                "mode": o.mode, "tolerance_Nm": o.tolerance_Nm, "dofs": int(self.run.solver.u.size),
-                "options": repr(o)}  # fmt: skip
+                "mode": o.mode, "tolerance_Nm": o.tolerance_Nm, "dofs": int(self.run.solver.u.size)}  # fmt: skip
 
     def _save(self, path, it: _Iteration, elapsed_s: float) -> None:
         """Write the iteration's state to ``path`` (a checkpoint), if one is asked for."""
@@ -308,7 +309,8 @@ class InstantDriver:
         arrays = self.run.snapshot()
         if self.prestrained is not None:
             arrays.update(state_arrays("prestrained_", self.prestrained))
-        info = {"identity": self._identity(), "iteration": it.as_dict(), "log": self.run.log,
+        info = {"identity": self._identity(), "options": repr(self.options), "iteration": it.as_dict(),
+                "log": self.run.log,
                 "forces_N": self.forces_N, "optimizer_fallbacks": self.optimizer_fallbacks,
                 "elapsed_s": elapsed_s}  # fmt: skip
         write_checkpoint(path, arrays, info)
@@ -334,7 +336,11 @@ class InstantDriver:
         self.run.log[:] = info["log"]
         self.forces_N = {m.name: float(info["forces_N"].get(m.name, 0.0)) for m in self.muscles}
         self.optimizer_fallbacks = int(info["optimizer_fallbacks"])
-        return _Iteration.from_dict(info["iteration"]), float(info["elapsed_s"])
+        it = _Iteration.from_dict(info["iteration"])
+        if info.get("options") != repr(self.options):
+            part = "went on from a checkpoint written with other options"
+            it.note = f"{it.note}; {part}" if it.note else part
+        return it, float(info["elapsed_s"])
 
     def solve(self, progress=None, start: dict | None = None, checkpoint=None) -> InstantResult:
         """The instant's iteration; ``start``: a prestrained state (``state()`` of another

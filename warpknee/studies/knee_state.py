@@ -23,6 +23,9 @@ class KneeRunOptions:
 
     device: str = "cpu"
     linear: str = "direct"
+    # the direct solver solves a new tangent by GMRES on the last factorisation where that
+    # converges in a few iterations, and factorises only where it does not (DirectSolver)
+    reuse_factorization: bool = False
     # converged when the free residual is below atol (N) or rtol of the largest load or
     # reaction. Newton's residual stalls near 1e-5 of the load: the tangent leaves out how the
     # contact overlaps move as the surfaces slide (docs/contact.md)
@@ -106,7 +109,7 @@ class KneeRun:
         prob = layout.problem
         solver = NewtonSolver(
             prob,
-            make_linear_solver(options.linear),
+            make_linear_solver(options.linear, **_linear_options(options)),
             NewtonOptions(
                 rtol=options.rtol,
                 atol=options.atol,
@@ -439,6 +442,12 @@ class KneeRun:
         free = ~lay.problem.fixed[t]
         return {"residual_N": float(np.linalg.norm(r[t][free])),
                 "relative": float(np.linalg.norm(r[t][free]) / max(abs(axial_N), 1.0))}  # fmt: skip
+
+
+def _linear_options(options: KneeRunOptions) -> dict:
+    if options.linear == "direct":
+        return {"reuse_factorization": options.reuse_factorization}
+    return {}
 
 
 def state_arrays(prefix: str, state: dict) -> dict[str, np.ndarray]:

@@ -64,6 +64,9 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
                 differ = [k for k in identity if info["identity"].get(k) != identity[k]]
                 raise ValueError(f"{checkpoint}: a checkpoint of another study ({', '.join(differ)} differ); "
                                  "remove it to start afresh")  # fmt: skip
+            if info.get("options") != repr(run.options):
+                summary["meta"]["resumed_with_other_options"] = True
+                progress(f"  note: {checkpoint} was written with other solver options; going on with these")
             run.restore(arrays)
             run.log[:] = info["log"]
             summary["levels"][:] = info["levels"]
@@ -85,8 +88,8 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
                 figures.update(pressure_maps(run, out / "figures", lv.map_tag, lv.map_title))
             summary["meta"]["wall_time_s"] = elapsed_s(summary, t0)
             write_json_atomic(out / "summary.json", summary)
-            info = {"identity": identity, "levels": summary["levels"], "log": run.log, "figures": figures,
-                    "elapsed_s": summary["meta"]["wall_time_s"]}  # fmt: skip
+            info = {"identity": identity, "options": repr(run.options), "levels": summary["levels"], "log": run.log,
+                    "figures": figures, "elapsed_s": summary["meta"]["wall_time_s"]}  # fmt: skip
             write_checkpoint(checkpoint, run.snapshot(), info)
             # reported once it is saved
             if run.solver.on_iteration is not None:
@@ -102,10 +105,11 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
 
 
 def _identity(run: KneeRun, levels: list[Level], summary: dict) -> dict:
-    """What a study's checkpoint must match to be continued."""
-    meta = {k: v for k, v in summary["meta"].items() if k not in ("completed", "message", "wall_time_s")}
-    return {"meta": meta, "levels": [float(lv.value) for lv in levels], "options": repr(run.options),
-            "dofs": int(run.solver.u.size)}  # fmt: skip
+    """What a study's checkpoint must match to be continued: the study, the knee and the levels
+    (solver options may differ)."""
+    skip = ("completed", "message", "wall_time_s", "earlier_sittings_s", "resumed_with_other_options")
+    meta = {k: v for k, v in summary["meta"].items() if k not in skip}
+    return {"meta": meta, "levels": [float(lv.value) for lv in levels], "dofs": int(run.solver.u.size)}
 
 
 def progress_line(head: str, level: dict, detail: str) -> str:
