@@ -17,7 +17,7 @@ class DirectSolver(LinearSolver):
 
     The tangents this project assembles are symmetric (the rigid bodies are eliminated by
     master-slave, the moment terms symmetrised), so by default SuperLU runs in its symmetric
-    mode: minimum degree on A^T + A, and threshold pivoting that keeps the diagonal pivot
+    mode: a symmetric ordering (below), and threshold pivoting that keeps the diagonal pivot
     unless it is below ``diag_pivot_thresh`` times the largest in its column. Partial pivoting
     (threshold 1) throws away the symmetric ordering's benefit: on the simplified knee's
     tangent (30,147 dofs) it fills L + U with 25.7 million entries and takes 5.9 s, COLAMD
@@ -38,11 +38,16 @@ class DirectSolver(LinearSolver):
     solves and a product with the matrix, against a factorisation that on the refined knee's
     tangent (213,012 dofs) takes 27 s and 85 % of a Newton iteration. The answers are as
     accurate as the tolerance, so Newton's convergence is unchanged.
+
+    ``ordering``: "nested-dissection" (the default: METIS on the graph of the 3x3 blocks,
+    ``ordering.py``; SuperLU's minimum degree on A^T + A where pymetis is not installed) or one
+    of SuperLU's own (``permc_spec``: "MMD_AT_PLUS_A", "COLAMD", ...). The nested dissection
+    is computed once per block pattern (the pattern grows only when contact spreads).
     """
 
     name = "direct"
 
-    def __init__(self, ordering: str = "MMD_AT_PLUS_A", diag_pivot_thresh: float = 0.01,
+    def __init__(self, ordering: str = "nested-dissection", diag_pivot_thresh: float = 0.01,
                  symmetric: bool = True, check_residual: float = 1e-6, reuse_factorization: bool = False,
                  reuse_max_iterations: int = 20, reuse_tolerance: float = 1e-10) -> None:  # fmt: skip
         self.ordering = ordering
@@ -54,6 +59,9 @@ class DirectSolver(LinearSolver):
         self.reuse_tolerance = reuse_tolerance
         self._lu = None
         self._a = None
+        self._perm = None  # the nested-dissection permutation of the dofs, if used
+        self._perm_pattern = None  # the block pattern it was computed for
+        self._factored_perm = None  # the permutation the factorisation was made in
         self._stale = False  # the factorisation is of an earlier matrix than _a
         # the last solve on it took over half the iterations allowed: factorise the next matrix
         self._slow = False
@@ -63,6 +71,7 @@ class DirectSolver(LinearSolver):
 
     def setup(self, matrix: BlockMatrix, near_null=None, reuse: bool = False) -> None:
         self._a = matrix.to_scipy().tocsc()
+        self._order(matrix)
         self._a.eliminate_zeros()
         if (self.reuse_factorization and self._lu is not None and self._lu.shape == self._a.shape
                 and not self._slow):  # fmt: skip
@@ -70,11 +79,31 @@ class DirectSolver(LinearSolver):
             return
         self._factor()
 
+    def _order(self, matrix) -> None:
+        """The nested-dissection permutation for this matrix's block pattern (all its slots,
+        zero or not, so that it serves every matrix on the pattern)."""
+        if self.ordering != "nested-dissection":
+            self._perm = None
+            return
+        pattern = getattr(matrix, "pattern", None)
+        if self._perm is not None and pattern is not None and pattern is self._perm_pattern:
+            return
+        from .ordering import metis_available, nested_dissection
+
+        self._perm = nested_dissection(self._a) if metis_available() else None
+        self._perm_pattern = pattern
+
     def _factor(self) -> None:
         self._robust, self._stale, self._slow = False, False, False
         self.factorisations += 1
+        if self._perm is not None:
+            # the matrix permuted symmetrically; SuperLU keeps that order and its diagonal pivots
+            a, spec = self._a[self._perm][:, self._perm].tocsc(), "NATURAL"
+        else:
+            a, spec = self._a, "MMD_AT_PLUS_A" if self.ordering == "nested-dissection" else self.ordering
+        self._factored_perm = self._perm
         try:
-            self._lu = spla.splu(self._a, permc_spec=self.ordering, diag_pivot_thresh=self.diag_pivot_thresh,
+            self._lu = spla.splu(a, permc_spec=spec, diag_pivot_thresh=self.diag_pivot_thresh,
                                  options={"SymmetricMode": self.symmetric})  # fmt: skip
         except RuntimeError:  # "Factor is exactly singular"
             self._factor_robustly()
@@ -82,20 +111,29 @@ class DirectSolver(LinearSolver):
     def _factor_robustly(self) -> None:
         self.fallbacks += 1
         self._robust = True
+        self._factored_perm = None
         self._lu = spla.splu(self._a, permc_spec="COLAMD")
+
+    def _lu_solve(self, rhs: np.ndarray) -> np.ndarray:
+        """The factorised matrix's inverse applied to ``rhs`` (in the original dof order)."""
+        perm = self._factored_perm
+        if perm is None:
+            return self._lu.solve(rhs)
+        x = np.empty_like(rhs)
+        x[perm] = self._lu.solve(rhs[perm])
+        return x
 
     def _solve_on_earlier_factors(self, rhs: np.ndarray) -> tuple[np.ndarray | None, int]:
         """GMRES on the current matrix, preconditioned by the earlier factorisation; None if it
         does not reach ``reuse_tolerance`` within ``reuse_max_iterations``."""
         n = self._a.shape[0]
-        lu = self._lu
-        precondition = spla.LinearOperator((n, n), matvec=lu.solve, dtype=float)
+        precondition = spla.LinearOperator((n, n), matvec=self._lu_solve, dtype=float)
         count = [0]
 
         def tally(_):
             count[0] += 1
 
-        sol, _ = spla.gmres(self._a, rhs, x0=lu.solve(rhs), rtol=self.reuse_tolerance, atol=0.0,
+        sol, _ = spla.gmres(self._a, rhs, x0=self._lu_solve(rhs), rtol=self.reuse_tolerance, atol=0.0,
                                restart=self.reuse_max_iterations, maxiter=1, M=precondition, callback=tally,
                                callback_type="pr_norm")  # fmt: skip
         # scipy's own flag compares the true residual with the tolerance that its inner loop
@@ -111,7 +149,7 @@ class DirectSolver(LinearSolver):
         if self._lu is None:
             return self.solve(b, x)
         t0 = time.perf_counter()
-        x.assign(self._lu.solve(b.numpy().reshape(-1)).reshape(-1, 3))
+        x.assign(self._lu_solve(b.numpy().reshape(-1)).reshape(-1, 3))
         return LinearStats(1, float("nan"), time.perf_counter() - t0)
 
     def solve(self, b: wp.array, x: wp.array) -> LinearStats:
@@ -127,12 +165,12 @@ class DirectSolver(LinearSolver):
                 res = np.linalg.norm(self._a @ sol - rhs) / max(np.linalg.norm(rhs), 1e-300)
                 return LinearStats(iterations, float(res), time.perf_counter() - t0)
             self._factor()  # the tangent has moved too far from the factorised one
-        sol = self._lu.solve(rhs)
+        sol = self._lu_solve(rhs)
         res = np.linalg.norm(self._a @ sol - rhs) / max(np.linalg.norm(rhs), 1e-300)
         if not (res <= self.check_residual) and not self._robust:
             # small diagonal pivots kept by the threshold lost accuracy: pivot fully instead
             self._factor_robustly()
-            sol = self._lu.solve(rhs)
+            sol = self._lu_solve(rhs)
             res = np.linalg.norm(self._a @ sol - rhs) / max(np.linalg.norm(rhs), 1e-300)
         x.assign(sol.reshape(-1, 3))
         return LinearStats(iterations, float(res), time.perf_counter() - t0)
