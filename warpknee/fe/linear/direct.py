@@ -42,7 +42,7 @@ class DirectSolver(LinearSolver):
     ``ordering``: "nested-dissection" (the default: METIS on the graph of the 3x3 blocks,
     ``ordering.py``; SuperLU's minimum degree on A^T + A where pymetis is not installed) or one
     of SuperLU's own (``permc_spec``: "MMD_AT_PLUS_A", "COLAMD", ...). The nested dissection
-    is computed once per block pattern (the pattern grows only when contact spreads).
+    is computed for each factorisation, from the matrix's nonzero blocks (``_order``).
     """
 
     name = "direct"
@@ -60,18 +60,18 @@ class DirectSolver(LinearSolver):
         self._lu = None
         self._a = None
         self._perm = None  # the nested-dissection permutation of the dofs, if used
-        self._perm_pattern = None  # the block pattern it was computed for
         self._factored_perm = None  # the permutation the factorisation was made in
         self._stale = False  # the factorisation is of an earlier matrix than _a
         # the last solve on it took over half the iterations allowed: factorise the next matrix
         self._slow = False
         self.fallbacks = 0  # factorisations redone with COLAMD and partial pivoting
         self.factorisations = 0
+        self.factor_seconds = 0.0  # spent factorising, all factorisations
+        self.last_fill = 0  # entries of L + U in the last factorisation
         self.reused_solves = 0  # solves by GMRES on an earlier factorisation
 
     def setup(self, matrix: BlockMatrix, near_null=None, reuse: bool = False) -> None:
         self._a = matrix.to_scipy().tocsc()
-        self._order(matrix)
         self._a.eliminate_zeros()
         if (self.reuse_factorization and self._lu is not None and self._lu.shape == self._a.shape
                 and not self._slow):  # fmt: skip
@@ -79,34 +79,37 @@ class DirectSolver(LinearSolver):
             return
         self._factor()
 
-    def _order(self, matrix) -> None:
-        """The nested-dissection permutation for this matrix's block pattern (all its slots,
-        zero or not, so that it serves every matrix on the pattern)."""
+    def _order(self) -> None:
+        """The nested-dissection permutation of the matrix to factorise, from its nonzero
+        blocks. The block pattern's slots that are zero now (contact cells that are open)
+        would join the bones' cartilage layers across the joint and spoil the separators: with
+        them, the refined knee's first tangent filled 182 million entries, without them 133
+        million. Ordering costs 1.5 s there, against 23 s for the factorisation."""
         if self.ordering != "nested-dissection":
             self._perm = None
-            return
-        pattern = getattr(matrix, "pattern", None)
-        if self._perm is not None and pattern is not None and pattern is self._perm_pattern:
             return
         from .ordering import metis_available, nested_dissection
 
         self._perm = nested_dissection(self._a) if metis_available() else None
-        self._perm_pattern = pattern
 
     def _factor(self) -> None:
         self._robust, self._stale, self._slow = False, False, False
         self.factorisations += 1
+        self._order()
         if self._perm is not None:
             # the matrix permuted symmetrically; SuperLU keeps that order and its diagonal pivots
             a, spec = self._a[self._perm][:, self._perm].tocsc(), "NATURAL"
         else:
             a, spec = self._a, "MMD_AT_PLUS_A" if self.ordering == "nested-dissection" else self.ordering
         self._factored_perm = self._perm
+        t0 = time.perf_counter()
         try:
             self._lu = spla.splu(a, permc_spec=spec, diag_pivot_thresh=self.diag_pivot_thresh,
                                  options={"SymmetricMode": self.symmetric})  # fmt: skip
         except RuntimeError:  # "Factor is exactly singular"
             self._factor_robustly()
+        self.factor_seconds += time.perf_counter() - t0
+        self.last_fill = int(self._lu.L.nnz + self._lu.U.nnz)
 
     def _factor_robustly(self) -> None:
         self.fallbacks += 1
