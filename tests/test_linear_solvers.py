@@ -151,8 +151,8 @@ def test_reused_factorisation_solves_a_later_tangent_to_its_tolerance(rng):
 
 
 def test_nested_dissection_orders_whole_nodes_and_solves_as_minimum_degree(rng, monkeypatch):
-    """The default ordering (METIS nested dissection of the block graph) is a permutation that
-    keeps each node's three dofs together; the solution matches SuperLU's minimum degree to
+    """Nested dissection (METIS, of the block graph; the default on large tangents) is a
+    permutation that keeps each node's three dofs together; the solution matches SuperLU's minimum degree to
     round-off, and without pymetis the solver falls back to minimum degree."""
     from warpknee.fe.linear import ordering
 
@@ -162,11 +162,14 @@ def test_nested_dissection_orders_whole_nodes_and_solves_as_minimum_degree(rng, 
     assert np.array_equal(np.sort(perm), np.arange(a.shape[0]))
     assert np.array_equal(perm.reshape(-1, 3) % 3, np.tile(np.arange(3), (a.shape[0] // 3, 1)))
     assert np.all(np.diff(perm.reshape(-1, 3), axis=1) == 1)
-    x_nd, stats, nd = _solve_direct(a, b)
+    x_nd, stats, nd = _solve_direct(a, b, ordering="nested-dissection")
     assert nd._factored_perm is not None and stats.relative_residual < 1e-12
+    # "auto", the default, takes it from nested_dissection_dofs unknowns on (100,000)
+    assert _solve_direct(a, b)[2]._factored_perm is None
+    assert _solve_direct(a, b, nested_dissection_dofs=a.shape[0])[2]._factored_perm is not None
     x_md, _, md = _solve_direct(a, b, ordering="MMD_AT_PLUS_A")
     assert md._factored_perm is None
     assert np.linalg.norm(x_nd - x_md) <= 1e-10 * np.linalg.norm(x_md)
     monkeypatch.setattr(ordering, "metis_available", lambda: False)
-    x_fb, _, fb = _solve_direct(a, b)
+    x_fb, _, fb = _solve_direct(a, b, ordering="nested-dissection")
     assert fb._factored_perm is None and np.linalg.norm(x_fb - x_md) <= 1e-12 * np.linalg.norm(x_md)

@@ -46,6 +46,11 @@ def _bench(args: argparse.Namespace) -> int:
 
         run_fibril_bench(device=args.device, out=args.out)
         return 0
+    if args.what == "ordering":
+        from warpknee.bench.ordering import run_ordering_bench
+
+        run_ordering_bench(model=args.model, device=args.device, out=args.out)
+        return 0
     if args.what == "kernels":
         from warpknee.bench.kernels import run_kernel_bench
 
@@ -90,7 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=_muscles)
     b = sub.add_parser("bench", help="benchmarks (they measure, they do not assert)")
-    b.add_argument("what", choices=("kernels", "solver", "fibrils", "contact"))
+    b.add_argument("what", choices=("kernels", "solver", "fibrils", "contact", "ordering"))
+    b.add_argument("--model", choices=("simplified", "refined"), default="simplified", help="knee (ordering)")
     b.add_argument("--sizes", type=lambda v: [int(x) for x in v.split(",")], default=None,
                    help="comma-separated sizes (elements: kernels, contact; dofs: solver)")  # fmt: skip
     b.add_argument("--device", default="cpu")

@@ -26,8 +26,9 @@ class KneeRunOptions:
     # the direct solver solves a new tangent by GMRES on the last factorisation where that
     # converges in a few iterations, and factorises only where it does not (DirectSolver)
     reuse_factorization: bool = False
-    # the direct solver's fill-reducing ordering ("nested-dissection", or a SuperLU permc_spec)
-    ordering: str = "nested-dissection"
+    # the direct solver's fill-reducing ordering: "auto" (nested dissection on large tangents,
+    # the refined knee's; minimum degree on small ones), "nested-dissection" or a SuperLU permc_spec
+    ordering: str = "auto"
     # converged when the free residual is below atol (N) or rtol of the largest load or
     # reaction. Newton's residual stalls near 1e-5 of the load: the tangent leaves out how the
     # contact overlaps move as the surfaces slide (docs/contact.md)

@@ -39,18 +39,24 @@ class DirectSolver(LinearSolver):
     tangent (213,012 dofs) takes 27 s and 85 % of a Newton iteration. The answers are as
     accurate as the tolerance, so Newton's convergence is unchanged.
 
-    ``ordering``: "nested-dissection" (the default: METIS on the graph of the 3x3 blocks,
-    ``ordering.py``; SuperLU's minimum degree on A^T + A where pymetis is not installed) or one
-    of SuperLU's own (``permc_spec``: "MMD_AT_PLUS_A", "COLAMD", ...). The nested dissection
-    is computed for each factorisation, from the matrix's nonzero blocks (``_order``).
+    ``ordering``: "nested-dissection" (METIS on the graph of the 3x3 blocks, ``ordering.py``;
+    SuperLU's minimum degree on A^T + A where pymetis is not installed), one of SuperLU's own
+    (``permc_spec``: "MMD_AT_PLUS_A", "COLAMD", ...), or "auto" (the default): nested
+    dissection from ``nested_dissection_dofs`` unknowns on, minimum degree below. Measured
+    (``warpknee bench ordering``): on the refined knee's tangent (213,012 dofs) nested
+    dissection factorises 2.9 times faster, on the simplified knee's (30,147) minimum degree is
+    1.2 times faster. The nested dissection is computed for each factorisation, from the
+    matrix's nonzero blocks (``_order``).
     """
 
     name = "direct"
 
-    def __init__(self, ordering: str = "nested-dissection", diag_pivot_thresh: float = 0.01,
+    def __init__(self, ordering: str = "auto", diag_pivot_thresh: float = 0.01,
                  symmetric: bool = True, check_residual: float = 1e-6, reuse_factorization: bool = False,
-                 reuse_max_iterations: int = 20, reuse_tolerance: float = 1e-10) -> None:  # fmt: skip
+                 reuse_max_iterations: int = 20, reuse_tolerance: float = 1e-10,
+                 nested_dissection_dofs: int = 100_000) -> None:  # fmt: skip
         self.ordering = ordering
+        self.nested_dissection_dofs = nested_dissection_dofs
         self.diag_pivot_thresh = diag_pivot_thresh
         self.symmetric = symmetric
         self.check_residual = check_residual
@@ -85,7 +91,10 @@ class DirectSolver(LinearSolver):
         would join the bones' cartilage layers across the joint and spoil the separators: with
         them, the refined knee's first tangent filled 182 million entries, without them 133
         million. Ordering costs 1.5 s there, against 23 s for the factorisation."""
-        if self.ordering != "nested-dissection":
+        nested = self.ordering == "nested-dissection" or (
+            self.ordering == "auto" and self._a.shape[0] >= self.nested_dissection_dofs
+        )
+        if not nested:
             self._perm = None
             return
         from .ordering import metis_available, nested_dissection
@@ -100,7 +109,7 @@ class DirectSolver(LinearSolver):
             # the matrix permuted symmetrically; SuperLU keeps that order and its diagonal pivots
             a, spec = self._a[self._perm][:, self._perm].tocsc(), "NATURAL"
         else:
-            a, spec = self._a, "MMD_AT_PLUS_A" if self.ordering == "nested-dissection" else self.ordering
+            a, spec = self._a, "MMD_AT_PLUS_A" if self.ordering in ("nested-dissection", "auto") else self.ordering
         self._factored_perm = self._perm
         t0 = time.perf_counter()
         try:
