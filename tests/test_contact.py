@@ -245,7 +245,9 @@ def test_quadratic_convergence_with_settled_active_set(formulation, smoothing):
     stats = solver.run_step("press", target, increments=2)
     r = np.array(stats.increments[-1].residuals)
     r = r / r[0]
-    ratios = [r[k + 1] / r[k] ** 2 for k in range(len(r) - 1) if r[k] < 1e-2 and r[k + 1] > 1e-12]
+    # the ratios from where the residual is below 5 % of the first to before round-off: the
+    # ordering of the direct solver moves the round-off, and a run can go 2.3e-2, 1.4e-6, 8.7e-13
+    ratios = [r[k + 1] / r[k] ** 2 for k in range(len(r) - 1) if r[k] < 5e-2 and r[k + 1] > 1e-12]
     assert ratios and max(ratios) < 100.0, r
 
 
