@@ -346,8 +346,8 @@ class InstantDriver:
         """The instant's iteration; ``start``: a prestrained state (``state()`` of another
         instant's driver after its prestrain) to begin from instead of solving it again.
         ``checkpoint``: a file (``.npz``) to which the state is written after the prestrain,
-        the rotation, the distal loads and every muscle step; if it exists, the instant goes on from the state it holds,
-        and the result is the uninterrupted one."""
+        the rotation, the distal loads and every muscle step; if it exists, the instant goes on
+        from the state it holds, and the result is the uninterrupted one."""
         o = self.options
         self.prestrained = None
         t0 = time.perf_counter()
