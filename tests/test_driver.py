@@ -315,3 +315,27 @@ def test_an_instant_interrupted_while_loading_goes_on_from_its_last_phase(knee, 
     assert res.converged and again.prestrained is not None
     assert solved == ["distal loads", "muscles 1"]
     assert "other options" in res.history[0].note
+
+
+def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
+    """``warpknee stance --mean-dilatation 0`` runs the knee with fully integrated hexahedra;
+    a share outside [0, 1] is a usage error that names it."""
+    import warpknee.cli_knee as cli_knee
+    import warpknee.studies.stance as stance
+    from warpknee.cli import main
+
+    seen = {}
+
+    def fake_run(knee, cohort, instants, out, options, **kw):
+        seen["options"] = options
+        return {"instants": []}
+
+    monkeypatch.setattr(stance, "run_stance", fake_run)
+    monkeypatch.setattr(cli_knee, "_knee", lambda model: model)
+    assert main(["stance", "--instants", "25", "--mean-dilatation", "0", "--out", str(tmp_path)]) == 0
+    assert seen["options"].run.mean_dilatation == 0.0
+    main(["stance", "--instants", "25", "--out", str(tmp_path)])
+    assert seen["options"].run.mean_dilatation == 0.9
+    with pytest.raises(SystemExit):
+        main(["stance", "--mean-dilatation", "1.5"])
+    assert "expected a number in [0, 1], got 1.5" in capsys.readouterr().err

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 MODELS = ("simplified", "refined")
@@ -17,6 +18,9 @@ def add_commands(sub) -> None:
     st.add_argument("--mode", choices=("local", "global"), default="global")
     st.add_argument("--instants", default=None, help="comma-separated %% of stance (default 0,5,25,50,75,100)")
     st.add_argument("--device", default="cpu")
+    st.add_argument("--mean-dilatation", type=_share, default=None, metavar="SHARE",
+                    help="share of the hexahedra's bulk potential on their mean dilatation (default 0.9; "
+                         "0: full integration, 1: pure mean dilatation)")  # fmt: skip
     st.add_argument("--out", default=None, help="output folder (default runs/stance-<cohort>-<mode>-<model>)")
     st.add_argument(
         "--resume",
@@ -65,7 +69,10 @@ def _stance(args: argparse.Namespace) -> int:
     instants = _instants(args.instants)
     cohort_tag = Path(args.cohort).stem
     out = Path(args.out or f"runs/stance-{cohort_tag}-{args.mode}-{args.model}")
-    options = DriverOptions(mode=args.mode, run=KneeRunOptions(device=resolve_device(args.device)))
+    run = KneeRunOptions(device=resolve_device(args.device))
+    if args.mean_dilatation is not None:
+        run = replace(run, mean_dilatation=args.mean_dilatation)
+    options = DriverOptions(mode=args.mode, run=run)
     summary = run_stance(_knee(args.model), args.cohort, instants, out, options, resume=args.resume,
                          figures=not args.no_figures, verbose=args.verbose)  # fmt: skip
     if args.json:
@@ -77,6 +84,16 @@ def _stance(args: argparse.Namespace) -> int:
         print(f"not converged: {', '.join(f'{p:g}' for p in failed)} % (see their 'message' in summary.json)")
         return 1
     return 0
+
+
+def _share(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {value:g}")
+    return value
 
 
 def _instants(text: str | None) -> list[float] | None:
