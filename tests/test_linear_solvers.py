@@ -10,9 +10,11 @@ from warpknee.geometry.generators import box_mesh
 from warpknee.model import Ogden
 
 
-@pytest.mark.parametrize("preconditioner", ["block-jacobi", "amg"])
-def test_pcg_matches_direct(preconditioner, device, rng):
-    mesh = box_mesh((6.0, 6.0, 2.5), (14, 14, 6), distortion=0.2, seed=2)
+def _compressed_block(divisions, seed: int, share: float = 1.0, device: str = "cpu"):
+    """A 6 x 6 x 2.5 mm Ogden block (nu = 0.49) on a clamped base, its top pressed down by
+    ``share`` of 0.2 mm (8 %), with the tangent at that equilibrium assembled and its
+    Dirichlet rows applied. Returns the problem and the fixed dofs."""
+    mesh = box_mesh((6.0, 6.0, 2.5), divisions, distortion=0.2, seed=seed)
     p = mesh.points
     fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
     fixed[np.isclose(p[:, 2], 0.0)] = True
@@ -20,13 +22,19 @@ def test_pcg_matches_direct(preconditioner, device, rng):
     fixed[top, 2] = True
     solver = make_solver(mesh, Ogden(E=10.0, nu=0.49), fixed, device=device)
     prob = solver.problem
-    # the tangent at an equilibrium state of 8 % compression
     target = prob.zero_loads()
-    target.displacement[top, 2] = -0.2
-    solver.run_step("compress", target)
+    target.displacement[top, 2] = -0.2 * share
+    if share:
+        solver.run_step("compress", target)
     prob.evaluate(solver.u, target, want_tangent=True)
     prob.matrix.apply_dirichlet(prob.fixed_dev)
-    b = rng.standard_normal((mesh.n_nodes, 3)) * ~fixed
+    return prob, fixed
+
+
+@pytest.mark.parametrize("preconditioner", ["block-jacobi", "amg"])
+def test_pcg_matches_direct(preconditioner, device, rng):
+    prob, fixed = _compressed_block((14, 14, 6), seed=2, device=device)
+    b = rng.standard_normal((prob.n, 3)) * ~fixed
     rhs = wp.array(b, dtype=wp.vec3d, device=device)
 
     direct = make_linear_solver("direct")
@@ -99,55 +107,12 @@ def test_direct_solver_pivots_off_a_zero_diagonal():
 
 
 def _tangent(u_scale: float):
-    """The tangent (Dirichlet rows applied) of a compressed Ogden block at a share of 8 %."""
+    """The tangent (Dirichlet rows applied, scipy CSC) of a compressed Ogden block at a share
+    of 8 % compression."""
     import scipy.sparse as sp
 
-    mesh = box_mesh((6.0, 6.0, 2.5), (10, 10, 4), distortion=0.2, seed=3)
-    p = mesh.points
-    fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
-    fixed[np.isclose(p[:, 2], 0.0)] = True
-    top = np.isclose(p[:, 2], 2.5)
-    fixed[top, 2] = True
-    solver = make_solver(mesh, Ogden(E=10.0, nu=0.49), fixed)
-    prob = solver.problem
-    target = prob.zero_loads()
-    target.displacement[top, 2] = -0.2 * u_scale
-    if u_scale:
-        solver.run_step("compress", target)
-    prob.evaluate(solver.u, target, want_tangent=True)
-    prob.matrix.apply_dirichlet(prob.fixed_dev)
+    prob, _ = _compressed_block((10, 10, 4), seed=3, share=u_scale)
     return sp.csc_matrix(prob.matrix.to_scipy())
-
-
-def test_reused_factorisation_solves_a_later_tangent_to_its_tolerance(rng):
-    """With ``reuse_factorization`` a new tangent is solved by GMRES on the last factorisation:
-    as accurate as a fresh factorisation (to the tolerance), without factorising again while
-    the tangent is near the factorised one; a tangent far from it is factorised afresh."""
-    a0, a1 = _tangent(0.9), _tangent(1.0)
-    b = rng.standard_normal(a0.shape[0])
-    solver = make_linear_solver("direct", reuse_factorization=True, reuse_tolerance=1e-11)
-    x = wp.zeros(len(b) // 3, dtype=wp.vec3d, device="cpu")
-    rhs = wp.array(b.reshape(-1, 3), dtype=wp.vec3d, device="cpu")
-    solver.setup(_Csr(a0))
-    solver.solve(rhs, x)
-    solver.setup(_Csr(a1))
-    stats = solver.solve(rhs, x)
-    exact, _, _ = _solve_direct(a1, b)
-    assert solver.factorisations == 1 and solver.reused_solves == 1, (stats, solver.factorisations)
-    assert 1 < stats.iterations <= 10
-    assert np.linalg.norm(a1 @ x.numpy().reshape(-1) - b) <= 1e-10 * np.linalg.norm(b)
-    assert np.linalg.norm(x.numpy().reshape(-1) - exact) <= 1e-8 * np.linalg.norm(exact)
-    # the preconditioner is the factorised (earlier) matrix's inverse
-    solver.precondition(rhs, x)
-    assert np.allclose(a0 @ x.numpy().reshape(-1), b, rtol=0, atol=1e-9 * np.linalg.norm(b))
-    # the unloaded block's tangent is too far from it for GMRES in 2 iterations: factorised afresh
-    tight = make_linear_solver("direct", reuse_factorization=True, reuse_max_iterations=2, reuse_tolerance=1e-12)
-    tight.setup(_Csr(a1))
-    tight.solve(rhs, x)
-    tight.setup(_Csr(_tangent(0.0)))
-    stats = tight.solve(rhs, x)
-    assert tight.factorisations == 2 and tight.reused_solves == 0
-    assert stats.relative_residual < 1e-12
 
 
 def test_nested_dissection_orders_whole_nodes_and_solves_as_minimum_degree(rng, monkeypatch):

@@ -281,8 +281,7 @@ class InstantDriver:
 
     def state(self) -> dict:
         """The solver's converged state: displacements, loads and contact multipliers."""
-        solver = self.run.solver
-        return {"u": solver.u.copy(), "loads": solver.loads.copy(), "multipliers": solver._multipliers()}
+        return self.run.state()
 
     def adopt(self, state: dict) -> None:
         """Start from another driver's prestrained state of the same knee. The instants differ only

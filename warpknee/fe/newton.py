@@ -124,11 +124,10 @@ class NewtonSolver:
         return self._du.numpy(), res.iterations
 
     def _precondition(self, rhs: np.ndarray, stats: StepStats) -> np.ndarray:
-        """The assembled tangent's inverse applied to ``rhs`` (its factorisation reused; with a
-        direct solver that reuses factorisations, an earlier tangent's)."""
+        """The assembled tangent's inverse applied to ``rhs`` (its factorisation reused)."""
         self._rhs.assign(np.where(self.free, rhs, 0.0))
         self._du.zero_()
-        res = self.linear.precondition(self._rhs, self._du)
+        res = self.linear.solve(self._rhs, self._du)
         stats.linear_seconds += res.seconds
         return np.where(self.free, self._du.numpy(), 0.0)
 

@@ -23,9 +23,6 @@ class KneeRunOptions:
 
     device: str = "cpu"
     linear: str = "direct"
-    # the direct solver solves a new tangent by GMRES on the last factorisation where that
-    # converges in a few iterations, and factorises only where it does not (DirectSolver)
-    reuse_factorization: bool = False
     # the direct solver's fill-reducing ordering: "auto" (nested dissection on large tangents,
     # the refined knee's; minimum degree on small ones), "nested-dissection" or a SuperLU permc_spec
     ordering: str = "auto"
@@ -309,12 +306,15 @@ class KneeRun:
             prob.set_springs(stiffness, self.solver.u)
         return passes
 
+    def state(self) -> dict:
+        """The solver's converged state (copies): displacements, loads and contact multipliers."""
+        solver = self.solver
+        return {"u": solver.u.copy(), "loads": solver.loads.copy(), "multipliers": solver._multipliers()}
+
     def snapshot(self) -> dict[str, np.ndarray]:
         """The solver's state as named arrays, for a checkpoint: displacements, loads, contact
         multipliers and the stabilising springs (``restore`` puts it back)."""
-        solver = self.solver
-        state = {"u": solver.u, "loads": solver.loads, "multipliers": solver._multipliers()}
-        arrays = state_arrays("", state)
+        arrays = state_arrays("", self.state())
         arrays.update(zip(("spring_k", "spring_anchor"), self.layout.problem.spring_state(), strict=True))
         return arrays
 
@@ -449,7 +449,7 @@ class KneeRun:
 
 def _linear_options(options: KneeRunOptions) -> dict:
     if options.linear == "direct":
-        return {"reuse_factorization": options.reuse_factorization, "ordering": options.ordering}
+        return {"ordering": options.ordering}
     return {}
 
 

@@ -34,10 +34,6 @@ class LinearSolver:
     def solve(self, b: wp.array, x: wp.array) -> LinearStats:
         raise NotImplementedError
 
-    def precondition(self, b: wp.array, x: wp.array) -> LinearStats:
-        """An approximate solve, for use as a preconditioner: by default the solve itself."""
-        return self.solve(b, x)
-
 
 def make_linear_solver(name: str, **options) -> LinearSolver:
     """Factory: 'pcg' (with preconditioner='block-jacobi' | 'amg') or 'direct'."""
