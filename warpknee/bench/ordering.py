@@ -49,8 +49,7 @@ def run_ordering_bench(model: str = "simplified", repeat: int = 2, device: str =
         for ordering in ORDERINGS:
             solver = DirectSolver(ordering=ordering)
             t0 = time.perf_counter()
-            solver.setup(matrix)
-            solver._factor()
+            solver.setup(matrix)  # the host copy, the ordering and the factorisation
             times[ordering].append(time.perf_counter() - t0)
             fill[ordering] = solver.last_fill
             x = wp.zeros_like(rhs)

@@ -37,7 +37,7 @@ class DirectSolver(LinearSolver):
     dissection from ``nested_dissection_dofs`` unknowns on, minimum degree below. Measured
     (``warpknee bench ordering``): on the refined knee's tangent (213,012 dofs) nested
     dissection factorises 2.9 times faster, on the simplified knee's (30,147) minimum degree is
-    1.2 times faster. The nested dissection is computed for each factorisation, from the
+    1.3 times faster. The nested dissection is computed for each factorisation, from the
     matrix's nonzero blocks (``_order``).
     """
 
