@@ -18,7 +18,7 @@ fibril stresses are 2nd Piola-Kirchhoff stresses of the energy phi * Psi(e), Psi
 import warp as wp
 
 from .eig import eig_sym3
-from .hex8 import add_gauss_point, deformation_gradient, gauss_natural, reference_jacobian
+from .hex8 import add_gauss_point, deformation_gradient_at, mirror_lower_blocks
 from .laws import toe_linear
 from .materials import principal_stress_tangent
 from .surface import quad_dshape, quad_natural
@@ -78,7 +78,8 @@ def fibril_point(kind: int, f: wp.mat33d, n: wp.vec3d, phi: wp.float64, modulus:
 @wp.kernel(enable_backward=False)
 def hex_fibrils(
     conn: wp.array2d(dtype=wp.int32),
-    x_ref: wp.array(dtype=wp.vec3d),
+    grad0: wp.array2d(dtype=wp.vec3d),
+    w0s: wp.array2d(dtype=wp.float64),
     disp: wp.array(dtype=wp.vec3d),
     kind: wp.array(dtype=wp.int32),
     direction: wp.array(dtype=wp.vec3d),
@@ -90,7 +91,8 @@ def hex_fibrils(
     ke: wp.array2d(dtype=wp.mat33d),
     strain: wp.array(dtype=wp.float64),
 ):
-    """Local force/tangent of one fibril family in one hexahedron (conn row r = its element)."""
+    """Local force/tangent of one fibril family in one hexahedron (conn row r = its element;
+    grad0, w0s: its reference gradients, ``hex8.hex_reference_gradients``)."""
     r = wp.tid()
     for a in range(8):
         fe[r, a] = wp.vec3d()
@@ -99,14 +101,13 @@ def hex_fibrils(
             ke[r, ab] = wp.mat33d()
     emax = wp.float64(-1.0e30)
     for q in range(8):
-        xi = gauss_natural(q)
-        j0 = reference_jacobian(conn, x_ref, r, xi)
-        w0 = wp.determinant(j0)
-        j0it = wp.transpose(wp.inverse(j0))
-        f = deformation_gradient(conn, disp, r, xi, j0it)
+        w0 = w0s[r, q]
+        f = deformation_gradient_at(conn, disp, grad0, r, q)
         p, am, e = fibril_point(kind[r], f, direction[r], phi[r], modulus[r], e_t[r])
         emax = wp.max(emax, e)
-        add_gauss_point(fe, ke, r, xi, j0it, w0, p, am, want_tangent, wp.float64(0.0), wp.mat33d())
+        add_gauss_point(fe, ke, r, grad0, q, w0, p, am, want_tangent, wp.float64(0.0), wp.mat33d())
+    if want_tangent != 0:
+        mirror_lower_blocks(ke, r)  # the fibril energies are potentials: the tangent is symmetric
     strain[r] = emax
 
 

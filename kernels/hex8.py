@@ -85,13 +85,53 @@ def deformation_gradient(
     return f
 
 
+mat83d = wp.types.matrix(shape=(8, 3), dtype=wp.float64)
+mat89d = wp.types.matrix(shape=(8, 9), dtype=wp.float64)
+
+
+@wp.func
+def deformation_gradient_at(
+    conn: wp.array2d(dtype=wp.int32),
+    disp: wp.array(dtype=wp.vec3d),
+    grad0: wp.array2d(dtype=wp.vec3d),
+    e: int,
+    q: int,
+):
+    """F = I + sum_a u_a (x) dN_a/dX at Gauss point q, from the element's reference gradients."""
+    f = wp.identity(n=3, dtype=wp.float64)
+    for a in range(8):
+        f += wp.outer(disp[conn[e, a]], grad0[e, 8 * q + a])
+    return f
+
+
+@wp.kernel(enable_backward=False)
+def hex_reference_gradients(
+    conn: wp.array2d(dtype=wp.int32),
+    x_ref: wp.array(dtype=wp.vec3d),
+    grad0: wp.array2d(dtype=wp.vec3d),
+    w0: wp.array2d(dtype=wp.float64),
+):
+    """Per element and Gauss point q: dN_a/dX (grad0[e, 8 q + a], 1/mm) and det(dX/dxi)
+    (w0[e, q], mm^3, the point's reference volume with the rule's unit weights). They depend on
+    the reference mesh only, so the element kernels read them instead of rebuilding and
+    inverting the reference Jacobian at every point of every evaluation."""
+    e = wp.tid()
+    for q in range(8):
+        xi = gauss_natural(q)
+        j0 = reference_jacobian(conn, x_ref, e, xi)
+        w0[e, q] = wp.determinant(j0)
+        j0it = wp.transpose(wp.inverse(j0))
+        for a in range(8):
+            grad0[e, 8 * q + a] = j0it * dshape_natural(a, xi)
+
+
 @wp.func
 def add_gauss_point(
     fe: wp.array2d(dtype=wp.vec3d),
     ke: wp.array2d(dtype=wp.mat33d),
     e: int,
-    xi: wp.vec3d,
-    j0it: wp.mat33d,
+    grad0: wp.array2d(dtype=wp.vec3d),
+    q: int,
     w0: wp.float64,
     p: wp.mat33d,
     amat: mat99d,
@@ -101,33 +141,53 @@ def add_gauss_point(
 ):
     """Add one Gauss point's P : grad N_a (force) and grad N_a . A . grad N_b (tangent) blocks,
     plus geo (g_a g_b - g_b g_a) with g = F^-T grad N (the mean-dilatation pressure's geometric
-    part; geo = 0 elsewhere)."""
+    part; geo = 0 elsewhere).
+
+    Only the blocks with b >= a are added: the laws are hyperelastic (A has major symmetry) and
+    the geometric term is antisymmetric in (a, b) inside a transposed pair, so K_ba = K_ab^T and
+    ``mirror_lower_blocks`` fills the rest once per element (the tangent costs 36 blocks a point
+    instead of 64)."""
+    dn = mat83d()
     for a in range(8):
-        dna = j0it * dshape_natural(a, xi)
+        dna = grad0[e, 8 * q + a]
+        dn[a, 0] = dna[0]
+        dn[a, 1] = dna[1]
+        dn[a, 2] = dna[2]
         fe[e, a] = fe[e, a] + (p * dna) * w0
-        if want_tangent != 0:
-            ga = fit * dna
-            t = mat39d()
+    if want_tangent == 0:
+        return
+    for a in range(8):
+        dna = wp.vec3d(dn[a, 0], dn[a, 1], dn[a, 2])
+        ga = fit * dna
+        t = mat39d()
+        for i in range(3):
+            for kl in range(9):
+                t[i, kl] = (dna[0] * amat[3 * i, kl] + dna[1] * amat[3 * i + 1, kl] + dna[2] * amat[3 * i + 2, kl]) * w0
+        for b in range(a, 8):
+            dnb = wp.vec3d(dn[b, 0], dn[b, 1], dn[b, 2])
+            blk = wp.mat33d()
             for i in range(3):
-                for kl in range(9):
-                    t[i, kl] = dna[0] * amat[3 * i, kl] + dna[1] * amat[3 * i + 1, kl] + dna[2] * amat[3 * i + 2, kl]
-            for b in range(8):
-                dnb = j0it * dshape_natural(b, xi)
-                blk = wp.mat33d()
-                for i in range(3):
-                    for k in range(3):
-                        blk[i, k] = t[i, 3 * k] * dnb[0] + t[i, 3 * k + 1] * dnb[1] + t[i, 3 * k + 2] * dnb[2]
-                blk = blk * w0
-                if geo != wp.float64(0.0):
-                    gb = fit * dnb
-                    blk += geo * (wp.outer(ga, gb) - wp.outer(gb, ga))
-                ke[e, 8 * a + b] = ke[e, 8 * a + b] + blk
+                for k in range(3):
+                    blk[i, k] = t[i, 3 * k] * dnb[0] + t[i, 3 * k + 1] * dnb[1] + t[i, 3 * k + 2] * dnb[2]
+            if geo != wp.float64(0.0):
+                gb = fit * dnb
+                blk += geo * (wp.outer(ga, gb) - wp.outer(gb, ga))
+            ke[e, 8 * a + b] = ke[e, 8 * a + b] + blk
+
+
+@wp.func
+def mirror_lower_blocks(ke: wp.array2d(dtype=wp.mat33d), e: int):
+    """K_ab = K_ba^T for b < a (the element tangent is symmetric; see add_gauss_point)."""
+    for a in range(1, 8):
+        for b in range(a):
+            ke[e, 8 * a + b] = wp.transpose(ke[e, 8 * b + a])
 
 
 @wp.kernel(enable_backward=False)
 def hex_local(
     conn: wp.array2d(dtype=wp.int32),
-    x_ref: wp.array(dtype=wp.vec3d),
+    grad0: wp.array2d(dtype=wp.vec3d),
+    w0s: wp.array2d(dtype=wp.float64),
     disp: wp.array(dtype=wp.vec3d),
     model: wp.array(dtype=wp.int32),
     params: wp.array2d(dtype=wp.float64),
@@ -141,7 +201,8 @@ def hex_local(
     """Local internal force fe[e, a] (N), tangent ke[e, 8 a + b] (N/mm), energy (mJ), min det F.
 
     params[e] = (mu, kvol, alpha): shear modulus, volumetric modulus (Lame lambda for
-    neo-Hookean, bulk K for Ogden) in MPa, and the Ogden exponent.
+    neo-Hookean, bulk K for Ogden) in MPa, and the Ogden exponent; grad0, w0s: the reference
+    gradients and point volumes of ``hex_reference_gradients``.
     """
     e = wp.tid()
     mdl = model[e]
@@ -160,12 +221,13 @@ def hex_local(
     vol_cur = wp.float64(0.0)
     dv = vec24d()
     jlow = wp.float64(1.0e300)
+    fs = mat89d()  # F at the Gauss points, row q, for pass 2
     for q in range(8):
-        xi = gauss_natural(q)
-        j0 = reference_jacobian(conn, x_ref, e, xi)
-        w0 = wp.determinant(j0)
-        j0it = wp.transpose(wp.inverse(j0))
-        f = deformation_gradient(conn, disp, e, xi, j0it)
+        w0 = w0s[e, q]
+        f = deformation_gradient_at(conn, disp, grad0, e, q)
+        for i in range(3):
+            for j in range(3):
+                fs[q, 3 * i + j] = f[i, j]
         jf = wp.determinant(f)
         jlow = wp.min(jlow, jf)
         vol_ref += w0
@@ -173,7 +235,7 @@ def hex_local(
         if jf > wp.float64(0.0):
             fit = wp.transpose(wp.inverse(f))
             for a in range(8):
-                g = fit * (j0it * dshape_natural(a, xi))
+                g = fit * grad0[e, 8 * q + a]
                 for i in range(3):
                     dv[3 * a + i] = dv[3 * a + i] + jf * w0 * g[i]
     jmin[e] = jlow
@@ -197,11 +259,11 @@ def hex_local(
 
     # pass 2: Gauss-point terms
     for q in range(8):
-        xi = gauss_natural(q)
-        j0 = reference_jacobian(conn, x_ref, e, xi)
-        w0 = wp.determinant(j0)
-        j0it = wp.transpose(wp.inverse(j0))
-        f = deformation_gradient(conn, disp, e, xi, j0it)
+        w0 = w0s[e, q]
+        f = wp.mat33d()
+        for i in range(3):
+            for j in range(3):
+                f[i, j] = fs[q, 3 * i + j]
         jf = wp.determinant(f)
         wa, p, amat = dev_law(mdl, f, mu, alpha)
         e_tot += wa * w0
@@ -214,15 +276,17 @@ def hex_local(
         geo = wp.float64(0.0)
         if m_el > wp.float64(0.0):
             geo = u1_el * jf * w0  # element-constant pressure m U'(theta) acting on this point's volume
-        add_gauss_point(fe, ke, e, xi, j0it, w0, p, amat, want_tangent, geo, wp.transpose(wp.inverse(f)))
+        add_gauss_point(fe, ke, e, grad0, q, w0, p, amat, want_tangent, geo, wp.transpose(wp.inverse(f)))
     energy[e] = e_tot
-    if want_tangent != 0 and m_el > wp.float64(0.0):
-        c = u2_el / vol_ref
-        for a in range(8):
-            dva = wp.vec3d(dv[3 * a], dv[3 * a + 1], dv[3 * a + 2])
-            for b in range(8):
-                dvb = wp.vec3d(dv[3 * b], dv[3 * b + 1], dv[3 * b + 2])
-                ke[e, 8 * a + b] = ke[e, 8 * a + b] + c * wp.outer(dva, dvb)
+    if want_tangent != 0:
+        if m_el > wp.float64(0.0):
+            c = u2_el / vol_ref
+            for a in range(8):
+                dva = wp.vec3d(dv[3 * a], dv[3 * a + 1], dv[3 * a + 2])
+                for b in range(a, 8):
+                    dvb = wp.vec3d(dv[3 * b], dv[3 * b + 1], dv[3 * b + 2])
+                    ke[e, 8 * a + b] = ke[e, 8 * a + b] + c * wp.outer(dva, dvb)
+        mirror_lower_blocks(ke, e)
 
 
 @wp.kernel(enable_backward=False)

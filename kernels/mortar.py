@@ -57,9 +57,9 @@ def _frame(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d):
 
 
 @wp.func
-def _overlap(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d, pa: wp.vec3d, pb: wp.vec3d, pc: wp.vec3d):
-    """Master triangle (pa, pb, pc) projected on slave triangle (a, b, c)'s plane, clipped to it:
-    polygon in the slave's 2D frame (origin a)."""
+def _projected(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d, pa: wp.vec3d, pb: wp.vec3d, pc: wp.vec3d):
+    """Master triangle (pa, pb, pc) projected on slave triangle (a, b, c)'s plane, in the
+    slave's 2D frame (origin a, b at (bx, 0), c at (cx, cy) with cy > 0)."""
     e1, e2, nrm = _frame(a, b, c)
     px = vec8d()
     py = vec8d()
@@ -72,10 +72,37 @@ def _overlap(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d, pa: wp.vec3d, pb: wp.vec3d, 
     bx = wp.dot(b - a, e1)
     cx = wp.dot(c - a, e1)
     cy = wp.dot(c - a, e2)
+    return px, py, bx, cx, cy
+
+
+@wp.func
+def _boxes_apart(px: vec8d, py: vec8d, bx: wp.float64, cx: wp.float64, cy: wp.float64):
+    """Whether the projected master triangle's bounding box misses the slave triangle's: then
+    their overlap is empty and the clipping can be skipped (most candidates of a search)."""
+    z = wp.float64(0.0)
+    lo_x = wp.min(wp.min(px[0], px[1]), px[2])
+    hi_x = wp.max(wp.max(px[0], px[1]), px[2])
+    lo_y = wp.min(wp.min(py[0], py[1]), py[2])
+    hi_y = wp.max(wp.max(py[0], py[1]), py[2])
+    return hi_x < wp.min(z, cx) or lo_x > wp.max(bx, cx) or hi_y < z or lo_y > cy
+
+
+@wp.func
+def _clipped(px: vec8d, py: vec8d, bx: wp.float64, cx: wp.float64, cy: wp.float64):
+    """The projected master triangle clipped to the slave triangle: (px, py, n)."""
     z = wp.float64(0.0)
     px, py, n = _clip(px, py, 3, z, z, bx, z)
     px, py, n = _clip(px, py, n, bx, z, cx, cy)
     px, py, n = _clip(px, py, n, cx, cy, z, z)
+    return px, py, n
+
+
+@wp.func
+def _overlap(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d, pa: wp.vec3d, pb: wp.vec3d, pc: wp.vec3d):
+    """Master triangle (pa, pb, pc) projected on slave triangle (a, b, c)'s plane, clipped to it:
+    polygon in the slave's 2D frame (origin a)."""
+    px, py, bx, cx, cy = _projected(a, b, c, pa, pb, pc)
+    px, py, n = _clipped(px, py, bx, cx, cy)
     return px, py, n, bx, cx, cy
 
 
@@ -132,18 +159,37 @@ def count_segments(
     hi = hi + wp.vec3d(r, r, r)
     q = wp.mesh_query_aabb(mesh, wp.vec3(wp.float32(lo[0]), wp.float32(lo[1]), wp.float32(lo[2])),
                            wp.vec3(wp.float32(hi[0]), wp.float32(hi[1]), wp.float32(hi[2])))  # fmt: skip
+    # the slave triangle's frame once; per candidate the cheap rejections first (projected
+    # bounding boxes apart, then not facing), the clipping only for the few that remain (most
+    # of a padded box's candidates miss the triangle: this halved the search's time)
+    e1, e2, ns = _frame(a, b, c)
+    bx = wp.dot(b - a, e1)
+    cx = wp.dot(c - a, e1)
+    cy = wp.dot(c - a, e2)
     t = int(0)
     n_found = int(0)
     while wp.mesh_query_aabb_next(q, t):
         pa, pb, pc = _triangle(master_quads, t, x_ref, disp)
-        if _facing(a, b, c, pa, pb, pc, min_cos):
-            px, py, n, bx, cx, cy = _overlap(a, b, c, pa, pb, pc)
-            if n >= 3:
-                if _polygon_area(px, py, n) > min_area * wp.float64(0.5) * bx * cy:
-                    if n_found < limit[s]:
-                        segments[offsets[s] + n_found, 0] = s
-                        segments[offsets[s] + n_found, 1] = t
-                    n_found += 1
+        px = vec8d()
+        py = vec8d()
+        px[0] = wp.dot(pa - a, e1)
+        py[0] = wp.dot(pa - a, e2)
+        px[1] = wp.dot(pb - a, e1)
+        py[1] = wp.dot(pb - a, e2)
+        px[2] = wp.dot(pc - a, e1)
+        py[2] = wp.dot(pc - a, e2)
+        if _boxes_apart(px, py, bx, cx, cy):
+            continue
+        nm = wp.normalize(wp.cross(pb - pa, pc - pa))
+        if wp.dot(ns, nm) > -min_cos:
+            continue
+        px, py, n = _clipped(px, py, bx, cx, cy)
+        if n >= 3:
+            if _polygon_area(px, py, n) > min_area * wp.float64(0.5) * bx * cy:
+                if n_found < limit[s]:
+                    segments[offsets[s] + n_found, 0] = s
+                    segments[offsets[s] + n_found, 1] = t
+                n_found += 1
     count[s] = n_found
 
 

@@ -9,7 +9,7 @@ from warpknee.kernels import hex8
 from warpknee.fe.linear import make_linear_solver
 from warpknee.fe.newton import NewtonOptions, NewtonSolver
 from warpknee.fe.problem import StaticProblem
-from warpknee.fe.solid import HexSolid, element_parameters
+from warpknee.fe.solid import HexSolid, element_parameters, reference_gradients
 from warpknee.geometry.mesh import HexMesh
 
 
@@ -28,10 +28,11 @@ def element_local(x_ref, u, model, params, mean_dilatation, device="cpu"):
     ke = wp.zeros((1, 64), dtype=wp.mat33d, device=device)
     en = wp.zeros(1, dtype=wp.float64, device=device)
     jm = wp.zeros(1, dtype=wp.float64, device=device)
+    grad0, w0 = reference_gradients(conn, wp.array(x_ref, dtype=wp.vec3d, device=device))
     wp.launch(
         hex8.hex_local,
         dim=1,
-        inputs=[conn, wp.array(x_ref, dtype=wp.vec3d, device=device), wp.array(u, dtype=wp.vec3d, device=device),
+        inputs=[conn, grad0, w0, wp.array(u, dtype=wp.vec3d, device=device),
                 wp.array([model], dtype=wp.int32, device=device),
                 wp.array(np.asarray(params, dtype=float).reshape(1, 3), dtype=wp.float64, device=device),
                 float(mean_dilatation), 1, fe, ke, en, jm],

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from warpknee.fe.assembly import GatherAssembler
-from warpknee.fe.sparsity import expand_contributions, pattern_from_keys, pattern_keys
+from warpknee.fe.sparsity import expand_contributions, pattern_from_keys, pattern_keys, union_sorted
 from warpknee.geometry.generators import box_mesh
 
 
@@ -45,3 +45,33 @@ def test_moving_a_gather_map_to_a_pattern_without_its_blocks_is_refused():
     gather = GatherAssembler(pattern_from_keys(mesh.n_nodes, keys), mesh.hexes, contrib, "cpu")
     with pytest.raises(ValueError, match="every block of the old one"):
         gather.move_to(pattern_from_keys(mesh.n_nodes, keys[:-3]))
+
+
+@pytest.mark.parametrize("n_new", [0, 1, 500])
+def test_union_of_sorted_keys_equals_numpys_union(n_new):
+    rng = np.random.default_rng(n_new)
+    fixed = np.unique(rng.integers(0, 10**9, 20_000))
+    # new keys: some already present, some before the first and after the last fixed key
+    extra = np.unique(np.concatenate([rng.integers(0, 10**9, n_new), fixed[:: max(1, 20_000 // (n_new + 1))][:n_new],
+                                      [0, 10**9 + 5][: min(2, n_new)]]).astype(np.int64))  # fmt: skip
+    merged = union_sorted(fixed, extra)
+    np.testing.assert_array_equal(merged, np.union1d(fixed, extra))
+    np.testing.assert_array_equal(union_sorted(extra, np.zeros(0, np.int64)), extra)
+    np.testing.assert_array_equal(union_sorted(np.zeros(0, np.int64), extra), extra)
+
+
+def test_cached_csc_copy_equals_scipys_conversion_after_values_change():
+    from warpknee.fe.matrix import BlockMatrix
+
+    rng = np.random.default_rng(3)
+    n = 400
+    keys = np.unique(np.concatenate([rng.integers(0, n * n, 5000), np.arange(n) * (n + 1)]))
+    matrix = BlockMatrix(pattern_from_keys(n, keys), "cpu")
+    for _ in range(2):  # the second copy reuses the map made by the first
+        values = rng.standard_normal((len(keys), 3, 3))
+        values[::7] = 0.0  # open contact cells: zero blocks stay in the pattern
+        matrix.values.assign(values)
+        expected = matrix.to_scipy().tocsc()
+        got = matrix.to_scipy_csc()
+        assert got.shape == expected.shape and got.has_sorted_indices
+        assert abs(got - expected).max() == 0.0

@@ -10,6 +10,7 @@ from warpknee.kernels import fibrils as kf
 from warpknee.fe.builder import build_problem
 from warpknee.fe.linear import make_linear_solver
 from warpknee.fe.newton import NewtonOptions, NewtonSolver
+from warpknee.fe.solid import reference_gradients
 from warpknee.geometry.generators import box_mesh
 from warpknee.model import NeoHookean
 from warpknee.model.fibrils import TYPE_I, TYPE_II, HexFibrils, Membranes
@@ -94,7 +95,10 @@ def _local(kernel, conn, x, u, kind, direction, scale, k):
     fe = wp.zeros((m, k), dtype=wp.vec3d)
     ke = wp.zeros((m, k * k), dtype=wp.mat33d)
     strain = wp.zeros(m, dtype=wp.float64)
-    inputs = [wp.array(conn, dtype=wp.int32), wp.array(x, dtype=wp.vec3d), wp.array(u, dtype=wp.vec3d),
+    conn_dev, x_dev = wp.array(conn, dtype=wp.int32), wp.array(x, dtype=wp.vec3d)
+    # hexahedra read their reference gradients; membranes (quads) their reference points
+    reference = list(reference_gradients(conn_dev, x_dev)) if kernel is kf.hex_fibrils else [x_dev]
+    inputs = [conn_dev, *reference, wp.array(u, dtype=wp.vec3d),
               wp.array([kind], dtype=wp.int32), wp.array([direction], dtype=wp.vec3d),
               wp.array([scale], dtype=wp.float64), wp.array([EL], dtype=wp.float64), wp.array([ET], dtype=wp.float64),
               1, fe, ke, strain]  # fmt: skip

@@ -288,8 +288,10 @@ def test_an_interrupted_passive_study_resumes_to_the_same_levels(tmp_path):
     with pytest.raises(ValueError, match="a checkpoint of another study"):
         run_compression(knee, out, max_force_N=500.0, levels=1, progress=quiet, maps_at=(), resume=True)
     lines: list[str] = []
-    again = run_compression(knee, out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(), resume=True)
+    again = run_compression(knee, out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(), resume=True,
+                            verbose=True)  # fmt: skip
     assert any("going on from" in ln and "after 1 of 2 levels" in ln for ln in lines)
+    assert any("solve" in ln and "Newton" in ln for ln in lines), lines  # verbose: a line per FE solve
     assert not (out / CHECKPOINT).exists()
     assert again["meta"]["completed"]
 

@@ -59,8 +59,8 @@ class _Csr:
     def __init__(self, a):
         self.a = a
 
-    def to_scipy(self):
-        return self.a
+    def to_scipy_csc(self):
+        return self.a.tocsc()
 
 
 def _solve_direct(a, b, **options):

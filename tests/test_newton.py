@@ -122,7 +122,8 @@ def test_line_search_stops_near_the_energy_minimum_along_a_stiffening_step():
     s0 = float(np.sum(du * ev.residual))
     assert s0 < 0.0
     assert not abs(s(u0 + du)) <= 0.5 * abs(s0)  # the full step overshoots
-    u1 = solver._line_search(u0, du, ev, target)
+    u1, kept = solver._line_search(u0, du, ev, target)
+    assert kept is None  # a shortened step: its evaluation had no tangent
     assert abs(s(u1)) <= 0.5 * abs(s0)
     assert 0.0 < np.abs(u1).max() < np.abs(du).max()
     stats = solver.run_step("crush by force", target)
@@ -130,6 +131,29 @@ def test_line_search_stops_near_the_energy_minimum_along_a_stiffening_step():
     # the crushed block carries the load: the internal forces at the clamped base sum to it
     reaction = solver.last.internal[np.isclose(mesh.points[:, 2], 0.0), 2].sum()
     assert reaction == pytest.approx(24.0, rel=1e-8)
+
+
+def test_a_full_step_hands_its_evaluation_to_the_next_iteration():
+    """A mild load: the full Newton step is taken, and the line search's evaluation there, made
+    with the tangent, is the one the next iteration would make (residual and assembled matrix);
+    Newton's iterates are the same with and without handing it on."""
+    mesh, solver, target, u0, ev, du = _crushed_block_first_step(0.5)
+    prob = solver.problem
+    u1, kept = solver._line_search(u0, du, ev, target)
+    assert kept is not None and np.array_equal(u1, u0 + du)
+    matrix = prob.matrix.values.numpy().copy()
+    fresh = prob.evaluate(u1, target, want_tangent=True)
+    assert np.array_equal(kept.residual, fresh.residual)
+    assert np.array_equal(matrix, prob.matrix.values.numpy())
+    histories = []
+    for hand_on in (True, False):
+        _, solver, target, *_ = _crushed_block_first_step(0.5)
+        solver.options.line_search_full_step_tangent = hand_on
+        stats = solver.run_step("press", target)
+        histories.append((stats.increments[-1].residuals, solver.u.copy(), solver.problem.timing["evaluations"]))
+    (r_on, u_on, n_on), (r_off, u_off, n_off) = histories
+    assert r_on == r_off and np.array_equal(u_on, u_off)
+    assert n_on < n_off  # the evaluations saved
 
 
 def test_line_search_out_of_evaluations_returns_a_tested_state_that_does_not_invert():
@@ -144,7 +168,7 @@ def test_line_search_out_of_evaluations_returns_a_tested_state_that_does_not_inv
     s0 = float(np.sum(du * ev.residual))
     for evaluations in range(5, 10):  # 1, 1/2, 1/4 and 1/8 invert; 1/16 is the first that does not
         solver.options.line_search_evaluations = evaluations
-        u1 = solver._line_search(u0, du, ev, target)
+        u1, _ = solver._line_search(u0, du, ev, target)
         trial = prob.evaluate(u1, target, want_tangent=False)
         assert not trial.inverted, evaluations
         assert s0 < np.sum(du * trial.residual) < 0.0 and np.abs(u1).max() >= 0.0625 * np.abs(du).max()

@@ -219,7 +219,14 @@ def test_newton_krylov_restores_quadratic_convergence_of_the_symmetrised_tangent
     # linear response to 0.01 N more along x, against re-solving with it
     extra = np.zeros_like(nk.u)
     extra[layout.translation_node("plate"), 0] = 0.01
-    du, _ = nk.linear_response(target, extra)
+    du, dr = nk.linear_response(target, extra)
+    # several loads from one factorisation give what one load at a time gives
+    other = np.zeros_like(nk.u)
+    other[layout.rotation_node("plate"), 2] = 5.0
+    (du_a, dr_a), (du_b, _) = nk.linear_responses(target, [extra, other])
+    assert np.allclose(du_a, du, rtol=0.0, atol=1e-12 * np.abs(du).max())
+    assert np.allclose(dr_a, dr, rtol=0.0, atol=1e-9 * max(np.abs(dr).max(), 1e-30))
+    assert np.allclose(du_b, nk.linear_response(target, other)[0], rtol=0.0, atol=1e-12 * np.abs(du_b).max())
     u0 = nk.u.copy()
     more = target.copy()
     more.force = more.force + extra

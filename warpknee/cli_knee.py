@@ -56,6 +56,7 @@ def add_commands(sub) -> None:
     s.add_argument("--out", default=None, help="output folder (default: runs/<study>-<model>)")
     s.add_argument("--resume", action="store_true", help="go on from the last level an interrupted run finished")
     s.add_argument("--json", action="store_true", help="print summary.json")
+    s.add_argument("--verbose", action="store_true", help="a line for every FE solve (long runs: the refined knee)")
     s.set_defaults(func=_study)
 
 
@@ -160,9 +161,11 @@ def _study(args: argparse.Namespace) -> int:
     out = Path(args.out or f"runs/{args.name}-{args.model}")
     opts = KneeRunOptions(device=resolve_device(args.device))
     if args.name == "flexion":
-        summary = run_flexion(_knee(args.model), out, args.max_angle, args.step, opts, resume=args.resume)
+        summary = run_flexion(_knee(args.model), out, args.max_angle, args.step, opts, resume=args.resume,
+                              verbose=args.verbose)  # fmt: skip
     else:
-        summary = run_compression(_knee(args.model), out, args.max_force, args.levels, opts, resume=args.resume)
+        summary = run_compression(_knee(args.model), out, args.max_force, args.levels, opts, resume=args.resume,
+                                  verbose=args.verbose)  # fmt: skip
     if args.json:
         print(json.dumps(summary, indent=2))
     print(f"wrote {out / 'summary.json'}, {out / 'levels.csv'} and figures in {out / 'figures'}")

@@ -191,10 +191,11 @@ class InstantDriver:
         body = self.run.layout.rigid.bodies[self.run.layout.body_index("tibia")]
         return body.rotation_axes.axes(body.rotation_axes.rotation(self.angles_rad, degrees=False))
 
-    def lever_arms_m(self) -> dict[str, np.ndarray]:
+    def lever_arms_m(self, quadriceps_sensitivity: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Knee moment arms (m) at the current state. Tibial muscles: the moment of a unit force
         at the point's current position about the tibia's current reference point. Quadriceps:
-        the change of the tibia's JCS moment per unit force, from the linearised FE knee."""
+        the change of the tibia's JCS moment per unit force, from the linearised FE knee
+        (``quadriceps_sensitivity``, the patella's ``moment_sensitivity``, when already known)."""
         run, lay = self.run, self.run.layout
         u = run.solver.u
         axes = self._axes()
@@ -208,7 +209,9 @@ class InstantDriver:
             arms[m.name] = axes.T @ np.cross(x - centre, m.direction) * 1e-3
         node = self._point_node[QUADRICEPS[0]]
         quad = [m for m in self.muscles if m.name in QUADRICEPS]
-        sens = self.moment_sensitivity(node)  # (3 JCS, 3 force components), mm
+        if quadriceps_sensitivity is None:
+            quadriceps_sensitivity = self.moment_sensitivity(node)
+        sens = quadriceps_sensitivity  # (3 JCS, 3 force components), mm
         for m in quad:
             arms[m.name] = sens @ m.direction * 1e-3
         return arms
@@ -223,10 +226,13 @@ class InstantDriver:
         of the moments as the muscles compress the joint. With geometric arms alone the
         iteration ignores that response, and at loaded instants it overshoots (METHOD's arms,
         kept with ``effective_lever_arms=False``)."""
-        arms = self.lever_arms_m()
         if not self.options.effective_lever_arms:
-            return arms
-        response = self.moment_sensitivity(self._t_tibia) * 1e-3  # (3 JCS, 3 force components), m
+            return self.lever_arms_m()
+        # one linearisation for the patella's and the tibia's responses
+        quad_node = self._point_node[QUADRICEPS[0]]
+        sens = self.moment_sensitivities([quad_node, self._t_tibia])
+        arms = self.lever_arms_m(quadriceps_sensitivity=sens[quad_node])
+        response = sens[self._t_tibia] * 1e-3  # (3 JCS, 3 force components), m
         for m in self.muscles:
             if m.name not in QUADRICEPS:
                 arms[m.name] = arms[m.name] + response @ m.direction
@@ -236,14 +242,21 @@ class InstantDriver:
         """d(JCS moment on the tibia)/d(force at ``node``) (mm), columns per force component:
         minus the change of the prescribed rotations' reactions, from the FE knee linearised at
         its current state (Newton-Krylov, so sliding contact is in it)."""
+        return self.moment_sensitivities([node])[node]
+
+    def moment_sensitivities(self, nodes: list[int]) -> dict[int, np.ndarray]:
+        """``moment_sensitivity`` of several nodes from one linearisation of the knee."""
         solver = self.run.solver
-        target = solver.loads
-        out = np.zeros((3, 3))
-        for j in range(3):
-            f = np.zeros_like(solver.u)
-            f[node, j] = 1.0
-            du, dr = solver.linear_response(target, f)
-            out[:, j] = -dr[self._r_tibia]
+        forces = []
+        for node in nodes:
+            for j in range(3):
+                f = np.zeros_like(solver.u)
+                f[node, j] = 1.0
+                forces.append(f)
+        responses = solver.linear_responses(solver.loads, forces)
+        out = {}
+        for i, node in enumerate(nodes):
+            out[node] = np.stack([-responses[3 * i + j][1][self._r_tibia] for j in range(3)], axis=1)
         return out
 
     # -- the iteration ------------------------------------------------------------------------

@@ -8,6 +8,8 @@ import warp as wp
 from warpknee.kernels import fibrils as kf
 from warpknee.model.fibrils import HexFibrils, Membranes
 
+from .solid import reference_gradients
+
 
 class _Family:
     """A family of cells (conn (m, k)) with local force (m, k) and tangent (m, k*k) buffers."""
@@ -40,12 +42,17 @@ class HexFibrilSet(_Family):
                                 device=device)  # fmt: skip
         self.e_t = wp.array(cat([np.full(len(f.elements), f.law.transition_strain) for f in families]),
                             dtype=wp.float64, device=device)  # fmt: skip
+        self._reference = None  # (x_ref pointer, gradients, point volumes)
 
     def evaluate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool) -> None:
+        if self._reference is None or self._reference[0] != x_ref.ptr:
+            # the reference mesh's gradients, once (x_ref is the problem's fixed reference)
+            self._reference = (x_ref.ptr, *reference_gradients(self.conn_dev, x_ref))
+        _, grad0, w0 = self._reference
         wp.launch(
             kf.hex_fibrils,
             dim=len(self.conn),
-            inputs=[self.conn_dev, x_ref, disp, self.kind, self.direction, self.phi, self.modulus, self.e_t,
+            inputs=[self.conn_dev, grad0, w0, disp, self.kind, self.direction, self.phi, self.modulus, self.e_t,
                     int(want_tangent), self.fe, self.ke, self.strain],
             device=self.device,
         )  # fmt: skip

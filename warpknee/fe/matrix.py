@@ -52,6 +52,22 @@ class BlockMatrix:
         bsr = sp.bsr_matrix((data, p.columns, p.offsets), shape=self.shape)
         return bsr.tocsr()
 
+    def to_scipy_csc(self) -> sp.csc_matrix:
+        """Host copy as scipy CSC (scalar), for the direct solver. The CSC structure and where
+        each block entry goes in it depend on the pattern only, so they are worked out once per
+        matrix and every later copy is one gather: a fresh BSR-to-CSC conversion took 5 % of a
+        stance instant's time on the simplified knee."""
+        if getattr(self, "_csc_map", None) is None:
+            p = self.pattern
+            tag = np.arange(1, 9 * p.n_blocks + 1, dtype=np.float64).reshape(-1, 3, 3)
+            csc = sp.bsr_matrix((tag, p.columns, p.offsets), shape=self.shape).tocsc()
+            csc.sort_indices()
+            dtype = np.int32 if 9 * p.n_blocks < np.iinfo(np.int32).max else np.int64
+            self._csc_map = (csc.indptr, csc.indices, (csc.data - 1.0).astype(dtype))
+        indptr, indices, where = self._csc_map
+        data = self.values.numpy().reshape(-1)[where]
+        return sp.csc_matrix((data, indices.copy(), indptr.copy()), shape=self.shape)
+
     def diagonal_blocks(self) -> np.ndarray:
         p = self.pattern
         diag = p.columns == p.block_rows

@@ -32,6 +32,9 @@ class NewtonOptions:
     line_search: bool = True
     line_search_tolerance: float = 0.5  # accept a step length once |du . R| falls to this share
     line_search_evaluations: int = 8
+    # the line search's first trial (the full step) is evaluated with the tangent: when the full
+    # step is taken, as it mostly is, that evaluation is the next iteration's and is not repeated
+    line_search_full_step_tangent: bool = True
     max_cutbacks: int = 8
     min_increment: float = 1e-4
     # augmented-Lagrangian rounds after every increment, or (False) only after the step's last:
@@ -176,18 +179,29 @@ class NewtonSolver:
         (extended nodes, N): the free displacement du (mm, rad) and J du on every row, which on
         a prescribed row is the change of its reaction (where ``force`` puts nothing). Uses the
         tangent at the current state, refined by Newton-Krylov when enabled."""
+        return self.linear_responses(target, [force])[0]
+
+    def linear_responses(self, target: LoadState, forces: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """``linear_response`` for several extra loads at one state: the tangent is evaluated and
+        factorised once and its factorisation serves every load (the muscle iteration asks for
+        six at a time: three force components at the patella and three at the tibia)."""
         stats = StepStats("linear response")
-        loaded = target.copy()
-        loaded.force = loaded.force + force
-        # the load as the residual sees it: forces on body points folded into their bodies
-        rhs = -self.problem.evaluate(self.u, loaded, want_tangent=False).residual
+        # the loads as the residual sees them: forces on body points folded into their bodies
+        loaded_residuals = []
+        for force in forces:
+            loaded = target.copy()
+            loaded.force = loaded.force + force
+            loaded_residuals.append(self.problem.evaluate(self.u, loaded, want_tangent=False).residual)
         ev = self.problem.evaluate(self.u, target, want_tangent=True)
-        rhs = rhs + ev.residual
-        du, _ = self._solve(rhs, stats)
-        du = np.where(self.free, du, 0.0)
-        if self.options.krylov_vectors > 0:
-            du, _ = self._krylov_step(self.u, ev, target, rhs, du, stats)
-        return du, self._jacobian_product(self.u, ev, target, du)
+        out = []
+        for k, loaded_residual in enumerate(loaded_residuals):
+            rhs = ev.residual - loaded_residual
+            du = self._solve(rhs, stats)[0] if k == 0 else self._precondition(rhs, stats)
+            du = np.where(self.free, du, 0.0)
+            if self.options.krylov_vectors > 0:
+                du, _ = self._krylov_step(self.u, ev, target, rhs, du, stats)
+            out.append((du, self._jacobian_product(self.u, ev, target, du)))
+        return out
 
     def _norm_free(self, r: np.ndarray) -> float:
         return float(np.linalg.norm(r[self.free]))
@@ -223,15 +237,16 @@ class NewtonSolver:
         if not np.any(d) and opt.line_search:
             # a load step from an equilibrium: the predictor is a Newton step like the others,
             # and a contact closing within it must not throw the bodies deep into each other
-            u = self._line_search(u, du, ev, target)
+            u, pending = self._line_search(u, du, ev, target)
         else:
-            u = u + d + du
+            u, pending = u + d + du, None
         residuals: list[float] = []
         lin: list[int] = [lits]
         reference = max(np.linalg.norm(target.force), 1e-300)
         for it in range(1, max_iterations + 1):
             self._spent = it
-            ev = prob.evaluate(u, target, want_tangent=True)
+            ev = pending if pending is not None else prob.evaluate(u, target, want_tangent=True)
+            pending = None
             if ev.inverted:
                 raise _IncrementFailed("inverted element", ev.inverted)
             rnorm = self._norm_free(ev.residual)
@@ -251,7 +266,7 @@ class NewtonSolver:
                 du, k = self._krylov_step(u, ev, target, -ev.residual, du, stats)
                 lits += k
             lin.append(lits)
-            u = self._line_search(u, du, ev, target) if opt.line_search else u + du
+            u, pending = self._line_search(u, du, ev, target) if opt.line_search else (u + du, None)
         r = np.where(self.free, ev.residual, 0.0)
         worst = int(np.argmax(np.linalg.norm(r, axis=1)))
         where = self.describe_node(worst) if self.describe_node is not None else f"node {worst}"
@@ -259,32 +274,40 @@ class NewtonSolver:
         raise _IncrementFailed(f"no convergence in {max_iterations} iterations (residual {residuals[-1]:.3e} N, "
                                f"{worst_text})")  # fmt: skip
 
-    def _line_search(self, u: np.ndarray, du: np.ndarray, ev: Evaluation, target: LoadState) -> np.ndarray:
+    def _line_search(self, u: np.ndarray, du: np.ndarray, ev: Evaluation, target: LoadState
+                     ) -> tuple[np.ndarray, Evaluation | None]:  # fmt: skip
         """Step length a in (0, 1] on the directional derivative s(a) = du . R(u + a du): the full
         step if |s(1)| <= line_search_tolerance |s(0)|, else regula falsi on the bracket
         [last a with s < 0, first a with s > 0]. A loose tolerance lets a step overshoot the
         minimum along a soft, stiffening mode (a tibia sliding on its plateaus) by nearly a
         factor of two, and the iterates then rock from side to side. A step length that inverts
         an element bounds the bracket from above; a search that runs out of evaluations there
-        returns its last tested length that did not."""
+        returns its last tested length that did not.
+
+        Returns the new state and, when it is the full step evaluated with its tangent
+        (``line_search_full_step_tangent``), that evaluation, for the next iteration to use."""
         s0 = float(np.sum(du * ev.residual))
-        eta = self.options.line_search_tolerance
+        opt = self.options
+        eta = opt.line_search_tolerance
         lo, s_lo = 0.0, s0
         hi, s_hi = None, None
         alpha = 1.0
-        for _ in range(self.options.line_search_evaluations):
-            trial = self.problem.evaluate(u + alpha * du, target, want_tangent=False)
+        for k in range(opt.line_search_evaluations):
+            x = u + alpha * du
+            with_tangent = k == 0 and opt.line_search_full_step_tangent
+            trial = self.problem.evaluate(x, target, want_tangent=with_tangent)
+            kept = trial if with_tangent else None
             if trial.inverted:
                 hi, s_hi = alpha, None
             elif s0 >= 0.0:  # not a descent direction for the energy: nothing to search along
-                return u + alpha * du
+                return x, kept
             else:
                 s1 = float(np.sum(du * trial.residual))
                 if abs(s1) <= eta * abs(s0):
-                    return u + alpha * du
+                    return x, kept
                 if s1 < 0.0:
                     if hi is None:  # still descending at the full step: take it
-                        return u + alpha * du
+                        return x, kept
                     lo, s_lo = alpha, s1
                 else:
                     hi, s_hi = alpha, s1
@@ -297,8 +320,8 @@ class NewtonSolver:
             # out of evaluations with the bracket's far end inverted: the next bisection point
             # is untested and may invert too (a crushed element ends the increment); the near
             # end is a tested state that lowers the energy
-            return u + lo * du
-        return u + alpha * du
+            return u + lo * du, None
+        return u + alpha * du, None
 
     def _multipliers(self) -> list:
         contact = getattr(self.problem, "contact", None)

@@ -16,7 +16,7 @@ from .assembly import GatherAssembler
 from .matrix import BlockMatrix
 from .rigid import RigidCoupling
 from .solid import HexSolid, rigid_body_modes
-from .sparsity import expand_contributions, pattern_from_keys, pattern_keys
+from .sparsity import expand_contributions, pattern_from_keys, pattern_keys, union_sorted
 from .springs import SpringSet
 
 
@@ -143,7 +143,7 @@ class StaticProblem:
                 families.append((fam.conn, expand_contributions(fam.conn, *self._slave_args)))
             self._fixed_keys = pattern_keys(self.n, [c for _, c in families])
         self._extra_keys = extra_keys
-        self.pattern = pattern_from_keys(self.n, np.union1d(self._fixed_keys, extra_keys))
+        self.pattern = pattern_from_keys(self.n, union_sorted(self._fixed_keys, extra_keys))
         self.matrix = BlockMatrix(self.pattern, self.device)
         if first:
             gathers = [GatherAssembler(self.pattern, conn, c, self.device) for conn, c in families]
@@ -187,7 +187,7 @@ class StaticProblem:
         dest = np.searchsorted(keys, want)
         missing = keys[np.minimum(dest, len(keys) - 1)] != want
         if np.any(missing):
-            self._build_assembly(np.union1d(self._extra_keys, want[missing]))
+            self._build_assembly(union_sorted(self._extra_keys, np.unique(want[missing])))
             keys = self.pattern.keys()
             dest = np.searchsorted(keys, want)
         return contrib, dest, np.argsort(dest, kind="stable")

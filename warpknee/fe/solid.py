@@ -94,6 +94,7 @@ class HexSolid:
         self.energy = wp.zeros(m, dtype=wp.float64, device=device)
         self.jmin = wp.zeros(m, dtype=wp.float64, device=device)
         self.check_reference()
+        self.grad0, self.w0 = reference_gradients(self.conn, self.x_ref)
 
     def check_reference(self) -> np.ndarray:
         """Reference volumes (mm^3); raises on a non-positive reference Jacobian."""
@@ -115,7 +116,7 @@ class HexSolid:
             hex8.hex_local,
             dim=self.mesh.n_elements,
             inputs=[
-                self.conn, self.x_ref, disp, self.model, self.params, self.mean_dilatation,
+                self.conn, self.grad0, self.w0, disp, self.model, self.params, self.mean_dilatation,
                 int(want_tangent), self.fe, self.ke, self.energy, self.jmin,
             ],
             device=self.device,
@@ -140,6 +141,17 @@ class HexSolid:
             device=self.device,
         )
         return ElementFields(sig.numpy(), eps.numpy(), jac.numpy())
+
+
+def reference_gradients(conn: wp.array, x_ref: wp.array) -> tuple[wp.array, wp.array]:
+    """Shape-function gradients dN/dX (1/mm) at the 2x2x2 Gauss points, (m, 64) with index
+    8 q + a, and the points' reference volumes (mm^3), (m, 8), of the hexahedra ``conn``."""
+    m = conn.shape[0]
+    grad0 = wp.zeros((m, 64), dtype=wp.vec3d, device=conn.device)
+    w0 = wp.zeros((m, 8), dtype=wp.float64, device=conn.device)
+    if m:
+        wp.launch(hex8.hex_reference_gradients, dim=m, inputs=[conn, x_ref, grad0, w0], device=conn.device)
+    return grad0, w0
 
 
 def rigid_body_modes(points: np.ndarray) -> np.ndarray:

@@ -100,6 +100,19 @@ def build_pattern(n_nodes: int, families: list[Contributions]) -> BlockPattern:
     return pattern_from_keys(n_nodes, pattern_keys(n_nodes, families))
 
 
+def union_sorted(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Sorted unique union of two sorted unique key arrays. ``a`` is the large one (the fixed
+    families' blocks) and ``b`` the few a contact search adds: merging by binary search and one
+    insertion pass costs O(len(a) + len(b) log len(a)), where np.union1d sorts everything again."""
+    if len(b) == 0:
+        return a.copy()
+    if len(a) == 0:
+        return b.copy()
+    pos = np.searchsorted(a, b)
+    new = b[(pos == len(a)) | (a[np.minimum(pos, len(a) - 1)] != b)]
+    return np.insert(a, np.searchsorted(a, new), new)
+
+
 def pattern_from_keys(n_nodes: int, keys: np.ndarray) -> BlockPattern:
     """The pattern of sorted unique block keys."""
     rows = (keys // n_nodes).astype(np.int32)

@@ -13,24 +13,27 @@ from warpknee.knee import Knee
 from warpknee.report.atomic import write_json_atomic
 
 from .figures import curves, plateau_pressure_map
-from .knee_state import KneeRun, KneeRunOptions, live_progress
+from .knee_state import KneeRun, KneeRunOptions, live_progress, verbose_progress
 from .levels import Level, elapsed_s, progress_line, sweep
 from .tables import write_levels_csv
 
 
 def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, levels: int = 8,
                     options: KneeRunOptions | None = None, progress=print, maps_at=(1000.0,),
-                    increment_N: float = 100.0, resume: bool = False) -> dict:  # fmt: skip
+                    increment_N: float = 100.0, resume: bool = False, verbose: bool = False) -> dict:  # fmt: skip
     """Solve the prestrain step, then each load level; write summary.json after every level
     (nothing computed is lost if a later one fails), then the CSV table and the figures. A level
     that does not converge ends the study with ``meta.message`` set (with the trend of the
     tibia's rotational stiffness) and ``meta.completed`` false. ``resume``: go on from the
-    checkpoint an interrupted run of the same study left in ``out`` (``levels.sweep``)."""
+    checkpoint an interrupted run of the same study left in ``out`` (``levels.sweep``). ``verbose``: a
+    progress line for every FE solve too."""
     out = Path(out)
     options = options or KneeRunOptions()
     t0 = time.perf_counter()
     run = KneeRun.start(knee, options)
     live_progress(run, progress)
+    if verbose:
+        verbose_progress(run, progress)
     summary = {"meta": {"study": "compression", "model": knee.name, "device": options.device,
                         "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,
                         "max_force_N": max_force_N, "quadriceps_tone_N": options.quadriceps_tone_N,

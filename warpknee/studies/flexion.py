@@ -14,20 +14,22 @@ from warpknee.knee import Knee
 from warpknee.report.atomic import write_json_atomic
 
 from .figures import curves
-from .knee_state import KneeRun, KneeRunOptions, live_progress
+from .knee_state import KneeRun, KneeRunOptions, live_progress, verbose_progress
 from .levels import Level, elapsed_s, progress_line, sweep
 from .tables import write_levels_csv
 
 
 def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_deg: float = 15.0,
                 options: KneeRunOptions | None = None, progress=print, rotation_step_deg: float = 1.0,
-                maps_at: tuple[float, ...] = (0.0, 45.0, 90.0), resume: bool = False) -> dict:  # fmt: skip
+                maps_at: tuple[float, ...] = (0.0, 45.0, 90.0), resume: bool = False,
+                verbose: bool = False) -> dict:  # fmt: skip
     """Prestrain at full extension, then flex in levels of ``step_deg`` (degrees) up to
     ``max_angle_deg``, each reached in increments of at most ``rotation_step_deg`` (larger ones
     let the femur slide over the menisci and cut back). summary.json is written after every
     level; a level that does not converge ends the study with ``meta.message`` set and
     ``meta.completed`` false, keeping the levels before it. ``resume``: go on from the
-    checkpoint an interrupted run of the same study left in ``out`` (``levels.sweep``)."""
+    checkpoint an interrupted run of the same study left in ``out`` (``levels.sweep``). ``verbose``: a
+    progress line for every FE solve too."""
     if not 0.0 < step_deg <= max_angle_deg:
         raise ValueError(f"flexion study: step_deg must lie in (0, max_angle_deg], got {step_deg} and {max_angle_deg}")
     out = Path(out)
@@ -35,6 +37,8 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
     t0 = time.perf_counter()
     run = KneeRun.start(knee, options, held_rotations=(0,))
     live_progress(run, progress)
+    if verbose:
+        verbose_progress(run, progress)
     axial = options.preload_N
     summary = {"meta": {"study": "flexion", "model": knee.name, "device": options.device,
                         "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,

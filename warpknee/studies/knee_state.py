@@ -426,10 +426,12 @@ class KneeRun:
         jcs = body.rotation_axes
         dual = jcs.dual_basis(jcs.rotation(solver.u[r], degrees=False))
         compliance = np.zeros((len(free), len(free)))
-        for col, k in enumerate(free):
+        forces = []
+        for k in free:
             f = np.zeros_like(solver.u)
             f[r] = 1e3 * dual[:, k]  # the moment vector (N mm) whose JCS component k is 1 N m
-            du, _ = solver.linear_response(solver.loads, f)
+            forces.append(f)
+        for col, (du, _) in enumerate(solver.linear_responses(solver.loads, forces)):
             compliance[:, col] = np.degrees(du[r, free])
         stiffness = np.linalg.inv(compliance)
         names = ("flexion", "adduction", "internal")
@@ -504,6 +506,19 @@ def live_progress(run: KneeRun, progress) -> None:
             print(f"\r    increment at {t:5.3f}: Newton {it:3d}, relative residual {r:.1e}   ", end="", flush=True)
 
         run.solver.on_iteration = live
+
+
+def solve_line(entry: dict, lead: str = "") -> str:
+    """One FE solve as a progress line, from its log entry: its Newton iterations (or why it
+    failed) and seconds; ``lead`` says where it belongs (an instant's percentage)."""
+    how = f"failed ({entry['failed']})" if "failed" in entry else f"Newton {entry.get('newton_iterations', 0)}"
+    return f"  {lead}     solve {entry['step']}: {how}, {entry['seconds']:.1f} s"
+
+
+def verbose_progress(run: KneeRun, progress, lead: str = "") -> None:
+    """A progress line for every FE solve of ``run`` (``solve_line``): for long runs, the
+    refined knee's, where a level or an instant takes many minutes."""
+    run.on_solve = lambda entry: progress(solve_line(entry, lead))
 
 
 def level_record(run: KneeRun, axial_N: float, steps: int = 1, settle_passes: int | None = None) -> dict:

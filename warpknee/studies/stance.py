@@ -21,7 +21,7 @@ from warpknee.driver import DriverOptions, InstantDriver, IterationRecord
 from warpknee.gait.cohort import Cohort, load_cohort
 from warpknee.knee import Knee
 from warpknee.report.atomic import write_json_atomic
-from warpknee.studies.knee_state import live_progress
+from warpknee.studies.knee_state import live_progress, verbose_progress
 
 from .stance_report import stance_figures, stance_tables
 
@@ -30,12 +30,6 @@ SIX_INSTANTS = (0.0, 5.0, 25.0, 50.0, 75.0, 100.0)
 
 def instant_file(out: Path, pct: float) -> Path:
     return out / "instants" / f"stance_{pct:05.1f}.json"
-
-
-def _solve_line(pct: float, entry: dict) -> str:
-    """One FE solve of an instant, from its log entry."""
-    how = f"failed ({entry['failed']})" if "failed" in entry else f"Newton {entry.get('newton_iterations', 0)}"
-    return f"  {pct:5.1f} %     solve {entry['step']}: {how}, {entry['seconds']:.1f} s"
 
 
 def checkpoint_file(out: Path, pct: float) -> Path:
@@ -96,7 +90,7 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
         driver = InstantDriver(knee, cohort, p, options)
         driver.run.notify = lambda text, p=p: progress(f"  {p:5.1f} %   {text}")
         if verbose:
-            driver.run.on_solve = lambda e, p=p: progress(_solve_line(p, e))
+            verbose_progress(driver.run, progress, f"{p:5.1f} %")
         live_progress(driver.run, progress)
         partial = checkpoint_file(out, p)
         if partial.exists():

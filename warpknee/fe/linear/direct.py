@@ -60,7 +60,7 @@ class DirectSolver(LinearSolver):
         self.last_fill = 0  # entries of L + U in the last factorisation
 
     def setup(self, matrix: BlockMatrix, near_null=None, reuse: bool = False) -> None:
-        self._a = matrix.to_scipy().tocsc()
+        self._a = matrix.to_scipy_csc()
         self._a.eliminate_zeros()
         self._factor()
 
