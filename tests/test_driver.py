@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from test_knee import _reduced
 
-from warpknee.driver import DriverOptions, InstantDriver
+from warpknee.driver import DriverOptions, InstantDriver, IterationRecord, next_relaxation
 from warpknee.gait.cohort import load_cohort
 from warpknee.studies.stance import checkpoint_file, instant_file, run_stance
 
@@ -339,3 +339,24 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["stance", "--mean-dilatation", "1.5"])
     assert "expected a number in [0, 1], got 1.5" in capsys.readouterr().err
+
+
+def test_relaxation_halves_on_growth_and_recovers_after_steady_progress():
+    """The share of the optimiser's change applied per iteration: halved when the largest
+    unbalanced moment grows (not below the floor), doubled back (not above the start) after
+    ``relaxation_recovery`` falling iterations in a row, kept otherwise."""
+
+    def history(*moments):
+        return [IterationRecord(k, [m, 0.0, 0.0], {}, 0, 0.0) for k, m in enumerate(moments)]
+
+    o = DriverOptions(relaxation=1.0, min_relaxation=0.25, relaxation_recovery=2)
+    assert next_relaxation(history(5.0), 1.0, o) == 1.0  # nothing to compare yet
+    assert next_relaxation(history(5.0, 1.0, 1.3), 1.0, o) == 0.5
+    assert next_relaxation(history(5.0, 1.0, 1.3, 1.4), 0.5, o) == 0.25
+    assert next_relaxation(history(5.0, 1.0, 1.3, 1.4, 1.5), 0.25, o) == 0.25  # the floor
+    assert next_relaxation(history(1.4, 1.3, 1.0), 0.25, o) == 0.5  # two falls in a row
+    assert next_relaxation(history(1.5, 1.4, 1.3, 1.0), 0.5, o) == 1.0
+    assert next_relaxation(history(1.5, 1.4, 1.3, 1.0), 1.0, o) == 1.0  # not above the start
+    assert next_relaxation(history(1.3, 1.4, 1.0), 0.25, o) == 0.25  # one fall only
+    never = DriverOptions(relaxation_recovery=0)
+    assert next_relaxation(history(1.5, 1.4, 1.3, 1.0), 0.25, never) == 0.25

@@ -49,6 +49,11 @@ class DriverOptions:
     # instants the undamped iteration overshoots and oscillates
     relaxation: float = 1.0
     min_relaxation: float = 0.25
+    # and doubles again (up to ``relaxation``) after this many iterations in a row that lowered
+    # it: a share left at its floor makes the iteration crawl (each iteration then removes only
+    # that share of what is left; the measured trial's 75 % went 0.99, 0.79, 0.61, 0.46, ...
+    # down to 0.115 N m at the 20-iteration limit). 0: never
+    relaxation_recovery: int = 2
     # the iteration's knee moment arms: every muscle's from the linearised FE knee (its
     # geometric arm plus the contacts' and ligaments' response); False: geometric arms for the
     # tibial muscles, as METHOD 5 has them (the reported muscle moments always use those)
@@ -407,8 +412,7 @@ class InstantDriver:
                         raise short
                     part = f"out of reach, stepped to the closest demand: {short}"
                     note = f"{note}; {part}" if note else part
-                if k >= 1 and history[-1].max_unbalanced_Nm > history[-2].max_unbalanced_Nm:
-                    w = max(o.min_relaxation, 0.5 * w)
+                w = next_relaxation(history, w, o)
                 # the forces applied: every muscle's (the hip's too, in global mode) moves the
                 # share w of the way to the optimiser's; those on the knee load the FE model
                 proposed = sol.as_dict()
@@ -497,6 +501,20 @@ class _Iteration:
     def from_dict(cls, d: dict) -> _Iteration:
         return cls([IterationRecord(**h) for h in d["history"]], dict(d["all_forces"]), float(d["relaxation"]),
                    d["note"], int(d["next"]), int(d["logged"]), int(d.get("loaded", 3)))  # fmt: skip
+
+
+def next_relaxation(history: list[IterationRecord], w: float, options: DriverOptions) -> float:
+    """The share of the optimiser's change to apply next: halved (to ``min_relaxation``) when
+    the largest unbalanced moment grew in the last iteration, doubled (to ``relaxation``) after
+    ``relaxation_recovery`` iterations in a row that lowered it, else ``w`` again."""
+    moments = [h.max_unbalanced_Nm for h in history]
+    if len(moments) >= 2 and moments[-1] > moments[-2]:
+        return max(options.min_relaxation, 0.5 * w)
+    n = options.relaxation_recovery
+    if n > 0 and w < options.relaxation and len(moments) > n:
+        if all(moments[-i] < moments[-i - 1] for i in range(1, n + 1)):
+            return min(options.relaxation, 2.0 * w)
+    return w
 
 
 def _iterations_without_progress(history: list[IterationRecord], factor: float) -> int:
