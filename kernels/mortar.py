@@ -57,10 +57,8 @@ def _frame(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d):
 
 
 @wp.func
-def _projected(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d, pa: wp.vec3d, pb: wp.vec3d, pc: wp.vec3d):
-    """Master triangle (pa, pb, pc) projected on slave triangle (a, b, c)'s plane, in the
-    slave's 2D frame (origin a, b at (bx, 0), c at (cx, cy) with cy > 0)."""
-    e1, e2, nrm = _frame(a, b, c)
+def _project_on(a: wp.vec3d, e1: wp.vec3d, e2: wp.vec3d, pa: wp.vec3d, pb: wp.vec3d, pc: wp.vec3d):
+    """Triangle (pa, pb, pc) in the 2D frame (origin a, axes e1, e2): its vertices (px, py)."""
     px = vec8d()
     py = vec8d()
     px[0] = wp.dot(pa - a, e1)
@@ -69,6 +67,15 @@ def _projected(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d, pa: wp.vec3d, pb: wp.vec3d
     py[1] = wp.dot(pb - a, e2)
     px[2] = wp.dot(pc - a, e1)
     py[2] = wp.dot(pc - a, e2)
+    return px, py
+
+
+@wp.func
+def _projected(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d, pa: wp.vec3d, pb: wp.vec3d, pc: wp.vec3d):
+    """Master triangle (pa, pb, pc) projected on slave triangle (a, b, c)'s plane, in the
+    slave's 2D frame (origin a, b at (bx, 0), c at (cx, cy) with cy > 0)."""
+    e1, e2, nrm = _frame(a, b, c)
+    px, py = _project_on(a, e1, e2, pa, pb, pc)
     bx = wp.dot(b - a, e1)
     cx = wp.dot(c - a, e1)
     cy = wp.dot(c - a, e2)
@@ -170,14 +177,7 @@ def count_segments(
     n_found = int(0)
     while wp.mesh_query_aabb_next(q, t):
         pa, pb, pc = _triangle(master_quads, t, x_ref, disp)
-        px = vec8d()
-        py = vec8d()
-        px[0] = wp.dot(pa - a, e1)
-        py[0] = wp.dot(pa - a, e2)
-        px[1] = wp.dot(pb - a, e1)
-        py[1] = wp.dot(pb - a, e2)
-        px[2] = wp.dot(pc - a, e1)
-        py[2] = wp.dot(pc - a, e2)
+        px, py = _project_on(a, e1, e2, pa, pb, pc)
         if _boxes_apart(px, py, bx, cx, cy):
             continue
         nm = wp.normalize(wp.cross(pb - pa, pc - pa))
