@@ -143,10 +143,10 @@ def add_gauss_point(
     plus geo (g_a g_b - g_b g_a) with g = F^-T grad N (the mean-dilatation pressure's geometric
     part; geo = 0 elsewhere).
 
-    Only the blocks with b >= a are added: the laws are hyperelastic (A has major symmetry) and
-    the geometric term is antisymmetric in (a, b) inside a transposed pair, so K_ba = K_ab^T and
-    ``mirror_lower_blocks`` fills the rest once per element (the tangent costs 36 blocks a point
-    instead of 64)."""
+    Only the blocks with b >= a are added: the laws are hyperelastic (A has major symmetry), and
+    swapping a and b in the geometric term g_a g_b^T - g_b g_a^T gives its transpose, so
+    K_ba = K_ab^T and ``mirror_lower_blocks`` fills the rest once per element (the tangent costs
+    36 blocks a point instead of 64)."""
     dn = mat83d()
     for a in range(8):
         dna = grad0[e, 8 * q + a]
