@@ -358,5 +358,4 @@ def test_relaxation_halves_on_growth_and_recovers_after_steady_progress():
     assert next_relaxation(history(1.5, 1.4, 1.3, 1.0), 0.5, o) == 1.0
     assert next_relaxation(history(1.5, 1.4, 1.3, 1.0), 1.0, o) == 1.0  # not above the start
     assert next_relaxation(history(1.3, 1.4, 1.0), 0.25, o) == 0.25  # one fall only
-    never = DriverOptions(relaxation_recovery=0)
-    assert next_relaxation(history(1.5, 1.4, 1.3, 1.0), 0.25, never) == 0.25
+    assert next_relaxation(history(1.5, 1.4, 1.3, 1.0), 0.25, DriverOptions()) == 0.25  # off by default

@@ -50,10 +50,12 @@ class DriverOptions:
     relaxation: float = 1.0
     min_relaxation: float = 0.25
     # and doubles again (up to ``relaxation``) after this many iterations in a row that lowered
-    # it: a share left at its floor makes the iteration crawl (each iteration then removes only
-    # that share of what is left; the measured trial's 75 % went 0.99, 0.79, 0.61, 0.46, ...
-    # down to 0.115 N m at the 20-iteration limit). 0: never
-    relaxation_recovery: int = 2
+    # it (0: never, the default). A share left at its floor makes the iteration crawl (each
+    # iteration then removes only that share of what is left: the measured trial's 75 % went
+    # 0.99, 0.79, 0.61, 0.46, ... down to 0.115 N m at the 20-iteration limit), but with
+    # recovery after 2 the same instant went back to oscillating (0.31, 0.62, 0.50, 0.21, 0.37
+    # N m) and its steps to cutbacks and traverses, so recovery stays an option
+    relaxation_recovery: int = 0
     # the iteration's knee moment arms: every muscle's from the linearised FE knee (its
     # geometric arm plus the contacts' and ligaments' response); False: geometric arms for the
     # tibial muscles, as METHOD 5 has them (the reported muscle moments always use those)
