@@ -70,22 +70,6 @@ def reference_jacobian(conn: wp.array2d(dtype=wp.int32), x_ref: wp.array(dtype=w
     return j0
 
 
-@wp.func
-def deformation_gradient(
-    conn: wp.array2d(dtype=wp.int32),
-    disp: wp.array(dtype=wp.vec3d),
-    e: int,
-    xi: wp.vec3d,
-    j0inv_t: wp.mat33d,
-):
-    """F = I + sum_a u_a (x) dN_a/dX."""
-    f = wp.identity(n=3, dtype=wp.float64)
-    for a in range(8):
-        f += wp.outer(disp[conn[e, a]], j0inv_t * dshape_natural(a, xi))
-    return f
-
-
-mat83d = wp.types.matrix(shape=(8, 3), dtype=wp.float64)
 mat89d = wp.types.matrix(shape=(8, 9), dtype=wp.float64)
 
 
@@ -147,24 +131,19 @@ def add_gauss_point(
     swapping a and b in the geometric term g_a g_b^T - g_b g_a^T gives its transpose, so
     K_ba = K_ab^T and ``mirror_lower_blocks`` fills the rest once per element (the tangent costs
     36 blocks a point instead of 64)."""
-    dn = mat83d()
     for a in range(8):
-        dna = grad0[e, 8 * q + a]
-        dn[a, 0] = dna[0]
-        dn[a, 1] = dna[1]
-        dn[a, 2] = dna[2]
-        fe[e, a] = fe[e, a] + (p * dna) * w0
+        fe[e, a] = fe[e, a] + (p * grad0[e, 8 * q + a]) * w0
     if want_tangent == 0:
         return
     for a in range(8):
-        dna = wp.vec3d(dn[a, 0], dn[a, 1], dn[a, 2])
+        dna = grad0[e, 8 * q + a]
         ga = fit * dna
         t = mat39d()
         for i in range(3):
             for kl in range(9):
                 t[i, kl] = (dna[0] * amat[3 * i, kl] + dna[1] * amat[3 * i + 1, kl] + dna[2] * amat[3 * i + 2, kl]) * w0
         for b in range(a, 8):
-            dnb = wp.vec3d(dn[b, 0], dn[b, 1], dn[b, 2])
+            dnb = grad0[e, 8 * q + b]
             blk = wp.mat33d()
             for i in range(3):
                 for k in range(3):
@@ -312,7 +291,8 @@ def hex_reference_check(
 @wp.kernel(enable_backward=False)
 def hex_stress(
     conn: wp.array2d(dtype=wp.int32),
-    x_ref: wp.array(dtype=wp.vec3d),
+    grad0: wp.array2d(dtype=wp.vec3d),
+    w0s: wp.array2d(dtype=wp.float64),
     disp: wp.array(dtype=wp.vec3d),
     model: wp.array(dtype=wp.int32),
     params: wp.array2d(dtype=wp.float64),
@@ -321,7 +301,8 @@ def hex_stress(
     log_strain: wp.array(dtype=wp.mat33d),
     jac: wp.array(dtype=wp.float64),
 ):
-    """Element averages (reference-volume weighted) of Cauchy stress (MPa), Hencky strain and J."""
+    """Element averages (reference-volume weighted) of Cauchy stress (MPa), Hencky strain and J
+    (grad0, w0s: ``hex_reference_gradients``)."""
     e = wp.tid()
     mdl = model[e]
     mu = params[e, 0]
@@ -330,10 +311,8 @@ def hex_stress(
     vol_ref = wp.float64(0.0)
     vol_cur = wp.float64(0.0)
     for q in range(8):
-        xi = gauss_natural(q)
-        j0 = reference_jacobian(conn, x_ref, e, xi)
-        w0 = wp.determinant(j0)
-        f = deformation_gradient(conn, disp, e, xi, wp.transpose(wp.inverse(j0)))
+        w0 = w0s[e, q]
+        f = deformation_gradient_at(conn, disp, grad0, e, q)
         vol_ref += w0
         vol_cur += wp.determinant(f) * w0
     theta = vol_cur / vol_ref
@@ -341,10 +320,8 @@ def hex_stress(
     sig = wp.mat33d()
     eps = wp.mat33d()
     for q in range(8):
-        xi = gauss_natural(q)
-        j0 = reference_jacobian(conn, x_ref, e, xi)
-        w0 = wp.determinant(j0)
-        f = deformation_gradient(conn, disp, e, xi, wp.transpose(wp.inverse(j0)))
+        w0 = w0s[e, q]
+        f = deformation_gradient_at(conn, disp, grad0, e, q)
         jf = wp.determinant(f)
         wa, p, amat = dev_law(mdl, f, mu, alpha)
         s = p * wp.transpose(f) / jf

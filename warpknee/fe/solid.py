@@ -137,7 +137,7 @@ class HexSolid:
         wp.launch(
             hex8.hex_stress,
             dim=m,
-            inputs=[self.conn, self.x_ref, disp, self.model, self.params, self.mean_dilatation, sig, eps, jac],
+            inputs=[self.conn, self.grad0, self.w0, disp, self.model, self.params, self.mean_dilatation, sig, eps, jac],
             device=self.device,
         )
         return ElementFields(sig.numpy(), eps.numpy(), jac.numpy())
