@@ -31,11 +31,14 @@ def test_contact_bench_runs_the_runs_asked_for(tmp_path):
     assert json.loads((tmp_path / "c.json").read_text())["runs"][0]["augmentation"] is True
 
 
-def test_ordering_bench_factorises_the_knee_tangent_both_ways(tmp_path, capsys):
-    """Both orderings factorise the simplified knee's first tangent and solve it to round-off."""
-    from warpknee.bench.ordering import ORDERINGS, run_ordering_bench
+def test_ordering_bench_factorises_the_knee_tangent_every_way(tmp_path, capsys):
+    """Both SuperLU orderings and PARDISO (where installed) factorise the simplified knee's
+    first tangent and solve it to round-off."""
+    from warpknee.bench.ordering import VARIANTS, run_ordering_bench
+    from warpknee.fe.linear import pardiso
 
     data = run_ordering_bench("simplified", repeat=1, out=str(tmp_path / "o.json"))
-    assert [r["ordering"] for r in data["rows"]] == list(ORDERINGS)
+    expected = [label for label, o in VARIANTS if o["backend"] == "superlu" or pardiso.available()]
+    assert [r["variant"] for r in data["rows"]] == expected and len(expected) >= 2
     assert all(r["fill"] > data["dofs"] and r["relative_residual"] < 1e-9 for r in data["rows"])
     assert "Factorising the simplified knee's first tangent" in capsys.readouterr().out

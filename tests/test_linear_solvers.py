@@ -5,7 +5,7 @@ import pytest
 import warp as wp
 from helpers import make_solver
 
-from warpknee.fe.linear import make_linear_solver
+from warpknee.fe.linear import make_linear_solver, pardiso
 from warpknee.geometry.generators import box_mesh
 from warpknee.model import Ogden
 
@@ -64,6 +64,8 @@ class _Csr:
 
 
 def _solve_direct(a, b, **options):
+    """Solve with the direct solver, SuperLU unless ``backend`` says otherwise."""
+    options.setdefault("backend", "superlu")
     solver = make_linear_solver("direct", **options)
     solver.setup(_Csr(a))
     x = wp.zeros(len(b) // 3, dtype=wp.vec3d, device="cpu")
@@ -138,3 +140,135 @@ def test_nested_dissection_orders_whole_nodes_and_solves_as_minimum_degree(rng, 
     monkeypatch.setattr(ordering, "metis_available", lambda: False)
     x_fb, _, fb = _solve_direct(a, b, ordering="nested-dissection")
     assert fb._factored_perm is None and np.linalg.norm(x_fb - x_md) <= 1e-12 * np.linalg.norm(x_md)
+
+
+needs_mkl = pytest.mark.skipif(not pardiso.available(), reason="MKL's PARDISO is not installed")
+
+
+@needs_mkl
+def test_pardiso_matches_superlu_and_keeps_its_analysis(rng):
+    """PARDISO's symmetric indefinite factorisation of an FE tangent gives SuperLU's answer;
+    a second matrix of the same pattern reuses the analysis, a new pattern redoes it, and
+    several right-hand sides are solved at once."""
+    import scipy.sparse as sp
+
+    a = _tangent(1.0)
+    b = rng.standard_normal(a.shape[0])
+    x_lu, _, _ = _solve_direct(a, b)
+    x_pd, stats, solver = _solve_direct(a, b, backend="pardiso")
+    assert solver._lu is None and solver.fallbacks == 0 and stats.relative_residual < 1e-12
+    assert np.linalg.norm(x_pd - x_lu) <= 1e-10 * np.linalg.norm(x_lu)
+    assert solver._pardiso.inertia == (a.shape[0], 0)  # the tangent is positive definite here
+
+    p = pardiso.Pardiso()
+    p.factor(*pardiso.pardiso_matrix(a, symmetric=True))
+    p.factor(*pardiso.pardiso_matrix(2.0 * a, symmetric=True))
+    assert p.analyses == 1
+    x2 = p.solve(np.column_stack([b, 3.0 * b]))
+    assert np.allclose(x2, np.column_stack([x_lu, 3.0 * x_lu]) / 2.0, rtol=0, atol=1e-9 * np.abs(x_lu).max())
+    pattern = a + sp.eye(a.shape[0], k=9, format="csc") + sp.eye(a.shape[0], k=-9, format="csc")
+    p.factor(*pardiso.pardiso_matrix(pattern, symmetric=True))
+    assert p.analyses == 2
+    assert np.linalg.norm(pattern @ p.solve(b) - b) <= 1e-10 * np.linalg.norm(b)
+
+
+@needs_mkl
+def test_pardiso_saddle_point_and_unsymmetric_matrices():
+    """A symmetric saddle point (zero diagonal block) is factorised as symmetric indefinite
+    with its inertia counted; a non-symmetric matrix goes to the non-symmetric type."""
+    import scipy.sparse as sp
+
+    k = sp.diags([4.0, 5.0, 6.0])
+    c = sp.csr_matrix(np.array([[1.0, 2.0, 0.0], [0.0, 1.0, 3.0], [1.0, 0.0, 1.0]]))
+    a = sp.bmat([[k, c.T], [c, None]]).tocsc()
+    b = np.arange(1.0, 7.0)
+    x, stats, solver = _solve_direct(a, b, backend="pardiso")
+    assert np.allclose(a @ x, b, rtol=0, atol=1e-12) and solver.fallbacks == 0
+    assert solver._pardiso.inertia == (3, 3) and solver._pardiso._mtype == pardiso.SYMMETRIC_INDEFINITE
+
+    u = (a + sp.csc_matrix(([0.5], ([0], [4])), shape=a.shape)).tocsc()  # one entry above, none below
+    x, stats, solver = _solve_direct(u, b, backend="pardiso")
+    assert solver._pardiso._mtype == pardiso.NONSYMMETRIC
+    assert np.allclose(u @ x, b, rtol=0, atol=1e-12) and stats.relative_residual < 1e-12
+
+
+@needs_mkl
+def test_pardiso_failure_falls_back_to_superlu(rng, monkeypatch):
+    """A PARDISO error is not the end of the solve: SuperLU with partial pivoting takes over."""
+    a = _tangent(1.0)
+    b = rng.standard_normal(a.shape[0])
+
+    def fail(self, matrix, mtype):
+        raise pardiso.PardisoError(-4, 22)
+
+    monkeypatch.setattr(pardiso.Pardiso, "factor", fail)
+    x, stats, solver = _solve_direct(a, b, backend="pardiso")
+    assert solver.fallbacks == 1 and solver._lu is not None and stats.relative_residual < 1e-12
+
+
+def test_direct_backend_choice(monkeypatch):
+    """The "auto" backend takes PARDISO for large matrices where MKL loads and SuperLU otherwise; an
+    unknown backend, or PARDISO asked for without MKL, is a clear error."""
+    from warpknee.fe.linear.direct import DirectSolver
+
+    assert DirectSolver().backend_for(213_012) == ("pardiso" if pardiso.available() else "superlu")
+    assert DirectSolver().backend_for(30_147) == "superlu"
+    assert DirectSolver(backend="superlu").backend_for(213_012) == "superlu"
+    with pytest.raises(ValueError, match="unknown direct-solver backend 'umfpack'"):
+        DirectSolver(backend="umfpack")
+    monkeypatch.setattr(pardiso, "available", lambda: False)
+    assert DirectSolver().backend_for(213_012) == "superlu"
+    with pytest.raises(RuntimeError, match="MKL is not installed"):
+        DirectSolver(backend="pardiso")
+
+
+@needs_mkl
+def test_stable_pattern_keeps_slots_that_close_and_open(rng):
+    """The pattern PARDISO factorises keeps the slots found nonzero since its last analysis:
+    a matrix whose nonzeros lie within it is factorised on it (no new analysis), to round-off;
+    a nonzero outside it grows the pattern, and the slots that stayed zero go when they
+    exceed the slack. The symmetry check by transposed slots agrees with the direct one."""
+    import scipy.sparse as sp
+
+    a = _tangent(1.0).tocoo()
+    n = a.shape[0]
+    # two symmetric "contact" couplings between far-apart dofs, each a pair of slots that may hold zeros
+    i, j = np.array([0, 5]), np.array([n - 7, n - 2])
+
+    def with_values(c0: float, c1: float, grown: bool = False) -> sp.csc_matrix:
+        """The matrix with the couplings c0, c1 in their slots; ``grown``: two more (zero) slots."""
+        extra = np.array([1, n - 4]) if grown else np.zeros(0, dtype=int)
+        rows, cols = np.r_[a.row, i, j, extra], np.r_[a.col, j, i, extra[::-1]]
+        data = np.r_[a.data, c0, c1, c0, c1, np.zeros(extra.size)]
+        return sp.csc_matrix((data, (rows, cols)), shape=a.shape)  # COO to CSC keeps explicit zeros
+
+    b = rng.standard_normal(n)
+
+    def run(slack: float, sequence) -> tuple[pardiso.StablePattern, pardiso.Pardiso]:
+        pattern, solver = pardiso.StablePattern(slack=slack), pardiso.Pardiso()
+        for c0, c1, analyses in sequence:
+            m = with_values(c0, c1)
+            assert m.nnz == a.nnz + 4  # every slot is there, some hold zeros
+            assert pattern.is_symmetric(m, 1e-12)
+            solver.factor(*pattern.matrix(m, symmetric=True))
+            assert solver.analyses == analyses, (slack, c0, c1)
+            assert np.linalg.norm(m @ solver.solve(b) - b) <= 1e-10 * np.linalg.norm(b)
+        return pattern, solver
+
+    # no slack: a slot that stayed zero goes at the next analysis
+    pattern, _ = run(0.0, [(-50.0, 0.0, 1), (0.0, 0.0, 1), (-50.0, 0.0, 1), (0.0, -30.0, 2), (0.0, 0.0, 2),
+                           (-50.0, 0.0, 3)])  # fmt: skip
+    assert pattern._kept.sum() == np.count_nonzero(sp.triu(with_values(-50.0, 0.0)).data) + 0  # c1's slot gone
+    # the default slack keeps both couplings' slots once each has been nonzero
+    pattern, solver = run(0.1, [(-50.0, 0.0, 1), (0.0, -30.0, 2), (-50.0, 0.0, 2), (0.0, 0.0, 2), (-5.0, -3.0, 2)])
+    # the structure grows (new slots, zero for now): the pattern carries over, no analysis
+    grown = with_values(-5.0, -3.0, grown=True)
+    solver.factor(*pattern.matrix(grown, symmetric=True))
+    assert grown.nnz == a.nnz + 6 and solver.analyses == 2
+    assert np.linalg.norm(grown @ solver.solve(b) - b) <= 1e-10 * np.linalg.norm(b)
+
+    unsym = with_values(-50.0, 0.0)
+    rows = np.repeat(np.arange(n), np.diff(unsym.indptr))  # CSC: the column of each entry
+    off = np.flatnonzero((rows != unsym.indices) & (unsym.data != 0.0))
+    unsym.data[off[3]] += 1.0  # one entry off its transpose
+    assert not pattern.is_symmetric(unsym, 1e-12) and abs(unsym - unsym.T).max() > 0

@@ -10,6 +10,8 @@ from pathlib import Path
 
 MODELS = ("simplified", "refined")
 
+SOLVER_HELP = "the direct solver's library (default auto: MKL's PARDISO on the refined knee, SuperLU on the simplified)"
+
 
 def add_commands(sub) -> None:
     st = sub.add_parser("stance", help="the main job: muscle forces and the knee's response through stance")
@@ -21,6 +23,7 @@ def add_commands(sub) -> None:
     st.add_argument("--mean-dilatation", type=_share, default=None, metavar="SHARE",
                     help="share of the hexahedra's bulk potential on their mean dilatation (default 0.9; "
                          "0: full integration, 1: pure mean dilatation)")  # fmt: skip
+    st.add_argument("--solver", choices=("auto", "pardiso", "superlu"), default="auto", help=SOLVER_HELP)
     st.add_argument("--out", default=None, help="output folder (default runs/stance-<cohort>-<mode>-<model>)")
     st.add_argument(
         "--resume",
@@ -53,6 +56,7 @@ def add_commands(sub) -> None:
     s.add_argument("--max-angle", type=float, default=90.0, help="degrees (flexion)")
     s.add_argument("--step", type=float, default=15.0, help="degrees between reported angles (flexion)")
     s.add_argument("--device", default="cpu")
+    s.add_argument("--solver", choices=("auto", "pardiso", "superlu"), default="auto", help=SOLVER_HELP)
     s.add_argument("--out", default=None, help="output folder (default: runs/<study>-<model>)")
     s.add_argument("--resume", action="store_true", help="go on from the last level an interrupted run finished")
     s.add_argument("--json", action="store_true", help="print summary.json")
@@ -70,7 +74,7 @@ def _stance(args: argparse.Namespace) -> int:
     instants = _instants(args.instants)
     cohort_tag = Path(args.cohort).stem
     out = Path(args.out or f"runs/stance-{cohort_tag}-{args.mode}-{args.model}")
-    run = KneeRunOptions(device=resolve_device(args.device))
+    run = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver)
     if args.mean_dilatation is not None:
         run = replace(run, mean_dilatation=args.mean_dilatation)
     options = DriverOptions(mode=args.mode, run=run)
@@ -159,7 +163,7 @@ def _study(args: argparse.Namespace) -> int:
 
     init_warp()
     out = Path(args.out or f"runs/{args.name}-{args.model}")
-    opts = KneeRunOptions(device=resolve_device(args.device))
+    opts = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver)
     if args.name == "flexion":
         summary = run_flexion(_knee(args.model), out, args.max_angle, args.step, opts, resume=args.resume,
                               verbose=args.verbose)  # fmt: skip

@@ -26,6 +26,9 @@ class KneeRunOptions:
     # the direct solver's fill-reducing ordering: "auto" (nested dissection on large tangents,
     # the refined knee's; minimum degree on small ones), "nested-dissection" or a SuperLU permc_spec
     ordering: str = "auto"
+    # the direct solver's library: "auto" (MKL's PARDISO on large tangents, the refined knee's,
+    # where installed; else SuperLU), "pardiso" or "superlu" (fe/linear/direct.py)
+    direct_backend: str = "auto"
     # converged when the free residual is below atol (N) or rtol of the largest load or
     # reaction. Newton's residual stalls near 1e-5 of the load: the tangent leaves out how the
     # contact overlaps move as the surfaces slide (docs/contact.md)
@@ -451,7 +454,7 @@ class KneeRun:
 
 def _linear_options(options: KneeRunOptions) -> dict:
     if options.linear == "direct":
-        return {"ordering": options.ordering}
+        return {"ordering": options.ordering, "backend": options.direct_backend}
     return {}
 
 

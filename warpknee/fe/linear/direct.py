@@ -1,4 +1,4 @@
-"""Direct sparse solver on the host (SuperLU through scipy): the reference."""
+"""Direct sparse solver on the host: MKL's PARDISO where installed, else SuperLU through scipy."""
 
 from __future__ import annotations
 
@@ -9,11 +9,31 @@ import scipy.sparse.linalg as spla
 import warp as wp
 
 from ..matrix import BlockMatrix
+from . import pardiso
 from .base import LinearSolver, LinearStats
+
+BACKENDS = ("auto", "pardiso", "superlu")
 
 
 class DirectSolver(LinearSolver):
-    """LU factorisation with a fill-reducing ordering.
+    """LU (or LDL^T) factorisation with a fill-reducing ordering.
+
+    ``backend``: "pardiso" (MKL's multithreaded supernodal solver, ``pardiso.py``: a symmetric
+    tangent as symmetric indefinite from its upper triangle, any other as non-symmetric, on a
+    pattern kept while it can be, ``pardiso.StablePattern``), "superlu" (scipy's, below), or
+    "auto" (the default): PARDISO from ``pardiso_dofs`` unknowns on where MKL is installed (the
+    ``mkl`` wheel, a dependency on Linux and Windows x86_64), SuperLU below. Measured (``warpknee
+    bench ordering``, 2 cores): PARDISO factorises the refined knee's first tangent (213,012
+    dofs) 7 times faster than SuperLU; on the simplified knee (30,147) a stance instant took as
+    long with either (74 s; SuperLU 26 s in 114 factorisations, PARDISO 29 s): the loaded
+    tangents are not symmetric (the mortar terms of the overlaps' motion), and the contact
+    cells that carry load change most iterations, so PARDISO's analysis (0.08 s against 0.05 s
+    for its numeric factorisation) ran 66 times. A matrix that is not symmetric to
+    ``symmetric_tolerance`` of its largest entry goes to PARDISO's non-symmetric type. Either
+    backend's answer is checked, and a failure or a residual above ``check_residual`` falls
+    back to SuperLU with partial pivoting.
+
+    SuperLU:
 
     The tangents this project assembles are symmetric (the rigid bodies are eliminated by
     master-slave, the moment terms symmetrised), so by default SuperLU runs in its symmetric
@@ -44,7 +64,18 @@ class DirectSolver(LinearSolver):
     name = "direct"
 
     def __init__(self, ordering: str = "auto", diag_pivot_thresh: float = 0.01, symmetric: bool = True,
-                 check_residual: float = 1e-6, nested_dissection_dofs: int = 100_000) -> None:  # fmt: skip
+                 check_residual: float = 1e-6, nested_dissection_dofs: int = 100_000, backend: str = "auto",
+                 symmetric_tolerance: float = 1e-10, pardiso_dofs: int = 100_000) -> None:  # fmt: skip
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown direct-solver backend {backend!r} (expected one of {', '.join(BACKENDS)})")
+        if backend == "pardiso" and not pardiso.available():
+            raise RuntimeError("backend 'pardiso' asked for, but MKL is not installed: pip install mkl")
+        self.requested_backend = backend
+        self.pardiso_dofs = pardiso_dofs
+        self.backend = "superlu"  # the one the last matrix went to (``backend_for``)
+        self.symmetric_tolerance = symmetric_tolerance
+        self._pardiso: pardiso.Pardiso | None = None
+        self._pattern = pardiso.StablePattern()
         self.ordering = ordering
         self.nested_dissection_dofs = nested_dissection_dofs
         self.diag_pivot_thresh = diag_pivot_thresh
@@ -59,9 +90,17 @@ class DirectSolver(LinearSolver):
         self.factor_seconds = 0.0  # spent factorising, all factorisations
         self.last_fill = 0  # entries of L + U in the last factorisation
 
+    def backend_for(self, dofs: int) -> str:
+        """The library a matrix of ``dofs`` unknowns is factorised with."""
+        if self.requested_backend != "auto":
+            return self.requested_backend
+        return "pardiso" if dofs >= self.pardiso_dofs and pardiso.available() else "superlu"
+
     def setup(self, matrix: BlockMatrix, near_null=None, reuse: bool = False) -> None:
         self._a = matrix.to_scipy_csc()
-        self._a.eliminate_zeros()
+        self.backend = self.backend_for(self._a.shape[0])
+        if self.backend == "superlu":
+            self._a.eliminate_zeros()  # PARDISO's pattern keeps them where it can (pardiso.StablePattern)
         self._factor()
 
     def _order(self) -> None:
@@ -80,9 +119,21 @@ class DirectSolver(LinearSolver):
 
         self._perm = nested_dissection(self._a) if metis_available() else None
 
+    def is_symmetric(self) -> bool:
+        """Whether the matrix to factorise equals its transpose to ``symmetric_tolerance`` of
+        its largest entry."""
+        if self.backend == "pardiso":
+            return self._pattern.is_symmetric(self._a, self.symmetric_tolerance)
+        a = self._a
+        scale = float(abs(a).max()) if a.nnz else 0.0
+        return a.nnz == 0 or float(abs(a - a.T).max()) <= self.symmetric_tolerance * scale
+
     def _factor(self) -> None:
         self._robust = False
         self.factorisations += 1
+        if self.backend == "pardiso":
+            self._factor_pardiso()
+            return
         self._order()
         if self._perm is not None:
             # the matrix permuted symmetrically; SuperLU keeps that order and its diagonal pivots
@@ -99,6 +150,19 @@ class DirectSolver(LinearSolver):
         self.factor_seconds += time.perf_counter() - t0
         self.last_fill = int(self._lu.L.nnz + self._lu.U.nnz)
 
+    def _factor_pardiso(self) -> None:
+        t0 = time.perf_counter()
+        self._lu = None
+        if self._pardiso is None:
+            self._pardiso = pardiso.Pardiso()
+        try:
+            self._pardiso.factor(*self._pattern.matrix(self._a, self.symmetric and self.is_symmetric()))
+            self.last_fill = self._pardiso.fill
+        except pardiso.PardisoError:
+            self._factor_robustly()
+            self.last_fill = int(self._lu.L.nnz + self._lu.U.nnz)
+        self.factor_seconds += time.perf_counter() - t0
+
     def _factor_robustly(self) -> None:
         self.fallbacks += 1
         self._robust = True
@@ -107,6 +171,8 @@ class DirectSolver(LinearSolver):
 
     def _lu_solve(self, rhs: np.ndarray) -> np.ndarray:
         """The factorised matrix's inverse applied to ``rhs`` (in the original dof order)."""
+        if self._lu is None:  # PARDISO's factorisation
+            return self._pardiso.solve(rhs)
         perm = self._factored_perm
         if perm is None:
             return self._lu.solve(rhs)

@@ -1,0 +1,306 @@
+"""Intel MKL PARDISO, the multithreaded supernodal direct solver, called through ctypes.
+
+The binding is this project's own and small: the analysis (ordering and symbolic factorisation,
+phase 11) is kept while the matrix's pattern stays the same and only the numeric factorisation
+(phase 22) is redone; a symmetric matrix is factorised as symmetric indefinite (mtype -2,
+Bunch-Kaufman pivoting with perturbation of tiny pivots) from its upper triangle, any other as
+real non-symmetric (mtype 11). The library is the one the ``mkl`` wheel installs (a dependency
+on Linux and Windows x86_64); where it is missing, ``available()`` says so and the direct solver
+uses SuperLU.
+
+Measured on the knee's first prestrain tangent (``warpknee bench ordering``), this 2-core machine:
+the refined knee (213,012 dofs) factorises in 1.9 s (2.8 s with the analysis) against SuperLU's
+13.8 s with METIS nested dissection, the simplified knee (30,147 dofs) in 0.10 s (0.14 s)
+against 0.17 s with minimum degree.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import glob
+import os
+import sys
+from ctypes.util import find_library
+
+import numpy as np
+import scipy.sparse as sp
+
+_lib = None  # the loaded mkl_rt, or False once looking for it failed
+
+SYMMETRIC_INDEFINITE = -2
+NONSYMMETRIC = 11
+
+
+def _load():
+    """mkl_rt: from $WARPKNEE_MKL_RT, the loader's path, or the environment's lib folder."""
+    global _lib
+    if _lib is not None:
+        return _lib or None
+    candidates = [os.environ.get("WARPKNEE_MKL_RT"), find_library("mkl_rt")]
+    for prefix in dict.fromkeys((sys.prefix, sys.base_prefix)):
+        candidates += sorted(glob.glob(os.path.join(prefix, "lib", "libmkl_rt.so*")), key=len)
+        candidates += sorted(glob.glob(os.path.join(prefix, "lib", "libmkl_rt*.dylib")), key=len)
+        candidates += sorted(glob.glob(os.path.join(prefix, "Library", "bin", "mkl_rt*.dll")), key=len)
+    for path in candidates:
+        if not path:
+            continue
+        try:
+            lib = ctypes.CDLL(path)
+            fn = lib.pardiso
+        except (OSError, AttributeError):
+            continue
+        i32 = ctypes.POINTER(ctypes.c_int32)
+        fn.argtypes = [ctypes.POINTER(ctypes.c_int64), i32, i32, i32, i32, i32, ctypes.c_void_p, i32, i32, i32,
+                       i32, i32, i32, ctypes.c_void_p, ctypes.c_void_p, i32]  # fmt: skip
+        fn.restype = None
+        _lib = lib
+        return lib
+    _lib = False
+    return None
+
+
+def available() -> bool:
+    """Whether MKL's PARDISO can be loaded here."""
+    return _load() is not None
+
+
+class PardisoError(RuntimeError):
+    """PARDISO returned an error code (its meaning from MKL's documentation)."""
+
+    MEANINGS = {-1: "input inconsistent", -2: "not enough memory", -3: "reordering problem",
+                -4: "zero pivot, numerical factorization or iterative refinement problem",
+                -5: "unclassified (internal) error", -6: "reordering failed", -7: "diagonal matrix is singular",
+                -8: "32-bit integer overflow problem", -9: "not enough memory for OOC",
+                -10: "error opening OOC files", -11: "read/write error with OOC files"}  # fmt: skip
+
+    def __init__(self, code: int, phase: int) -> None:
+        self.code = code
+        super().__init__(f"PARDISO phase {phase} failed: error {code} ({self.MEANINGS.get(code, 'unknown')})")
+
+
+class Pardiso:
+    """One matrix's PARDISO factorisation. ``factor(a)`` with a square scipy sparse matrix, then
+    ``solve(rhs)`` with one or several right-hand sides (columns); ``release()`` frees MKL's
+    memory (also done when the object is collected)."""
+
+    def __init__(self) -> None:
+        lib = _load()
+        if lib is None:
+            raise RuntimeError("MKL's PARDISO is not installed: pip install mkl")
+        self._fn = lib.pardiso
+        self._pt = np.zeros(64, dtype=np.int64)  # PARDISO's internal handle; zero before the first call
+        self._iparm = np.zeros(64, dtype=np.int32)
+        self._mtype = 0
+        self._pattern: tuple[np.ndarray, np.ndarray] | None = None
+        self._matrix: sp.csr_matrix | None = None
+        self.analyses = 0  # how often the ordering and symbolic factorisation ran
+
+    def _defaults(self, mtype: int) -> None:
+        ip = self._iparm
+        ip[:] = 0
+        ip[0] = 1  # these settings, not the solver's defaults
+        ip[1] = 2  # METIS nested dissection
+        ip[7] = 2  # up to two iterative refinement steps (used where pivots were perturbed)
+        ip[9] = 8 if mtype == SYMMETRIC_INDEFINITE else 13  # perturb pivots below 1e-8 (1e-13) of the norm
+        ip[10] = 0 if mtype == SYMMETRIC_INDEFINITE else 1  # scaling, with matching, for non-symmetric only
+        ip[12] = 0 if mtype == SYMMETRIC_INDEFINITE else 1
+        ip[17] = -1  # report the factor's nonzeros
+        ip[20] = 1  # Bunch-Kaufman 1x1 and 2x2 pivots
+        ip[34] = 1  # zero-based indices
+
+    def _call(self, phase: int, a: sp.csr_matrix | None, b: np.ndarray | None = None) -> np.ndarray | None:
+        i32 = ctypes.c_int32
+        n = self._pattern[0].size - 1 if self._pattern is not None else 0
+        nrhs = 1 if b is None or b.ndim == 1 else b.shape[1]
+        err = i32(0)
+        x = None
+        if b is not None:
+            b = np.asfortranarray(b, dtype=np.float64)
+            x = np.zeros_like(b, order="F")
+        indptr, indices = self._pattern if self._pattern is not None else (np.zeros(1, np.int32),) * 2
+        data = a.data if a is not None else np.zeros(0)
+        pt = self._pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64))
+        ip = self._iparm.ctypes.data_as(ctypes.POINTER(i32))
+        null = ctypes.POINTER(i32)()
+        self._fn(pt, ctypes.byref(i32(1)), ctypes.byref(i32(1)), ctypes.byref(i32(self._mtype)),
+                 ctypes.byref(i32(phase)), ctypes.byref(i32(n)), data.ctypes.data,
+                 indptr.ctypes.data_as(ctypes.POINTER(i32)), indices.ctypes.data_as(ctypes.POINTER(i32)), null,
+                 ctypes.byref(i32(nrhs)), ip, ctypes.byref(i32(0)),
+                 b.ctypes.data if b is not None else None, x.ctypes.data if x is not None else None,
+                 ctypes.byref(err))  # fmt: skip
+        if err.value != 0:
+            raise PardisoError(err.value, phase)
+        return x
+
+    def factor(self, m: sp.csr_matrix, mtype: int) -> None:
+        """Factorise ``m`` as PARDISO reads it (``pardiso_matrix``: for ``SYMMETRIC_INDEFINITE``
+        the upper triangle with every diagonal slot, sorted CSR). The analysis is redone only
+        when the pattern or the type changed."""
+        indptr, indices = m.indptr.astype(np.int32, copy=False), m.indices.astype(np.int32, copy=False)
+        same = (self._pattern is not None and mtype == self._mtype and indptr.size == self._pattern[0].size
+                and indices.size == self._pattern[1].size and np.array_equal(indptr, self._pattern[0])
+                and np.array_equal(indices, self._pattern[1]))  # fmt: skip
+        if not same:
+            self.release()
+            self._mtype = mtype
+            self._defaults(mtype)
+            self._pattern = (indptr.copy(), indices.copy())
+            self._call(11, m)
+            self.analyses += 1
+        m.data = np.ascontiguousarray(m.data, dtype=np.float64)
+        self._matrix = m
+        self._call(22, m)
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """The factorised matrix's inverse applied to ``rhs`` (n or n x k)."""
+        return np.ascontiguousarray(self._call(33, self._matrix, rhs))
+
+    @property
+    def fill(self) -> int:
+        """Nonzeros of the factor (L, or L and U), from the last factorisation."""
+        return int(self._iparm[17])
+
+    @property
+    def perturbed_pivots(self) -> int:
+        return int(self._iparm[13])
+
+    @property
+    def inertia(self) -> tuple[int, int]:
+        """Positive and negative eigenvalues counted by a symmetric indefinite factorisation."""
+        return int(self._iparm[21]), int(self._iparm[22])
+
+    def release(self) -> None:
+        if self._pattern is not None and self._fn is not None:
+            self._call(-1, None)
+        self._pattern = None
+        self._matrix = None
+
+    def __del__(self) -> None:
+        try:
+            self.release()
+        except Exception:  # the interpreter is shutting down
+            pass
+
+
+def pardiso_matrix(a: sp.spmatrix, symmetric: bool) -> tuple[sp.csr_matrix, int]:
+    """``a`` as PARDISO reads it, with its matrix type: the upper triangle in sorted CSR with
+    every diagonal entry stored (zero or not: the symmetric types read the diagonal's slots)
+    when ``symmetric``, else the whole matrix."""
+    if not symmetric:
+        m = a.tocsr()
+        m.sort_indices()
+        return m, NONSYMMETRIC
+    upper = sp.triu(a, format="coo")
+    n = upper.shape[0]
+    off = upper.row != upper.col
+    diag = np.zeros(n)
+    np.add.at(diag, upper.row[~off], upper.data[~off])
+    rows = np.concatenate([upper.row[off], np.arange(n)])
+    cols = np.concatenate([upper.col[off], np.arange(n)])
+    data = np.concatenate([upper.data[off], diag])
+    m = sp.csr_matrix((data, (rows, cols)), shape=upper.shape)  # COO to CSR keeps explicit zeros
+    m.sort_indices()
+    return m, SYMMETRIC_INDEFINITE
+
+
+class StablePattern:
+    """PARDISO's matrices from a sequence of matrices of one slot structure (the assembled
+    tangent's, zeros included), with a pattern that changes as seldom as it can.
+
+    The tangent's slots for contact cells that are open hold zeros; dropping them keeps the
+    factor small (on the simplified knee's first tangent, 2.2 against 10.2 million entries with
+    every slot kept) but changes the pattern whenever a contact opens or closes, and PARDISO's
+    analysis then runs again: 107 analyses in 114 factorisations of a stance instant, 0.14 s
+    each against 0.08 s for the numeric factorisation. So the pattern factorised is the union of
+    the slots found nonzero since the last analysis: a matrix whose nonzeros lie within it is
+    factorised with explicit zeros and the analysis kept; one with a nonzero outside it adds its
+    slots and is analysed again, the slots that stayed zero dropped once they exceed
+    ``slack`` of the nonzeros. The symmetry check reads each entry against its transpose's slot.
+    """
+
+    def __init__(self, slack: float = 0.1) -> None:
+        self.slack = slack
+        self._structure: tuple[np.ndarray, np.ndarray] | None = None
+        self._order = self._rows = self._cols = self._transpose = self._diag = None
+        self._kept: np.ndarray | None = None  # the slots (of the CSR order) factorised now
+        self._kept_symmetric = True
+        self._stale = True
+        self._sel = self._indptr = self._indices = None
+
+    def _learn(self, a: sp.csc_matrix) -> None:
+        """Index arrays for the slot structure of ``a``: its entries in CSR order, their rows and
+        columns, where each entry's transpose lies, the diagonal's slots. The kept pattern
+        carries over to the new structure by its slots' rows and columns: the tangent's
+        structure grows as contact reaches new cells, and each growth would otherwise cost an
+        analysis."""
+        nnz, n = a.nnz, a.shape[0]
+        previous = None
+        if self._kept is not None:
+            previous = self._rows[self._kept] * n + self._cols[self._kept]  # sorted: CSR order
+        tag = sp.csc_matrix((np.arange(1, nnz + 1, dtype=np.float64), a.indices, a.indptr), shape=a.shape).tocsr()
+        tag.sort_indices()
+        self._order = (tag.data - 1).astype(np.int64)
+        self._rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(tag.indptr))
+        self._cols = tag.indices.astype(np.int64)
+        tr = tag.T.tocsr()
+        tr.sort_indices()
+        symmetric_structure = np.array_equal(tr.indptr, tag.indptr) and np.array_equal(tr.indices, tag.indices)
+        # tr's entry k sits at (rows[k], cols[k]) and holds the CSC position + 1 of (cols[k], rows[k])
+        self._transpose = None
+        if symmetric_structure:
+            # CSC position of each entry's transpose, by CSC position: the symmetry check is one gather
+            self._transpose = np.empty(nnz, dtype=np.int64)
+            self._transpose[self._order] = (tr.data - 1).astype(np.int64)
+        self._diag = self._rows == self._cols
+        self._structure = (a.indptr.copy(), a.indices.copy())
+        if previous is not None and previous.size:
+            keys = self._rows * n + self._cols
+            self._kept = previous[np.minimum(np.searchsorted(previous, keys), previous.size - 1)] == keys
+        elif previous is not None:
+            self._kept = np.zeros(nnz, dtype=bool)
+        self._stale = True  # the selection below must be rebuilt for this structure
+
+    def _same_structure(self, a: sp.csc_matrix) -> bool:
+        if self._structure is None:
+            return False
+        indptr, indices = self._structure
+        return (indptr.size == a.indptr.size and indices.size == a.indices.size
+                and np.array_equal(indptr, a.indptr) and np.array_equal(indices, a.indices))  # fmt: skip
+
+    def is_symmetric(self, a: sp.csc_matrix, tolerance: float) -> bool:
+        """Whether ``a`` equals its transpose to ``tolerance`` of its largest entry."""
+        if not self._same_structure(a):
+            self._learn(a)
+        if self._transpose is None:
+            return float(abs(a - a.T).max()) <= tolerance * float(abs(a).max()) if a.nnz else True
+        data = a.data
+        return float(np.abs(data - data[self._transpose]).max(initial=0.0)) <= tolerance * float(
+            np.abs(data).max(initial=0.0)
+        )
+
+    def matrix(self, a: sp.csc_matrix, symmetric: bool) -> tuple[sp.csr_matrix, int]:
+        """PARDISO's matrix for ``a`` and its type (``pardiso_matrix``), on the kept pattern."""
+        if not self._same_structure(a):
+            self._learn(a)
+        if symmetric and not self._diag.any():
+            return pardiso_matrix(a, symmetric)
+        data = a.data[self._order]
+        part = (self._cols >= self._rows) if symmetric else np.ones(data.size, dtype=bool)
+        needed = part & ((data != 0.0) | self._diag)
+        kept = self._kept
+        if kept is None or self._kept_symmetric != symmetric:
+            kept = needed
+        elif (needed & ~kept).any():
+            union = kept | needed
+            kept = union if (union & ~needed).sum() <= self.slack * needed.sum() else needed
+        elif not self._stale:
+            kept = None  # the pattern stays
+        if kept is not None:
+            if symmetric and np.bincount(self._rows[kept & self._diag], minlength=a.shape[0]).min() == 0:
+                return pardiso_matrix(a, symmetric)  # a row without its diagonal slot
+            self._kept, self._kept_symmetric, self._stale = kept, symmetric, False
+            self._sel = np.flatnonzero(kept)
+            self._indptr = np.concatenate([[0], np.cumsum(np.bincount(self._rows[self._sel], minlength=a.shape[0]))])
+            self._indices = self._cols[self._sel]
+        m = sp.csr_matrix((data[self._sel], self._indices, self._indptr), shape=a.shape)
+        return m, SYMMETRIC_INDEFINITE if symmetric else NONSYMMETRIC
