@@ -34,7 +34,7 @@ def study(knee, tmp_path_factory):
 
 def _without_times(record: dict) -> dict:
     """An instant's record less what depends on the clock or the output folder."""
-    skip = {"wall_time_s", "seconds", "fields", "figures"}
+    skip = {"wall_time_s", "seconds", "factor_seconds", "linear_solve_seconds", "fields", "figures"}
 
     def strip(v):
         if isinstance(v, dict):

@@ -142,6 +142,8 @@ class InstantResult:
                          **({"note": h.note} if h.note else {})} for h in self.history],
             "steps": self.steps,
             "wall_time_s": self.wall_time_s,
+            # of which the linear solver's factorisations (or preconditioners), all steps
+            "factor_seconds": sum(st.get("factor_seconds", 0.0) for st in self.steps),
         }  # fmt: skip
 
 

@@ -137,6 +137,7 @@ def _step_record(s: StepStats) -> dict:
         "linear_iterations": s.linear_iterations,
         "seconds": s.seconds,
         "linear_seconds": s.linear_seconds,
+        "linear_setup_seconds": s.setup_seconds,
         "residual_history_N": [r.residuals for r in s.increments],
     }
 

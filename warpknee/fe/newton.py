@@ -72,7 +72,8 @@ class StepStats:
     # Newton iterations of increments and augmentation rounds that failed (not in the records)
     failed_iterations: int = 0
     seconds: float = 0.0
-    linear_seconds: float = 0.0
+    linear_seconds: float = 0.0  # in the linear solver's solves
+    setup_seconds: float = 0.0  # in its set-ups: the factorisations (direct) or preconditioners (PCG)
 
     @property
     def newton_iterations(self) -> int:
@@ -116,7 +117,9 @@ class NewtonSolver:
     def _solve(self, rhs: np.ndarray, stats: StepStats) -> tuple[np.ndarray, int]:
         m = self.problem.matrix
         m.apply_dirichlet(self.problem.fixed_dev)
+        t0 = time.perf_counter()
         self.linear.setup(m, self._near_null, reuse=self._setups > 0)
+        stats.setup_seconds += time.perf_counter() - t0
         self._setups += 1
         self._rhs.assign(np.where(self.free, rhs, 0.0))
         self._du.zero_()

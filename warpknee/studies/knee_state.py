@@ -148,6 +148,7 @@ class KneeRun:
                          "linear_iterations": stats.linear_iterations, "augmentations": stats.augmentations,
                          "cutbacks": stats.cutbacks, "augmentation_failures": stats.augmentation_failures,
                          "failed_newton_iterations": stats.failed_iterations,
+                         "factor_seconds": stats.setup_seconds, "linear_solve_seconds": stats.linear_seconds,
                          "seconds": time.perf_counter() - t0})  # fmt: skip
         self._solved()
         return stats
