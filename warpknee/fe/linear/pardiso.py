@@ -19,6 +19,7 @@ from __future__ import annotations
 import ctypes
 import glob
 import os
+import site
 import sys
 from ctypes.util import find_library
 
@@ -32,12 +33,13 @@ NONSYMMETRIC = 11
 
 
 def _load():
-    """mkl_rt: from $WARPKNEE_MKL_RT, the loader's path, or the environment's lib folder."""
+    """mkl_rt: from $WARPKNEE_MKL_RT, the loader's path, or the lib folder of the environment
+    or of the user's site (where ``pip install mkl`` puts it)."""
     global _lib
     if _lib is not None:
         return _lib or None
     candidates = [os.environ.get("WARPKNEE_MKL_RT"), find_library("mkl_rt")]
-    for prefix in dict.fromkeys((sys.prefix, sys.base_prefix)):
+    for prefix in dict.fromkeys((sys.prefix, sys.base_prefix, site.getuserbase())):
         candidates += sorted(glob.glob(os.path.join(prefix, "lib", "libmkl_rt.so*")), key=len)
         candidates += sorted(glob.glob(os.path.join(prefix, "lib", "libmkl_rt*.dylib")), key=len)
         candidates += sorted(glob.glob(os.path.join(prefix, "Library", "bin", "mkl_rt*.dll")), key=len)
