@@ -167,7 +167,11 @@ class DirectSolver(LinearSolver):
         self.fallbacks += 1
         self._robust = True
         self._factored_perm = None
-        self._lu = spla.splu(self._a, permc_spec="COLAMD")
+        a = self._a
+        if self.backend == "pardiso":  # its copy keeps the zero slots, which SuperLU would fill in
+            a = a.copy()
+            a.eliminate_zeros()
+        self._lu = spla.splu(a, permc_spec="COLAMD")
 
     def _lu_solve(self, rhs: np.ndarray) -> np.ndarray:
         """The factorised matrix's inverse applied to ``rhs`` (in the original dof order)."""
