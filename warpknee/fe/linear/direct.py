@@ -122,11 +122,7 @@ class DirectSolver(LinearSolver):
     def is_symmetric(self) -> bool:
         """Whether the matrix to factorise equals its transpose to ``symmetric_tolerance`` of
         its largest entry."""
-        if self.backend == "pardiso":
-            return self._pattern.is_symmetric(self._a, self.symmetric_tolerance)
-        a = self._a
-        scale = float(abs(a).max()) if a.nnz else 0.0
-        return a.nnz == 0 or float(abs(a - a.T).max()) <= self.symmetric_tolerance * scale
+        return self._pattern.is_symmetric(self._a, self.symmetric_tolerance)
 
     def _factor(self) -> None:
         self._robust = False
