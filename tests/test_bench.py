@@ -1,5 +1,7 @@
 """The benchmarks run end to end on tiny sizes (they measure; nothing here checks timings)."""
 
+import pytest
+
 from warpknee.bench.kernels import run_kernel_bench
 from warpknee.bench.solver import run_solver_bench
 
@@ -42,3 +44,33 @@ def test_ordering_bench_factorises_the_knee_tangent_every_way(tmp_path, capsys):
     assert [r["variant"] for r in data["rows"]] == expected and len(expected) >= 2
     assert all(r["fill"] > data["dofs"] and r["relative_residual"] < 1e-9 for r in data["rows"])
     assert "Factorising the simplified knee's first tangent" in capsys.readouterr().out
+
+
+def test_ordering_bench_reads_a_study_checkpoint(tmp_path, capsys):
+    """``--state``: the tangent at the state a passive study's checkpoint holds (here the
+    simplified knee's reference state, loaded by its prestrain); a checkpoint of another knee
+    is an error that names the file and the field."""
+    import numpy as np
+
+    from warpknee.bench.ordering import run_ordering_bench
+    from warpknee.fe.linear import pardiso
+    from warpknee.knee import Knee
+    from warpknee.report.checkpoint import write_checkpoint
+    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+
+    run = KneeRun.start(Knee.parametric("simplified"), KneeRunOptions())
+    run.solver.loads = run.loads(axial_N=100.0)
+    run.solver.loads.prestrain = 1.0
+    write_checkpoint(tmp_path / "levels.partial.npz", run.snapshot(), {})
+    data = run_ordering_bench("simplified", repeat=1, state=str(tmp_path / "levels.partial.npz"))
+    assert data["state"].endswith("levels.partial.npz") and len(data["rows"]) >= 2
+    assert all(r["relative_residual"] < 1e-9 for r in data["rows"])
+    assert "tangent at" in capsys.readouterr().out
+    if not pardiso.available():
+        with pytest.raises(RuntimeError, match="no variant to run"):
+            run_ordering_bench("simplified", repeat=1, state=str(tmp_path / "levels.partial.npz"), superlu=False)
+    arrays = run.snapshot()
+    arrays["u"] = np.zeros((3, 3))
+    write_checkpoint(tmp_path / "other.npz", arrays, {})
+    with pytest.raises(ValueError, match=r"other.npz: not a passive study's checkpoint .*field 'u'"):
+        run_ordering_bench("simplified", repeat=1, state=str(tmp_path / "other.npz"))

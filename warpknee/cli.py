@@ -49,7 +49,9 @@ def _bench(args: argparse.Namespace) -> int:
     if args.what == "ordering":
         from warpknee.bench.ordering import run_ordering_bench
 
-        run_ordering_bench(model=args.model, device=args.device, out=args.out)
+        run_ordering_bench(
+            model=args.model, device=args.device, out=args.out, state=args.state, superlu=not args.no_superlu
+        )
         return 0
     if args.what == "kernels":
         from warpknee.bench.kernels import run_kernel_bench
@@ -100,6 +102,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--sizes", type=lambda v: [int(x) for x in v.split(",")], default=None,
                    help="comma-separated sizes (elements: kernels, contact; dofs: solver)")  # fmt: skip
     b.add_argument("--device", default="cpu")
+    b.add_argument(
+        "--state",
+        default=None,
+        help="ordering: the tangent at the state of a passive study's checkpoint (levels.partial.npz)",
+    )
+    b.add_argument("--no-superlu", action="store_true", help="ordering: PARDISO's rows only")
     b.add_argument("--no-peer", action="store_true", help="skip the scikit-fem peer (kernels)")
     b.add_argument(
         "--direct-limit",

@@ -31,7 +31,13 @@ class DirectSolver(LinearSolver):
     for its numeric factorisation) ran 66 times. A matrix that is not symmetric to
     ``symmetric_tolerance`` of its largest entry goes to PARDISO's non-symmetric type. Either
     backend's answer is checked, and a failure or a residual above ``check_residual`` falls
-    back to SuperLU with partial pivoting.
+    back to SuperLU with partial pivoting. On the refined knee's non-symmetric tangent at
+    1,250 N of compression (``warpknee bench ordering --model refined --state``, one thread, two
+    studies beside it) the LU on the kept pattern fills 161.7 million entries in 15.0 s with
+    its analysis kept. Factorising the symmetric part instead (LDL^T, 84.6 million entries) and
+    solving by GMRES preconditioned with it was tried: the factorisation took as long (14.3 s)
+    and GMRES then needed more than 40 iterations for a unit load on the free dofs, so
+    non-symmetric tangents stay with the LU.
 
     SuperLU:
 
