@@ -4,6 +4,7 @@ to the same results, and the summary validates against its schema."""
 
 import itertools
 import json
+from dataclasses import replace
 from importlib import resources
 
 import numpy as np
@@ -349,7 +350,7 @@ def test_relaxation_halves_on_growth_and_recovers_after_steady_progress():
     def history(*moments):
         return [IterationRecord(k, [m, 0.0, 0.0], {}, 0, 0.0) for k, m in enumerate(moments)]
 
-    o = DriverOptions(relaxation=1.0, min_relaxation=0.25, relaxation_recovery=2)
+    o = DriverOptions(relaxation=1.0, min_relaxation=0.25, relaxation_recovery=2, steady_cosine=0.0)
     assert next_relaxation(history(5.0), 1.0, o) == 1.0  # nothing to compare yet
     assert next_relaxation(history(5.0, 1.0, 1.3), 1.0, o) == 0.5
     assert next_relaxation(history(5.0, 1.0, 1.3, 1.4), 0.5, o) == 0.25
@@ -358,4 +359,41 @@ def test_relaxation_halves_on_growth_and_recovers_after_steady_progress():
     assert next_relaxation(history(1.5, 1.4, 1.3, 1.0), 0.5, o) == 1.0
     assert next_relaxation(history(1.5, 1.4, 1.3, 1.0), 1.0, o) == 1.0  # not above the start
     assert next_relaxation(history(1.3, 1.4, 1.0), 0.25, o) == 0.25  # one fall only
-    assert next_relaxation(history(1.5, 1.4, 1.3, 1.0), 0.25, DriverOptions()) == 0.25  # off by default
+    assert next_relaxation(history(1.5, 1.4, 1.3, 1.0), 0.25, replace(DriverOptions(), steady_cosine=0.0)) == 0.25
+    assert DriverOptions().relaxation_recovery == 0  # off by default
+
+
+def test_relaxation_matches_the_knee_gain_along_a_steady_direction():
+    """After an iteration that shrank the unbalanced moments without turning them, the share
+    applied next is the one that would have removed them at that rate, w / (1 - r), up to
+    the start's; a turning or growing moment is not extrapolated. On a model of the crawl the
+    measured trial's 75 % showed (moments shrinking by 1 - g w along one direction, the gain g
+    0.8, the share at its floor of 0.25) the iteration gets below 0.1 N m in 3 iterations
+    instead of 11."""
+    o = DriverOptions()
+    assert o.steady_cosine == 0.95
+
+    def record(k, moment):
+        return IterationRecord(k, list(moment), {}, 0, 0.0)
+
+    steady = [record(0, [0.985, 0.904, -0.431]), record(1, [0.792, 0.683, -0.314])]  # the trial's 10th, 11th
+    ratio = np.linalg.norm(steady[1].unbalanced_Nm) / np.linalg.norm(steady[0].unbalanced_Nm)
+    assert next_relaxation(steady, 0.25, o) == 1.0  # 0.25 / (1 - 0.78), capped at the start's share
+    assert next_relaxation(steady, 0.1, o) == pytest.approx(0.1 / (1 - ratio))
+    turning = [record(0, [-0.707, -0.246, 0.094]), record(1, [-0.452, -0.598, 0.4])]  # the trial's 4th, 5th
+    assert next_relaxation(turning, 0.25, o) == 0.25
+    growing = [record(0, [0.5, 0.4, 0.0]), record(1, [0.6, 0.5, 0.0])]
+    assert next_relaxation(growing, 0.5, o) == 0.25
+    assert next_relaxation(steady, 1.0, o) == 1.0
+
+    def iterations_to_converge(options: DriverOptions, gain: float = 0.8) -> int:
+        moment, w = np.array([0.985, 0.904, -0.431]), 0.25
+        history = [record(0, moment)]
+        while history[-1].max_unbalanced_Nm >= 0.1:
+            moment = (1.0 - gain * w) * moment
+            history.append(record(len(history), moment))
+            w = next_relaxation(history, w, options)
+        return len(history) - 1
+
+    assert iterations_to_converge(o) == 3
+    assert iterations_to_converge(replace(o, steady_cosine=0.0)) == 11

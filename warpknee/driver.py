@@ -56,6 +56,14 @@ class DriverOptions:
     # recovery after 2 the same instant went back to oscillating (0.31, 0.62, 0.50, 0.21, 0.37
     # N m) and its steps to cutbacks and traverses, so recovery stays an option
     relaxation_recovery: int = 0
+    # and, after an iteration that lowered the unbalanced moments without turning them (their
+    # vectors within ``steady_cosine`` of parallel), the share that would have removed them at
+    # that rate: a step with share w that leaves the ratio r of the moments says the knee
+    # answers with a gain of (1 - r) / w, so w / (1 - r) removes the rest (up to
+    # ``relaxation``). The measured trial's 75 % crawled at r = 0.8 with w at its floor of 0.25
+    # (0.99, 0.79, 0.61, ... 0.115 N m), its moments keeping their direction to a cosine of
+    # 0.999; 0 or less: off
+    steady_cosine: float = 0.95
     # the iteration's knee moment arms: every muscle's from the linearised FE knee (its
     # geometric arm plus the contacts' and ligaments' response); False: geometric arms for the
     # tibial muscles, as METHOD 5 has them (the reported muscle moments always use those)
@@ -509,11 +517,20 @@ class _Iteration:
 
 def next_relaxation(history: list[IterationRecord], w: float, options: DriverOptions) -> float:
     """The share of the optimiser's change to apply next: halved (to ``min_relaxation``) when
-    the largest unbalanced moment grew in the last iteration, doubled (to ``relaxation``) after
-    ``relaxation_recovery`` iterations in a row that lowered it, else ``w`` again."""
+    the largest unbalanced moment grew in the last iteration; matched to the knee's gain when
+    the last iteration lowered the moments steadily (``steady_cosine``): w / (1 - r) for the
+    ratio r of their sizes, up to ``relaxation``; doubled (to ``relaxation``) after
+    ``relaxation_recovery`` iterations in a row that lowered it; else ``w`` again."""
     moments = [h.max_unbalanced_Nm for h in history]
     if len(moments) >= 2 and moments[-1] > moments[-2]:
         return max(options.min_relaxation, 0.5 * w)
+    if options.steady_cosine > 0.0 and len(history) >= 2 and w < options.relaxation:
+        before, now = np.asarray(history[-2].unbalanced_Nm), np.asarray(history[-1].unbalanced_Nm)
+        size_before, size_now = float(np.linalg.norm(before)), float(np.linalg.norm(now))
+        if 0.0 < size_now < size_before:
+            ratio = size_now / size_before
+            if float(before @ now) >= options.steady_cosine * size_before * size_now:
+                w = min(options.relaxation, w / (1.0 - ratio))
     n = options.relaxation_recovery
     if n > 0 and w < options.relaxation and len(moments) > n:
         if all(moments[-i] < moments[-i - 1] for i in range(1, n + 1)):
