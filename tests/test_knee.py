@@ -185,6 +185,11 @@ def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
     assert abs(st["residual_N"]) < 1e-3 * total
     assert abs(st["other_N"]) < 0.02 * total
     assert np.isfinite(last["flexion_moment_Nm"])
+    # the patella flexes with the knee and rides down its trochlea (it was built at 30 deg on it)
+    pat, first = last["patella"], s["levels"][0]["patella"]
+    assert pat["rotation_deg"]["flexion"] > first["rotation_deg"]["flexion"]
+    assert pat["trochlear_angle_deg"] < first["trochlear_angle_deg"] - 3.0
+    assert abs(first["trochlear_angle_deg"] - 30.0) < 5.0
     # re-anchored at each level, the stabilising springs carry next to nothing of the joint's load
     for body in last["stabilization"].values():
         assert np.linalg.norm(body["force_N"]) < 0.02 * total
@@ -195,6 +200,40 @@ def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
         assert (tmp_path / "figures" / "plateau_pressure_10deg_3d.png").stat().st_size > 10_000
     with pytest.raises(ValueError, match="step_deg"):
         run_flexion(knee, tmp_path / "bad", max_angle_deg=90.0, step_deg=0.0)
+
+
+def test_patella_pose_matches_a_rigid_fit_of_its_nodes():
+    """The patella's reported pose against a least-squares rigid fit (Kabsch) of the positions
+    of its tied nodes, for a pose set through its Cardan angles: the fitted rotation is a
+    flexion about the femur's -Z of the reported angle, spin and tilt agree, and the reported
+    trochlear angle is the polar angle of its moved reference point."""
+    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+
+    run = KneeRun.start(_reduced(), KneeRunOptions())
+    lay, u = run.layout, run.solver.u
+    rigid = lay.rigid
+    b = lay.body_index("patella")
+    u[lay.rotation_node("patella")] = np.radians([-40.0, 3.0, -5.0])  # Cardan Z-X-Y
+    u[lay.translation_node("patella")] = [-12.0, -25.0, 1.5]
+    rigid.kinematics(u)
+    nodes = rigid.bodies[b].nodes
+    x0 = rigid.x_ref[nodes]
+    x1 = x0 + u[nodes]
+    c0, c1 = x0.mean(axis=0), x1.mean(axis=0)
+    w, _, vt = np.linalg.svd((x1 - c1).T @ (x0 - c0))
+    d = np.sign(np.linalg.det(w @ vt))
+    rot = w @ np.diag([1.0, 1.0, d]) @ vt
+    pose = run.patella()
+    # Rz(rz) Rx(rx) Ry(ry): rz from the fitted rotation's first two rows of its Y column
+    rz = np.degrees(np.arctan2(-rot[0, 1], rot[1, 1]))
+    rx = np.degrees(np.arcsin(rot[2, 1]))
+    ry = np.degrees(np.arctan2(-rot[2, 0], rot[2, 2]))
+    assert pose["rotation_deg"]["flexion"] == pytest.approx(-rz, abs=1e-9) and -rz == pytest.approx(40.0)
+    assert pose["rotation_deg"]["spin"] == pytest.approx(rx, abs=1e-9)
+    assert pose["rotation_deg"]["tilt"] == pytest.approx(ry, abs=1e-9)
+    centre = c1 + rot @ (rigid.centres[b] - c0)
+    assert pose["translation_mm"] == pytest.approx(centre - rigid.centres[b], abs=1e-9)
+    assert pose["trochlear_angle_deg"] == pytest.approx(np.degrees(np.arctan2(centre[1], centre[0])), abs=1e-9)
 
 
 def test_rotation_stiffness_matches_a_re_solve():

@@ -62,7 +62,8 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
         level["flexion_moment_Nm"] = float(run.solver.last.residual[rot][0] * 1e-3)
 
     def describe(level: dict) -> str:
-        pf = f"pf {level['contact']['pf']['force_N']:6.1f} N"
+        pf = (f"pf {level['contact']['pf']['force_N']:6.1f} N, "
+              f"patella flexion {level['patella']['rotation_deg']['flexion']:5.1f} deg")  # fmt: skip
         return progress_line(f"{level['flexion_deg']:5.1f} deg", level, pf)
 
     figures = sweep(

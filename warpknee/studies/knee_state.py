@@ -408,6 +408,21 @@ class KneeRun:
         rot = {"flexion": float(ang[0]), "adduction": float(ang[1]), "internal": float(ang[2])}
         return {"translation_mm": u[lay.translation_node("tibia")].tolist(), "rotation_deg": rot}
 
+    def patella(self) -> dict:
+        """The patella's pose in the femur frame: the translation of its reference point (mm),
+        its Cardan Z-X-Y angles (deg) as flexion (about the femur's -Z, positive as the knee
+        flexes), spin (about the floating anterior axis) and tilt (about its own superior axis),
+        and ``trochlear_angle_deg``, the polar angle of its reference point about the flexion
+        axis (from anterior towards superior), which says where on the trochlea it rides."""
+        lay, u = self.layout, self.solver.u
+        b = lay.body_index("patella")
+        ang = np.degrees(u[lay.rotation_node("patella")])
+        t = u[lay.translation_node("patella")]
+        x = lay.rigid.centres[b] + t
+        return {"translation_mm": t.tolist(),
+                "rotation_deg": {"flexion": float(-ang[0]), "spin": float(ang[1]), "tilt": float(ang[2])},
+                "trochlear_angle_deg": float(np.degrees(np.arctan2(x[1], x[0])))}  # fmt: skip
+
     def stabilization(self) -> dict:
         """Loads carried by the stabilising springs (N, N mm): should be small."""
         prob = self.layout.problem
@@ -547,6 +562,7 @@ def level_record(run: KneeRun, axial_N: float, steps: int = 1, settle_passes: in
         "contact": run.contact(),
         "ligaments_N": run.ligaments(),
         "tibia": run.tibia(),
+        "patella": run.patella(),
         "tibia_balance": run.tibia_balance(axial_N),
         "statics": tibia_statics(run, axial_N),
         "stabilization": run.stabilization(),

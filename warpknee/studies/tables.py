@@ -11,7 +11,7 @@ from warpknee.report.atomic import write_atomic
 
 def write_levels_csv(path: str | Path, levels: list[dict], x_key: str) -> None:
     """Contact (force, covered, uncovered, area, peak, mean per compartment), menisci share,
-    tibial pose, ligament forces and solver effort (Newton and linear iterations, solves of a
+    tibial pose, the patella's angles, ligament forces and solver effort (Newton and linear iterations, solves of a
     stabilised traverse through a limit point) per row."""
     rows = []
     for lv in levels:
@@ -24,6 +24,10 @@ def write_levels_csv(path: str | Path, levels: list[dict], x_key: str) -> None:
             row[f"tibia_{axis}_mm"] = lv["tibia"]["translation_mm"][i]
         for k, v in lv["tibia"]["rotation_deg"].items():
             row[f"tibia_{k}_deg"] = v
+        if "patella" in lv:  # levels of a study resumed from an older checkpoint may lack it
+            for k, v in lv["patella"]["rotation_deg"].items():
+                row[f"patella_{k}_deg"] = v
+            row["patella_trochlear_angle_deg"] = lv["patella"]["trochlear_angle_deg"]
         for k, v in lv["ligaments_N"].items():
             row[f"{k}_N"] = v
         if lv.get("rotation_stiffness"):
@@ -35,8 +39,8 @@ def write_levels_csv(path: str | Path, levels: list[dict], x_key: str) -> None:
         row["stabilised_solves"] = lv.get("stabilised_solves", 0)
         row["seconds"] = lv["seconds"]
         rows.append(row)
-    header = list(rows[0])
-    write_csv_atomic(path, header, [[r[k] for k in header] for r in rows])
+    header = list(dict.fromkeys(k for r in rows for k in r))
+    write_csv_atomic(path, header, [[r.get(k, "") for k in header] for r in rows])
 
 
 def write_csv_atomic(path: str | Path, header: list[str], rows: list[list]) -> str:
