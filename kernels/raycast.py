@@ -18,3 +18,22 @@ def ray_distances(
         out[i] = q.t
     else:
         out[i] = wp.float32(-1.0)
+
+
+@wp.kernel(enable_backward=False)
+def signed_distances(
+    mesh: wp.uint64,
+    points: wp.array(dtype=wp.vec3),
+    max_distance: wp.float32,
+    out: wp.array(dtype=wp.float32),
+):
+    """Distance from each point to a closed triangle mesh, negative inside it (sign from the
+    angle-weighted pseudo-normal), or ``max_distance`` where no face lies closer."""
+    i = wp.tid()
+    p = points[i]
+    q = wp.mesh_query_point_sign_normal(mesh, p, max_distance, wp.float32(1.0e-3))
+    if q.result:
+        c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+        out[i] = q.sign * wp.length(p - c)
+    else:
+        out[i] = max_distance

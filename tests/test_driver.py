@@ -60,6 +60,7 @@ def test_instant_converges_and_balances_the_knee(study, knee):
     assert rec["history"][0]["max_unbalanced_Nm"] > 1.0  # with no muscles the knee is far from balance
     c = rec["contact"]
     assert c["tf_medial"]["force_N"] > 20.0 and c["tf_lateral"]["force_N"] > 20.0
+    assert rec["unpaired_clearance"]["smallest_mm"] > 0.0  # no part passed into one no pair guards
     # the muscles and the passive structures share the internal moment the external one needs
     ext = np.array(load_cohort("normal").instant(0.0).knee_moment)
     passive = np.array([rec["passive_moment_Nm"][k] for k in ("flexion", "adduction", "internal")])

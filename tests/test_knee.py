@@ -37,6 +37,8 @@ def test_simplified_knee_geometry(simplified):
         assert c["largest_penetration_mm"] <= 0.05, name
     # the joint space closes to the clearance where femur and tibia face each other
     assert 0.0 < r["contact"]["tf_medial"]["smallest_gap_mm"] < 0.2
+    # parts no contact pair keeps apart start well apart (the distal trochlea and the tibia)
+    assert r["unpaired_clearance"]["smallest_mm"] > 2.0, r["unpaired_clearance"]
 
 
 @pytest.mark.slow
@@ -190,6 +192,7 @@ def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
     assert pat["rotation_deg"]["flexion"] > first["rotation_deg"]["flexion"]
     assert pat["trochlear_angle_deg"] < first["trochlear_angle_deg"] - 3.0
     assert abs(first["trochlear_angle_deg"] - 30.0) < 5.0
+    assert last["unpaired_clearance"]["smallest_mm"] > 0.0
     # re-anchored at each level, the stabilising springs carry next to nothing of the joint's load
     for body in last["stabilization"].values():
         assert np.linalg.norm(body["force_N"]) < 0.02 * total
@@ -338,3 +341,35 @@ def test_an_interrupted_passive_study_resumes_to_the_same_levels(tmp_path):
         return [{k: v for k, v in lv.items() if k != "seconds"} for lv in levels]
 
     assert without_times(again["levels"]) == without_times(ref["levels"])
+
+
+def test_signed_distance_to_a_box_matches_the_closed_form():
+    """Signed distances to the boundary of a hexahedral box (2 x 1 x 1 mm): inside, the
+    distance to the nearest face, negative; outside, the Euclidean distance to the box."""
+    from warpknee.geometry.generators import box_mesh
+    from warpknee.geometry.raycast import signed_distances
+
+    mesh = box_mesh((2.0, 1.0, 1.0), (4, 2, 2))
+    faces, _ = mesh.boundary_faces()
+    q = np.array([[0.5, 0.5, 0.5], [1.0, 0.3, 0.6], [1.9, 0.5, 0.5], [3.0, 0.5, 0.5], [3.0, 2.0, 2.0],
+                  [1.0, -0.25, 0.5]])  # fmt: skip
+    lo, hi = np.zeros(3), np.array([2.0, 1.0, 1.0])
+    outside = np.linalg.norm(np.maximum(np.maximum(lo - q, q - hi), 0.0), axis=1)
+    inside = np.minimum(q - lo, hi - q).min(axis=1)
+    exact = np.where(outside > 0, outside, -inside)
+    assert signed_distances(mesh.points, faces, q) == pytest.approx(exact, abs=1e-5)
+
+
+def test_stability_note_names_where_the_stiffness_fell():
+    """The sentence a stopped study adds: from the stiffest level to the last one, a warning
+    when the stiffness fell below a quarter, and no false 'went from' when the last is stiffest."""
+    from warpknee.studies.knee_state import stability_note
+
+    def levels(ks):
+        return [{"x": 10.0 * i, "rotation_stiffness": {"smallest_Nm_per_deg": k}} for i, k in enumerate(ks)]
+
+    falling = stability_note(levels([0.2, 0.3, 0.05]), "x", "deg")
+    assert "went from 0.3 N m/deg at 10 deg to 0.05 at 20 deg" in falling and "limit point" in falling
+    rising = stability_note(levels([0.1, 0.158]), "x", "deg")
+    assert "highest at the last level reached (0.158 N m/deg at 10 deg)" in rising and "went from" not in rising
+    assert stability_note(levels([0.1]), "x", "deg") == ""

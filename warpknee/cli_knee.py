@@ -145,6 +145,8 @@ def _inspect(args: argparse.Namespace) -> int:
     for name, c in report["contact"].items():
         print(f"  contact {name:12s} smallest gap {c['smallest_gap_mm']:+.3f} mm, "
               f"largest penetration {c['largest_penetration_mm']:.3f} mm")  # fmt: skip
+    for name, d in report["unpaired_clearance"]["surfaces_mm"].items():
+        print(f"  no pair: {name:58s} clearance {d:+.3f} mm")
     return 0
 
 

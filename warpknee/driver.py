@@ -141,6 +141,7 @@ class InstantResult:
             "passive_moment_Nm": s.get("passive_moment_Nm", {}),
             "tibia_translation_mm": s.get("tibia_translation_mm", []),
             "patella": s.get("patella", {}),
+            "unpaired_clearance": s.get("unpaired_clearance", {}),
             "peaks": s.get("peaks", {}),
             "stabilization": s.get("stabilization", {}),
             "distal_wrench": self.wrench,

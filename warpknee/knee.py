@@ -26,6 +26,15 @@ from warpknee.msk.jcs import KNEE_RIGHT
 CARTILAGE_PARTS = ("femoral cartilage medial", "femoral cartilage lateral", "trochlear cartilage",
                    "tibial cartilage medial", "tibial cartilage lateral", "patellar cartilage")  # fmt: skip
 MENISCI = ("meniscus medial", "meniscus lateral")
+# Surfaces that no contact pair keeps out of a part, but which a large enough motion could push
+# into it: a tibia translated far forward reaches the distal trochlea, a patella far down its
+# trochlea the condyles. Studies report how close they come (KneeRun.unpaired_clearance).
+UNPAIRED = {
+    "trochlear cartilage": ("tibial cartilage medial articular", "tibial cartilage lateral articular",
+                            "meniscus medial superior", "meniscus lateral superior"),
+    "femoral cartilage medial": ("patellar cartilage articular",),
+    "femoral cartilage lateral": ("patellar cartilage articular",),
+}  # fmt: skip
 
 
 @dataclass

@@ -23,3 +23,19 @@ def ray_distances(points: np.ndarray, quads: np.ndarray, origins: np.ndarray, di
                       float(max_distance), out], device=device)  # fmt: skip
     t = out.numpy().astype(float)
     return np.where(t < 0, np.nan, t)
+
+
+def signed_distances(points: np.ndarray, quads: np.ndarray, queries: np.ndarray, max_distance: float = 1e4,
+                     device: str = "cpu") -> np.ndarray:  # fmt: skip
+    """Distance (mm) from each query point to the closed, outward-oriented quad surface
+    ``quads`` over ``points``: negative inside the volume it bounds, ``max_distance`` where no
+    face lies within it."""
+    tri = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]]).astype(np.int32)
+    mesh = wp.Mesh(points=wp.array(points.astype(np.float32), dtype=wp.vec3, device=device),
+                   indices=wp.array(tri.ravel(), dtype=wp.int32, device=device))  # fmt: skip
+    q = np.ascontiguousarray(np.asarray(queries, dtype=np.float32).reshape(-1, 3))
+    out = wp.zeros(len(q), dtype=wp.float32, device=device)
+    wp.launch(kr.signed_distances, dim=len(q),
+              inputs=[mesh.id, wp.array(q, dtype=wp.vec3, device=device), float(max_distance), out],
+              device=device)  # fmt: skip
+    return out.numpy().astype(float)

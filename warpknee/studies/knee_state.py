@@ -12,7 +12,8 @@ import numpy as np
 from warpknee.fe.contact import ContactOptions
 from warpknee.fe.linear import make_linear_solver
 from warpknee.fe.newton import STEP_FAILURES, ConvergenceError, NewtonOptions, NewtonSolver, StepStats
-from warpknee.knee import Knee
+from warpknee.geometry.clearance import unpaired_clearance
+from warpknee.knee import UNPAIRED, Knee
 
 COMPARTMENTS = ("medial", "lateral")
 
@@ -423,6 +424,15 @@ class KneeRun:
                 "rotation_deg": {"flexion": float(-ang[0]), "spin": float(ang[1]), "tilt": float(ang[2])},
                 "trochlear_angle_deg": float(np.degrees(np.arctan2(x[1], x[0])))}  # fmt: skip
 
+    def unpaired_clearance(self) -> dict:
+        """How close the surfaces that no contact pair keeps apart come to the parts they must
+        stay out of (``knee.UNPAIRED``) in the current configuration (mm, negative inside;
+        geometry.clearance). A negative value means the result holds parts that pass through
+        each other, which the model does not resist."""
+        mesh = self.knee.mesh
+        x = mesh.points + self.solver.u[: mesh.n_nodes]
+        return unpaired_clearance(mesh, x, UNPAIRED, self.options.device)
+
     def stabilization(self) -> dict:
         """Loads carried by the stabilising springs (N, N mm): should be small."""
         prob = self.layout.problem
@@ -563,6 +573,7 @@ def level_record(run: KneeRun, axial_N: float, steps: int = 1, settle_passes: in
         "ligaments_N": run.ligaments(),
         "tibia": run.tibia(),
         "patella": run.patella(),
+        "unpaired_clearance": run.unpaired_clearance(),
         "tibia_balance": run.tibia_balance(axial_N),
         "statics": tibia_statics(run, axial_N),
         "stabilization": run.stabilization(),
@@ -578,6 +589,9 @@ def stability_note(levels: list[dict], x_key: str, unit: str) -> str:
     if len(k) < 2:
         return ""
     (x0, k0), (x1, k1) = max(k, key=lambda item: item[1]), k[-1]
+    if x0 == x1:  # stiffest at the last level reached: the tibia was not the body that gave way
+        return (f"the tibia's smallest free-rotation stiffness was highest at the last level reached "
+                f"({k1:.3g} N m/deg at {x1:g} {unit})")  # fmt: skip
     note = (f"the tibia's smallest free-rotation stiffness went from {k0:.3g} N m/deg at {x0:g} {unit} "
             f"to {k1:.3g} at {x1:g} {unit}")  # fmt: skip
     if k1 < 0.25 * k0:

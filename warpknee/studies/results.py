@@ -70,6 +70,7 @@ def instant_state(driver) -> dict:
         "tibia_translation_mm": u[lay.translation_node("tibia")].tolist(),
         "tibia_rotation_deg": np.degrees(u[lay.rotation_node("tibia")]).tolist(),
         "patella": {"translation_mm": u[pat_t].tolist(), "rotation_deg": np.degrees(u[pat_r]).tolist()},
+        "unpaired_clearance": run.unpaired_clearance(),
         "passive_moment_Nm": dict(zip(("flexion", "adduction", "internal"), passive.tolist(), strict=True)),
         "muscle_moment_Nm": dict(zip(("flexion", "adduction", "internal"), np.asarray(muscle).tolist(), strict=True)),
         "unbalanced_Nm": mu.tolist(),
