@@ -373,3 +373,35 @@ def test_stability_note_names_where_the_stiffness_fell():
     rising = stability_note(levels([0.1, 0.158]), "x", "deg")
     assert "highest at the last level reached (0.158 N m/deg at 10 deg)" in rising and "went from" not in rising
     assert stability_note(levels([0.1]), "x", "deg") == ""
+
+
+def test_cli_dimension_overrides_build_that_knee_and_reject_bad_ones(capsys):
+    """``--dimension NAME=VALUE`` builds the knee with that dimension changed, records what
+    differs from the default, and a bad name or value is refused naming it."""
+    from warpknee.cli import main
+    from warpknee.cli_knee import _knee
+
+    knee = _knee("simplified", [("trochlea_from_deg", -40.0), ("clearance", 0.1)])
+    assert knee.changed_dimensions() == {"trochlea_from_deg": -40.0, "clearance": 0.1}
+    assert Knee.parametric("simplified").changed_dimensions() == {}
+
+    def trochlea_angles(k):
+        nodes = np.unique(k.mesh.hexes[k.mesh.element_sets["trochlear cartilage"]])
+        x, y = k.mesh.points[nodes, 0], k.mesh.points[nodes, 1]
+        return np.degrees(np.arctan2(y, x))
+
+    assert trochlea_angles(knee).min() == pytest.approx(-40.0, abs=0.5)
+    assert trochlea_angles(Knee.parametric("simplified")).min() == pytest.approx(-20.0, abs=0.5)
+    # a stance study records them, so that --resume keeps only instants of the same knee
+    from warpknee.driver import DriverOptions
+    from warpknee.gait.cohort import load_cohort
+    from warpknee.studies.stance import _meta
+
+    assert _meta(knee, load_cohort("normal"), DriverOptions())["dimensions"] == knee.changed_dimensions()
+    assert "dimensions" not in _meta(Knee.parametric("simplified"), load_cohort("normal"), DriverOptions())
+    bad = (("trochlea_to=10", "unknown knee dimension 'trochlea_to'"),
+           ("clearance=thin", "expected a number, got 'thin'"), ("clearance", "expected NAME=VALUE"))  # fmt: skip
+    for arg, words in bad:
+        with pytest.raises(SystemExit):
+            main(["mesh", "inspect", "simplified", "--dimension", arg])
+        assert words in capsys.readouterr().err

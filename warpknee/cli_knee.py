@@ -17,6 +17,7 @@ def add_commands(sub) -> None:
     st = sub.add_parser("stance", help="the main job: muscle forces and the knee's response through stance")
     st.add_argument("--cohort", default="normal", help="built-in cohort or a cohort file (docs/cohorts.md)")
     st.add_argument("--model", choices=MODELS, default="simplified")
+    _dimension_option(st)
     st.add_argument("--mode", choices=("local", "global"), default="global")
     st.add_argument("--instants", default=None, help="comma-separated %% of stance (default 0,5,25,50,75,100)")
     st.add_argument("--device", default="cpu")
@@ -39,18 +40,22 @@ def add_commands(sub) -> None:
     g = msub.add_parser("generate", help="write meshes/<model>.vtu and the parameters that made it")
     g.add_argument("model", nargs="?", choices=MODELS + ("all",), default="all")
     g.add_argument("--out", default="meshes", help="folder (default: meshes)")
+    _dimension_option(g)
     g.set_defaults(func=_generate)
     i = msub.add_parser("inspect", help="counts, scaled Jacobians, watertightness, initial gaps, zones")
     i.add_argument("model", nargs="?", choices=MODELS, default="simplified")
     i.add_argument("--json", action="store_true")
+    _dimension_option(i)
     i.set_defaults(func=_inspect)
     e = msub.add_parser("export", help="write the mesh in another format (by suffix: .inp, .msh, .vtu, ...)")
     e.add_argument("model", choices=MODELS)
     e.add_argument("path", help="output file")
+    _dimension_option(e)
     e.set_defaults(func=_export)
     s = sub.add_parser("study", help="knee studies without muscles")
     s.add_argument("name", choices=("compression", "flexion"))
     s.add_argument("--model", choices=MODELS, default="simplified")
+    _dimension_option(s)
     s.add_argument("--max-force", type=float, default=2000.0, help="N (compression)")
     s.add_argument("--levels", type=int, default=8, help="load levels (compression)")
     s.add_argument("--max-angle", type=float, default=90.0, help="degrees (flexion)")
@@ -78,7 +83,8 @@ def _stance(args: argparse.Namespace) -> int:
     if args.mean_dilatation is not None:
         run = replace(run, mean_dilatation=args.mean_dilatation)
     options = DriverOptions(mode=args.mode, run=run)
-    summary = run_stance(_knee(args.model), args.cohort, instants, out, options, resume=args.resume,
+    knee = _knee(args.model, args.dimension)
+    summary = run_stance(knee, args.cohort, instants, out, options, resume=args.resume,
                          figures=not args.no_figures, verbose=args.verbose)  # fmt: skip
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -110,17 +116,48 @@ def _instants(text: str | None) -> list[float] | None:
         raise ValueError(f"--instants {text!r}: expected comma-separated numbers, e.g. 0,25,50") from None
 
 
-def _knee(model: str):
+def _dimension_option(parser) -> None:
+    parser.add_argument("--dimension", action="append", type=_dimension, default=[], metavar="NAME=VALUE",
+                        help="change one of the parametric knee's dimensions (mm or degrees; repeatable), "
+                             "e.g. --dimension medial_slope_deg=5 (names: docs/knee.md)")  # fmt: skip
+
+
+def _dimension(text: str) -> tuple[str, float]:
+    """``NAME=VALUE`` of ``--dimension``: a field of KneeDimensions (mm or degrees) and a number."""
+    from dataclasses import fields
+
+    from warpknee.geometry.knee.dimensions import KneeDimensions
+
+    name, sep, value = text.partition("=")
+    known = [f.name for f in fields(KneeDimensions)]
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    name = name.strip()
+    if name not in known:
+        raise argparse.ArgumentTypeError(f"unknown knee dimension {name!r}; known: {', '.join(known)}")
+    try:
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"knee dimension {name}: expected a number, got {value!r}") from None
+    return name, number
+
+
+def _knee(model: str, dimensions: list[tuple[str, float]] | None = None):
+    """The built-in knee at a resolution, with ``dimensions`` (name, value) changed."""
+    from warpknee.geometry.knee.dimensions import KneeDimensions
     from warpknee.knee import Knee
 
-    return Knee.parametric(model)
+    return Knee.parametric(model, replace(KneeDimensions(), **dict(dimensions or [])))
 
 
 def _generate(args: argparse.Namespace) -> int:
     from warpknee.geometry.knee.files import write_mesh
 
+    if args.dimension and Path(args.out) == Path("meshes"):
+        # meshes/ holds the built-in knee's meshes, which the tests compare with the generator
+        raise SystemExit("warpknee mesh generate: a knee with --dimension changes needs its own folder: --out DIR")
     for model in MODELS if args.model == "all" else (args.model,):
-        knee = _knee(model)
+        knee = _knee(model, args.dimension)
         path = write_mesh(knee, Path(args.out) / f"{model}.vtu")
         print(f"{model}: {knee.mesh.n_elements:,} hexahedra, {knee.mesh.n_nodes:,} nodes -> {path}")
     return 0
@@ -131,7 +168,7 @@ def _inspect(args: argparse.Namespace) -> int:
     from warpknee.geometry.knee.files import inspect
 
     init_warp()
-    report = inspect(_knee(args.model))
+    report = inspect(_knee(args.model, args.dimension))
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
@@ -153,7 +190,7 @@ def _inspect(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from warpknee.geometry.knee.files import write_mesh
 
-    print(write_mesh(_knee(args.model), args.path))
+    print(write_mesh(_knee(args.model, args.dimension), args.path))
     return 0
 
 
@@ -166,11 +203,12 @@ def _study(args: argparse.Namespace) -> int:
     init_warp()
     out = Path(args.out or f"runs/{args.name}-{args.model}")
     opts = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver)
+    knee = _knee(args.model, args.dimension)
     if args.name == "flexion":
-        summary = run_flexion(_knee(args.model), out, args.max_angle, args.step, opts, resume=args.resume,
+        summary = run_flexion(knee, out, args.max_angle, args.step, opts, resume=args.resume,
                               verbose=args.verbose)  # fmt: skip
     else:
-        summary = run_compression(_knee(args.model), out, args.max_force, args.levels, opts, resume=args.resume,
+        summary = run_compression(knee, out, args.max_force, args.levels, opts, resume=args.resume,
                                   verbose=args.verbose)  # fmt: skip
     if args.json:
         print(json.dumps(summary, indent=2))

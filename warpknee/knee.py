@@ -90,6 +90,14 @@ class Knee:
         mesh, info = assemble(spec)
         return cls._from_parts(resolution, mesh, info, spec)
 
+    def changed_dimensions(self) -> dict[str, float]:
+        """The dimensions (mm, degrees) in which this knee differs from METHOD's defaults:
+        empty for the built-in knee. Studies record them and resume only a run of the same knee."""
+        if self.spec is None:
+            return {}
+        mine, default = self.spec.dimensions.to_dict(), KneeDimensions().to_dict()
+        return {k: v for k, v in mine.items() if v != default[k]}
+
     @classmethod
     def _from_parts(cls, name: str, mesh: HexMesh, info: dict, spec: KneeSpec) -> Knee:
         d, res = spec.dimensions, spec.resolution

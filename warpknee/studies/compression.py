@@ -40,6 +40,8 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
                         "preload_N": options.preload_N, "stabilization": list(options.stabilization),
                         "completed": False, "message": ""},
                "levels": []}  # fmt: skip
+    if knee.changed_dimensions():
+        summary["meta"]["dimensions"] = knee.changed_dimensions()
     progress(f"compression: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
     loads = [options.preload_N] + list(np.linspace(0.0, max_force_N, levels + 1)[1:])
     # increments of at most increment_N: a joint closing under a large jump overshoots

@@ -46,6 +46,8 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
                         "quadriceps_tone_N": options.quadriceps_tone_N, "stabilization": list(options.stabilization),
                         "completed": False, "message": ""},
                "levels": []}  # fmt: skip
+    if knee.changed_dimensions():
+        summary["meta"]["dimensions"] = knee.changed_dimensions()
     progress(f"flexion: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
     n_levels = int(math.floor(max_angle_deg / step_deg + 1e-9))
     angles = [0.0] + [step_deg * (k + 1) for k in range(n_levels)]

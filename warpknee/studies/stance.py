@@ -40,7 +40,8 @@ def checkpoint_file(out: Path, pct: float) -> Path:
 def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
     return {"version": warpknee.__version__, "model": knee.name, "cohort": cohort.name, "mode": options.mode,
             "device": options.run.device, "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,
-            "body_weight_N": cohort.body_weight_N, "tolerance_Nm": options.tolerance_Nm}  # fmt: skip
+            "body_weight_N": cohort.body_weight_N, "tolerance_Nm": options.tolerance_Nm,
+            **({"dimensions": knee.changed_dimensions()} if knee.changed_dimensions() else {})}  # fmt: skip
 
 
 def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: str | Path = "runs/stance",
@@ -61,7 +62,9 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
             f = instant_file(out, p)
             if f.exists():
                 saved = json.loads(f.read_text())
-                same = all(saved.get("meta", {}).get(k) == meta[k] for k in ("model", "cohort", "mode", "tolerance_Nm"))
+                kept = saved.get("meta", {})
+                same = all(kept.get(k) == meta[k] for k in ("model", "cohort", "mode", "tolerance_Nm"))
+                same = same and kept.get("dimensions", {}) == meta.get("dimensions", {})
                 if same:
                     done[p] = saved["instant"]
                     progress(f"  {p:5.1f} %: kept from {f}")
