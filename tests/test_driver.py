@@ -61,6 +61,8 @@ def test_instant_converges_and_balances_the_knee(study, knee):
     c = rec["contact"]
     assert c["tf_medial"]["force_N"] > 20.0 and c["tf_lateral"]["force_N"] > 20.0
     assert rec["unpaired_clearance"]["smallest_mm"] > 0.0  # no part passed into one no pair guards
+    assert set(rec["patella"]["rotation_deg"]) == {"flexion", "spin", "tilt"}
+    assert 0.0 < rec["patella"]["trochlear_angle_deg"] < 40.0  # on its trochlea near extension
     # the muscles and the passive structures share the internal moment the external one needs
     ext = np.array(load_cohort("normal").instant(0.0).knee_moment)
     passive = np.array([rec["passive_moment_Nm"][k] for k in ("flexion", "adduction", "internal")])

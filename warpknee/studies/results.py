@@ -63,13 +63,12 @@ def instant_state(driver) -> dict:
     # what the passive structures carry of the internal moment the external one calls for
     # ("external minus muscle" with both as internal moments), JCS components, N m
     passive = -ext - muscle
-    pat_t, pat_r = lay.translation_node("patella"), lay.rotation_node("patella")
     return {
         "contact": run.contact(),
         "ligaments": run.ligaments(),
         "tibia_translation_mm": u[lay.translation_node("tibia")].tolist(),
         "tibia_rotation_deg": np.degrees(u[lay.rotation_node("tibia")]).tolist(),
-        "patella": {"translation_mm": u[pat_t].tolist(), "rotation_deg": np.degrees(u[pat_r]).tolist()},
+        "patella": run.patella(),
         "unpaired_clearance": run.unpaired_clearance(),
         "passive_moment_Nm": dict(zip(("flexion", "adduction", "internal"), passive.tolist(), strict=True)),
         "muscle_moment_Nm": dict(zip(("flexion", "adduction", "internal"), np.asarray(muscle).tolist(), strict=True)),
