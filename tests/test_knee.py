@@ -405,3 +405,49 @@ def test_cli_dimension_overrides_build_that_knee_and_reject_bad_ones(capsys):
         with pytest.raises(SystemExit):
             main(["mesh", "inspect", "simplified", "--dimension", arg])
         assert words in capsys.readouterr().err
+
+
+def test_inspect_state_reports_a_part_pushed_into_another(tmp_path, capsys, simplified):
+    """``mesh inspect --state``: with no displacement the clearance is the reference one; with
+    the medial tibial cartilage moved so that its node nearest the trochlea lands on a node in
+    the trochlea's middle layer, that surface is reported inside it; a file without the field
+    or for another knee is refused, naming the file and the field."""
+    import json
+
+    import meshio
+
+    from warpknee.cli import main
+
+    m = simplified.mesh
+    u = np.zeros_like(m.points)
+    vtu = tmp_path / "zero.vtu"
+    meshio.write(vtu, meshio.Mesh(m.points, [("hexahedron", m.hexes)], point_data={"displacement": u}))
+    assert main(["mesh", "inspect", "simplified", "--json", "--state", str(vtu)]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["state"]["unpaired_clearance"] == r["unpaired_clearance"]
+    key = "tibial cartilage medial articular / trochlear cartilage"
+    tib = np.unique(m.surfaces["tibial cartilage medial articular"])
+    tro = np.unique(m.hexes[m.element_sets["trochlear cartilage"]])
+    mid = tro[np.abs(np.linalg.norm(m.points[tro, :2], axis=1) - 33.0) < 0.6]  # middle layer, groove sides
+    mid = mid[np.abs(np.degrees(np.arctan2(m.points[mid, 1], m.points[mid, 0])) - 20.0) < 10.0]
+    p = tib[np.argmin(np.linalg.norm(m.points[tib] - m.points[mid].mean(axis=0), axis=1))]
+    q = mid[np.argmin(np.linalg.norm(m.points[mid] - m.points[p], axis=1))]
+    u[np.unique(m.hexes[m.element_sets["tibial cartilage medial"]])] = m.points[q] - m.points[p]
+    pushed = tmp_path / "pushed.vtu"
+    meshio.write(pushed, meshio.Mesh(m.points, [("hexahedron", m.hexes)], point_data={"displacement": u}))
+    assert main(["mesh", "inspect", "simplified", "--json", "--state", str(pushed)]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["state"]["unpaired_clearance"]["surfaces_mm"][key] < -0.3
+    assert r["state"]["unpaired_clearance"]["smallest_mm"] < -0.3
+    bare = tmp_path / "bare.vtu"
+    meshio.write(bare, meshio.Mesh(m.points, [("hexahedron", m.hexes)]))
+    with pytest.raises(SystemExit, match="no point field 'displacement'"):
+        main(["mesh", "inspect", "simplified", "--state", str(bare)])
+    from warpknee.geometry.generators import box_mesh
+
+    box = box_mesh((1.0, 1.0, 1.0), (2, 2, 2))
+    other = tmp_path / "other.vtu"
+    meshio.write(other, meshio.Mesh(box.points, [("hexahedron", box.hexes)],
+                                    point_data={"displacement": np.zeros_like(box.points)}))  # fmt: skip
+    with pytest.raises(SystemExit, match=r"shape \(27, 3\), the simplified knee has 10023 nodes"):
+        main(["mesh", "inspect", "simplified", "--state", str(other)])

@@ -45,6 +45,9 @@ def add_commands(sub) -> None:
     i = msub.add_parser("inspect", help="counts, scaled Jacobians, watertightness, initial gaps, zones")
     i.add_argument("model", nargs="?", choices=MODELS, default="simplified")
     i.add_argument("--json", action="store_true")
+    i.add_argument("--state", default=None, metavar="FIELDS.vtu",
+                   help="also the clearance of unpaired surfaces in a solved state: a study's or instant's VTU "
+                        "fields (its 'displacement' point field)")  # fmt: skip
     _dimension_option(i)
     i.set_defaults(func=_inspect)
     e = msub.add_parser("export", help="write the mesh in another format (by suffix: .inp, .msh, .vtu, ...)")
@@ -168,7 +171,10 @@ def _inspect(args: argparse.Namespace) -> int:
     from warpknee.geometry.knee.files import inspect
 
     init_warp()
-    report = inspect(_knee(args.model, args.dimension))
+    knee = _knee(args.model, args.dimension)
+    report = inspect(knee)
+    if args.state:
+        report["state"] = {"file": args.state, **_state_clearance(knee, Path(args.state))}
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
@@ -184,7 +190,31 @@ def _inspect(args: argparse.Namespace) -> int:
               f"largest penetration {c['largest_penetration_mm']:.3f} mm")  # fmt: skip
     for name, d in report["unpaired_clearance"]["surfaces_mm"].items():
         print(f"  no pair: {name:58s} clearance {d:+.3f} mm")
+    if args.state:
+        print(f"in the state of {args.state}:")
+        for name, d in report["state"]["unpaired_clearance"]["surfaces_mm"].items():
+            print(f"  no pair: {name:58s} clearance {d:+.3f} mm")
     return 0
+
+
+def _state_clearance(knee, path: Path) -> dict:
+    """The unpaired clearance (geometry.clearance) of ``knee`` displaced by the 'displacement'
+    point field of a VTU file of fields; a file that does not fit the knee is refused."""
+    import meshio
+
+    from warpknee.geometry.clearance import unpaired_clearance
+    from warpknee.knee import UNPAIRED
+
+    if not path.exists():
+        raise SystemExit(f"{path}: no such file")
+    fields = meshio.read(path)
+    u = fields.point_data.get("displacement")
+    if u is None:
+        raise SystemExit(f"{path}: no point field 'displacement' (fields: {', '.join(fields.point_data) or 'none'})")
+    if u.shape != knee.mesh.points.shape:
+        raise SystemExit(f"{path}: field 'displacement' has shape {u.shape}, the {knee.name} knee has "
+                         f"{knee.mesh.n_nodes} nodes")  # fmt: skip
+    return {"unpaired_clearance": unpaired_clearance(knee.mesh, knee.mesh.points + u, UNPAIRED)}
 
 
 def _export(args: argparse.Namespace) -> int:
