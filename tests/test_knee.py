@@ -451,3 +451,15 @@ def test_inspect_state_reports_a_part_pushed_into_another(tmp_path, capsys, simp
                                     point_data={"displacement": np.zeros_like(box.points)}))  # fmt: skip
     with pytest.raises(SystemExit, match=r"shape \(27, 3\), the simplified knee has 10023 nodes"):
         main(["mesh", "inspect", "simplified", "--state", str(other)])
+
+
+def test_trochlea_note_names_a_patella_running_off_its_trochlea():
+    from warpknee.studies.flexion import trochlea_note
+
+    def level(x, angle):
+        return {"flexion_deg": x, "patella": {"trochlear_angle_deg": angle}}
+
+    note = trochlea_note([level(45.0, -9.4), level(60.0, -21.8)], -20.0)
+    assert "at 60 deg the patella's centre was at -21.8 deg" in note and "distal end is at -20 deg" in note
+    assert trochlea_note([level(45.0, -9.4)], -40.0) == ""  # well on its trochlea
+    assert trochlea_note([{"flexion_deg": 0.0}], -20.0) == ""  # levels without the pose

@@ -64,13 +64,18 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
         level["flexion_moment_Nm"] = float(run.solver.last.residual[rot][0] * 1e-3)
 
     def describe(level: dict) -> str:
-        pf = (f"pf {level['contact']['pf']['force_N']:6.1f} N, "
-              f"patella flexion {level['patella']['rotation_deg']['flexion']:5.1f} deg")  # fmt: skip
+        pf = f"pf {level['contact']['pf']['force_N']:6.1f} N"
+        if "patella" in level:  # a level from an older checkpoint may lack it
+            pf += f", patella flexion {level['patella']['rotation_deg']['flexion']:5.1f} deg"
         return progress_line(f"{level['flexion_deg']:5.1f} deg", level, pf)
 
     figures = sweep(
         run, plan, summary, "flexion_deg", "deg", out, progress, t0, describe, maps_at, flexion_moment, resume=resume
     )
+    if not summary["meta"]["completed"] and knee.spec is not None:
+        note = trochlea_note(summary["levels"], knee.spec.dimensions.trochlea_from_deg)
+        if note:
+            summary["meta"]["message"] += "; " + note
     if summary["levels"]:
         title = f"Passive flexion ({knee.name})"
         figures["curves"] = str(curves(summary["levels"], "flexion_deg", "flexion (deg)",
@@ -80,3 +85,19 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
     summary["meta"]["wall_time_s"] = elapsed_s(summary, t0)
     write_json_atomic(out / "summary.json", summary)
     return summary
+
+
+def trochlea_note(levels: list[dict], trochlea_from_deg: float) -> str:
+    """A sentence for a flexion study that stopped with the patella near the distal end of its
+    trochlea (its reference point within 15 degrees of it along the arc, at the last level
+    reached): past there the patella's articular surface runs off the trochlea and no nearby
+    equilibrium is left (docs/knee.md). Empty otherwise."""
+    last = next((lv for lv in reversed(levels) if "patella" in lv), None)
+    if last is None:
+        return ""
+    angle = last["patella"]["trochlear_angle_deg"]
+    if angle > trochlea_from_deg + 15.0:
+        return ""
+    return (f"at {last['flexion_deg']:g} deg the patella's centre was at {angle:.1f} deg along its trochlea, "
+            f"whose distal end is at {trochlea_from_deg:g} deg: it is running off the trochlea "
+            "(docs/knee.md, passive flexion study)")  # fmt: skip
