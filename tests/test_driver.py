@@ -322,8 +322,9 @@ def test_an_instant_interrupted_while_loading_goes_on_from_its_last_phase(knee, 
 
 
 def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
-    """``warpknee stance --mean-dilatation 0`` runs the knee with fully integrated hexahedra;
-    a share outside [0, 1] is a usage error that names it."""
+    """``warpknee stance --mean-dilatation 0`` runs the knee with fully integrated hexahedra,
+    ``--dimension`` builds it with that dimension changed; a share outside [0, 1] is a usage
+    error that names it."""
     import warpknee.cli_knee as cli_knee
     import warpknee.studies.stance as stance
     from warpknee.cli import main
@@ -334,10 +335,17 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
         seen["options"] = options
         return {"instants": []}
 
+    def fake_knee(model, dimensions=None):
+        seen["knee"] = (model, dimensions)
+        return model
+
     monkeypatch.setattr(stance, "run_stance", fake_run)
-    monkeypatch.setattr(cli_knee, "_knee", lambda model: model)
+    monkeypatch.setattr(cli_knee, "_knee", fake_knee)
     assert main(["stance", "--instants", "25", "--mean-dilatation", "0", "--out", str(tmp_path)]) == 0
     assert seen["options"].run.mean_dilatation == 0.0
+    assert seen["knee"] == ("simplified", [])
+    main(["stance", "--instants", "25", "--out", str(tmp_path), "--dimension", "medial_slope_deg=5"])
+    assert seen["knee"] == ("simplified", [("medial_slope_deg", 5.0)])
     main(["stance", "--instants", "25", "--out", str(tmp_path)])
     assert seen["options"].run.mean_dilatation == 0.9
     with pytest.raises(SystemExit):
