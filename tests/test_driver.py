@@ -156,6 +156,35 @@ def test_interrupted_study_resumes_to_the_same_results(study, knee, tmp_path):
     assert again["instants"][0] == resumed["instants"][0]
 
 
+def test_instants_in_worker_processes_reach_the_states_of_the_study_in_turn(study, knee, tmp_path):
+    """``jobs=2``: the prestrain solved once here, two instants in two spawned processes. Each
+    instant's state after its distal loads gives the unbalanced moments the study in turn
+    reaches (to the solver's tolerance: the prestrain adopted, not solved in place); the
+    workers' progress lines reach ``progress``; the summary keeps the asked order; a resumed
+    study keeps both instants."""
+    _, reference, _ = study
+    options = DriverOptions(mode="global", max_iterations=0)  # the loading phases and the first moments
+    lines: list[str] = []
+    summary = run_stance(knee, "normal", [5.0, 0.0], tmp_path, options, progress=lines.append, figures=False,
+                         jobs=2)  # fmt: skip
+    assert [i["stance_pct"] for i in summary["instants"]] == [5.0, 0.0]
+    assert summary["meta"]["jobs"] == 2 and summary["meta"]["shared_prestrain_s"] > 0
+    at_heel_strike = summary["instants"][1]["history"][0]["unbalanced_Nm"]
+    np.testing.assert_allclose(at_heel_strike, reference["instants"][0]["history"][0]["unbalanced_Nm"], atol=1e-3)
+    assert max(abs(v) for v in summary["instants"][0]["history"][0]["unbalanced_Nm"]) > 1.0  # 5 %: loaded
+    for p in ("  0.0", "  5.0"):
+        assert any(ln.startswith(f"  {p} % iteration  0") for ln in lines), lines
+        assert any(ln.startswith(f"  {p} %: NOT converged") for ln in lines), lines
+    assert all(instant_file(tmp_path, p).exists() for p in (0.0, 5.0))
+    lines = []
+    again = run_stance(knee, "normal", [5.0, 0.0], tmp_path, options, resume=True, progress=lines.append,
+                       figures=False, jobs=2)  # fmt: skip
+    assert sum("kept from" in ln for ln in lines) == 2 and not any("prestrained once" in ln for ln in lines)
+    assert again["instants"] == summary["instants"]
+    with pytest.raises(ValueError, match="jobs must be at least 1"):
+        run_stance(knee, "normal", [0.0], tmp_path, options, jobs=0)
+
+
 def test_unknown_instant_is_a_clear_error(knee, tmp_path):
     with pytest.raises(KeyError, match="no instant at 33"):
         run_stance(knee, "normal", [33.0], tmp_path, progress=lambda _: None)
@@ -332,7 +361,7 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
     seen = {}
 
     def fake_run(knee, cohort, instants, out, options, **kw):
-        seen["options"] = options
+        seen["options"], seen["jobs"] = options, kw["jobs"]
         return {"instants": []}
 
     def fake_knee(model, dimensions=None):
@@ -347,10 +376,15 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
     main(["stance", "--instants", "25", "--out", str(tmp_path), "--dimension", "medial_slope_deg=5"])
     assert seen["knee"] == ("simplified", [("medial_slope_deg", 5.0)])
     main(["stance", "--instants", "25", "--out", str(tmp_path)])
-    assert seen["options"].run.mean_dilatation == 0.9
+    assert seen["options"].run.mean_dilatation == 0.9 and seen["jobs"] == 1
+    main(["stance", "--instants", "0,5", "--out", str(tmp_path), "--jobs", "2"])
+    assert seen["jobs"] == 2
     with pytest.raises(SystemExit):
         main(["stance", "--mean-dilatation", "1.5"])
     assert "expected a number in [0, 1], got 1.5" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["stance", "--jobs", "0"])
+    assert "expected at least 1 process, got 0" in capsys.readouterr().err
 
 
 def test_relaxation_halves_on_growth_and_recovers_after_steady_progress():

@@ -31,6 +31,9 @@ def add_commands(sub) -> None:
         action="store_true",
         help="keep the instants a previous run finished, go on from the last muscle step of an unfinished one",
     )
+    st.add_argument("--jobs", type=_jobs, default=1, metavar="N",
+                    help="instants solved at once, each in its own process (default 1; up to the cores, "
+                         "memory allowing: the refined knee takes a few GB per process)")  # fmt: skip
     st.add_argument("--no-figures", action="store_true")
     st.add_argument("--verbose", action="store_true", help="a line for every FE solve (long runs: the refined knee)")
     st.add_argument("--json", action="store_true", help="print summary.json")
@@ -88,7 +91,7 @@ def _stance(args: argparse.Namespace) -> int:
     options = DriverOptions(mode=args.mode, run=run)
     knee = _knee(args.model, args.dimension)
     summary = run_stance(knee, args.cohort, instants, out, options, resume=args.resume,
-                         figures=not args.no_figures, verbose=args.verbose)  # fmt: skip
+                         figures=not args.no_figures, verbose=args.verbose, jobs=args.jobs)  # fmt: skip
     if args.json:
         print(json.dumps(summary, indent=2))
     failed = [i["stance_pct"] for i in summary["instants"] if not i["converged"]]
@@ -98,6 +101,16 @@ def _stance(args: argparse.Namespace) -> int:
         print(f"not converged: {', '.join(f'{p:g}' for p in failed)} % (see their 'message' in summary.json)")
         return 1
     return 0
+
+
+def _jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of processes, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1 process, got {value}")
+    return value
 
 
 def _share(text: str) -> float:

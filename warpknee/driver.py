@@ -458,6 +458,15 @@ class InstantDriver:
         return InstantResult(self.instant.stance_pct, self.cohort.name, o.mode, self.knee.name, converged, message,
                              history, muscles, state, wrench, list(self.run.log), time.perf_counter() - t0)  # fmt: skip
 
+    def prestrain_state(self) -> dict | None:
+        """Solve the ligament prestrain alone (METHOD 6 step 1) and return the state, for
+        instants of the same knee to start from (``solve(start=...)``); None where the options
+        rotate first (each instant then prestrains at its own pose)."""
+        if self.options.rotate_first:
+            return None
+        self._loading_phases(None)[0]()
+        return self.prestrained
+
     def _loading_phases(self, start: dict | None) -> list:
         """METHOD 6 steps 1 to 3 as three solves, in order: prestrain, rotate, apply the distal
         loads (no muscle forces); ``start``: a prestrained state to adopt instead of solving it."""

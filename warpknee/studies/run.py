@@ -10,7 +10,8 @@ STUDIES = ("stance", "compression")
 def run_study(name: str, model: str = "simplified", out: str | Path | None = None, **options) -> dict:
     """Run a study on the built-in knee ``model`` and return its summary.
 
-    stance: cohort ("normal"), mode ("global"), instants (the six), device ("cpu"), resume.
+    stance: cohort ("normal"), mode ("global"), instants (the six), device ("cpu"), resume,
+    jobs (1: instants in turn; more: at once in worker processes, see ``run_stance``).
     compression: max_force_N (2000), levels (8), device ("cpu").
     """
     from warpknee.knee import Knee

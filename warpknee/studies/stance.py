@@ -1,6 +1,7 @@
 """``warpknee stance``: muscle forces and the knee's response at instants of stance (METHOD 7).
 
-Each instant is solved from the reference state by the driver (``warpknee.driver``). After each
+Each instant is solved from the reference state by the driver (``warpknee.driver``), in turn or,
+with ``jobs``, several at once in worker processes (the instants are independent). After each
 one its summary goes to ``instants/stance_PPP.json`` and its fields to ``fields/stance_PPP.vtu``,
 and ``summary.json`` is rewritten, all atomically: an interrupted study keeps every finished
 instant, and ``resume=True`` continues without recomputing them. While an instant runs, its
@@ -12,8 +13,14 @@ from the summaries at the end.
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
+import queue
 import time
 from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
 from pathlib import Path
 
 import warpknee
@@ -46,10 +53,16 @@ def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
 
 def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: str | Path = "runs/stance",
                options: DriverOptions | None = None, resume: bool = False, progress: Callable[[str], None] = print,
-               figures: bool = True, verbose: bool = False) -> dict:  # fmt: skip
-    """Solve the instants (stance %) in turn; returns the summary (also in ``out/summary.json``).
-    ``verbose``: a progress line for every FE solve too (its Newton iterations and seconds)."""
-    out = Path(out)
+               figures: bool = True, verbose: bool = False, jobs: int = 1) -> dict:  # fmt: skip
+    """Solve the instants (stance %); returns the summary (also in ``out/summary.json``).
+    ``verbose``: a progress line for every FE solve too (its Newton iterations and seconds).
+    ``jobs``: instants solved at once, each in its own process, after one shared prestrain
+    (1: in turn, in this process). The instants are independent: the results are those of the
+    study in turn, to the solver's tolerance. The workers are spawned, so a script that calls
+    this with ``jobs > 1`` must do so under ``if __name__ == "__main__":``."""
+    if jobs < 1:
+        raise ValueError(f"stance: jobs must be at least 1, got {jobs}")
+    out, began = Path(out), time.perf_counter()
     cohort = load_cohort(cohort) if not isinstance(cohort, Cohort) else cohort
     options = options or DriverOptions()
     wanted = [float(p) for p in (instants if instants is not None else SIX_INSTANTS)]
@@ -78,55 +91,9 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
 
     progress(f"stance: {cohort.name} cohort, {options.mode} mode, {knee.name} knee "
              f"({knee.mesh.n_elements:,} elements), instants {', '.join(f'{p:g}' for p in wanted)} %")  # fmt: skip
-    prestrained = None
-    for p in wanted:
-        if p in done:
-            continue
-        start = time.perf_counter()
+    job = _InstantJob(knee, cohort, options, out, meta, resume, verbose, figures)
 
-        def say(h: IterationRecord, p=p, start=start) -> None:
-            progress(f"  {p:5.1f} % iteration {h.iteration:2d}: largest unbalanced moment "
-                     f"{h.max_unbalanced_Nm:8.3f} N m  ({time.perf_counter() - start:6.1f} s)")  # fmt: skip
-            if h.note:
-                progress(f"  {p:5.1f} %   {h.note}")
-
-        driver = InstantDriver(knee, cohort, p, options)
-        driver.run.notify = lambda text, p=p: progress(f"  {p:5.1f} %   {text}")
-        if verbose:
-            verbose_progress(driver.run, progress, f"{p:5.1f} %")
-        live_progress(driver.run, progress)
-        partial = checkpoint_file(out, p)
-        if partial.exists():
-            if resume:
-                progress(f"  {p:5.1f} %: going on from {partial}")
-            else:
-                partial.unlink()
-        # every instant starts from the same prestrained reference state: solve it once
-        result = driver.solve(say, start=prestrained, checkpoint=partial)
-        prestrained = prestrained or driver.prestrained
-        record = result.summary()
-        if driver.run.solver.last is not None:
-            from warpknee.deck.run import write_fields
-
-            prob = driver.run.layout.problem
-            prob.u.assign(driver.run.solver.u)
-            path = out / "fields" / f"stance_{p:05.1f}.vtu"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            write_fields(path, driver.run.solver, prob.solid.fields(prob.u))
-            record["fields"] = str(path)
-        if figures and driver.run.solver.last is not None:
-            from .figures import plateau_pressure_map
-            from .stance_report import cartilage_strain_map
-
-            fig = out / "figures"
-            record["figures"] = {
-                "plateau_pressure": str(plateau_pressure_map(driver.run, fig / f"plateau_pressure_{p:05.1f}.png",
-                                                             f"Tibial plateau pressure, {p:g} % stance")),
-                "cartilage_strain": str(cartilage_strain_map(driver, fig / f"cartilage_strain_{p:05.1f}.png",
-                                                             f"Tibial cartilage strain, {p:g} % stance")),
-            }  # fmt: skip
-        write_json_atomic(instant_file(out, p), {"meta": meta, "instant": record})
-        partial.unlink(missing_ok=True)
+    def finished(p: float, record: dict) -> None:
         done[p] = record
         write_summary()
         c = record["contact"]
@@ -137,9 +104,161 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
                  f"{record['wall_time_s']:.0f} s")  # fmt: skip
         if not record["converged"]:
             progress(f"         {record['message']}")
+
+    todo = [p for p in wanted if p not in done]
+    if jobs > 1 and len(todo) > 1:
+        summary["meta"]["jobs"] = min(jobs, len(todo))
+        _solve_in_parallel(job, todo, jobs, progress, finished, summary["meta"])
+    else:
+        prestrained = None
+        for p in todo:
+            record, state = job.solve(p, prestrained, progress)
+            # every instant starts from the same prestrained reference state: solve it once
+            prestrained = prestrained or state
+            finished(p, record)
     write_summary()
+    summary["meta"]["elapsed_s"] = time.perf_counter() - began  # this sitting, on the clock
     summary["tables"] = stance_tables(out, summary["instants"])
     if figures:
         summary["figures"] = stance_figures(out, summary["instants"], meta)
     write_json_atomic(out / "summary.json", summary)
     return summary
+
+
+@dataclass
+class _InstantJob:
+    """What solving one instant of a study needs; picklable, so a worker process can do it."""
+
+    knee: Knee
+    cohort: Cohort
+    options: DriverOptions
+    out: Path
+    meta: dict
+    resume: bool
+    verbose: bool
+    figures: bool
+
+    def solve(self, p: float, prestrained: dict | None, progress: Callable[[str], None]) -> tuple[dict, dict | None]:
+        """Solve the instant at ``p`` % of stance from ``prestrained`` (None: prestrain first),
+        write its record, fields and figures; returns the record and the prestrained state."""
+        out, start = self.out, time.perf_counter()
+
+        def say(h: IterationRecord) -> None:
+            progress(f"  {p:5.1f} % iteration {h.iteration:2d}: largest unbalanced moment "
+                     f"{h.max_unbalanced_Nm:8.3f} N m  ({time.perf_counter() - start:6.1f} s)")  # fmt: skip
+            if h.note:
+                progress(f"  {p:5.1f} %   {h.note}")
+
+        driver = InstantDriver(self.knee, self.cohort, p, self.options)
+        driver.run.notify = lambda text: progress(f"  {p:5.1f} %   {text}")
+        if self.verbose:
+            verbose_progress(driver.run, progress, f"{p:5.1f} %")
+        live_progress(driver.run, progress)
+        partial = checkpoint_file(out, p)
+        if partial.exists():
+            if self.resume:
+                progress(f"  {p:5.1f} %: going on from {partial}")
+            else:
+                partial.unlink()
+        result = driver.solve(say, start=prestrained, checkpoint=partial)
+        record = result.summary()
+        if driver.run.solver.last is not None:
+            from warpknee.deck.run import write_fields
+
+            prob = driver.run.layout.problem
+            prob.u.assign(driver.run.solver.u)
+            path = out / "fields" / f"stance_{p:05.1f}.vtu"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_fields(path, driver.run.solver, prob.solid.fields(prob.u))
+            record["fields"] = str(path)
+        if self.figures and driver.run.solver.last is not None:
+            from .figures import plateau_pressure_map
+            from .stance_report import cartilage_strain_map
+
+            fig = out / "figures"
+            record["figures"] = {
+                "plateau_pressure": str(plateau_pressure_map(driver.run, fig / f"plateau_pressure_{p:05.1f}.png",
+                                                             f"Tibial plateau pressure, {p:g} % stance")),
+                "cartilage_strain": str(cartilage_strain_map(driver, fig / f"cartilage_strain_{p:05.1f}.png",
+                                                             f"Tibial cartilage strain, {p:g} % stance")),
+            }  # fmt: skip
+        write_json_atomic(instant_file(out, p), {"meta": self.meta, "instant": record})
+        partial.unlink(missing_ok=True)
+        return record, driver.prestrained
+
+
+# -- instants in worker processes ------------------------------------------------------------
+_worker_lines = None  # in a worker process: the queue its progress lines go to
+
+
+def _start_worker(lines, threads: int) -> None:
+    """A worker's set-up: its progress lines go to the study's process; the threaded libraries
+    (MKL's PARDISO, loaded on first use) share the cores with the other workers."""
+    global _worker_lines
+    _worker_lines = lines
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, str(threads))
+    from warpknee.fe.device import init_warp
+
+    init_warp()
+
+
+def _worker_solve(job: _InstantJob, p: float, prestrained: dict | None) -> dict:
+    record, _ = job.solve(p, prestrained, _worker_lines.put)
+    return record
+
+
+def _forward(lines, progress: Callable[[str], None]) -> None:
+    """Pass the workers' progress lines that have arrived on to ``progress``."""
+    while True:
+        try:
+            progress(lines.get_nowait())
+        except queue.Empty:
+            return
+
+
+def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress: Callable[[str], None],
+                       finished: Callable[[float, dict], None], meta: dict) -> None:  # fmt: skip
+    """Solve the instants ``todo`` in ``jobs`` worker processes (spawned: Warp and the direct
+    solvers hold state a fork would share), each from one prestrained state solved here first;
+    ``finished`` gets each record as it arrives. An instant that raises does not stop the
+    others: their records are kept, and the first error is raised once all have ended."""
+    workers = min(jobs, len(todo))
+    prestrained = None
+    if not job.resume or not all(checkpoint_file(job.out, p).exists() for p in todo):
+        t0 = time.perf_counter()
+        first = InstantDriver(job.knee, job.cohort, todo[0], job.options)
+        if job.verbose:
+            verbose_progress(first.run, progress, "shared")
+        prestrained = first.prestrain_state()
+        del first  # its FE problem is not needed while the workers run
+        meta["shared_prestrain_s"] = time.perf_counter() - t0
+        progress(f"  prestrained once for all instants ({meta['shared_prestrain_s']:.1f} s); "
+                 f"{len(todo)} instants in {workers} processes")  # fmt: skip
+    context = multiprocessing.get_context("spawn")
+    lines = context.Queue()
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    errors: list[tuple[float, BaseException]] = []
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
+                             initargs=(lines, threads)) as pool:  # fmt: skip
+        pending = {pool.submit(_worker_solve, job, p, prestrained): p for p in todo}
+        while pending:
+            ended, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            _forward(lines, progress)
+            for future in ended:
+                p = pending.pop(future)
+                try:
+                    finished(p, future.result())
+                except Exception as exc:  # the other instants go on; this one is reported at the end
+                    progress(f"  {p:5.1f} %: stopped by {type(exc).__name__}: {exc}")
+                    errors.append((p, exc))
+    _forward(lines, progress)
+    if errors:
+        p, exc = errors[0]
+        hint = ""
+        if isinstance(exc, BrokenProcessPool):
+            hint = ("; a worker process ended abruptly: out of memory (fewer jobs), or a script that calls "
+                    "run_stance outside `if __name__ == '__main__':` (spawned workers import it again)")  # fmt: skip
+        failed = f"{len(errors)} of {len(todo)} instants failed; the others are kept"
+        what = f"{type(exc).__name__}: {exc}"
+        raise RuntimeError(f"stance: the instant at {p:g} % raised {what} ({failed}){hint}") from exc
