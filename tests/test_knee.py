@@ -63,6 +63,61 @@ def test_knee_is_deterministic_and_follows_its_dimensions():
     assert np.ptp(z) == pytest.approx(28.0, abs=0.5)
 
 
+def test_a_descending_trochlea_follows_its_smoothstep_and_hands_the_patella_to_the_condyles(simplified):
+    """``trochlea_distal_drop``: the trochlea's ridges lie at its radius plus the cartilage less
+    D (3x^2 - 2x^3) of the angle below ``trochlea_drop_from_deg``, D at its distal end; the
+    knee then has patella-condyle pairs, and the patella and condyles leave the unpaired
+    surfaces. The default knee has neither; a drop that starts below the distal end is refused."""
+    d = KneeDimensions(trochlea_distal_drop=6.0, trochlea_drop_from_deg=20.0)
+    knee = Knee.parametric("simplified", d)
+    art = np.unique(knee.mesh.surfaces["trochlear cartilage articular"])
+    x = knee.mesh.points[art]
+    ridge = np.isclose(np.abs(x[:, 2]), d.trochlea_half_width)
+    theta = np.degrees(np.arctan2(x[ridge, 1], x[ridge, 0]))
+    r = np.hypot(x[ridge, 0], x[ridge, 1])
+    u = np.clip((20.0 - theta) / 40.0, 0.0, 1.0)
+    expected = d.trochlea_radius + d.femoral_cartilage - 6.0 * u**2 * (3 - 2 * u)
+    np.testing.assert_allclose(r, expected, atol=1e-9)
+    assert theta.min() == pytest.approx(-20.0) and r[np.argmin(theta)] == pytest.approx(expected.min())
+    names = {c.name for c in knee.contacts}
+    assert {"pc_medial", "pc_lateral"} <= names
+    assert all(c.slave == "patellar cartilage articular" for c in knee.contacts if c.name.startswith("pc_"))
+    assert "femoral cartilage medial" not in knee.unpaired() and "trochlear cartilage" in knee.unpaired()
+    assert not any(c.name.startswith("pc_") for c in simplified.contacts)
+    assert simplified.unpaired()["femoral cartilage medial"] == ("patellar cartilage articular",)
+    with pytest.raises(ValueError, match="trochlea_drop_from_deg .-30. must lie above trochlea_from_deg .-20."):
+        Knee.parametric("simplified", KneeDimensions(trochlea_distal_drop=2.0, trochlea_drop_from_deg=-30.0))
+
+
+def test_patellar_contact_adds_the_trochlea_and_condyle_pairs_node_by_node():
+    """The patellofemoral record sums, node by node on the patella, the forces of ``pf`` and
+    the ``pc_`` pairs (other pairs left out): force the resultant's length, area the nodes
+    bearing load, peak the largest nodal pressure, mean force over area."""
+    from types import SimpleNamespace
+
+    from warpknee.studies.knee_state import KneeRun
+
+    patella = SimpleNamespace(name="patellar cartilage articular", node_area=np.array([1.0, 2.0, 4.0]))
+    other = SimpleNamespace(name="femoral cartilage medial articular", node_area=np.ones(3))
+
+    def pair(name, forces):
+        f, nodes = np.asarray(forces, dtype=float), np.arange(3)
+        forces_on = {patella.name: (nodes, f), other.name: (nodes, -f)}
+        return SimpleNamespace(name=name, a=patella, b=other, nodal_forces=lambda: forces_on)
+
+    pairs = [pair("pf", [[0, 0, 3], [0, 0, 0], [0, 0, 0]]), pair("pc_medial", [[0, 0, 1], [0, 4, 0], [0, 0, 0]]),
+             pair("tf_medial", [[9, 9, 9], [9, 9, 9], [9, 9, 9]])]  # fmt: skip
+    run = SimpleNamespace(layout=SimpleNamespace(problem=SimpleNamespace(contact=SimpleNamespace(pairs=pairs))))
+    c = KneeRun.patellar_contact(run)
+    assert c["force_N"] == pytest.approx(np.hypot(4.0, 4.0))
+    assert c["area_mm2"] == pytest.approx(3.0)
+    assert c["peak_MPa"] == pytest.approx(4.0)  # node 0: 4 N on 1 mm^2
+    assert c["mean_MPa"] == pytest.approx(np.hypot(4.0, 4.0) / 3.0)
+    only_pf = KneeRun.patellar_contact(SimpleNamespace(layout=SimpleNamespace(problem=SimpleNamespace(
+        contact=SimpleNamespace(pairs=pairs[:1])))))  # fmt: skip
+    assert only_pf["force_N"] == pytest.approx(3.0) and only_pf["area_mm2"] == pytest.approx(1.0)
+
+
 def test_knee_model_parts(simplified):
     k = simplified
     import warpknee as wk

@@ -199,6 +199,9 @@ def _inspect(args: argparse.Namespace) -> int:
         print(f"  {name:26s} {p['elements']:7,d} el.  min SJ {p['min_scaled_jacobian']:.3f}  open edges "
               f"{p['open_edges']}  thickness {th.get('mean', 0):.2f} mm  layers % {zones}")  # fmt: skip
     for name, c in report["contact"].items():
+        if c["smallest_gap_mm"] is None:  # no node of either surface faces the other closely
+            print(f"  contact {name:12s} surfaces apart (none within two element lengths)")
+            continue
         print(f"  contact {name:12s} smallest gap {c['smallest_gap_mm']:+.3f} mm, "
               f"largest penetration {c['largest_penetration_mm']:.3f} mm")  # fmt: skip
     for name, d in report["unpaired_clearance"]["surfaces_mm"].items():
@@ -216,7 +219,6 @@ def _state_clearance(knee, path: Path) -> dict:
     import meshio
 
     from warpknee.geometry.clearance import unpaired_clearance
-    from warpknee.knee import UNPAIRED
 
     if not path.exists():
         raise SystemExit(f"{path}: no such file")
@@ -227,7 +229,7 @@ def _state_clearance(knee, path: Path) -> dict:
     if u.shape != knee.mesh.points.shape:
         raise SystemExit(f"{path}: field 'displacement' has shape {u.shape}, the {knee.name} knee has "
                          f"{knee.mesh.n_nodes} nodes")  # fmt: skip
-    return {"unpaired_clearance": unpaired_clearance(knee.mesh, knee.mesh.points + u, UNPAIRED)}
+    return {"unpaired_clearance": unpaired_clearance(knee.mesh, knee.mesh.points + u, knee.unpaired())}
 
 
 def _export(args: argparse.Namespace) -> int:

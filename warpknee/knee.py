@@ -128,8 +128,25 @@ class Knee:
                 ContactSpec(f"mt_{side}", f"meniscus {side} inferior", f"tibial cartilage {side} articular", 10.0),
             ]  # fmt: skip
         contacts.append(ContactSpec("pf", "patellar cartilage articular", "trochlear cartilage articular", e_cart))
+        if d.trochlea_distal_drop > 0.0:
+            # a trochlea that runs down onto the condyles hands the patella over to them in
+            # deep flexion: the patella then bears on the condyles' anterior surfaces
+            for side in ("medial", "lateral"):
+                contacts.append(ContactSpec(f"pc_{side}", "patellar cartilage articular",
+                                            f"femoral cartilage {side} articular", e_cart))  # fmt: skip
         return cls(name, mesh, bodies, load_ligaments(centre), materials, contacts, fibrils, membranes, spec,
                    info["layers"])  # fmt: skip
+
+    def unpaired(self) -> dict[str, tuple[str, ...]]:
+        """``UNPAIRED`` less the surfaces this knee's contact pairs do keep apart: {part:
+        surfaces that could pass into it}."""
+        paired = {(c.slave, c.master.removesuffix(" articular")) for c in self.contacts}
+        out = {}
+        for part, surfaces in UNPAIRED.items():
+            left = tuple(s for s in surfaces if (s, part) not in paired)
+            if left:
+                out[part] = left
+        return out
 
     def contact_list(self, options: ContactOptions | None = None) -> list:
         """Contact pairs in ``build_problem``'s form."""

@@ -13,7 +13,7 @@ from warpknee.fe.contact import ContactOptions
 from warpknee.fe.linear import make_linear_solver
 from warpknee.fe.newton import STEP_FAILURES, ConvergenceError, NewtonOptions, NewtonSolver, StepStats
 from warpknee.geometry.clearance import unpaired_clearance
-from warpknee.knee import UNPAIRED, Knee
+from warpknee.knee import Knee
 
 COMPARTMENTS = ("medial", "lateral")
 
@@ -379,13 +379,30 @@ class KneeRun:
                 "peak_MPa": float(pressure.max(initial=0.0)),
                 "mean_MPa": float((pressure[on] * area[on]).sum() / area[on].sum()) if on.any() else 0.0,
             }
-        pf = pairs["pf"].report()
-        out["pf"] = {"force_N": pf["force_magnitude_N"], "covered_N": 0.0, "uncovered_N": pf["force_magnitude_N"],
-                     "area_mm2": pf["area_mm2"], "peak_MPa": pf["peak_MPa"], "mean_MPa": pf["mean_MPa"]}  # fmt: skip
+        out["pf"] = self.patellar_contact()
         total = sum(out[f"tf_{s}"]["force_N"] for s in COMPARTMENTS)
         menisci = sum(out[f"tf_{s}"]["covered_N"] for s in COMPARTMENTS)
         out["menisci_share"] = menisci / total if total > 0 else 0.0
         return out
+
+    def patellar_contact(self) -> dict:
+        """The patella's contact: on the trochlea (pair ``pf``) and, in a knee whose trochlea
+        runs down onto the condyles, on the condyles (``pc_medial``, ``pc_lateral``). Force (N,
+        the resultant on the patella), area (mm^2), peak and mean (force over area) pressure."""
+        name = "patellar cartilage articular"
+        force, surface = None, None
+        for pair in self.layout.problem.contact.pairs:
+            if pair.name == "pf" or pair.name.startswith("pc_"):
+                _, f = pair.nodal_forces()[name]
+                force = f if force is None else force + f
+                surface = pair.a if pair.a.name == name else pair.b
+        pressure = np.linalg.norm(force, axis=1) / surface.node_area
+        on = pressure > 0
+        total = float(np.linalg.norm(force.sum(axis=0)))
+        area = float(surface.node_area[on].sum())
+        mean = total / area if area > 0 else 0.0
+        return {"force_N": total, "covered_N": 0.0, "uncovered_N": total, "area_mm2": area,
+                "peak_MPa": float(pressure.max(initial=0.0)), "mean_MPa": mean}  # fmt: skip
 
     def plateau_pressure(self, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tibial plateau nodes, their contact pressure (MPa) from femur and meniscus together,
@@ -426,12 +443,12 @@ class KneeRun:
 
     def unpaired_clearance(self) -> dict:
         """How close the surfaces that no contact pair keeps apart come to the parts they must
-        stay out of (``knee.UNPAIRED``) in the current configuration (mm, negative inside;
+        stay out of (``knee.unpaired()``) in the current configuration (mm, negative inside;
         geometry.clearance). A negative value means the result holds parts that pass through
         each other, which the model does not resist."""
         mesh = self.knee.mesh
         x = mesh.points + self.solver.u[: mesh.n_nodes]
-        return unpaired_clearance(mesh, x, UNPAIRED, self.options.device)
+        return unpaired_clearance(mesh, x, self.knee.unpaired(), self.options.device)
 
     def stabilization(self) -> dict:
         """Loads carried by the stabilising springs (N, N mm): should be small."""

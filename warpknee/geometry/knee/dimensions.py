@@ -31,6 +31,11 @@ class KneeDimensions:
     trochlea_groove_depth: float = 4.0
     trochlea_from_deg: float = -20.0  # angle from +X towards +Y
     trochlea_to_deg: float = 60.0
+    # the trochlea's radius can fall towards its distal end, so that it runs down onto the
+    # condyles (for deep flexion): by trochlea_distal_drop mm at trochlea_from_deg, easing in
+    # (a smoothstep in the angle) from trochlea_drop_from_deg; 0: a circular arc throughout
+    trochlea_distal_drop: float = 0.0
+    trochlea_drop_from_deg: float = 0.0
     # tibial plateaus (centres on X = 0)
     medial_plateau_ap: float = 40.0
     medial_plateau_ml: float = 29.0

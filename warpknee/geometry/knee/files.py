@@ -53,7 +53,7 @@ def write_mesh(knee, path: str | Path, file_format: str | None = None) -> Path:
 def inspect(knee, device: str = "cpu") -> dict:
     """Counts, smallest scaled Jacobian, open edges per part, depth zones and layer thickness,
     the largest initial penetration of every contact pair (mm), and the clearance of the
-    surfaces no contact pair keeps out of a part (``knee.UNPAIRED``, mm, negative inside)."""
+    surfaces no contact pair keeps out of a part (``knee.unpaired()``, mm, negative inside)."""
     import warp as wp
 
     from warpknee.fe.contact_passes import MortarPass
@@ -91,7 +91,6 @@ def inspect(knee, device: str = "cpu") -> dict:
         pen[c.name] = {"largest_penetration_mm": max(0.0, -worst) if np.isfinite(worst) else 0.0,
                        "smallest_gap_mm": worst if np.isfinite(worst) else None}  # fmt: skip
     from warpknee.geometry.clearance import unpaired_clearance
-    from warpknee.knee import UNPAIRED
 
     return {
         "elements": m.n_elements,
@@ -100,5 +99,5 @@ def inspect(knee, device: str = "cpu") -> dict:
         "non_positive_jacobians": int(np.sum(sj <= 0)),
         "parts": parts,
         "contact": pen,
-        "unpaired_clearance": unpaired_clearance(m, m.points, UNPAIRED, device),
+        "unpaired_clearance": unpaired_clearance(m, m.points, knee.unpaired(), device),
     }

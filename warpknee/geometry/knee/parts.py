@@ -100,12 +100,26 @@ def trochlea(d: KneeDimensions, h: float, fractions) -> Block:
     nv = _divisions(2 * d.trochlea_half_width, h)
     th = np.linspace(th0, th1, nu + 1)[:, None]
     s = np.linspace(-d.trochlea_half_width, d.trochlea_half_width, nv + 1)[None, :]
-    r = r0 - groove(d, s) + 0.0 * th
+    r = r0 - groove(d, s) - trochlea_drop(d, np.degrees(th))
     a = np.stack([r * np.cos(th), r * np.sin(th), np.broadcast_to(s, r.shape)], axis=2)
     out = np.stack([np.cos(th) + 0 * s, np.sin(th) + 0 * s, 0 * r], axis=2)
     n = _normals(a, out)
     t = t0 * _edge_profile(nu, nv, d.edge_thickness_ratio)
     return extruded_layer(a - t[:, :, None] * n, n, t, fractions)
+
+
+def trochlea_drop(d: KneeDimensions, angle_deg: np.ndarray) -> np.ndarray:
+    """How far (mm) the trochlea lies inside its arc at polar angles ``angle_deg``: 0 from
+    ``trochlea_drop_from_deg`` up, easing (3x^2 - 2x^3, tangent at both ends) to
+    ``trochlea_distal_drop`` at the distal end ``trochlea_from_deg``."""
+    if d.trochlea_distal_drop == 0.0:
+        return np.zeros_like(np.asarray(angle_deg, dtype=float))
+    span = d.trochlea_drop_from_deg - d.trochlea_from_deg
+    if span <= 0.0:
+        raise ValueError(f"knee dimensions: trochlea_drop_from_deg ({d.trochlea_drop_from_deg:g}) must lie above "
+                         f"trochlea_from_deg ({d.trochlea_from_deg:g})")  # fmt: skip
+    x = np.clip((d.trochlea_drop_from_deg - np.asarray(angle_deg, dtype=float)) / span, 0.0, 1.0)
+    return d.trochlea_distal_drop * x * x * (3.0 - 2.0 * x)
 
 
 def groove(d: KneeDimensions, s: np.ndarray) -> np.ndarray:
