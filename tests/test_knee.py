@@ -260,6 +260,32 @@ def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
         run_flexion(knee, tmp_path / "bad", max_angle_deg=90.0, step_deg=0.0)
 
 
+DEEP_FLEXION_FEMUR = {"condyle_anterior_radius": 34.0, "condyle_anterior_end_deg": 50.0,
+                      "trochlea_distal_drop": 6.0, "trochlea_drop_from_deg": 20.0}  # fmt: skip
+
+
+@pytest.mark.slow
+def test_a_femur_whose_trochlea_descends_onto_the_condyles_flexes_to_90_degrees(tmp_path):
+    """The simplified knee with the deep-flexion femur (docs/knee.md): every level of passive
+    flexion converges to 90 degrees, the patella's centre passes the trochlea's distal end and
+    the condyles take over part of its load, the tibia stays in equilibrium and no unpaired
+    surfaces meet. About 13 minutes on two cores."""
+    from warpknee.studies.flexion import run_flexion
+
+    knee = Knee.parametric("simplified", KneeDimensions(**DEEP_FLEXION_FEMUR))
+    s = run_flexion(knee, tmp_path, max_angle_deg=90.0, step_deg=15.0, progress=lambda *a: None, maps_at=())
+    assert s["meta"]["completed"], s["meta"]["message"]
+    assert [lv["flexion_deg"] for lv in s["levels"]] == [0.0, 15.0, 30.0, 45.0, 60.0, 75.0, 90.0]
+    last = s["levels"][-1]
+    assert last["patella"]["trochlear_angle_deg"] < knee.spec.dimensions.trochlea_from_deg
+    pairs = last["contact"]["pairs"]
+    assert pairs["pc_medial"]["force_N"] + pairs["pc_lateral"]["force_N"] > 0.2 * last["contact"]["pf"]["force_N"]
+    assert last["contact"]["pf"]["force_N"] >= pairs["pf"]["force_N"]
+    total = last["contact"]["tf_medial"]["force_N"] + last["contact"]["tf_lateral"]["force_N"]
+    assert abs(last["statics"]["residual_N"]) < 1e-3 * total
+    assert min(lv["unpaired_clearance"]["smallest_mm"] for lv in s["levels"]) > 0.0
+
+
 def test_patella_pose_matches_a_rigid_fit_of_its_nodes():
     """The patella's reported pose against a least-squares rigid fit (Kabsch) of the positions
     of its tied nodes, for a pose set through its Cardan angles: the fitted rotation is a
