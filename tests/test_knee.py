@@ -269,7 +269,7 @@ def test_a_femur_whose_trochlea_descends_onto_the_condyles_flexes_to_90_degrees(
     """The simplified knee with the deep-flexion femur (docs/knee.md): every level of passive
     flexion converges to 90 degrees, the patella's centre passes the trochlea's distal end and
     the condyles take over part of its load, the tibia stays in equilibrium and no unpaired
-    surfaces meet. About 13 minutes on two cores."""
+    surfaces meet. About 9 minutes on two cores."""
     from warpknee.studies.flexion import run_flexion
 
     knee = Knee.parametric("simplified", KneeDimensions(**DEEP_FLEXION_FEMUR))
