@@ -389,33 +389,23 @@ class KneeRun:
         """The patella's contact: on the trochlea (pair ``pf``) and, in a knee whose trochlea
         runs down onto the condyles, on the condyles (``pc_medial``, ``pc_lateral``). Force (N,
         the resultant on the patella), area (mm^2), peak and mean (force over area) pressure."""
-        name = "patellar cartilage articular"
-        force, surface = None, None
-        for pair in self.layout.problem.contact.pairs:
-            if pair.name == "pf" or pair.name.startswith("pc_"):
-                _, f = pair.nodal_forces()[name]
-                force = f if force is None else force + f
-                surface = pair.a if pair.a.name == name else pair.b
-        pressure = np.linalg.norm(force, axis=1) / surface.node_area
+        pairs = [p for p in self.layout.problem.contact.pairs if p.name == "pf" or p.name.startswith("pc_")]
+        _, force, area = _surface_loads(pairs, "patellar cartilage articular")
+        pressure = np.linalg.norm(force, axis=1) / area
         on = pressure > 0
         total = float(np.linalg.norm(force.sum(axis=0)))
-        area = float(surface.node_area[on].sum())
-        mean = total / area if area > 0 else 0.0
-        return {"force_N": total, "covered_N": 0.0, "uncovered_N": total, "area_mm2": area,
+        bearing = float(area[on].sum())
+        mean = total / bearing if bearing > 0 else 0.0
+        return {"force_N": total, "covered_N": 0.0, "uncovered_N": total, "area_mm2": bearing,
                 "peak_MPa": float(pressure.max(initial=0.0)), "mean_MPa": mean}  # fmt: skip
 
     def plateau_pressure(self, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tibial plateau nodes, their contact pressure (MPa) from femur and meniscus together,
         and their tributary areas (mm^2)."""
         pairs = {p.name: p for p in self.layout.problem.contact.pairs}
-        name = f"tibial cartilage {side} articular"
-        force = None
-        for key in (f"tf_{side}", f"mt_{side}"):
-            pair = pairs[key]
-            nodes, f = pair.nodal_forces()[name]
-            force = f if force is None else force + f
-        surf = pairs[f"tf_{side}"].a if pairs[f"tf_{side}"].a.name == name else pairs[f"tf_{side}"].b
-        return nodes, np.linalg.norm(force, axis=1) / surf.node_area, surf.node_area
+        nodes, force, area = _surface_loads([pairs[f"tf_{side}"], pairs[f"mt_{side}"]],
+                                            f"tibial cartilage {side} articular")  # fmt: skip
+        return nodes, np.linalg.norm(force, axis=1) / area, area
 
     def ligaments(self) -> dict[str, float]:
         return {n: v["force_N"] for n, v in self.layout.problem.springs.report().items()}
@@ -499,6 +489,17 @@ def _linear_options(options: KneeRunOptions) -> dict:
     if options.linear == "direct":
         return {"ordering": options.ordering, "backend": options.direct_backend}
     return {}
+
+
+def _surface_loads(pairs: list, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nodes of surface ``name``, the contact forces (N) the ``pairs`` it belongs to put on
+    them, summed node by node, and the nodes' tributary areas (mm^2)."""
+    force = None
+    for pair in pairs:
+        nodes, f = pair.nodal_forces()[name]
+        force = f if force is None else force + f
+    surface = pairs[0].a if pairs[0].a.name == name else pairs[0].b
+    return nodes, force, surface.node_area
 
 
 def state_arrays(prefix: str, state: dict) -> dict[str, np.ndarray]:

@@ -230,11 +230,12 @@ def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress:
         first = InstantDriver(job.knee, job.cohort, todo[0], job.options)
         if job.verbose:
             verbose_progress(first.run, progress, "shared")
-        prestrained = first.prestrain_state()
+        prestrained = first.prestrain_state()  # None where each instant prestrains at its own pose
         del first  # its FE problem is not needed while the workers run
-        meta["shared_prestrain_s"] = time.perf_counter() - t0
-        progress(f"  prestrained once for all instants ({meta['shared_prestrain_s']:.1f} s); "
-                 f"{len(todo)} instants in {workers} processes")  # fmt: skip
+        if prestrained is not None:
+            meta["shared_prestrain_s"] = time.perf_counter() - t0
+            progress(f"  prestrained once for all instants ({meta['shared_prestrain_s']:.1f} s); "
+                     f"{len(todo)} instants in {workers} processes")  # fmt: skip
     context = multiprocessing.get_context("spawn")
     lines = context.Queue()
     threads = max(1, (os.cpu_count() or 1) // workers)
