@@ -66,8 +66,9 @@ def test_knee_is_deterministic_and_follows_its_dimensions():
 def test_a_descending_trochlea_follows_its_smoothstep_and_hands_the_patella_to_the_condyles(simplified):
     """``trochlea_distal_drop``: the trochlea's ridges lie at its radius plus the cartilage less
     D (3x^2 - 2x^3) of the angle below ``trochlea_drop_from_deg``, D at its distal end; the
-    knee then has patella-condyle pairs, and the patella and condyles leave the unpaired
-    surfaces. The default knee has neither; a drop that starts below the distal end is refused."""
+    knee then has patella-condyle and meniscus-trochlea pairs, and the patella and condyles,
+    and the menisci and trochlea, leave the unpaired surfaces. The default knee has neither; a
+    drop that starts below the distal end is refused."""
     d = KneeDimensions(trochlea_distal_drop=6.0, trochlea_drop_from_deg=20.0)
     knee = Knee.parametric("simplified", d)
     art = np.unique(knee.mesh.surfaces["trochlear cartilage articular"])
@@ -82,8 +83,12 @@ def test_a_descending_trochlea_follows_its_smoothstep_and_hands_the_patella_to_t
     names = {c.name for c in knee.contacts}
     assert {"pc_medial", "pc_lateral"} <= names
     assert all(c.slave == "patellar cartilage articular" for c in knee.contacts if c.name.startswith("pc_"))
-    assert "femoral cartilage medial" not in knee.unpaired() and "trochlear cartilage" in knee.unpaired()
-    assert not any(c.name.startswith("pc_") for c in simplified.contacts)
+    tm = {c.name: (c.slave, c.master) for c in knee.contacts if c.name.startswith("tm_")}
+    assert tm == {f"tm_{s}": (f"meniscus {s} superior", "trochlear cartilage articular") for s in ("medial", "lateral")}
+    assert "femoral cartilage medial" not in knee.unpaired()
+    assert knee.unpaired()["trochlear cartilage"] == ("tibial cartilage medial articular",
+                                                       "tibial cartilage lateral articular")  # fmt: skip
+    assert not any(c.name.startswith(("pc_", "tm_")) for c in simplified.contacts)
     assert simplified.unpaired()["femoral cartilage medial"] == ("patellar cartilage articular",)
     with pytest.raises(ValueError, match="trochlea_drop_from_deg .-30. must lie above trochlea_from_deg .-20."):
         Knee.parametric("simplified", KneeDimensions(trochlea_distal_drop=2.0, trochlea_drop_from_deg=-30.0))

@@ -131,9 +131,13 @@ class Knee:
         if d.trochlea_distal_drop > 0.0:
             # a trochlea that runs down onto the condyles hands the patella over to them in
             # deep flexion: the patella then bears on the condyles' anterior surfaces
+            # and it comes within the menisci's reach where it overlaps the condyles: with the
+            # tibia far forward (compression past 1,500 N) their anterior horns meet it
             for side in ("medial", "lateral"):
                 contacts.append(ContactSpec(f"pc_{side}", "patellar cartilage articular",
                                             f"femoral cartilage {side} articular", e_cart))  # fmt: skip
+                contacts.append(ContactSpec(f"tm_{side}", f"meniscus {side} superior", "trochlear cartilage articular",
+                                            10.0))  # fmt: skip
         return cls(name, mesh, bodies, load_ligaments(centre), materials, contacts, fibrils, membranes, spec,
                    info["layers"])  # fmt: skip
 

@@ -628,6 +628,8 @@ def tibia_statics(run: KneeRun, axial_N: float) -> dict:
     for side in COMPARTMENTS:
         contact += _resultant(pairs[f"tf_{side}"], f"tibial cartilage {side} articular")
         contact += _resultant(pairs[f"fm_{side}"], f"meniscus {side} superior")
+        if f"tm_{side}" in pairs:  # a trochlea that runs down onto the condyles
+            contact += _resultant(pairs[f"tm_{side}"], f"meniscus {side} superior")
     tib = lay.body_index("tibia")
     springs = prob.springs
     fe = springs.fe.numpy()
