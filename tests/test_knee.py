@@ -64,15 +64,15 @@ def test_knee_is_deterministic_and_follows_its_dimensions():
 
 
 def test_a_descending_trochlea_follows_its_smoothstep_and_hands_the_patella_to_the_condyles(simplified):
-    """``trochlea_distal_drop``: the trochlea's ridges lie at its radius plus the cartilage less
-    D (3x^2 - 2x^3) of the angle below ``trochlea_drop_from_deg``, D at its distal end; the
-    knee then has patella-condyle and meniscus-trochlea pairs, and the patella and condyles,
-    and the menisci and trochlea, leave the unpaired surfaces. The default knee has neither; a
-    drop that starts below the distal end is refused."""
-    d = KneeDimensions(trochlea_distal_drop=6.0, trochlea_drop_from_deg=20.0)
-    knee = Knee.parametric("simplified", d)
-    art = np.unique(knee.mesh.surfaces["trochlear cartilage articular"])
-    x = knee.mesh.points[art]
+    """``trochlea_distal_drop`` (6 mm from 20 deg by default): the trochlea's ridges lie at its
+    radius plus the cartilage less D (3x^2 - 2x^3) of the angle below ``trochlea_drop_from_deg``,
+    D at its distal end; the knee then has patella-condyle and meniscus-trochlea pairs, and the
+    patella and condyles, and the menisci and trochlea, leave the unpaired surfaces. A trochlea
+    on a circular arc (no drop) has neither; a drop that starts below the distal end is refused."""
+    d = simplified.spec.dimensions
+    assert (d.trochlea_distal_drop, d.trochlea_drop_from_deg) == (6.0, 20.0)
+    art = np.unique(simplified.mesh.surfaces["trochlear cartilage articular"])
+    x = simplified.mesh.points[art]
     ridge = np.isclose(np.abs(x[:, 2]), d.trochlea_half_width)
     theta = np.degrees(np.arctan2(x[ridge, 1], x[ridge, 0]))
     r = np.hypot(x[ridge, 0], x[ridge, 1])
@@ -80,18 +80,48 @@ def test_a_descending_trochlea_follows_its_smoothstep_and_hands_the_patella_to_t
     expected = d.trochlea_radius + d.femoral_cartilage - 6.0 * u**2 * (3 - 2 * u)
     np.testing.assert_allclose(r, expected, atol=1e-9)
     assert theta.min() == pytest.approx(-20.0) and r[np.argmin(theta)] == pytest.approx(expected.min())
-    names = {c.name for c in knee.contacts}
+    names = {c.name for c in simplified.contacts}
     assert {"pc_medial", "pc_lateral"} <= names
-    assert all(c.slave == "patellar cartilage articular" for c in knee.contacts if c.name.startswith("pc_"))
-    tm = {c.name: (c.slave, c.master) for c in knee.contacts if c.name.startswith("tm_")}
+    assert all(c.slave == "patellar cartilage articular" for c in simplified.contacts if c.name.startswith("pc_"))
+    tm = {c.name: (c.slave, c.master) for c in simplified.contacts if c.name.startswith("tm_")}
     assert tm == {f"tm_{s}": (f"meniscus {s} superior", "trochlear cartilage articular") for s in ("medial", "lateral")}
-    assert "femoral cartilage medial" not in knee.unpaired()
-    assert knee.unpaired()["trochlear cartilage"] == ("tibial cartilage medial articular",
-                                                       "tibial cartilage lateral articular")  # fmt: skip
-    assert not any(c.name.startswith(("pc_", "tm_")) for c in simplified.contacts)
-    assert simplified.unpaired()["femoral cartilage medial"] == ("patellar cartilage articular",)
+    assert "femoral cartilage medial" not in simplified.unpaired()
+    assert simplified.unpaired()["trochlear cartilage"] == ("tibial cartilage medial articular",
+                                                            "tibial cartilage lateral articular")  # fmt: skip
+    circular = Knee.parametric("simplified", KneeDimensions(trochlea_distal_drop=0.0))
+    assert not any(c.name.startswith(("pc_", "tm_")) for c in circular.contacts)
+    assert circular.unpaired()["femoral cartilage medial"] == ("patellar cartilage articular",)
     with pytest.raises(ValueError, match="trochlea_drop_from_deg .-30. must lie above trochlea_from_deg .-20."):
         Knee.parametric("simplified", KneeDimensions(trochlea_distal_drop=2.0, trochlea_drop_from_deg=-30.0))
+
+
+def test_the_descended_trochlea_lies_over_the_condyles_and_steps_down_onto_them(simplified):
+    """Where the trochlea overlaps the condyles (ML) and they lie on the same ray from the
+    flexion axis, the trochlea's articular surface is the outer one: a patella sliding down the
+    trochlea meets no condyle edge. At its distal end (-20 deg) the facets (|Z| 15-20 mm) stand
+    1.3-1.7 mm over the condyles, the step the patella takes onto them. The condyle's surface at
+    a given Z is its sagittal profile offset by the frontal drop (closed form)."""
+    from warpknee.geometry.knee.parts import condyle_profile
+
+    d = simplified.spec.dimensions
+    x = simplified.mesh.points[np.unique(simplified.mesh.surfaces["trochlear cartilage articular"])]
+    inner = 0.5 * d.notch_width
+    rf = d.condyle_frontal_radius + d.femoral_cartilage
+    gaps, steps = [], []
+    for p in x[np.abs(x[:, 2]) > inner]:
+        s = abs(p[2]) - (inner + 0.5 * d.condyle_width)  # from the condyle's mid-line
+        curve, _ = condyle_profile(d, d.femoral_cartilage - (rf - np.sqrt(rf**2 - s**2)), 1500)
+        front = curve[curve[:, 0] > 0.0]  # in front of the axis the polar angle rises along it
+        ang, a = np.arctan2(front[:, 1], front[:, 0]), np.arctan2(p[1], p[0])
+        if a > ang.max():
+            continue  # above the condyle's anterior end
+        gap = np.hypot(p[0], p[1]) - np.interp(a, ang, np.hypot(front[:, 0], front[:, 1]))
+        gaps.append(gap)
+        if np.degrees(a) < d.trochlea_from_deg + 0.1 and abs(p[2]) >= 14.0:
+            steps.append(gap)
+    assert len(gaps) > 20 and len(steps) >= 4
+    assert min(gaps) > 0.0
+    assert 1.0 < min(steps) and max(steps) < 2.0, steps
 
 
 def test_patellar_contact_adds_the_trochlea_and_condyle_pairs_node_by_node():
@@ -131,7 +161,8 @@ def test_knee_model_parts(simplified):
     assert {b.name for b in k.bodies} == {"femur", "tibia", "patella"}
     assert {lig.name for lig in k.ligaments} >= {"ACL-am", "PCL-pm", "MCL-superficial", "LCL", "patellar-tendon"}
     assert {c.name for c in k.contacts} == {"tf_medial", "tf_lateral", "fm_medial", "fm_lateral", "mt_medial",
-                                           "mt_lateral", "pf"}  # fmt: skip
+                                           "mt_lateral", "pf", "pc_medial", "pc_lateral", "tm_medial",
+                                           "tm_lateral"}  # fmt: skip
     for side in ("medial", "lateral"):
         cov = k.mesh.node_sets[f"tibial plateau {side} covered"]
         unc = k.mesh.node_sets[f"tibial plateau {side} uncovered"]
@@ -265,19 +296,15 @@ def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
         run_flexion(knee, tmp_path / "bad", max_angle_deg=90.0, step_deg=0.0)
 
 
-DEEP_FLEXION_FEMUR = {"condyle_anterior_radius": 34.0, "condyle_anterior_end_deg": 50.0,
-                      "trochlea_distal_drop": 6.0, "trochlea_drop_from_deg": 20.0}  # fmt: skip
-
-
 @pytest.mark.slow
-def test_a_femur_whose_trochlea_descends_onto_the_condyles_flexes_to_90_degrees(tmp_path):
-    """The simplified knee with the deep-flexion femur (docs/knee.md): every level of passive
-    flexion converges to 90 degrees, the patella's centre passes the trochlea's distal end and
-    the condyles take over part of its load, the tibia stays in equilibrium and no unpaired
-    surfaces meet. About 9 minutes on two cores."""
+def test_the_simplified_knee_flexes_to_90_degrees(tmp_path):
+    """The simplified knee, whose trochlea descends onto the condyles (docs/knee.md): every
+    level of passive flexion converges to 90 degrees, the patella's centre passes the
+    trochlea's distal end and the condyles take over part of its load, the tibia stays in
+    equilibrium and no unpaired surfaces meet. About 9 minutes on two cores."""
     from warpknee.studies.flexion import run_flexion
 
-    knee = Knee.parametric("simplified", KneeDimensions(**DEEP_FLEXION_FEMUR))
+    knee = Knee.parametric("simplified")
     s = run_flexion(knee, tmp_path, max_angle_deg=90.0, step_deg=15.0, progress=lambda *a: None, maps_at=())
     assert s["meta"]["completed"], s["meta"]["message"]
     assert [lv["flexion_deg"] for lv in s["levels"]] == [0.0, 15.0, 30.0, 45.0, 60.0, 75.0, 90.0]
@@ -535,7 +562,7 @@ def test_inspect_state_reports_a_part_pushed_into_another(tmp_path, capsys, simp
     other = tmp_path / "other.vtu"
     meshio.write(other, meshio.Mesh(box.points, [("hexahedron", box.hexes)],
                                     point_data={"displacement": np.zeros_like(box.points)}))  # fmt: skip
-    with pytest.raises(SystemExit, match=r"shape \(27, 3\), the simplified knee has 10023 nodes"):
+    with pytest.raises(SystemExit, match=rf"shape \(27, 3\), the simplified knee has {m.n_nodes} nodes"):
         main(["mesh", "inspect", "simplified", "--state", str(other)])
 
 

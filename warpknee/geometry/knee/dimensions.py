@@ -13,7 +13,11 @@ from dataclasses import asdict, dataclass, field, fields
 @dataclass(frozen=True)
 class KneeDimensions:
     # femoral condyles: sagittal profile a posterior arc about the flexion axis and a distal arc
-    # of twice its radius tangent to it; convex across their width
+    # of twice its radius tangent to it; convex across their width. The anterior arc continues
+    # the distal one (same radius) up to 50 deg in front of the distal point, so that the
+    # condyles rise to meet the descending trochlea (28 mm from the axis at -12.5 deg) and the
+    # patella can pass onto them in deep flexion; a tighter arc (R 12 mm to 70 deg) ends 13 mm
+    # inside the trochlea and leaves the patella nothing to bear on past about 70 deg
     condyle_posterior_radius: float = 17.0
     condyle_distal_radius: float = 34.0
     condyle_width: float = 26.0
@@ -21,8 +25,8 @@ class KneeDimensions:
     condyle_frontal_radius: float = 15.0
     condyle_posterior_arc_deg: float = 110.0  # from the distal point up behind the axis
     condyle_anterior_arc_deg: float = 15.0  # of the distal arc, in front of the distal point
-    condyle_anterior_radius: float = 12.0  # then a tighter arc rising towards the trochlea
-    condyle_anterior_end_deg: float = 70.0
+    condyle_anterior_radius: float = 34.0  # then an arc rising towards the trochlea
+    condyle_anterior_end_deg: float = 50.0
     femoral_cartilage: float = 2.0
     edge_thickness_ratio: float = 0.6  # cartilage at the edges of a layer / at its centre
     # trochlea: a groove on an arc about the flexion axis
@@ -31,11 +35,11 @@ class KneeDimensions:
     trochlea_groove_depth: float = 4.0
     trochlea_from_deg: float = -20.0  # angle from +X towards +Y
     trochlea_to_deg: float = 60.0
-    # the trochlea's radius can fall towards its distal end, so that it runs down onto the
+    # the trochlea's radius falls towards its distal end, so that it runs down onto the
     # condyles (for deep flexion): by trochlea_distal_drop mm at trochlea_from_deg, easing in
     # (a smoothstep in the angle) from trochlea_drop_from_deg; 0: a circular arc throughout
-    trochlea_distal_drop: float = 0.0
-    trochlea_drop_from_deg: float = 0.0
+    trochlea_distal_drop: float = 6.0
+    trochlea_drop_from_deg: float = 20.0
     # tibial plateaus (centres on X = 0)
     medial_plateau_ap: float = 40.0
     medial_plateau_ml: float = 29.0
