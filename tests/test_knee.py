@@ -126,7 +126,7 @@ def test_the_descended_trochlea_lies_over_the_condyles_and_steps_down_onto_them(
 
 def test_patellar_contact_adds_the_trochlea_and_condyle_pairs_node_by_node():
     """The patellofemoral record sums, node by node on the patella, the forces of ``pf`` and
-    the ``pc_`` pairs (other pairs left out): force the resultant's length, area the nodes
+    the ``pc_`` pairs (pairs without the patella left out): force the resultant's length, area the nodes
     bearing load, peak the largest nodal pressure, mean force over area."""
     from types import SimpleNamespace
 
@@ -135,13 +135,15 @@ def test_patellar_contact_adds_the_trochlea_and_condyle_pairs_node_by_node():
     patella = SimpleNamespace(name="patellar cartilage articular", node_area=np.array([1.0, 2.0, 4.0]))
     other = SimpleNamespace(name="femoral cartilage medial articular", node_area=np.ones(3))
 
-    def pair(name, forces):
+    tibial = SimpleNamespace(name="tibial cartilage medial articular", node_area=np.ones(3))
+
+    def pair(name, forces, first=patella):
         f, nodes = np.asarray(forces, dtype=float), np.arange(3)
-        forces_on = {patella.name: (nodes, f), other.name: (nodes, -f)}
-        return SimpleNamespace(name=name, a=patella, b=other, nodal_forces=lambda: forces_on)
+        forces_on = {first.name: (nodes, f), other.name: (nodes, -f)}
+        return SimpleNamespace(name=name, a=first, b=other, nodal_forces=lambda: forces_on)
 
     pairs = [pair("pf", [[0, 0, 3], [0, 0, 0], [0, 0, 0]]), pair("pc_medial", [[0, 0, 1], [0, 4, 0], [0, 0, 0]]),
-             pair("tf_medial", [[9, 9, 9], [9, 9, 9], [9, 9, 9]])]  # fmt: skip
+             pair("tf_medial", [[9, 9, 9], [9, 9, 9], [9, 9, 9]], first=tibial)]  # fmt: skip
     run = SimpleNamespace(layout=SimpleNamespace(problem=SimpleNamespace(contact=SimpleNamespace(pairs=pairs))))
     c = KneeRun.patellar_contact(run)
     assert c["force_N"] == pytest.approx(np.hypot(4.0, 4.0))

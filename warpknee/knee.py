@@ -130,8 +130,8 @@ class Knee:
         contacts.append(ContactSpec("pf", "patellar cartilage articular", "trochlear cartilage articular", e_cart))
         if d.trochlea_distal_drop > 0.0:
             # a trochlea that runs down onto the condyles hands the patella over to them in
-            # deep flexion: the patella then bears on the condyles' anterior surfaces
-            # and it comes within the menisci's reach where it overlaps the condyles: with the
+            # deep flexion (the patella then bears on the condyles' anterior surfaces), and
+            # where it overlaps the condyles it comes within the menisci's reach: with the
             # tibia far forward (compression past 1,500 N) their anterior horns meet it
             for side in ("medial", "lateral"):
                 contacts.append(ContactSpec(f"pc_{side}", "patellar cartilage articular",

@@ -386,11 +386,13 @@ class KneeRun:
         return out
 
     def patellar_contact(self) -> dict:
-        """The patella's contact: on the trochlea (pair ``pf``) and, in a knee whose trochlea
-        runs down onto the condyles, on the condyles (``pc_medial``, ``pc_lateral``). Force (N,
-        the resultant on the patella), area (mm^2), peak and mean (force over area) pressure."""
-        pairs = [p for p in self.layout.problem.contact.pairs if p.name == "pf" or p.name.startswith("pc_")]
-        _, force, area = _surface_loads(pairs, "patellar cartilage articular")
+        """The patella's contact over every pair its articular surface is in: the trochlea
+        (``pf``) and, in a knee whose trochlea runs down onto the condyles, the condyles
+        (``pc_medial``, ``pc_lateral``). Force (N, the resultant on the patella), area (mm^2),
+        peak and mean (force over area) pressure."""
+        name = "patellar cartilage articular"
+        pairs = [p for p in self.layout.problem.contact.pairs if name in (p.a.name, p.b.name)]
+        _, force, area = _surface_loads(pairs, name)
         pressure = np.linalg.norm(force, axis=1) / area
         on = pressure > 0
         total = float(np.linalg.norm(force.sum(axis=0)))
@@ -619,17 +621,17 @@ def stability_note(levels: list[dict], x_key: str, unit: str) -> str:
 
 def tibia_statics(run: KneeRun, axial_N: float) -> dict:
     """Forces (N, along Y) on the tibia with its cartilage and menisci as one free body: the
-    femur's contact on the plateaus and menisci, the ligaments at their tibial insertions, the
+    contact of every pair with one surface on that body and the other off it (the femur on the
+    plateaus and menisci), the ligaments at their tibial insertions, the
     applied axial load and the stabilising spring. At a converged state they sum to minus
     ``residual_N``, the Newton residual left on that free body's unconstrained rows."""
     prob, lay = run.layout.problem, run.layout
-    pairs = {p.name: p for p in prob.contact.pairs}
+    parts = [f"tibial cartilage {side}" for side in COMPARTMENTS] + [f"meniscus {side}" for side in COMPARTMENTS]
     contact = np.zeros(3)
-    for side in COMPARTMENTS:
-        contact += _resultant(pairs[f"tf_{side}"], f"tibial cartilage {side} articular")
-        contact += _resultant(pairs[f"fm_{side}"], f"meniscus {side} superior")
-        if f"tm_{side}" in pairs:  # a trochlea that runs down onto the condyles
-            contact += _resultant(pairs[f"tm_{side}"], f"meniscus {side} superior")
+    for pair in prob.contact.pairs:
+        mine = [s.name for s in (pair.a, pair.b) if any(s.name.startswith(f"{part} ") for part in parts)]
+        if len(mine) == 1:  # a pair within the body (meniscus on plateau) exerts no net force on it
+            contact += _resultant(pair, mine[0])
     tib = lay.body_index("tibia")
     springs = prob.springs
     fe = springs.fe.numpy()
@@ -637,7 +639,6 @@ def tibia_statics(run: KneeRun, axial_N: float) -> dict:
     ligaments = -(fe[on_tibia]).sum(axis=0)
     stab = -prob.spring_loads(run.solver.u)[tib][0] if tib in prob.body_springs else np.zeros(3)
     mesh = run.knee.mesh
-    parts = [f"tibial cartilage {side}" for side in COMPARTMENTS] + [f"meniscus {side}" for side in COMPARTMENTS]
     nodes = np.unique(np.concatenate([mesh.hexes[mesh.element_sets[n]].ravel() for n in parts]))
     body = np.concatenate([nodes, [lay.translation_node("tibia")]])
     r = np.where(run.solver.free, run.solver.last.residual, 0.0)[body, 1]
