@@ -423,7 +423,8 @@ def test_committed_meshes_match_the_generator(simplified):
 def test_an_interrupted_passive_study_resumes_to_the_same_levels(tmp_path):
     """A compression study interrupted after its prestrain level goes on from the checkpoint
     with ``resume`` (the prestrain is not solved again) and ends with the uninterrupted run's
-    levels; the checkpoint is gone once the study ends, and one of another study is refused."""
+    levels; the checkpoint is gone once the study ends, and one of another study, or of another
+    knee with the same dofs, is refused."""
     from warpknee.studies.compression import run_compression
     from warpknee.studies.levels import CHECKPOINT
 
@@ -444,6 +445,12 @@ def test_an_interrupted_passive_study_resumes_to_the_same_levels(tmp_path):
     assert (out / CHECKPOINT).exists()
     with pytest.raises(ValueError, match="a checkpoint of another study"):
         run_compression(knee, out, max_force_N=500.0, levels=1, progress=quiet, maps_at=(), resume=True)
+    # another knee with the same mesh and dofs (flatter plateaus): refused by its fingerprint
+    spec = KneeSpec(REDUCED, KneeDimensions(medial_slope_deg=7.0))
+    flatter = Knee._from_parts("reduced", *assemble(spec), spec)
+    assert flatter.mesh.n_nodes == knee.mesh.n_nodes and flatter.fingerprint() != knee.fingerprint()
+    with pytest.raises(ValueError, match="a checkpoint of another study"):
+        run_compression(flatter, out, max_force_N=250.0, levels=1, progress=quiet, maps_at=(), resume=True)
     lines: list[str] = []
     again = run_compression(knee, out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(), resume=True,
                             verbose=True)  # fmt: skip
@@ -514,6 +521,13 @@ def test_cli_dimension_overrides_build_that_knee_and_reject_bad_ones(capsys):
 
     assert _meta(knee, load_cohort("normal"), DriverOptions())["dimensions"] == knee.changed_dimensions()
     assert "dimensions" not in _meta(Knee.parametric("simplified"), load_cohort("normal"), DriverOptions())
+    # ... and its fingerprint, which is what resuming compares: every dimension, so a knee whose
+    # dimensions were given at what are now their defaults is the built-in knee
+    default = Knee.parametric("simplified")
+    assert default.fingerprint() == Knee.parametric("simplified").fingerprint()
+    assert _knee("simplified", [("trochlea_distal_drop", 6.0)]).fingerprint() == default.fingerprint()
+    assert len({knee.fingerprint(), default.fingerprint(), Knee.parametric("refined").fingerprint()}) == 3
+    assert _meta(knee, load_cohort("normal"), DriverOptions())["knee_fingerprint"] == knee.fingerprint()
     bad = (("trochlea_to=10", "unknown knee dimension 'trochlea_to'"),
            ("clearance=thin", "expected a number, got 'thin'"), ("clearance", "expected NAME=VALUE"))  # fmt: skip
     for arg, words in bad:

@@ -327,11 +327,9 @@ class InstantDriver:
         tolerance. Other options (the solvers') may differ: the instant then goes on under the
         new ones, and its history says so."""
         o = self.options
-        ident = {"model": self.knee.name, "cohort": self.cohort.name, "stance_pct": self.instant.stance_pct,
-                 "mode": o.mode, "tolerance_Nm": o.tolerance_Nm, "dofs": int(self.run.solver.u.size)}  # fmt: skip
-        if self.knee.changed_dimensions():  # the built-in knee's checkpoints carry no such key
-            ident["dimensions"] = self.knee.changed_dimensions()
-        return ident
+        return {"model": self.knee.name, "knee_fingerprint": self.knee.fingerprint(), "cohort": self.cohort.name,
+                "stance_pct": self.instant.stance_pct, "mode": o.mode, "tolerance_Nm": o.tolerance_Nm,
+                "dofs": int(self.run.solver.u.size)}  # fmt: skip
 
     def _save(self, path, it: _Iteration, elapsed_s: float) -> None:
         """Write the iteration's state to ``path`` (a checkpoint), if one is asked for."""

@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import csv
+import hashlib
+import json
 from dataclasses import dataclass, field
 from importlib import resources
 
@@ -97,6 +99,19 @@ class Knee:
             return {}
         mine, default = self.spec.dimensions.to_dict(), KneeDimensions().to_dict()
         return {k: v for k, v in mine.items() if v != default[k]}
+
+    def fingerprint(self) -> str:
+        """A short digest (12 hex digits) of everything this knee is built from: its resolution
+        and every dimension, not only those that differ from the defaults, so that a default
+        changed between versions is not taken for the same knee (a knee without a spec: its
+        mesh). Studies resume only a checkpoint, and keep only an instant, of the same one."""
+        if self.spec is not None:
+            text = json.dumps({"resolution": self.spec.resolution.to_dict(),
+                               "dimensions": self.spec.dimensions.to_dict()}, sort_keys=True)  # fmt: skip
+            return hashlib.sha256(text.encode()).hexdigest()[:12]
+        digest = hashlib.sha256(np.ascontiguousarray(self.mesh.points).tobytes())
+        digest.update(np.ascontiguousarray(self.mesh.hexes).tobytes())
+        return digest.hexdigest()[:12]
 
     @classmethod
     def _from_parts(cls, name: str, mesh: HexMesh, info: dict, spec: KneeSpec) -> Knee:

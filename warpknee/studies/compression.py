@@ -40,6 +40,7 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
                         "preload_N": options.preload_N, "stabilization": list(options.stabilization),
                         "completed": False, "message": ""},
                "levels": []}  # fmt: skip
+    summary["meta"]["knee_fingerprint"] = knee.fingerprint()
     if knee.changed_dimensions():
         summary["meta"]["dimensions"] = knee.changed_dimensions()
     progress(f"compression: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")

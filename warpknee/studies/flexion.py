@@ -46,6 +46,7 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
                         "quadriceps_tone_N": options.quadriceps_tone_N, "stabilization": list(options.stabilization),
                         "completed": False, "message": ""},
                "levels": []}  # fmt: skip
+    summary["meta"]["knee_fingerprint"] = knee.fingerprint()
     if knee.changed_dimensions():
         summary["meta"]["dimensions"] = knee.changed_dimensions()
     progress(f"flexion: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")

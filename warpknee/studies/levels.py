@@ -105,9 +105,10 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
 
 
 def _identity(run: KneeRun, levels: list[Level], summary: dict) -> dict:
-    """What a study's checkpoint must match to be continued: the study, the knee and the levels
-    (solver options may differ)."""
-    skip = ("completed", "message", "wall_time_s", "earlier_sittings_s", "resumed_with_other_options")
+    """What a study's checkpoint must match to be continued: the study, the knee (by its
+    fingerprint; ``dimensions`` only records what differs from the defaults of the day) and the
+    levels (solver options may differ)."""
+    skip = ("completed", "message", "wall_time_s", "earlier_sittings_s", "resumed_with_other_options", "dimensions")
     meta = {k: v for k, v in summary["meta"].items() if k not in skip}
     return {"meta": meta, "levels": [float(lv.value) for lv in levels], "dofs": int(run.solver.u.size)}
 

@@ -48,6 +48,7 @@ def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
     return {"version": warpknee.__version__, "model": knee.name, "cohort": cohort.name, "mode": options.mode,
             "device": options.run.device, "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,
             "body_weight_N": cohort.body_weight_N, "tolerance_Nm": options.tolerance_Nm,
+            "knee_fingerprint": knee.fingerprint(),
             **({"dimensions": knee.changed_dimensions()} if knee.changed_dimensions() else {})}  # fmt: skip
 
 
@@ -76,8 +77,10 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
             if f.exists():
                 saved = json.loads(f.read_text())
                 kept = saved.get("meta", {})
-                same = all(kept.get(k) == meta[k] for k in ("model", "cohort", "mode", "tolerance_Nm"))
-                same = same and kept.get("dimensions", {}) == meta.get("dimensions", {})
+                # the same knee by its fingerprint: "dimensions" records only what differs from
+                # the defaults of the version that wrote it
+                same = all(kept.get(k) == meta[k] for k in ("model", "knee_fingerprint", "cohort", "mode",
+                                                            "tolerance_Nm"))  # fmt: skip
                 if same:
                     done[p] = saved["instant"]
                     progress(f"  {p:5.1f} %: kept from {f}")
