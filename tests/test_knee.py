@@ -108,17 +108,19 @@ def test_the_descended_trochlea_lies_over_the_condyles_and_steps_down_onto_them(
     inner = 0.5 * d.notch_width
     rf = d.condyle_frontal_radius + d.femoral_cartilage
     gaps, steps = [], []
-    for p in x[np.abs(x[:, 2]) > inner]:
-        s = abs(p[2]) - (inner + 0.5 * d.condyle_width)  # from the condyle's mid-line
+    facets = x[np.abs(x[:, 2]) > inner]
+    for z in np.unique(np.round(np.abs(facets[:, 2]), 6)):  # one condyle section per column
+        s = z - (inner + 0.5 * d.condyle_width)  # from the condyle's mid-line
         curve, _ = condyle_profile(d, d.femoral_cartilage - (rf - np.sqrt(rf**2 - s**2)), 1500)
         front = curve[curve[:, 0] > 0.0]  # in front of the axis the polar angle rises along it
-        ang, a = np.arctan2(front[:, 1], front[:, 0]), np.arctan2(p[1], p[0])
-        if a > ang.max():
-            continue  # above the condyle's anterior end
-        gap = np.hypot(p[0], p[1]) - np.interp(a, ang, np.hypot(front[:, 0], front[:, 1]))
-        gaps.append(gap)
-        if np.degrees(a) < d.trochlea_from_deg + 0.1 and abs(p[2]) >= 14.0:
-            steps.append(gap)
+        ang = np.arctan2(front[:, 1], front[:, 0])
+        p = facets[np.isclose(np.abs(facets[:, 2]), z)]
+        a = np.arctan2(p[:, 1], p[:, 0])
+        below = a <= ang.max()  # not above the condyle's anterior end
+        gap = np.hypot(p[below, 0], p[below, 1]) - np.interp(a[below], ang, np.hypot(front[:, 0], front[:, 1]))
+        gaps += gap.tolist()
+        if z >= 14.0:
+            steps += gap[np.degrees(a[below]) < d.trochlea_from_deg + 0.1].tolist()
     assert len(gaps) > 20 and len(steps) >= 4
     assert min(gaps) > 0.0
     assert 1.0 < min(steps) and max(steps) < 2.0, steps
