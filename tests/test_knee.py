@@ -199,7 +199,7 @@ def test_reduced_compression_to_1000_N_obeys_the_statics_of_the_tibia(tmp_path):
         assert c["tf_medial"]["force_N"] > 0.2 * total and c["tf_lateral"]["force_N"] > 0.2 * total
         assert 0.0 <= c["menisci_share"] < 1.0
         st = lv["statics"]
-        forces = st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["other_N"]
+        forces = st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["spines_N"] + st["other_N"]
         # exactly, once the Newton residual left on the tibia's cartilage and menisci is counted
         assert forces + st["residual_N"] == pytest.approx(0.0, abs=1e-9 * total)
         assert abs(st["residual_N"]) < 2e-4 * total  # and that residual is at the Newton tolerance
@@ -277,7 +277,7 @@ def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
     total = c["tf_medial"]["force_N"] + c["tf_lateral"]["force_N"]
     assert c["tf_medial"]["force_N"] > 0.2 * total and c["tf_lateral"]["force_N"] > 0.2 * total
     st = last["statics"]
-    forces = st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["other_N"]
+    forces = st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["spines_N"] + st["other_N"]
     assert forces + st["residual_N"] == pytest.approx(0.0, abs=1e-9 * total)
     assert abs(st["residual_N"]) < 1e-3 * total
     assert abs(st["other_N"]) < 0.02 * total
@@ -594,3 +594,36 @@ def test_trochlea_note_names_a_patella_running_off_its_trochlea():
     assert "at 60 deg the patella's centre was at -21.8 deg" in note and "distal end is at -20 deg" in note
     assert trochlea_note([level(45.0, -9.4)], -40.0) == ""  # well on its trochlea
     assert trochlea_note([{"flexion_deg": 0.0}], -20.0) == ""  # levels without the pose
+
+
+def test_tibial_spines_sit_in_the_notch_under_the_condyles(simplified):
+    """The spines (rigid stops on the tibia) start their clearance from the notch walls, rise
+    above the plateaus' inner edges, and stay inside the condyles' bone profile from 0 to
+    110 degrees of flexion, where the walls bound them; radius 0 removes them."""
+    from warpknee.geometry.knee.parts import condyle_profile
+
+    d = simplified.spec.dimensions
+    spines = {s.name: s for s in simplified.stops}
+    assert set(spines) == {"tibial spine medial", "tibial spine lateral"}
+    mesh = simplified.mesh
+    for side, s in (("medial", -1.0), ("lateral", 1.0)):
+        stop = spines[f"tibial spine {side}"]
+        c = np.array(stop.centre.position)
+        assert stop.centre.body == "tibia" and np.sign(c[2]) == s
+        assert stop.gap_mm(c) == pytest.approx(d.tibial_spine_clearance, abs=1e-12)
+        # the wall pushes the spine towards the notch's middle
+        assert np.dot(stop.normal, [0.0, 0.0, -s]) == pytest.approx(1.0)
+        plateau = mesh.points[np.unique(mesh.surfaces[f"tibial cartilage {side} articular"])]
+        inner = plateau[(np.abs(plateau[:, 2]) < 0.5 * d.plateau_gap + 3.0) & (np.abs(plateau[:, 0]) < 5.0)]
+        assert c[1] + stop.radius_mm > inner[:, 1].max() + 3.0  # a spine, not a dent
+    bone, _ = condyle_profile(d, 0.0, 400)
+    polar = np.arctan2(bone[:, 0], -bone[:, 1])  # from -Y (distal) towards +X (anterior)
+    radius = np.linalg.norm(bone, axis=1)
+    for flexion in np.radians(np.arange(0.0, 111.0, 5.0)):
+        # the tibia flexes about the axis: the centres go back round it at their depth
+        assert np.interp(-flexion, polar, radius) > d.tibial_spine_depth + 1.0
+    assert Knee.parametric("simplified", KneeDimensions(tibial_spine_radius=0.0)).stops == []
+    with pytest.raises(ValueError, match="notch"):
+        from warpknee.knee import tibial_spines
+
+        tibial_spines(KneeDimensions(tibial_spine_radius=6.0, tibial_spine_clearance=4.0))

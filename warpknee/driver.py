@@ -137,6 +137,7 @@ class InstantResult:
             "unbalanced_Nm": dict(zip(COMPONENTS, last.unbalanced_Nm, strict=True)) if last else None,
             "muscles": self.muscles_N,
             "ligaments": s.get("ligaments", {}),
+            "tibial_spines": s.get("tibial_spines", {}),
             "contact": s.get("contact", {}),
             "passive_moment_Nm": s.get("passive_moment_Nm", {}),
             "tibia_translation_mm": s.get("tibia_translation_mm", []),

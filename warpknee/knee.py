@@ -23,6 +23,7 @@ from warpknee.model.bodies import CARDAN, RigidBody
 from warpknee.model.fibrils import HexFibrils, Membranes
 from warpknee.model.ligaments import BodyPoint, LigamentBundle
 from warpknee.model.materials import Material, Ogden
+from warpknee.model.stops import PlaneStop
 from warpknee.msk.jcs import KNEE_RIGHT
 
 CARTILAGE_PARTS = ("femoral cartilage medial", "femoral cartilage lateral", "trochlear cartilage",
@@ -82,6 +83,7 @@ class Knee:
     membranes: list[Membranes] = field(default_factory=list)
     spec: KneeSpec | None = None
     layers: dict = field(default_factory=dict)  # part -> (element layers (k, c), column normals)
+    stops: list[PlaneStop] = field(default_factory=list)  # rigid stops between bones (the tibial spines)
 
     @classmethod
     def parametric(cls, resolution: str = "simplified", dimensions: KneeDimensions | None = None) -> Knee:
@@ -154,7 +156,7 @@ class Knee:
                 contacts.append(ContactSpec(f"tm_{side}", f"meniscus {side} superior", "trochlear cartilage articular",
                                             10.0))  # fmt: skip
         return cls(name, mesh, bodies, load_ligaments(centre), materials, contacts, fibrils, membranes, spec,
-                   info["layers"])  # fmt: skip
+                   info["layers"], tibial_spines(d))  # fmt: skip
 
     def unpaired(self) -> dict[str, tuple[str, ...]]:
         """``UNPAIRED`` less the surfaces this knee's contact pairs do keep apart: {part:
@@ -189,12 +191,40 @@ class Knee:
             self.mesh, self.materials, device, bodies=self.bodies, ligaments=self.ligaments, points=points,
             body_fixed=fixed, fibrils=self.fibrils, membranes=self.membranes,
             contact=self.contact_list(contact), body_springs=stabilization, symmetric_tangent=symmetric_tangent,
-            mean_dilatation=mean_dilatation,
+            mean_dilatation=mean_dilatation, stops=self.stops,
         )  # fmt: skip
 
     def counts(self) -> dict:
         return {"elements": self.mesh.n_elements, "nodes": self.mesh.n_nodes,
                 "parts": {p: int(len(self.mesh.element_sets[p])) for p in CARTILAGE_PARTS + MENISCI}}  # fmt: skip
+
+
+# the tibial spines' contact with the notch walls: bone covered by a thin cartilage, so stiffer
+# than a compartment's cartilage-on-cartilage contact (about 1,000 N/mm over a whole plateau)
+# per unit area, over a small patch; 500 N/mm takes 200 N of shear in 0.5 mm
+TIBIAL_SPINE_STIFFNESS_N_PER_MM = 500.0
+TIBIAL_SPINE_TRANSITION_MM = 0.2  # penetration over which the push rises smoothly from zero
+
+
+def tibial_spines(d: KneeDimensions) -> list[PlaneStop]:
+    """The medial and lateral tibial spines (KneeDimensions.tibial_spine_*) as rigid stops on
+    the tibia against the notch walls; none where their radius is 0."""
+    r = d.tibial_spine_radius
+    if r <= 0.0:
+        return []
+    wall = 0.5 * d.notch_width
+    z = wall - d.tibial_spine_clearance - r
+    if z < 0.0:
+        raise ValueError(f"knee dimensions: tibial spines of radius {r} mm with {d.tibial_spine_clearance} mm "
+                         f"clearance do not fit a {d.notch_width} mm notch")  # fmt: skip
+    out = []
+    for name, side in (("medial", -1.0), ("lateral", 1.0)):
+        # the medial spine is pushed laterally by the medial condyle's inner face, and so on
+        normal = (0.0, 0.0, -side)
+        centre = BodyPoint("tibia", (0.0, -d.tibial_spine_depth, side * z))
+        out.append(PlaneStop(f"tibial spine {name}", centre, r, normal, -wall, TIBIAL_SPINE_STIFFNESS_N_PER_MM,
+                             TIBIAL_SPINE_TRANSITION_MM))  # fmt: skip
+    return out
 
 
 def _materials(mesh: HexMesh, info: dict, res) -> tuple[list, list, list]:

@@ -11,6 +11,7 @@ from warpknee.model.bodies import RigidBody
 from warpknee.model.fibrils import HexFibrils, Membranes
 from warpknee.model.ligaments import BodyPoint, LigamentBundle
 from warpknee.model.materials import Material
+from warpknee.model.stops import PlaneStop
 
 from .contact import ContactOptions, ContactPair, ContactSet, ContactSurface
 from .fibrils import HexFibrilSet, MembraneSet
@@ -18,6 +19,7 @@ from .problem import StaticProblem
 from .rigid import RigidCoupling
 from .solid import HexSolid, element_parameters
 from .springs import SpringSet
+from .stops import StopSet
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -29,6 +31,7 @@ class ProblemLayout:
     problem: StaticProblem
     rigid: RigidCoupling | None
     point_nodes: dict[BodyPoint, int]
+    stops: StopSet | None = None  # the rigid stops' family, if any (its forces are reported)
 
     def body_index(self, name: str) -> int:
         if self.rigid is None or name not in self.rigid.index:
@@ -58,6 +61,7 @@ def build_problem(
     membranes: list[Membranes] | None = None,
     contact: list[tuple[str, tuple[str, np.ndarray], tuple[str, np.ndarray], ContactOptions]] | None = None,
     body_springs: dict[str, tuple[float, float]] | None = None,
+    stops: list[PlaneStop] | None = None,
 ) -> ProblemLayout:
     """Build the arrays of a problem.
 
@@ -65,7 +69,8 @@ def build_problem(
     rotation angle indices) that are constrained (held or prescribed); points: extra body points
     (muscle insertions, markers) besides the ligament insertions; contact: (pair name,
     (surface name, quads), (surface name, quads), options) per pair; body_springs: body name ->
-    (N/mm, N mm/rad) weak grounded springs on its translations and angles.
+    (N/mm, N mm/rad) weak grounded springs on its translations and angles; stops: rigid
+    stops of spheres on bodies against planes fixed in space (the femur's frame).
     """
     bodies = bodies or []
     ligaments = ligaments or []
@@ -79,6 +84,7 @@ def build_problem(
         for a, c in b.strands:
             all_points += [a, c]
     all_points += list(points or [])
+    all_points += [s.centre for s in stops or []]
     unique = list(dict.fromkeys(all_points))
     rigid = RigidCoupling(mesh.points, bodies, unique) if (bodies or unique) else None
     point_nodes = {p: rigid.point_base + i for i, p in enumerate(unique)} if rigid else {}
@@ -107,10 +113,14 @@ def build_problem(
         pairs.append(ContactPair(name, sa, sb, options, rigid=on_body))
     if pairs:
         extra.append(ContactSet(pairs))
+    stop_set = None
+    if stops:
+        stop_set = StopSet(stops, np.array([point_nodes[s.centre] for s in stops]), device)
+        extra.append(stop_set)
     if fibrils:
         extra.append(HexFibrilSet(fibrils, mesh.hexes, device))
     if membranes:
         extra.append(MembraneSet(membranes, device))
     stab = {rigid.index[b]: k for b, k in (body_springs or {}).items()} if rigid else None
     problem = StaticProblem(solid, fixed, pressure_faces, rigid, springs, symmetric_tangent, extra, stab)
-    return ProblemLayout(problem, rigid, point_nodes)
+    return ProblemLayout(problem, rigid, point_nodes, stop_set)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -216,11 +217,27 @@ class KneeRun:
         the final tolerance."""
         solves, passes, _ = self.reach_released(name, target, increments)
         tight, rounds = self.tighten(name, target), 1
+        if tight and not self.springs_released():
+            # settle again at the final tolerance: at the study's, the bodies would go back
+            # to where the residual leaves them r/k away, and the tightening move them on
+            with self._final_tolerance():
+                passes += self.settle(name, target)
         while not self.springs_released() and rounds < self.options.release_rounds:
             more, more_passes, _ = self.reach_released(name, target)
             solves, passes = solves + more, passes + more_passes
             tight, rounds = self.tighten(name, target), rounds + 1
         return solves + rounds, passes, tight
+
+    @contextmanager
+    def _final_tolerance(self):
+        """Newton at the options' ``final_rtol`` and ``final_atol`` inside the block."""
+        newton = self.solver.options
+        saved = newton.rtol, newton.atol
+        newton.rtol, newton.atol = self.options.final_rtol, self.options.final_atol
+        try:
+            yield
+        finally:
+            newton.rtol, newton.atol = saved
 
     def traverse(self, name: str, target, increments: int, failure: str = "") -> int:
         """Reach ``target`` from the last equilibrium through a snap-through, quasi-statically.
@@ -412,6 +429,12 @@ class KneeRun:
     def ligaments(self) -> dict[str, float]:
         return {n: v["force_N"] for n, v in self.layout.problem.springs.report().items()}
 
+    def tibial_spines(self) -> dict[str, dict]:
+        """Per rigid stop (the tibial spines): the notch wall's push (N) and the gap (mm,
+        negative where it presses), at the last evaluation; empty for a knee without them."""
+        stops = self.layout.stops
+        return stops.report() if stops is not None else {}
+
     def tibia(self) -> dict:
         lay, u = self.layout, self.solver.u
         ang = np.degrees(u[lay.rotation_node("tibia")])
@@ -591,6 +614,7 @@ def level_record(run: KneeRun, axial_N: float, steps: int = 1, settle_passes: in
         "seconds": sum(e["seconds"] for e in done),
         "contact": run.contact(),
         "ligaments_N": run.ligaments(),
+        "tibial_spines": run.tibial_spines(),
         "tibia": run.tibia(),
         "patella": run.patella(),
         "unpaired_clearance": run.unpaired_clearance(),
@@ -622,8 +646,9 @@ def stability_note(levels: list[dict], x_key: str, unit: str) -> str:
 def tibia_statics(run: KneeRun, axial_N: float) -> dict:
     """Forces (N, along Y) on the tibia with its cartilage and menisci as one free body: the
     contact of every pair with one surface on that body and the other off it (the femur on the
-    plateaus and menisci), the ligaments at their tibial insertions, the
-    applied axial load and the stabilising spring. At a converged state they sum to minus
+    plateaus and menisci), the ligaments at their tibial insertions, the notch walls on the
+    tibial spines (across the knee: nothing along Y), the applied axial load and the
+    stabilising spring. At a converged state they sum to minus
     ``residual_N``, the Newton residual left on that free body's unconstrained rows."""
     prob, lay = run.layout.problem, run.layout
     parts = [f"tibial cartilage {side}" for side in COMPARTMENTS] + [f"meniscus {side}" for side in COMPARTMENTS]
@@ -638,12 +663,14 @@ def tibia_statics(run: KneeRun, axial_N: float) -> dict:
     on_tibia = prob.rigid.slave_of[springs.ends] == tib
     ligaments = -(fe[on_tibia]).sum(axis=0)
     stab = -prob.spring_loads(run.solver.u)[tib][0] if tib in prob.body_springs else np.zeros(3)
+    stops = lay.stops
+    spines = stops.forces().sum(axis=0) if stops is not None else np.zeros(3)  # the notch walls' push
     mesh = run.knee.mesh
     nodes = np.unique(np.concatenate([mesh.hexes[mesh.element_sets[n]].ravel() for n in parts]))
     body = np.concatenate([nodes, [lay.translation_node("tibia")]])
     r = np.where(run.solver.free, run.solver.last.residual, 0.0)[body, 1]
     return {"contact_N": float(contact[1]), "ligaments_N": float(ligaments[1]), "applied_N": float(axial_N),
-            "other_N": float(stab[1]), "residual_N": float(r.sum())}  # fmt: skip
+            "spines_N": float(spines[1]), "other_N": float(stab[1]), "residual_N": float(r.sum())}  # fmt: skip
 
 
 def _resultant(pair, surface: str) -> np.ndarray:

@@ -40,7 +40,7 @@ def strain_peaks(driver) -> dict:
         out["matrix_max_principal_strain_pct"][part] = {"all": float(eps[knee.mesh.element_sets[part]].max())}
     for fam in prob.families:
         report = getattr(fam, "report", None)
-        if report is not None and fam is not prob.springs:
+        if report is not None and fam is not prob.springs and fam is not run.layout.stops:
             for name, r in report().items():
                 out["fibril_strain_pct"][name] = r["max_fibril_strain_pct"]
     return out
@@ -66,6 +66,7 @@ def instant_state(driver) -> dict:
     return {
         "contact": run.contact(),
         "ligaments": run.ligaments(),
+        "tibial_spines": run.tibial_spines(),
         "tibia_translation_mm": u[lay.translation_node("tibia")].tolist(),
         "tibia_rotation_deg": np.degrees(u[lay.rotation_node("tibia")]).tolist(),
         "patella": run.patella(),

@@ -75,6 +75,17 @@ class KneeDimensions:
     patella_articular_width: float = 36.0
     patella_articular_height: float = 28.0
     patella_angle_deg: float = 30.0  # where on the trochlea it sits at full extension
+    # tibial spines (the intercondylar eminence): a tubercle at each plateau's inner edge, a
+    # rigid sphere on the tibia that the intercondylar notch's wall on its side (the
+    # condyle's inner face, Z = +-notch_width / 2) keeps from passing under the condyle. They
+    # hold the tibia across: without them only the ligaments' tilt does, and at 25 % of
+    # stance the tibia slid 13 mm medially, the medial condyle onto the meniscal horns.
+    # Their centres lie tibial_spine_depth below the flexion axis (inside the condyles' bone,
+    # posterior radius 17 mm, so a notch wall bounds them at every flexion angle) and
+    # tibial_spine_clearance from their walls at the reference pose; radius 0: no spines
+    tibial_spine_radius: float = 2.5
+    tibial_spine_clearance: float = 1.5
+    tibial_spine_depth: float = 15.0
     # initial clearance between facing articular surfaces
     clearance: float = 0.08
 
