@@ -627,3 +627,36 @@ def test_tibial_spines_sit_in_the_notch_under_the_condyles(simplified):
         from warpknee.knee import tibial_spines
 
         tibial_spines(KneeDimensions(tibial_spine_radius=6.0, tibial_spine_clearance=4.0))
+
+
+def test_tibial_spines_hold_the_tibia_across_the_knee():
+    """The reduced knee at 500 N axial, rotations held, then 150 N of medial shear on the tibia:
+    with the spines it moves no further than their clearance plus the stop law's penetration
+    under the whole shear (the medial spine takes most of it, its push the law's at its gap);
+    without them only the ligaments' tilt holds it, several millimetres further."""
+    from warpknee.knee import TIBIAL_SPINE_STIFFNESS_N_PER_MM as K
+    from warpknee.knee import TIBIAL_SPINE_TRANSITION_MM as D_T
+    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+
+    shear = 150.0
+    moved = {}
+    for radius in (2.5, 0.0):
+        spec = KneeSpec(REDUCED, KneeDimensions(tibial_spine_radius=radius))
+        mesh, info = assemble(spec)
+        run = KneeRun.start(Knee._from_parts("reduced", mesh, info, spec), KneeRunOptions(), held_rotations=(0, 1, 2))
+        run.reach_released("prestrain", run.loads(axial_N=20.0), increments=4)
+        target = run.loads(axial_N=500.0)
+        run.reach_released("500 N", target, increments=2)
+        target.force[run.layout.translation_node("tibia"), 2] -= shear
+        run.reach_released("shear", target, increments=2)
+        assert run.springs_released()
+        moved[radius] = run.tibia()["translation_mm"][2]
+        if radius > 0.0:
+            spines = run.tibial_spines()
+            medial, lateral = spines["tibial spine medial"], spines["tibial spine lateral"]
+            d = -medial["gap_mm"]
+            assert d > D_T and medial["force_N"] == pytest.approx(K * (d - D_T / 2), rel=1e-9)
+            assert 0.5 * shear < medial["force_N"] < shear and lateral["force_N"] == 0.0
+            bound = spec.dimensions.tibial_spine_clearance + shear / K + D_T / 2
+            assert -bound < moved[radius] < 0.0
+    assert moved[0.0] < moved[2.5] - 3.0
