@@ -378,7 +378,9 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
     main(["stance", "--instants", "25", "--out", str(tmp_path)])
     assert seen["options"].run.mean_dilatation == 0.9 and seen["jobs"] == 1
     main(["stance", "--instants", "0,5", "--out", str(tmp_path), "--jobs", "2"])
-    assert seen["jobs"] == 2
+    assert seen["jobs"] == 2 and seen["options"].adduction == "prescribed"
+    main(["stance", "--instants", "25", "--out", str(tmp_path), "--adduction", "passive"])
+    assert seen["options"].adduction == "passive"
     with pytest.raises(SystemExit):
         main(["stance", "--mean-dilatation", "1.5"])
     assert "expected a number in [0, 1], got 1.5" in capsys.readouterr().err
@@ -442,3 +444,27 @@ def test_relaxation_matches_the_knee_gain_along_a_steady_direction():
 
     assert iterations_to_converge(o) == 3
     assert iterations_to_converge(replace(o, steady_cosine=0.0)) == 11
+
+
+def test_passive_adduction_is_where_the_knee_holds_no_adduction_moment(knee):
+    """``adduction="passive"`` prescribes the knee's own adduction at the instant's flexion and
+    internal rotation, found with the adduction free. Prescribed with all three angles, under
+    the same loads (prestrain, preload, quadriceps tone), the knee then needs next to no
+    adduction moment there, against several N m at the gait data's angle; the instant records
+    both angles, and a bad option value is refused."""
+    cohort = load_cohort("normal")
+    moments = {}
+    for how in ("passive", "prescribed"):
+        driver = InstantDriver(knee, cohort, 25.0, DriverOptions(adduction=how))
+        prestrain, rotate, _ = driver._loading_phases(None)
+        prestrain()
+        rotate()
+        moments[how] = driver.unbalanced_Nm()
+        if how == "passive":
+            path = driver.passive_path
+            assert path["gait_adduction_deg"] == 1.8 and driver.pose.knee[1] == path["adduction_deg"]
+            assert driver.pose.knee[0] == 17.0 and driver.pose.knee[2] == 2.0
+            assert abs(path["adduction_deg"] - 1.8) > 0.5
+    assert abs(moments["passive"][1]) < 0.05 < 0.2 * abs(moments["prescribed"][1])
+    with pytest.raises(ValueError, match="adduction"):
+        InstantDriver(knee, cohort, 25.0, DriverOptions(adduction="free"))

@@ -21,6 +21,9 @@ def add_commands(sub) -> None:
     st.add_argument("--mode", choices=("local", "global"), default="global")
     st.add_argument("--instants", default=None, help="comma-separated %% of stance (default 0,5,25,50,75,100)")
     st.add_argument("--device", default="cpu")
+    st.add_argument("--adduction", choices=("prescribed", "passive"), default="prescribed",
+                    help="the knee adduction prescribed: the cohort's (default), or this knee's own at the "
+                         "instant's flexion and internal rotation (docs/stance.md)")  # fmt: skip
     st.add_argument("--mean-dilatation", type=_share, default=None, metavar="SHARE",
                     help="share of the hexahedra's bulk potential on their mean dilatation (default 0.9; "
                          "0: full integration, 1: pure mean dilatation)")  # fmt: skip
@@ -88,7 +91,7 @@ def _stance(args: argparse.Namespace) -> int:
     run = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver)
     if args.mean_dilatation is not None:
         run = replace(run, mean_dilatation=args.mean_dilatation)
-    options = DriverOptions(mode=args.mode, run=run)
+    options = DriverOptions(mode=args.mode, run=run, adduction=args.adduction)
     knee = _knee(args.model, args.dimension)
     summary = run_stance(knee, args.cohort, instants, out, options, resume=args.resume,
                          figures=not args.no_figures, verbose=args.verbose, jobs=args.jobs)  # fmt: skip

@@ -82,6 +82,12 @@ class DriverOptions:
     out_of_reach_patience: int = 2
     out_of_reach_progress: float = 0.9
     rotate_first: bool = False  # rotate the unloaded joint, then prestrain (the order is immaterial at equilibrium)
+    # the knee adduction prescribed: "prescribed", the gait data's; "passive", this knee's own
+    # at the instant's flexion and internal rotation (``passive_adduction_deg``). Gait data's
+    # adduction is the subject's knee's, or another model's estimate of it (the cohorts'
+    # COMAK angles): prescribed on this knee, a misfit of a few degrees lifts a compartment
+    # off, and at 25 % of stance 2.2 deg of it put the knee out of the muscles' reach
+    adduction: str = "prescribed"
     run: KneeRunOptions = field(default_factory=KneeRunOptions)
     optimization: OptimizationOptions = field(default_factory=OptimizationOptions)
 
@@ -116,6 +122,8 @@ class InstantResult:
     wrench: dict
     steps: list[dict]
     wall_time_s: float
+    knee_angles_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the JCS angles prescribed
+    passive_path: dict = field(default_factory=dict)  # where the adduction came from the knee's own path
 
     @property
     def iterations(self) -> int:
@@ -146,6 +154,8 @@ class InstantResult:
             "peaks": s.get("peaks", {}),
             "stabilization": s.get("stabilization", {}),
             "distal_wrench": self.wrench,
+            "knee_angles_deg": dict(zip(COMPONENTS, self.knee_angles_deg, strict=True)),
+            **({"passive_path": self.passive_path} if self.passive_path else {}),
             "history": [{"iteration": h.iteration, "max_unbalanced_Nm": h.max_unbalanced_Nm,
                          "unbalanced_Nm": h.unbalanced_Nm, "muscle_groups_N": h.muscle_groups_N,
                          "newton_iterations": h.newton_iterations, "seconds": h.seconds,
@@ -162,7 +172,17 @@ class InstantDriver:
 
     def __init__(self, knee: Knee, cohort: Cohort, stance_pct: float, options: DriverOptions) -> None:
         self.knee, self.cohort, self.options = knee, cohort, options
-        self.instant = cohort.instant(stance_pct)
+        instant = cohort.instant(stance_pct)
+        self.passive_path: dict = {}
+        if options.adduction == "passive":
+            t0 = time.perf_counter()
+            used, newton = passive_adduction_deg(knee, instant, options)
+            self.passive_path = {"gait_adduction_deg": instant.knee_adduction_deg, "adduction_deg": used,
+                                 "newton_iterations": newton, "seconds": time.perf_counter() - t0}  # fmt: skip
+            instant = replace(instant, knee_adduction_deg=used)
+        elif options.adduction != "prescribed":
+            raise ValueError(f"driver: adduction must be 'prescribed' or 'passive', got {options.adduction!r}")
+        self.instant = instant
         self.pose = self.instant.pose
         self.wrench: DistalWrench = distal_wrench(self.instant, cohort.body_weight_N)
         self.muscles: list[KneeMuscle] = knee_muscles(knee, self.pose)
@@ -330,7 +350,7 @@ class InstantDriver:
         o = self.options
         return {"model": self.knee.name, "knee_fingerprint": self.knee.fingerprint(), "cohort": self.cohort.name,
                 "stance_pct": self.instant.stance_pct, "mode": o.mode, "tolerance_Nm": o.tolerance_Nm,
-                "dofs": int(self.run.solver.u.size)}  # fmt: skip
+                "adduction": o.adduction, "dofs": int(self.run.solver.u.size)}  # fmt: skip
 
     def _save(self, path, it: _Iteration, elapsed_s: float) -> None:
         """Write the iteration's state to ``path`` (a checkpoint), if one is asked for."""
@@ -454,8 +474,10 @@ class InstantDriver:
                   "line_offset_mm": self.wrench.line_offset_mm}  # fmt: skip
         names = list(muscle_table()) if o.mode == "global" else sorted(set(all_forces) | set(self.forces_N))
         muscles = {n: float(all_forces.get(n, self.forces_N.get(n, 0.0))) for n in names}
+        wall = time.perf_counter() - t0 + self.passive_path.get("seconds", 0.0)
         return InstantResult(self.instant.stance_pct, self.cohort.name, o.mode, self.knee.name, converged, message,
-                             history, muscles, state, wrench, list(self.run.log), time.perf_counter() - t0)  # fmt: skip
+                             history, muscles, state, wrench, list(self.run.log), wall,
+                             tuple(float(a) for a in self.pose.knee), self.passive_path)  # fmt: skip
 
     def prestrain_state(self) -> dict | None:
         """Solve the ligament prestrain alone (METHOD 6 step 1) and return the state, for
@@ -502,6 +524,25 @@ class InstantDriver:
         if o.rotate_first:
             return [rotate_unloaded, prestrain_rotated, distal_loads]
         return [prestrain, rotate, distal_loads]
+
+
+def passive_adduction_deg(knee: Knee, instant, options: DriverOptions) -> tuple[float, int]:
+    """The knee's own adduction (deg) at ``instant``'s flexion and internal rotation, and the
+    Newton iterations it took: the tibia's adduction and translations free, the joint loaded
+    only by the ligament prestrain, the axial preload and the quadriceps tone (the passive
+    flexion study's loads), the stabilising springs released."""
+    o = options
+    run = KneeRun.start(knee, o.run, held_rotations=(0, 2))
+    preload = o.run.preload_N
+    run.reach_released("passive path: prestrain", run.loads(axial_N=preload), increments=4)
+    target = run.loads(axial_N=preload)
+    r = run.layout.rotation_node("tibia")
+    target.displacement[r, 0] = math.radians(instant.knee_flexion_deg)
+    target.displacement[r, 2] = math.radians(instant.knee_internal_deg)
+    deg = max(abs(instant.knee_flexion_deg), abs(instant.knee_internal_deg))
+    run.reach_released("passive path: rotate", target, increments=max(1, math.ceil(deg / o.rotation_step_deg)))
+    newton = sum(e.get("newton_iterations", 0) for e in run.log)
+    return float(np.degrees(run.solver.u[r, 1])), newton
 
 
 @dataclass
