@@ -365,16 +365,17 @@ class KneeRun:
         ``final_atol``. If Newton stalls before, the state converged to the study tolerance is
         kept. Returns whether the tighter tolerance was reached (the solve is logged either way)."""
         newton = self.solver.options
-        saved = newton.rtol, newton.atol, newton.max_cutbacks
+        cutbacks = newton.max_cutbacks
         # no cutbacks: the load does not change, so a cut increment would only repeat the stall
-        newton.rtol, newton.atol, newton.max_cutbacks = self.options.final_rtol, self.options.final_atol, 0
+        newton.max_cutbacks = 0
         try:
-            self.solve(f"{name} (tighten)", target)
+            with self._final_tolerance():
+                self.solve(f"{name} (tighten)", target)
             return True
         except STEP_FAILURES:
             return False
         finally:
-            newton.rtol, newton.atol, newton.max_cutbacks = saved
+            newton.max_cutbacks = cutbacks
 
     # -- reading the state ----------------------------------------------------------------
     def contact(self) -> dict:
