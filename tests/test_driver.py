@@ -380,7 +380,13 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
     main(["stance", "--instants", "0,5", "--out", str(tmp_path), "--jobs", "2"])
     assert seen["jobs"] == 2 and seen["options"].adduction == "prescribed"
     main(["stance", "--instants", "25", "--out", str(tmp_path), "--adduction", "passive"])
-    assert seen["options"].adduction == "passive"
+    assert seen["options"].adduction == "passive" and seen["options"].internal_rotation == "prescribed"
+    assert seen["options"].run.lagged_factorisation == 0
+    main(["stance", "--instants", "25", "--out", str(tmp_path), "--internal-rotation", "passive", "--lag", "12"])
+    assert seen["options"].internal_rotation == "passive" and seen["options"].run.lagged_factorisation == 12
+    with pytest.raises(SystemExit):
+        main(["stance", "--lag", "-2"])
+    assert "expected a whole number of vectors, 0 or more, got -2" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["stance", "--mean-dilatation", "1.5"])
     assert "expected a number in [0, 1], got 1.5" in capsys.readouterr().err
@@ -446,25 +452,33 @@ def test_relaxation_matches_the_knee_gain_along_a_steady_direction():
     assert iterations_to_converge(replace(o, steady_cosine=0.0)) == 11
 
 
-def test_passive_adduction_is_where_the_knee_holds_no_adduction_moment(knee):
+def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee):
     """``adduction="passive"`` prescribes the knee's own adduction at the instant's flexion and
-    internal rotation, found with the adduction free. Prescribed with all three angles, under
-    the same loads (prestrain, preload, quadriceps tone), the knee then needs next to no
-    adduction moment there, against several N m at the gait data's angle; the instant records
-    both angles, and a bad option value is refused."""
+    internal rotation, found with the adduction free; with ``internal_rotation="passive"`` too,
+    both come from the knee with only the flexion held. Prescribed with all three angles, under
+    the same loads (prestrain, preload, quadriceps tone), the knee then needs next to no moment
+    about the angles it chose, against several N m at the gait data's angles; the instant
+    records the angles, and a bad option value is refused."""
     cohort = load_cohort("normal")
-    moments = {}
-    for how in ("passive", "prescribed"):
-        driver = InstantDriver(knee, cohort, 25.0, DriverOptions(adduction=how))
+    moments, paths = {}, {}
+    cases = {"prescribed": DriverOptions(), "adduction": DriverOptions(adduction="passive"),
+             "both": DriverOptions(adduction="passive", internal_rotation="passive")}  # fmt: skip
+    for case, options in cases.items():
+        driver = InstantDriver(knee, cohort, 25.0, options)
         prestrain, rotate, _ = driver._loading_phases(None)
         prestrain()
         rotate()
-        moments[how] = driver.unbalanced_Nm()
-        if how == "passive":
-            path = driver.passive_path
-            assert path["gait_adduction_deg"] == 1.8 and driver.pose.knee[1] == path["adduction_deg"]
-            assert driver.pose.knee[0] == 17.0 and driver.pose.knee[2] == 2.0
-            assert abs(path["adduction_deg"] - 1.8) > 0.5
-    assert abs(moments["passive"][1]) < 0.05 < 0.2 * abs(moments["prescribed"][1])
+        moments[case], paths[case] = driver.unbalanced_Nm(), driver.passive_path
+        assert driver.pose.knee[0] == 17.0
+    path = paths["adduction"]
+    assert path["gait_adduction_deg"] == 1.8 and "internal_deg" not in path
+    assert abs(path["adduction_deg"] - 1.8) > 0.5
+    assert abs(moments["adduction"][1]) < 0.05 < 0.2 * abs(moments["prescribed"][1])
+    path = paths["both"]
+    assert path["gait_internal_deg"] == 2.0 and abs(path["internal_deg"] - 2.0) > 0.5
+    assert np.abs(moments["both"][1:]).max() < 0.05 < 0.2 * np.abs(moments["prescribed"][1:]).max()
+    assert paths["prescribed"] == {}
     with pytest.raises(ValueError, match="adduction"):
         InstantDriver(knee, cohort, 25.0, DriverOptions(adduction="free"))
+    with pytest.raises(ValueError, match="internal_rotation"):
+        InstantDriver(knee, cohort, 25.0, DriverOptions(internal_rotation="free"))

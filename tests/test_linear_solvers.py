@@ -272,3 +272,85 @@ def test_stable_pattern_keeps_slots_that_close_and_open(rng):
     off = np.flatnonzero((rows != unsym.indices) & (unsym.data != 0.0))
     unsym.data[off[3]] += 1.0  # one entry off its transpose
     assert not pattern.is_symmetric(unsym, 1e-12) and abs(unsym - unsym.T).max() > 0
+
+
+def test_gmres_reaches_its_tolerance_on_the_true_residual(rng):
+    """Right-preconditioned GMRES on a non-symmetric matrix with a rough (Jacobi)
+    preconditioner: the answer is the direct one, and the residual it reports is measured."""
+    import scipy.sparse as sp
+
+    from warpknee.fe.linear.krylov import gmres
+
+    n = 60
+    a = sp.random(n, n, density=0.05, random_state=4) + sp.diags(4.0 + rng.random(n))
+    a = a.tocsr()
+    b = rng.standard_normal(n)
+    diag = a.diagonal()
+    x, vectors, res = gmres(a.dot, lambda r: r / diag, b, 1e-10, n)
+    assert res <= 1e-9 and res == pytest.approx(np.linalg.norm(b - a @ x) / np.linalg.norm(b))
+    assert np.allclose(x, sp.linalg.spsolve(a.tocsc(), b), rtol=0, atol=1e-8)
+    assert 1 < vectors < n
+    x0, vectors0, res0 = gmres(a.dot, lambda r: r / diag, np.zeros(n), 1e-10, n)
+    assert vectors0 == 0 and res0 == 0.0 and not x0.any()
+
+
+def test_lagged_direct_solver_solves_the_new_matrix_on_the_old_factors(rng):
+    """With ``lagged``, a tangent further along the step is solved by GMRES on the first
+    tangent's factors, to the answer of its own factorisation; a matrix too far from them is
+    factorised after all, and ``set_up_fully`` factorises on demand."""
+    import scipy.sparse as sp
+
+    a0, a1 = _tangent(0.9), _tangent(1.0)  # the last increments of a step
+    b = rng.standard_normal(a0.shape[0])
+    exact, _, _ = _solve_direct(a1, b)
+    solver = make_linear_solver("direct", backend="superlu", lagged=8, lagged_tolerance=1e-10)
+    solver.setup(_Csr(a0))
+    solver.setup(_Csr(a1))
+    x = wp.zeros(len(b) // 3, dtype=wp.vec3d, device="cpu")
+    stats = solver.solve(wp.array(b.reshape(-1, 3), dtype=wp.vec3d, device="cpu"), x)
+    assert solver.factorisations == 1 and solver.lagged_solves == 1
+    assert 1 <= stats.iterations <= 8 and stats.relative_residual <= 1e-9
+    assert np.linalg.norm(x.numpy().reshape(-1) - exact) <= 1e-8 * np.linalg.norm(exact)
+
+    far = (a1 + sp.diags(np.linspace(1.0, 50.0, a1.shape[0])) * abs(a1).max()).tocsc()
+    exact_far, _, _ = _solve_direct(far, b)
+    tight = make_linear_solver("direct", backend="superlu", lagged=2, lagged_tolerance=1e-10)
+    tight.setup(_Csr(a1))
+    tight.setup(_Csr(far))
+    stats = tight.solve(wp.array(b.reshape(-1, 3), dtype=wp.vec3d, device="cpu"), x)
+    assert tight.factorisations == 2 and tight.lagged_solves == 0 and stats.relative_residual < 1e-12
+    assert np.linalg.norm(x.numpy().reshape(-1) - exact_far) <= 1e-10 * np.linalg.norm(exact_far)
+
+    solver.setup(_Csr(a0))
+    solver.set_up_fully()
+    assert solver.factorisations == 2
+    with pytest.raises(ValueError, match="lagged"):
+        make_linear_solver("direct", lagged=-1)
+
+
+def test_newton_on_lagged_factors_converges_as_with_fresh_ones():
+    """The compressed block solved with every tangent factorised and with lagged factors: the
+    same equilibrium, fewer factorisations, and still quadratic convergence (each residual
+    at most a small multiple of the square of the one before, relative to the load)."""
+    mesh = box_mesh((6.0, 6.0, 2.5), (8, 8, 4), distortion=0.2, seed=5)
+    p = mesh.points
+    fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
+    fixed[np.isclose(p[:, 2], 0.0)] = True
+    top = np.isclose(p[:, 2], 2.5)
+    fixed[top, 2] = True
+    results = {}
+    for lag in (0, 8):
+        solver = make_solver(mesh, Ogden(E=10.0, nu=0.49), fixed, lagged=lag)
+        target = solver.problem.zero_loads()
+        target.displacement[top, 2] = -0.3
+        stats = solver.run_step("compress", target, increments=2)
+        results[lag] = (solver.u.copy(), solver.linear.factorisations, stats)
+    u0, factorised0, _ = results[0]
+    u8, factorised8, stats8 = results[8]
+    assert np.abs(u8 - u0).max() <= 1e-8
+    assert factorised8 < factorised0
+    for increment in stats8.increments:
+        r = increment.residuals
+        assert r[-1] <= 1e-10 * r[0] or len(r) <= 2
+        for before, after in zip(r[1:-1], r[2:], strict=False):
+            assert after <= 10.0 * before**2 / r[0] + 1e-9 * r[0]

@@ -11,6 +11,10 @@ from pathlib import Path
 MODELS = ("simplified", "refined")
 
 SOLVER_HELP = "the direct solver's library (default auto: MKL's PARDISO on the refined knee, SuperLU on the simplified)"
+LAG_HELP = (
+    "GMRES vectors a new tangent may take on an earlier tangent's factors before it is factorised "
+    "itself (default 0: every tangent factorised)"
+)
 
 
 def add_commands(sub) -> None:
@@ -24,10 +28,14 @@ def add_commands(sub) -> None:
     st.add_argument("--adduction", choices=("prescribed", "passive"), default="prescribed",
                     help="the knee adduction prescribed: the cohort's (default), or this knee's own at the "
                          "instant's flexion and internal rotation (docs/stance.md)")  # fmt: skip
+    st.add_argument("--internal-rotation", choices=("prescribed", "passive"), default="prescribed",
+                    help="the knee internal rotation prescribed: the cohort's (default), or this knee's own at "
+                         "the instant's flexion (and adduction, unless that is passive too)")  # fmt: skip
     st.add_argument("--mean-dilatation", type=_share, default=None, metavar="SHARE",
                     help="share of the hexahedra's bulk potential on their mean dilatation (default 0.9; "
                          "0: full integration, 1: pure mean dilatation)")  # fmt: skip
     st.add_argument("--solver", choices=("auto", "pardiso", "superlu"), default="auto", help=SOLVER_HELP)
+    st.add_argument("--lag", type=_vectors, default=0, metavar="N", help=LAG_HELP)
     st.add_argument("--out", default=None, help="output folder (default runs/stance-<cohort>-<mode>-<model>)")
     st.add_argument(
         "--resume",
@@ -71,6 +79,7 @@ def add_commands(sub) -> None:
     s.add_argument("--step", type=float, default=15.0, help="degrees between reported angles (flexion)")
     s.add_argument("--device", default="cpu")
     s.add_argument("--solver", choices=("auto", "pardiso", "superlu"), default="auto", help=SOLVER_HELP)
+    s.add_argument("--lag", type=_vectors, default=0, metavar="N", help=LAG_HELP)
     s.add_argument("--out", default=None, help="output folder (default: runs/<study>-<model>)")
     s.add_argument("--resume", action="store_true", help="go on from the last level an interrupted run finished")
     s.add_argument("--json", action="store_true", help="print summary.json")
@@ -88,10 +97,10 @@ def _stance(args: argparse.Namespace) -> int:
     instants = _instants(args.instants)
     cohort_tag = Path(args.cohort).stem
     out = Path(args.out or f"runs/stance-{cohort_tag}-{args.mode}-{args.model}")
-    run = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver)
+    run = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver, lagged_factorisation=args.lag)
     if args.mean_dilatation is not None:
         run = replace(run, mean_dilatation=args.mean_dilatation)
-    options = DriverOptions(mode=args.mode, run=run, adduction=args.adduction)
+    options = DriverOptions(mode=args.mode, run=run, adduction=args.adduction, internal_rotation=args.internal_rotation)
     knee = _knee(args.model, args.dimension)
     summary = run_stance(knee, args.cohort, instants, out, options, resume=args.resume,
                          figures=not args.no_figures, verbose=args.verbose, jobs=args.jobs)  # fmt: skip
@@ -123,6 +132,16 @@ def _share(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {value:g}")
+    return value
+
+
+def _vectors(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of vectors, 0 or more, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number of vectors, 0 or more, got {value}")
     return value
 
 
@@ -250,7 +269,7 @@ def _study(args: argparse.Namespace) -> int:
 
     init_warp()
     out = Path(args.out or f"runs/{args.name}-{args.model}")
-    opts = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver)
+    opts = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver, lagged_factorisation=args.lag)
     knee = _knee(args.model, args.dimension)
     if args.name == "flexion":
         summary = run_flexion(knee, out, args.max_angle, args.step, opts, resume=args.resume,

@@ -83,11 +83,16 @@ class DriverOptions:
     out_of_reach_progress: float = 0.9
     rotate_first: bool = False  # rotate the unloaded joint, then prestrain (the order is immaterial at equilibrium)
     # the knee adduction prescribed: "prescribed", the gait data's; "passive", this knee's own
-    # at the instant's flexion and internal rotation (``passive_adduction_deg``). Gait data's
+    # at the instant's flexion and internal rotation (``passive_path_deg``). Gait data's
     # adduction is the subject's knee's, or another model's estimate of it (the cohorts'
     # COMAK angles): prescribed on this knee, a misfit of a few degrees lifts a compartment
     # off, and at 25 % of stance 2.2 deg of it put the knee out of the muscles' reach
     adduction: str = "prescribed"
+    # the knee internal rotation, likewise: "passive" takes this knee's own at the instant's
+    # flexion (and adduction, where that is prescribed). At toe-off (38 deg of flexion) the
+    # cohort's 3 deg lies about 7 deg external of this knee's path, and internal rotation
+    # was out of the muscles' reach by 1.7 N m
+    internal_rotation: str = "prescribed"
     run: KneeRunOptions = field(default_factory=KneeRunOptions)
     optimization: OptimizationOptions = field(default_factory=OptimizationOptions)
 
@@ -174,14 +179,15 @@ class InstantDriver:
         self.knee, self.cohort, self.options = knee, cohort, options
         instant = cohort.instant(stance_pct)
         self.passive_path: dict = {}
-        if options.adduction == "passive":
+        free = passive_angles(options)
+        if free:
             t0 = time.perf_counter()
-            used, newton = passive_adduction_deg(knee, instant, options)
-            self.passive_path = {"gait_adduction_deg": instant.knee_adduction_deg, "adduction_deg": used,
-                                 "newton_iterations": newton, "seconds": time.perf_counter() - t0}  # fmt: skip
-            instant = replace(instant, knee_adduction_deg=used)
-        elif options.adduction != "prescribed":
-            raise ValueError(f"driver: adduction must be 'prescribed' or 'passive', got {options.adduction!r}")
+            angles, newton = passive_path_deg(knee, instant, options, free)
+            for name in free:
+                self.passive_path[f"gait_{name}_deg"] = getattr(instant, _INSTANT_ANGLE[name])
+                self.passive_path[f"{name}_deg"] = angles[name]
+            self.passive_path.update(newton_iterations=newton, seconds=time.perf_counter() - t0)
+            instant = replace(instant, **{_INSTANT_ANGLE[name]: angles[name] for name in free})
         self.instant = instant
         self.pose = self.instant.pose
         self.wrench: DistalWrench = distal_wrench(self.instant, cohort.body_weight_N)
@@ -350,7 +356,8 @@ class InstantDriver:
         o = self.options
         return {"model": self.knee.name, "knee_fingerprint": self.knee.fingerprint(), "cohort": self.cohort.name,
                 "stance_pct": self.instant.stance_pct, "mode": o.mode, "tolerance_Nm": o.tolerance_Nm,
-                "adduction": o.adduction, "dofs": int(self.run.solver.u.size)}  # fmt: skip
+                "adduction": o.adduction, "internal_rotation": o.internal_rotation,
+                "dofs": int(self.run.solver.u.size)}  # fmt: skip
 
     def _save(self, path, it: _Iteration, elapsed_s: float) -> None:
         """Write the iteration's state to ``path`` (a checkpoint), if one is asked for."""
@@ -526,23 +533,49 @@ class InstantDriver:
         return [prestrain, rotate, distal_loads]
 
 
-def passive_adduction_deg(knee: Knee, instant, options: DriverOptions) -> tuple[float, int]:
-    """The knee's own adduction (deg) at ``instant``'s flexion and internal rotation, and the
-    Newton iterations it took: the tibia's adduction and translations free, the joint loaded
-    only by the ligament prestrain, the axial preload and the quadriceps tone (the passive
-    flexion study's loads), the stabilising springs released."""
+# the instant's field of each knee angle the driver may take from the knee's passive path
+_INSTANT_ANGLE = {"adduction": "knee_adduction_deg", "internal": "knee_internal_deg"}
+
+
+def passive_angles(options: DriverOptions) -> tuple[str, ...]:
+    """The knee angles ("adduction", "internal") ``options`` take from the knee's passive path."""
+    free = []
+    for name, how in (("adduction", options.adduction), ("internal", options.internal_rotation)):
+        if how not in ("prescribed", "passive"):
+            option = "adduction" if name == "adduction" else "internal_rotation"
+            raise ValueError(f"driver: {option} must be 'prescribed' or 'passive', got {how!r}")
+        if how == "passive":
+            free.append(name)
+    return tuple(free)
+
+
+def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[str, ...] = ("adduction",)
+                     ) -> tuple[dict[str, float], int]:  # fmt: skip
+    """The knee's own angles (deg) named in ``free`` ("adduction", "internal") at ``instant``'s
+    flexion and its other angle, and the Newton iterations it took: those rotations and the
+    tibia's translations free, the joint loaded only by the ligament prestrain, the axial
+    preload and the quadriceps tone (the passive flexion study's loads), the stabilising
+    springs released."""
     o = options
-    run = KneeRun.start(knee, o.run, held_rotations=(0, 2))
+    bad = set(free) - set(_INSTANT_ANGLE)
+    if bad or not free:
+        raise ValueError(f"driver: the passive path frees adduction and/or internal rotation, got {free!r}")
+    held = {0: instant.knee_flexion_deg}  # JCS column: angle (deg)
+    for i, name in ((1, "adduction"), (2, "internal")):
+        if name not in free:
+            held[i] = getattr(instant, _INSTANT_ANGLE[name])
+    run = KneeRun.start(knee, o.run, held_rotations=tuple(sorted(held)))
     preload = o.run.preload_N
     run.reach_released("passive path: prestrain", run.loads(axial_N=preload), increments=4)
     target = run.loads(axial_N=preload)
     r = run.layout.rotation_node("tibia")
-    target.displacement[r, 0] = math.radians(instant.knee_flexion_deg)
-    target.displacement[r, 2] = math.radians(instant.knee_internal_deg)
-    deg = max(abs(instant.knee_flexion_deg), abs(instant.knee_internal_deg))
-    run.reach_released("passive path: rotate", target, increments=max(1, math.ceil(deg / o.rotation_step_deg)))
+    for i, deg in held.items():
+        target.displacement[r, i] = math.radians(deg)
+    largest = max(abs(d) for d in held.values())
+    run.reach_released("passive path: rotate", target, increments=max(1, math.ceil(largest / o.rotation_step_deg)))
     newton = sum(e.get("newton_iterations", 0) for e in run.log)
-    return float(np.degrees(run.solver.u[r, 1])), newton
+    column = {"adduction": 1, "internal": 2}
+    return {n: float(np.degrees(run.solver.u[r, column[n]])) for n in free}, newton
 
 
 @dataclass

@@ -48,7 +48,7 @@ def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
     return {"version": warpknee.__version__, "model": knee.name, "cohort": cohort.name, "mode": options.mode,
             "device": options.run.device, "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,
             "body_weight_N": cohort.body_weight_N, "tolerance_Nm": options.tolerance_Nm,
-            "adduction": options.adduction,
+            "adduction": options.adduction, "internal_rotation": options.internal_rotation,
             "knee_fingerprint": knee.fingerprint(),
             **({"dimensions": knee.changed_dimensions()} if knee.changed_dimensions() else {})}  # fmt: skip
 
@@ -82,7 +82,7 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
                 # the defaults of the version that wrote it
                 same = all(kept.get(k) == meta[k] for k in ("model", "knee_fingerprint", "cohort", "mode",
                                                             "tolerance_Nm"))  # fmt: skip
-                same = same and kept.get("adduction", "prescribed") == meta["adduction"]
+                same = same and all(kept.get(k, "prescribed") == meta[k] for k in ("adduction", "internal_rotation"))
                 if same:
                     done[p] = saved["instant"]
                     progress(f"  {p:5.1f} %: kept from {f}")
@@ -232,8 +232,10 @@ def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress:
     prestrained = None
     if not job.resume or not all(checkpoint_file(job.out, p).exists() for p in todo):
         t0 = time.perf_counter()
-        # the prestrain is solved at the reference pose: whatever the instants' adduction
-        first = InstantDriver(job.knee, job.cohort, todo[0], replace(job.options, adduction="prescribed"))
+        # the prestrain is solved at the reference pose: whatever the instants' angles
+        first = InstantDriver(
+            job.knee, job.cohort, todo[0], replace(job.options, adduction="prescribed", internal_rotation="prescribed")
+        )
         if job.verbose:
             verbose_progress(first.run, progress, "shared")
         prestrained = first.prestrain_state()  # None where each instant prestrains at its own pose
