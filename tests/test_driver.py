@@ -458,13 +458,16 @@ def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee):
     both come from the knee with only the flexion held. Prescribed with all three angles, under
     the same loads (prestrain, preload, quadriceps tone), the knee then needs next to no moment
     about the angles it chose, against several N m at the gait data's angles; the instant
-    records the angles, and a bad option value is refused."""
+    records the angles, and a bad option value is refused. ``watch`` sees every FE run."""
     cohort = load_cohort("normal")
     moments, paths = {}, {}
     cases = {"prescribed": DriverOptions(), "adduction": DriverOptions(adduction="passive"),
              "both": DriverOptions(adduction="passive", internal_rotation="passive")}  # fmt: skip
+    watched = {}
     for case, options in cases.items():
-        driver = InstantDriver(knee, cohort, 25.0, options)
+        watched[case] = []
+        driver = InstantDriver(knee, cohort, 25.0, options, watch=watched[case].append)
+        assert watched[case][-1] is driver.run
         prestrain, rotate, _ = driver._loading_phases(None)
         prestrain()
         rotate()
@@ -477,7 +480,9 @@ def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee):
     path = paths["both"]
     assert path["gait_internal_deg"] == 2.0 and abs(path["internal_deg"] - 2.0) > 0.5
     assert np.abs(moments["both"][1:]).max() < 0.05 < 0.2 * np.abs(moments["prescribed"][1:]).max()
-    assert paths["prescribed"] == {}
+    assert paths["prescribed"] == {} and len(watched["prescribed"]) == 1
+    # the passive path's own solve is watched too (progress lines for a long refined one)
+    assert len(watched["both"]) == 2 and watched["both"][0].log[-1]["step"].startswith("passive path: rotate")
     with pytest.raises(ValueError, match="adduction"):
         InstantDriver(knee, cohort, 25.0, DriverOptions(adduction="free"))
     with pytest.raises(ValueError, match="internal_rotation"):

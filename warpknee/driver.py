@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -175,14 +176,17 @@ class InstantResult:
 class InstantDriver:
     """One instant's FE knee, its loads and the muscle iteration."""
 
-    def __init__(self, knee: Knee, cohort: Cohort, stance_pct: float, options: DriverOptions) -> None:
+    def __init__(self, knee: Knee, cohort: Cohort, stance_pct: float, options: DriverOptions,
+                 watch: Callable[[KneeRun], None] | None = None) -> None:  # fmt: skip
+        """``watch`` is called with every KneeRun the instant solves, as it is made (the passive
+        path's, then the instant's own): to attach progress reports."""
         self.knee, self.cohort, self.options = knee, cohort, options
         instant = cohort.instant(stance_pct)
         self.passive_path: dict = {}
         free = passive_angles(options)
         if free:
             t0 = time.perf_counter()
-            angles, newton = passive_path_deg(knee, instant, options, free)
+            angles, newton = passive_path_deg(knee, instant, options, free, watch)
             for name in free:
                 self.passive_path[f"gait_{name}_deg"] = getattr(instant, _INSTANT_ANGLE[name])
                 self.passive_path[f"{name}_deg"] = angles[name]
@@ -193,6 +197,8 @@ class InstantDriver:
         self.wrench: DistalWrench = distal_wrench(self.instant, cohort.body_weight_N)
         self.muscles: list[KneeMuscle] = knee_muscles(knee, self.pose)
         self.run = KneeRun.start(knee, options.run, held_rotations=(0, 1, 2), points=[m.point for m in self.muscles])
+        if watch is not None:
+            watch(self.run)
         lay = self.run.layout
         self._point_node = {m.name: lay.point_nodes[m.point] for m in self.muscles}
         self._t_tibia, self._r_tibia = lay.translation_node("tibia"), lay.rotation_node("tibia")
@@ -549,8 +555,8 @@ def passive_angles(options: DriverOptions) -> tuple[str, ...]:
     return tuple(free)
 
 
-def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[str, ...] = ("adduction",)
-                     ) -> tuple[dict[str, float], int]:  # fmt: skip
+def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[str, ...] = ("adduction",),
+                     watch: Callable[[KneeRun], None] | None = None) -> tuple[dict[str, float], int]:  # fmt: skip
     """The knee's own angles (deg) named in ``free`` ("adduction", "internal") at ``instant``'s
     flexion and its other angle, and the Newton iterations it took: those rotations and the
     tibia's translations free, the joint loaded only by the ligament prestrain, the axial
@@ -565,6 +571,8 @@ def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[st
         if name not in free:
             held[i] = getattr(instant, _INSTANT_ANGLE[name])
     run = KneeRun.start(knee, o.run, held_rotations=tuple(sorted(held)))
+    if watch is not None:
+        watch(run)
     preload = o.run.preload_N
     run.reach_released("passive path: prestrain", run.loads(axial_N=preload), increments=4)
     target = run.loads(axial_N=preload)

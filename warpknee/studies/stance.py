@@ -154,11 +154,13 @@ class _InstantJob:
             if h.note:
                 progress(f"  {p:5.1f} %   {h.note}")
 
-        driver = InstantDriver(self.knee, self.cohort, p, self.options)
-        driver.run.notify = lambda text: progress(f"  {p:5.1f} %   {text}")
-        if self.verbose:
-            verbose_progress(driver.run, progress, f"{p:5.1f} %")
-        live_progress(driver.run, progress)
+        def watch(run) -> None:
+            run.notify = lambda text: progress(f"  {p:5.1f} %   {text}")
+            if self.verbose:
+                verbose_progress(run, progress, f"{p:5.1f} %")
+            live_progress(run, progress)
+
+        driver = InstantDriver(self.knee, self.cohort, p, self.options, watch=watch)
         partial = checkpoint_file(out, p)
         if partial.exists():
             if self.resume:
