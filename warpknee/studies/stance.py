@@ -109,6 +109,9 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
                  f"{record['wall_time_s']:.0f} s")  # fmt: skip
         if not record["converged"]:
             progress(f"         {record['message']}")
+            if "InfeasibleDemandError: knee" in record["message"] and meta["adduction"] == "prescribed":
+                progress("         (the cohort's knee angles may lie off this knee's passive path, where the "
+                         "muscles cannot balance it: see --adduction passive in docs/stance.md)")  # fmt: skip
 
     todo = [p for p in wanted if p not in done]
     if jobs > 1 and len(todo) > 1:
