@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 from test_knee import _reduced
 
-from warpknee.driver import DriverOptions, InstantDriver, IterationRecord, next_relaxation
+from warpknee.driver import (
+    DriverOptions,
+    InstantDriver,
+    IterationRecord,
+    _Iteration,
+    checkpoint_passive_path,
+    next_relaxation,
+)
 from warpknee.gait.cohort import load_cohort
 from warpknee.studies.stance import checkpoint_file, instant_file, run_stance
 
@@ -452,7 +459,7 @@ def test_relaxation_matches_the_knee_gain_along_a_steady_direction():
     assert iterations_to_converge(replace(o, steady_cosine=0.0)) == 11
 
 
-def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee):
+def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee, tmp_path):
     """``adduction="passive"`` prescribes the knee's own adduction at the instant's flexion and
     internal rotation, found with the adduction free; with ``internal_rotation="passive"`` too,
     both come from the knee with only the flexion held. Prescribed with all three angles, under
@@ -483,6 +490,17 @@ def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee):
     assert paths["prescribed"] == {} and len(watched["prescribed"]) == 1
     # the passive path's own solve is watched too (progress lines for a long refined one)
     assert len(watched["both"]) == 2 and watched["both"][0].log[-1]["step"].startswith("passive path: rotate")
+    # a checkpoint keeps the passive path, and a resumed instant takes its angles unsolved
+    saved = tmp_path / "passive.partial.npz"
+    driver._save(saved, _Iteration([], {}, 1.0), 0.0)
+    assert checkpoint_passive_path(saved, cases["both"]) == path
+    assert checkpoint_passive_path(saved, cases["adduction"]) is None  # other angles: refused on resume
+    assert checkpoint_passive_path(tmp_path / "none.npz", cases["both"]) is None
+    again = []
+    resumed = InstantDriver(knee, cohort, 25.0, cases["both"], watch=again.append, passive_path=path)
+    assert resumed.pose.knee == driver.pose.knee and len(again) == 1 and resumed.passive_path == path
+    with pytest.raises(ValueError, match="lacks internal_deg"):
+        InstantDriver(knee, cohort, 25.0, cases["both"], passive_path=paths["adduction"])
     with pytest.raises(ValueError, match="adduction"):
         InstantDriver(knee, cohort, 25.0, DriverOptions(adduction="free"))
     with pytest.raises(ValueError, match="internal_rotation"):

@@ -177,20 +177,30 @@ class InstantDriver:
     """One instant's FE knee, its loads and the muscle iteration."""
 
     def __init__(self, knee: Knee, cohort: Cohort, stance_pct: float, options: DriverOptions,
-                 watch: Callable[[KneeRun], None] | None = None) -> None:  # fmt: skip
+                 watch: Callable[[KneeRun], None] | None = None, passive_path: dict | None = None) -> None:  # fmt: skip
         """``watch`` is called with every KneeRun the instant solves, as it is made (the passive
-        path's, then the instant's own): to attach progress reports."""
+        path's, then the instant's own): to attach progress reports. ``passive_path``: the
+        record of a passive path solved before for this instant (``checkpoint_passive_path``),
+        whose angles are taken instead of solving it again (on the refined knee it takes an
+        hour)."""
         self.knee, self.cohort, self.options = knee, cohort, options
         instant = cohort.instant(stance_pct)
         self.passive_path: dict = {}
         free = passive_angles(options)
-        if free:
+        if free and passive_path:
+            missing = [f"{name}_deg" for name in free if f"{name}_deg" not in passive_path]
+            if missing:
+                raise ValueError(f"driver: the passive path given lacks {', '.join(missing)}")
+            self.passive_path = dict(passive_path)
+            angles = {name: float(passive_path[f"{name}_deg"]) for name in free}
+        elif free:
             t0 = time.perf_counter()
             angles, newton = passive_path_deg(knee, instant, options, free, watch)
             for name in free:
                 self.passive_path[f"gait_{name}_deg"] = getattr(instant, _INSTANT_ANGLE[name])
                 self.passive_path[f"{name}_deg"] = angles[name]
             self.passive_path.update(newton_iterations=newton, seconds=time.perf_counter() - t0)
+        if free:
             instant = replace(instant, **{_INSTANT_ANGLE[name]: angles[name] for name in free})
         self.instant = instant
         self.pose = self.instant.pose
@@ -377,7 +387,7 @@ class InstantDriver:
         info = {"identity": self._identity(), "options": repr(self.options), "iteration": it.as_dict(),
                 "log": self.run.log,
                 "forces_N": self.forces_N, "optimizer_fallbacks": self.optimizer_fallbacks,
-                "elapsed_s": elapsed_s}  # fmt: skip
+                "elapsed_s": elapsed_s, "passive_path": self.passive_path}  # fmt: skip
         write_checkpoint(path, arrays, info)
 
     def _resume(self, path) -> tuple[_Iteration, float] | None:
@@ -584,6 +594,23 @@ def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[st
     newton = sum(e.get("newton_iterations", 0) for e in run.log)
     column = {"adduction": 1, "internal": 2}
     return {n: float(np.degrees(run.solver.u[r, column[n]])) for n in free}, newton
+
+
+def checkpoint_passive_path(path, options: DriverOptions) -> dict | None:
+    """The passive path an instant's checkpoint at ``path`` was solved on (``InstantDriver``'s
+    ``passive_path``), or None where there is no checkpoint, it has none, or it took other
+    angles from the knee than ``options`` do (resuming it then fails on its identity)."""
+    from pathlib import Path
+
+    from warpknee.report.checkpoint import read_checkpoint
+
+    if path is None or not Path(path).exists():
+        return None
+    _, info = read_checkpoint(path)
+    identity = info.get("identity", {})
+    if (identity.get("adduction"), identity.get("internal_rotation")) != (options.adduction, options.internal_rotation):
+        return None
+    return info.get("passive_path") or None
 
 
 @dataclass

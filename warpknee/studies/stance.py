@@ -24,7 +24,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import warpknee
-from warpknee.driver import DriverOptions, InstantDriver, IterationRecord
+from warpknee.driver import DriverOptions, InstantDriver, IterationRecord, checkpoint_passive_path
 from warpknee.gait.cohort import Cohort, load_cohort
 from warpknee.knee import Knee
 from warpknee.report.atomic import write_json_atomic
@@ -163,13 +163,14 @@ class _InstantJob:
                 verbose_progress(run, progress, f"{p:5.1f} %")
             live_progress(run, progress)
 
-        driver = InstantDriver(self.knee, self.cohort, p, self.options, watch=watch)
         partial = checkpoint_file(out, p)
+        if partial.exists() and not self.resume:
+            partial.unlink()
+        # a resumed instant keeps the passive path its checkpoint was solved on
+        driver = InstantDriver(self.knee, self.cohort, p, self.options, watch=watch,
+                               passive_path=checkpoint_passive_path(partial, self.options))  # fmt: skip
         if partial.exists():
-            if self.resume:
-                progress(f"  {p:5.1f} %: going on from {partial}")
-            else:
-                partial.unlink()
+            progress(f"  {p:5.1f} %: going on from {partial}")
         result = driver.solve(say, start=prestrained, checkpoint=partial)
         record = result.summary()
         if driver.run.solver.last is not None:
