@@ -388,12 +388,8 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
     assert seen["jobs"] == 2 and seen["options"].adduction == "prescribed"
     main(["stance", "--instants", "25", "--out", str(tmp_path), "--adduction", "passive"])
     assert seen["options"].adduction == "passive" and seen["options"].internal_rotation == "prescribed"
-    assert seen["options"].run.lagged_factorisation == 0
-    main(["stance", "--instants", "25", "--out", str(tmp_path), "--internal-rotation", "passive", "--lag", "12"])
-    assert seen["options"].internal_rotation == "passive" and seen["options"].run.lagged_factorisation == 12
-    with pytest.raises(SystemExit):
-        main(["stance", "--lag", "-2"])
-    assert "expected a whole number of vectors, 0 or more, got -2" in capsys.readouterr().err
+    main(["stance", "--instants", "25", "--out", str(tmp_path), "--internal-rotation", "passive"])
+    assert seen["options"].internal_rotation == "passive"
     with pytest.raises(SystemExit):
         main(["stance", "--mean-dilatation", "1.5"])
     assert "expected a number in [0, 1], got 1.5" in capsys.readouterr().err

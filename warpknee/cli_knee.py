@@ -11,10 +11,6 @@ from pathlib import Path
 MODELS = ("simplified", "refined")
 
 SOLVER_HELP = "the direct solver's library (default auto: MKL's PARDISO on the refined knee, SuperLU on the simplified)"
-LAG_HELP = (
-    "GMRES vectors a new tangent may take on an earlier tangent's factors before it is factorised "
-    "itself (default 0: every tangent factorised)"
-)
 
 
 def add_commands(sub) -> None:
@@ -35,7 +31,6 @@ def add_commands(sub) -> None:
                     help="share of the hexahedra's bulk potential on their mean dilatation (default 0.9; "
                          "0: full integration, 1: pure mean dilatation)")  # fmt: skip
     st.add_argument("--solver", choices=("auto", "pardiso", "superlu"), default="auto", help=SOLVER_HELP)
-    st.add_argument("--lag", type=_vectors, default=0, metavar="N", help=LAG_HELP)
     st.add_argument("--out", default=None, help="output folder (default runs/stance-<cohort>-<mode>-<model>)")
     st.add_argument(
         "--resume",
@@ -79,7 +74,6 @@ def add_commands(sub) -> None:
     s.add_argument("--step", type=float, default=15.0, help="degrees between reported angles (flexion)")
     s.add_argument("--device", default="cpu")
     s.add_argument("--solver", choices=("auto", "pardiso", "superlu"), default="auto", help=SOLVER_HELP)
-    s.add_argument("--lag", type=_vectors, default=0, metavar="N", help=LAG_HELP)
     s.add_argument("--out", default=None, help="output folder (default: runs/<study>-<model>)")
     s.add_argument("--resume", action="store_true", help="go on from the last level an interrupted run finished")
     s.add_argument("--json", action="store_true", help="print summary.json")
@@ -97,7 +91,7 @@ def _stance(args: argparse.Namespace) -> int:
     instants = _instants(args.instants)
     cohort_tag = Path(args.cohort).stem
     out = Path(args.out or f"runs/stance-{cohort_tag}-{args.mode}-{args.model}")
-    run = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver, lagged_factorisation=args.lag)
+    run = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver)
     if args.mean_dilatation is not None:
         run = replace(run, mean_dilatation=args.mean_dilatation)
     options = DriverOptions(mode=args.mode, run=run, adduction=args.adduction, internal_rotation=args.internal_rotation)
@@ -132,16 +126,6 @@ def _share(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {value:g}")
-    return value
-
-
-def _vectors(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number of vectors, 0 or more, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number of vectors, 0 or more, got {value}")
     return value
 
 
@@ -269,7 +253,7 @@ def _study(args: argparse.Namespace) -> int:
 
     init_warp()
     out = Path(args.out or f"runs/{args.name}-{args.model}")
-    opts = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver, lagged_factorisation=args.lag)
+    opts = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver)
     knee = _knee(args.model, args.dimension)
     if args.name == "flexion":
         summary = run_flexion(knee, out, args.max_angle, args.step, opts, resume=args.resume,

@@ -114,15 +114,11 @@ class NewtonSolver:
         self.describe_node = None
 
     # -- one linear solve with the current matrix --------------------------------------------
-    def _solve(self, rhs: np.ndarray, stats: StepStats, fully: bool = False) -> tuple[np.ndarray, int]:
-        """The current tangent's answer to ``rhs``; ``fully``: with a set-up of this tangent
-        itself, where the linear solver may keep an older one (many solves will follow)."""
+    def _solve(self, rhs: np.ndarray, stats: StepStats) -> tuple[np.ndarray, int]:
         m = self.problem.matrix
         m.apply_dirichlet(self.problem.fixed_dev)
         t0 = time.perf_counter()
         self.linear.setup(m, self._near_null, reuse=self._setups > 0)
-        if fully:
-            self.linear.set_up_fully()
         stats.setup_seconds += time.perf_counter() - t0
         self._setups += 1
         self._rhs.assign(np.where(self.free, rhs, 0.0))
@@ -203,7 +199,7 @@ class NewtonSolver:
         out = []
         for k, loaded_residual in enumerate(loaded_residuals):
             rhs = ev.residual - loaded_residual
-            du = self._solve(rhs, stats, fully=True)[0] if k == 0 else self._precondition(rhs, stats)
+            du = self._solve(rhs, stats)[0] if k == 0 else self._precondition(rhs, stats)
             du = np.where(self.free, du, 0.0)
             if self.options.krylov_vectors > 0:
                 du, _ = self._krylov_step(self.u, ev, target, rhs, du, stats)

@@ -31,9 +31,6 @@ class KneeRunOptions:
     # the direct solver's library: "auto" (MKL's PARDISO on large tangents, the refined knee's,
     # where installed; else SuperLU), "pardiso" or "superlu" (fe/linear/direct.py)
     direct_backend: str = "auto"
-    # the direct solver's lag: GMRES vectors a tangent may take on an earlier tangent's
-    # factors before it is factorised itself (0: every tangent factorised; DirectSolver)
-    lagged_factorisation: int = 0
     # converged when the free residual is below atol (N) or rtol of the largest load or
     # reaction. Newton's residual stalls near 1e-5 of the load: the tangent leaves out how the
     # contact overlaps move as the surfaces slide (docs/contact.md)
@@ -516,7 +513,7 @@ class KneeRun:
 
 def _linear_options(options: KneeRunOptions) -> dict:
     if options.linear == "direct":
-        return {"ordering": options.ordering, "backend": options.direct_backend, "lagged": options.lagged_factorisation}
+        return {"ordering": options.ordering, "backend": options.direct_backend}
     return {}
 
 

@@ -34,11 +34,6 @@ class LinearSolver:
     def solve(self, b: wp.array, x: wp.array) -> LinearStats:
         raise NotImplementedError
 
-    def set_up_fully(self) -> None:
-        """Make the coming solves use a set-up of the current matrix itself, for a solver that
-        may keep an older one (``DirectSolver(lagged=...)``): worth it before many solves with
-        one matrix."""
-
 
 def make_linear_solver(name: str, **options) -> LinearSolver:
     """Factory: 'pcg' (with preconditioner='block-jacobi' | 'amg') or 'direct'."""

@@ -11,7 +11,6 @@ import warp as wp
 from ..matrix import BlockMatrix
 from . import pardiso
 from .base import LinearSolver, LinearStats
-from .krylov import gmres
 
 BACKENDS = ("auto", "pardiso", "superlu")
 
@@ -58,14 +57,6 @@ class DirectSolver(LinearSolver):
     The block pattern holds slots that are zero now (contact cells that may open later, the
     Dirichlet rows): they are dropped before factorising, since SuperLU would fill them in.
 
-    ``lagged``: 0 (the default) factorises every matrix. Above 0, a new matrix of the same size
-    keeps the last factorisation, and its solves run GMRES on the new matrix preconditioned
-    by the old factors, with at most ``lagged`` vectors, to ``lagged_tolerance`` of the right
-    side. A solve that does not get there factorises the matrix after all, and one that needed
-    more than half the vectors has the next matrix factorised. Newton's successive tangents
-    differ by the contact cells that open or close and the materials' change along the step,
-    so a few back-substitutions (each a small share of a factorisation) stand in for one.
-
     ``ordering``: "nested-dissection" (METIS on the graph of the 3x3 blocks, ``ordering.py``;
     SuperLU's minimum degree on A^T + A where pymetis is not installed), one of SuperLU's own
     (``permc_spec``: "MMD_AT_PLUS_A", "COLAMD", ...), or "auto" (the default): nested
@@ -80,10 +71,7 @@ class DirectSolver(LinearSolver):
 
     def __init__(self, ordering: str = "auto", diag_pivot_thresh: float = 0.01, symmetric: bool = True,
                  check_residual: float = 1e-6, nested_dissection_dofs: int = 100_000, backend: str = "auto",
-                 symmetric_tolerance: float = 1e-10, pardiso_dofs: int = 100_000, lagged: int = 0,
-                 lagged_tolerance: float = 1e-8) -> None:  # fmt: skip
-        if lagged < 0:
-            raise ValueError(f"direct solver: lagged must be 0 or more vectors, got {lagged}")
+                 symmetric_tolerance: float = 1e-10, pardiso_dofs: int = 100_000) -> None:  # fmt: skip
         if backend not in BACKENDS:
             raise ValueError(f"unknown direct-solver backend {backend!r} (expected one of {', '.join(BACKENDS)})")
         if backend == "pardiso" and not pardiso.available():
@@ -107,11 +95,6 @@ class DirectSolver(LinearSolver):
         self.factorisations = 0
         self.factor_seconds = 0.0  # spent factorising, all factorisations
         self.last_fill = 0  # entries of L + U in the last factorisation
-        self.lagged, self.lagged_tolerance = lagged, lagged_tolerance
-        self._stale = False  # the factors are of an earlier matrix than ``_a``
-        self._factor_next = False  # the next matrix is factorised, not lagged
-        self.lagged_solves = 0  # solves done by GMRES on earlier factors
-        self.lagged_vectors = 0  # and the preconditioner applications they took
 
     def backend_for(self, dofs: int) -> str:
         """The library a matrix of ``dofs`` unknowns is factorised with."""
@@ -120,25 +103,11 @@ class DirectSolver(LinearSolver):
         return "pardiso" if dofs >= self.pardiso_dofs and pardiso.available() else "superlu"
 
     def setup(self, matrix: BlockMatrix, near_null=None, reuse: bool = False) -> None:
-        a = matrix.to_scipy_csc()
-        backend = self.backend_for(a.shape[0])
-        if backend == "superlu":
-            a.eliminate_zeros()  # PARDISO's pattern keeps them where it can (pardiso.StablePattern)
-        keep = (self.lagged > 0 and self.factorisations > 0 and not self._factor_next
-                and backend == self.backend and self._a is not None and a.shape == self._a.shape)  # fmt: skip
-        self._a, self.backend = a, backend
-        if keep:
-            self._stale = True
-            return
-        self._factor_fresh()
-
-    def set_up_fully(self) -> None:
-        if self._stale:
-            self._factor_fresh()
-
-    def _factor_fresh(self) -> None:
+        self._a = matrix.to_scipy_csc()
+        self.backend = self.backend_for(self._a.shape[0])
+        if self.backend == "superlu":
+            self._a.eliminate_zeros()  # PARDISO's pattern keeps them where it can (pardiso.StablePattern)
         self._factor()
-        self._stale = self._factor_next = False
 
     def _order(self) -> None:
         """The nested-dissection permutation of the matrix to factorise, from its nonzero
@@ -220,15 +189,6 @@ class DirectSolver(LinearSolver):
     def solve(self, b: wp.array, x: wp.array) -> LinearStats:
         t0 = time.perf_counter()
         rhs = b.numpy().reshape(-1)
-        if self._stale:
-            sol, vectors, res = gmres(self._a.dot, self._lu_solve, rhs, self.lagged_tolerance, self.lagged)
-            if res <= self.check_residual:
-                self.lagged_solves += 1
-                self.lagged_vectors += vectors
-                self._factor_next = self._factor_next or vectors > self.lagged // 2
-                x.assign(sol.reshape(-1, 3))
-                return LinearStats(vectors, float(res), time.perf_counter() - t0)
-            self._factor_fresh()  # the old factors are too far from this matrix
         sol = self._lu_solve(rhs)
         res = np.linalg.norm(self._a @ sol - rhs) / max(np.linalg.norm(rhs), 1e-300)
         if not (res <= self.check_residual) and not self._robust:
