@@ -501,3 +501,34 @@ def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee, tmp_
         InstantDriver(knee, cohort, 25.0, DriverOptions(adduction="free"))
     with pytest.raises(ValueError, match="internal_rotation"):
         InstantDriver(knee, cohort, 25.0, DriverOptions(internal_rotation="free"))
+
+
+def test_a_resumed_instant_keeps_its_passive_path(knee, tmp_path, monkeypatch):
+    """With ``adduction="passive"``, an instant interrupted after its loading phases goes on
+    with the passive path its checkpoint holds: the path is not solved again, and the record
+    keeps it. (The path is scripted here: its solve is the other test's.)"""
+    import warpknee.driver as driver_module
+
+    solved = []
+
+    def scripted_path(knee_, instant, options, free, watch=None):
+        solved.append(instant.stance_pct)
+        return {"adduction": 0.4}, 7
+
+    monkeypatch.setattr(driver_module, "passive_path_deg", scripted_path)
+    options = DriverOptions(mode="local", adduction="passive", max_iterations=0)
+
+    def interrupt(line: str) -> None:
+        if "iteration  0" in line:
+            raise Interrupted
+
+    with pytest.raises(Interrupted):
+        run_stance(knee, "normal", [0.0], tmp_path, options, progress=interrupt, figures=False)
+    assert solved == [0.0] and checkpoint_file(tmp_path, 0.0).exists()
+    lines: list[str] = []
+    resumed = run_stance(knee, "normal", [0.0], tmp_path, options, resume=True, progress=lines.append,
+                         figures=False)  # fmt: skip
+    assert solved == [0.0] and any("going on from" in ln for ln in lines)
+    record = resumed["instants"][0]
+    assert record["passive_path"]["adduction_deg"] == 0.4 and record["passive_path"]["newton_iterations"] == 7
+    assert record["knee_angles_deg"]["adduction"] == 0.4 and record["passive_path"]["gait_adduction_deg"] == 0.5
