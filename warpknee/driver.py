@@ -556,9 +556,9 @@ _INSTANT_ANGLE = {"adduction": "knee_adduction_deg", "internal": "knee_internal_
 def passive_angles(options: DriverOptions) -> tuple[str, ...]:
     """The knee angles ("adduction", "internal") ``options`` take from the knee's passive path."""
     free = []
-    for name, how in (("adduction", options.adduction), ("internal", options.internal_rotation)):
+    for name, option in (("adduction", "adduction"), ("internal", "internal_rotation")):
+        how = getattr(options, option)
         if how not in ("prescribed", "passive"):
-            option = "adduction" if name == "adduction" else "internal_rotation"
             raise ValueError(f"driver: {option} must be 'prescribed' or 'passive', got {how!r}")
         if how == "passive":
             free.append(name)
@@ -576,10 +576,10 @@ def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[st
     bad = set(free) - set(_INSTANT_ANGLE)
     if bad or not free:
         raise ValueError(f"driver: the passive path frees adduction and/or internal rotation, got {free!r}")
-    held = {0: instant.knee_flexion_deg}  # JCS column: angle (deg)
-    for i, name in ((1, "adduction"), (2, "internal")):
+    held = {0: instant.knee_flexion_deg}  # JCS column (COMPONENTS): angle (deg)
+    for name, field_name in _INSTANT_ANGLE.items():
         if name not in free:
-            held[i] = getattr(instant, _INSTANT_ANGLE[name])
+            held[COMPONENTS.index(name)] = getattr(instant, field_name)
     run = KneeRun.start(knee, o.run, held_rotations=tuple(sorted(held)))
     if watch is not None:
         watch(run)
@@ -592,8 +592,7 @@ def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[st
     largest = max(abs(d) for d in held.values())
     run.reach_released("passive path: rotate", target, increments=max(1, math.ceil(largest / o.rotation_step_deg)))
     newton = sum(e.get("newton_iterations", 0) for e in run.log)
-    column = {"adduction": 1, "internal": 2}
-    return {n: float(np.degrees(run.solver.u[r, column[n]])) for n in free}, newton
+    return {n: float(np.degrees(run.solver.u[r, COMPONENTS.index(n)])) for n in free}, newton
 
 
 def checkpoint_passive_path(path, options: DriverOptions) -> dict | None:
