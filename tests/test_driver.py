@@ -390,6 +390,12 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
     assert seen["options"].adduction == "passive" and seen["options"].internal_rotation == "prescribed"
     main(["stance", "--instants", "25", "--out", str(tmp_path), "--internal-rotation", "passive"])
     assert seen["options"].internal_rotation == "passive"
+    main(["stance", "--instants", "100", "--out", str(tmp_path), "--adduction", "free", "--internal-rotation", "free"])
+    assert seen["options"].adduction == "free" and seen["options"].internal_rotation == "free"
+    # the parser's choices are the driver's (kept apart so that parsing does not import the FE stack)
+    from warpknee.driver import ANGLE_CHOICES
+
+    assert cli_knee.ANGLE_CHOICES == ANGLE_CHOICES
     with pytest.raises(SystemExit):
         main(["stance", "--mean-dilatation", "1.5"])
     assert "expected a number in [0, 1], got 1.5" in capsys.readouterr().err
@@ -497,10 +503,10 @@ def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee, tmp_
     assert resumed.pose.knee == driver.pose.knee and len(again) == 1 and resumed.passive_path == path
     with pytest.raises(ValueError, match="lacks internal_deg"):
         InstantDriver(knee, cohort, 25.0, cases["both"], passive_path=paths["adduction"])
-    with pytest.raises(ValueError, match="adduction"):
-        InstantDriver(knee, cohort, 25.0, DriverOptions(adduction="free"))
+    with pytest.raises(ValueError, match="adduction must be one of prescribed, passive, free, got 'own'"):
+        InstantDriver(knee, cohort, 25.0, DriverOptions(adduction="own"))
     with pytest.raises(ValueError, match="internal_rotation"):
-        InstantDriver(knee, cohort, 25.0, DriverOptions(internal_rotation="free"))
+        InstantDriver(knee, cohort, 25.0, DriverOptions(internal_rotation="loose"))
 
 
 def test_a_resumed_instant_keeps_its_passive_path(knee, tmp_path, monkeypatch):
@@ -532,3 +538,43 @@ def test_a_resumed_instant_keeps_its_passive_path(knee, tmp_path, monkeypatch):
     record = resumed["instants"][0]
     assert record["passive_path"]["adduction_deg"] == 0.4 and record["passive_path"]["newton_iterations"] == 7
     assert record["knee_angles_deg"]["adduction"] == 0.4 and record["passive_path"]["gait_adduction_deg"] == 0.5
+
+
+def test_free_rotations_are_balanced_by_the_knee(knee, monkeypatch):
+    """``adduction="free"`` and ``internal_rotation="free"`` leave the tibia's adduction and
+    internal rotation free through the instant: the muscle problem then has the flexion equation
+    alone at the knee, the instant converges on the flexion moment, and the knee balances the
+    other two itself. An independent solve that prescribes all three rotations at the angles
+    the knee took, under the same muscle forces and distal wrench, needs next to no moment about
+    them and the same flexion moment."""
+    import warpknee.driver as driver_module
+
+    labels = []
+    solve_muscles = driver_module.solve_muscles
+
+    def recording(problem, method):
+        labels.append(tuple(problem.labels))
+        return solve_muscles(problem, method)
+
+    monkeypatch.setattr(driver_module, "solve_muscles", recording)
+    cohort = load_cohort("normal")
+    free = InstantDriver(knee, cohort, 0.0, DriverOptions(mode="local", adduction="free", internal_rotation="free"))
+    assert free.held == (0,) and free.equations == ("flexion",)
+    res = free.solve()
+    assert res.converged, res.message
+    assert labels and all(ls == ("knee flexion", "ankle dorsiflexion") for ls in labels)
+    fixed = free.run.layout.problem.fixed[free._r_tibia]
+    assert fixed[0] and not fixed[1:].any()
+    angles = np.array(res.knee_angles_deg)
+    assert angles[0] == 4.0  # the cohort's flexion at heel strike, prescribed
+    assert np.allclose(np.radians(angles), free.knee_angles_rad())
+    assert np.abs(angles[1:] - [0.5, -2.0]).max() > 0.5  # the knee's own adduction and rotation
+    held = InstantDriver(knee, cohort, 0.0, DriverOptions(mode="local"))
+    held.angles_rad = np.radians(angles)
+    for phase in held._loading_phases(None):
+        phase()
+    change = max(free.forces_N.values())
+    held._solve("the free instant's muscles", held.loads(held.angles_rad, 1.0, free.forces_N), change)
+    moments = held.unbalanced_Nm()
+    assert np.abs(moments[1:]).max() < 0.1
+    assert abs(moments[0] - res.history[-1].unbalanced_Nm[0]) < 0.05

@@ -9,6 +9,9 @@ from dataclasses import replace
 from pathlib import Path
 
 MODELS = ("simplified", "refined")
+# how the knee's adduction and internal rotation are taken (warpknee.driver.ANGLE_CHOICES; kept
+# here so that the parser does not import the FE stack)
+ANGLE_CHOICES = ("prescribed", "passive", "free")
 
 SOLVER_HELP = "the direct solver's library (default auto: MKL's PARDISO on the refined knee, SuperLU on the simplified)"
 
@@ -21,12 +24,14 @@ def add_commands(sub) -> None:
     st.add_argument("--mode", choices=("local", "global"), default="global")
     st.add_argument("--instants", default=None, help="comma-separated %% of stance (default 0,5,25,50,75,100)")
     st.add_argument("--device", default="cpu")
-    st.add_argument("--adduction", choices=("prescribed", "passive"), default="prescribed",
-                    help="the knee adduction prescribed: the cohort's (default), or this knee's own at the "
-                         "instant's flexion and internal rotation (docs/stance.md)")  # fmt: skip
-    st.add_argument("--internal-rotation", choices=("prescribed", "passive"), default="prescribed",
-                    help="the knee internal rotation prescribed: the cohort's (default), or this knee's own at "
-                         "the instant's flexion (and adduction, unless that is passive too)")  # fmt: skip
+    st.add_argument("--adduction", choices=ANGLE_CHOICES, default="prescribed",
+                    help="the knee adduction: the cohort's, prescribed (default); passive: this knee's own at "
+                         "the instant's flexion and internal rotation, prescribed; free: not prescribed, the "
+                         "knee balances the adduction moment and the angle is a result (docs/stance.md)")  # fmt: skip
+    st.add_argument("--internal-rotation", choices=ANGLE_CHOICES, default="prescribed",
+                    help="the knee internal rotation: the cohort's, prescribed (default); passive: this knee's "
+                         "own at the instant's flexion (and adduction, unless that is passive or free too); "
+                         "free: not prescribed, balanced by the knee")  # fmt: skip
     st.add_argument("--mean-dilatation", type=_share, default=None, metavar="SHARE",
                     help="share of the hexahedra's bulk potential on their mean dilatation (default 0.9; "
                          "0: full integration, 1: pure mean dilatation)")  # fmt: skip

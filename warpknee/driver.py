@@ -87,12 +87,15 @@ class DriverOptions:
     # at the instant's flexion and internal rotation (``passive_path_deg``). Gait data's
     # adduction is the subject's knee's, or another model's estimate of it (the cohorts'
     # COMAK angles): prescribed on this knee, a misfit of a few degrees lifts a compartment
-    # off, and at 25 % of stance 2.2 deg of it put the knee out of the muscles' reach
+    # off, and at 25 % of stance 2.2 deg of it put the knee out of the muscles' reach;
+    # "free", not prescribed at all: the tibia's adduction is left free through the instant,
+    # the knee's contacts and ligaments balance the adduction moment, the muscle problem drops
+    # that knee equation, and the angle is a result
     adduction: str = "prescribed"
     # the knee internal rotation, likewise: "passive" takes this knee's own at the instant's
     # flexion (and adduction, where that is prescribed). At toe-off (38 deg of flexion) the
     # cohort's 3 deg lies about 7 deg external of this knee's path, and internal rotation
-    # was out of the muscles' reach by 1.7 N m
+    # was out of the muscles' reach by 1.7 N m; "free" as for the adduction
     internal_rotation: str = "prescribed"
     run: KneeRunOptions = field(default_factory=KneeRunOptions)
     optimization: OptimizationOptions = field(default_factory=OptimizationOptions)
@@ -187,6 +190,10 @@ class InstantDriver:
         instant = cohort.instant(stance_pct)
         self.passive_path: dict = {}
         free = passive_angles(options)
+        # the rotations held (JCS columns) and the knee equations the muscles balance: a free
+        # rotation balances its own moment
+        self.held = held_rotations(options)
+        self.equations = tuple(COMPONENTS[i] for i in self.held)
         if free and passive_path:
             missing = [f"{name}_deg" for name in free if f"{name}_deg" not in passive_path]
             if missing:
@@ -195,7 +202,8 @@ class InstantDriver:
             angles = {name: float(passive_path[f"{name}_deg"]) for name in free}
         elif free:
             t0 = time.perf_counter()
-            angles, newton = passive_path_deg(knee, instant, options, free, watch)
+            # the path frees the free angles too: they are not held at the cohort's
+            angles, newton = passive_path_deg(knee, instant, options, free + free_angles(options), watch)
             for name in free:
                 self.passive_path[f"gait_{name}_deg"] = getattr(instant, _INSTANT_ANGLE[name])
                 self.passive_path[f"{name}_deg"] = angles[name]
@@ -206,7 +214,7 @@ class InstantDriver:
         self.pose = self.instant.pose
         self.wrench: DistalWrench = distal_wrench(self.instant, cohort.body_weight_N)
         self.muscles: list[KneeMuscle] = knee_muscles(knee, self.pose)
-        self.run = KneeRun.start(knee, options.run, held_rotations=(0, 1, 2), points=[m.point for m in self.muscles])
+        self.run = KneeRun.start(knee, options.run, held_rotations=self.held, points=[m.point for m in self.muscles])
         if watch is not None:
             watch(self.run)
         lay = self.run.layout
@@ -218,8 +226,9 @@ class InstantDriver:
 
     # -- loads ---------------------------------------------------------------------------------
     def loads(self, angles_rad: np.ndarray, distal: float, forces: dict[str, float], preload: float = 0.0):
-        """Load state: tibial angles (rad, prescribed), ``distal`` times the distal wrench, the
-        muscle forces (N), the quadriceps tone and an axial preload (N)."""
+        """Load state: tibial angles (rad, prescribed; those of free rotations are not used),
+        ``distal`` times the distal wrench, the muscle forces (N), the quadriceps tone and an
+        axial preload (N)."""
         run = self.run
         t = run.loads(axial_N=preload)
         t.displacement[self._r_tibia] = angles_rad
@@ -245,12 +254,18 @@ class InstantDriver:
 
     # -- the state's moments ------------------------------------------------------------------
     def unbalanced_Nm(self) -> np.ndarray:
-        """JCS moments (N m) that the prescribed rotations supply to the tibia."""
+        """JCS moments (N m) that the prescribed rotations supply to the tibia; about a free
+        rotation, the FE solve's residual there (next to nothing at its equilibrium)."""
         return self.run.solver.last.residual[self._r_tibia] * 1e-3
+
+    def knee_angles_rad(self) -> np.ndarray:
+        """The tibia's JCS angles (rad) in the current state: the prescribed ones, and where a
+        rotation is free, where the knee took it."""
+        return np.array(self.run.solver.u[self._r_tibia], dtype=float)
 
     def _axes(self) -> np.ndarray:
         body = self.run.layout.rigid.bodies[self.run.layout.body_index("tibia")]
-        return body.rotation_axes.axes(body.rotation_axes.rotation(self.angles_rad, degrees=False))
+        return body.rotation_axes.axes(body.rotation_axes.rotation(self.knee_angles_rad(), degrees=False))
 
     def lever_arms_m(self, quadriceps_sensitivity: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Knee moment arms (m) at the current state. Tibial muscles: the moment of a unit force
@@ -328,7 +343,7 @@ class InstantDriver:
         ins = self.instant
         opt = replace(o.optimization, knee_extra_demand_Nm=tuple(target_Nm + np.array(ins.knee_moment)))
         prob = build_moment_problem(self.pose, ins.hip_moment, ins.knee_moment, ins.ankle_dorsiflexion_moment_Nm,
-                                    o.mode, knee=FEKneeLeverArms(arms), options=opt)  # fmt: skip
+                                    o.mode, knee=FEKneeLeverArms(arms, self.equations), options=opt)  # fmt: skip
         sol = solve_muscles(prob, o.optimizer)
         if sol.method != o.optimizer:
             self.optimizer_fallbacks += 1
@@ -498,9 +513,14 @@ class InstantDriver:
         names = list(muscle_table()) if o.mode == "global" else sorted(set(all_forces) | set(self.forces_N))
         muscles = {n: float(all_forces.get(n, self.forces_N.get(n, 0.0))) for n in names}
         wall = time.perf_counter() - t0 + self.passive_path.get("seconds", 0.0)
+        angles = [float(a) for a in self.pose.knee]
+        if self.run.solver.last is not None:
+            for i, a in enumerate(np.degrees(self.knee_angles_rad())):
+                if i not in self.held:  # where the knee took its free rotations
+                    angles[i] = float(a)
         return InstantResult(self.instant.stance_pct, self.cohort.name, o.mode, self.knee.name, converged, message,
-                             history, muscles, state, wrench, list(self.run.log), wall,
-                             tuple(float(a) for a in self.pose.knee), self.passive_path)  # fmt: skip
+                             history, muscles, state, wrench, list(self.run.log), wall, tuple(angles),
+                             self.passive_path)  # fmt: skip
 
     def prestrain_state(self) -> dict | None:
         """Solve the ligament prestrain alone (METHOD 6 step 1) and return the state, for
@@ -517,7 +537,7 @@ class InstantDriver:
         o = self.options
         zero = np.zeros(3)
         preload = o.run.preload_N
-        deg = float(np.degrees(np.abs(self.angles_rad)).max())
+        deg = float(np.degrees(np.abs(self.angles_rad[list(self.held)])).max())
 
         def rotate_unloaded() -> None:
             # the joint unloaded, the tibia follows its prescribed angles freely; then the
@@ -553,16 +573,46 @@ class InstantDriver:
 _INSTANT_ANGLE = {"adduction": "knee_adduction_deg", "internal": "knee_internal_deg"}
 
 
-def passive_angles(options: DriverOptions) -> tuple[str, ...]:
-    """The knee angles ("adduction", "internal") ``options`` take from the knee's passive path."""
-    free = []
+ANGLE_CHOICES = ("prescribed", "passive", "free")  # DriverOptions.adduction, .internal_rotation
+
+
+def _angles_taken(options: DriverOptions, how_taken: str) -> tuple[str, ...]:
+    """The knee angles ("adduction", "internal") whose option in ``options`` is ``how_taken``."""
+    names = []
     for name, option in (("adduction", "adduction"), ("internal", "internal_rotation")):
         how = getattr(options, option)
-        if how not in ("prescribed", "passive"):
-            raise ValueError(f"driver: {option} must be 'prescribed' or 'passive', got {how!r}")
-        if how == "passive":
-            free.append(name)
-    return tuple(free)
+        if how not in ANGLE_CHOICES:
+            raise ValueError(f"driver: {option} must be one of {', '.join(ANGLE_CHOICES)}, got {how!r}")
+        if how == how_taken:
+            names.append(name)
+    return tuple(names)
+
+
+def passive_angles(options: DriverOptions) -> tuple[str, ...]:
+    """The knee angles ("adduction", "internal") ``options`` take from the knee's passive path."""
+    return _angles_taken(options, "passive")
+
+
+def free_angles(options: DriverOptions) -> tuple[str, ...]:
+    """The knee angles ("adduction", "internal") ``options`` leave free through the instant."""
+    return _angles_taken(options, "free")
+
+
+def held_rotations(options: DriverOptions) -> tuple[int, ...]:
+    """The tibia's JCS rotations (columns of COMPONENTS) an instant holds: the flexion always,
+    the others unless ``options`` leave them free."""
+    free = free_angles(options)
+    return tuple(i for i, name in enumerate(COMPONENTS) if name not in free)
+
+
+def prestrain_options(options: DriverOptions) -> DriverOptions:
+    """Options for solving a study's shared prestrain: the passive path's angles are not needed
+    for it (it is solved at the reference pose), but the rotations held must be the instants'."""
+    return replace(
+        options,
+        adduction="prescribed" if options.adduction == "passive" else options.adduction,
+        internal_rotation="prescribed" if options.internal_rotation == "passive" else options.internal_rotation,
+    )
 
 
 def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[str, ...] = ("adduction",),

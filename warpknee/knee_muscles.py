@@ -61,13 +61,18 @@ def knee_muscles(knee, pose: Pose, skeleton: Skeleton | None = None) -> list[Kne
 
 
 class FEKneeLeverArms:
-    """Knee moment arms from the FE state (``KneeLeverArms`` protocol of ``warpknee.msk``): all
-    three JCS equations; muscles that do not load the knee have zero arms."""
+    """Knee moment arms from the FE state (``KneeLeverArms`` protocol of ``warpknee.msk``) for
+    the JCS equations ``equations`` (all three by default; a rotation the knee is left free in
+    balances its own moment, so its equation is left out); muscles that do not load the knee
+    have zero arms."""
 
-    equations = ("flexion", "adduction", "internal")
-
-    def __init__(self, arms_m: dict[str, np.ndarray]) -> None:
+    def __init__(self, arms_m: dict[str, np.ndarray],
+                 equations: tuple[str, ...] = ("flexion", "adduction", "internal")) -> None:  # fmt: skip
+        bad = set(equations) - {"flexion", "adduction", "internal"}
+        if bad or not equations:
+            raise ValueError(f"knee equations must be among flexion, adduction, internal, got {equations!r}")
         self.arms_m = {k: np.asarray(v, dtype=float) for k, v in arms_m.items()}
+        self.equations = tuple(equations)
 
     def lever_arms(self, names: list[str], pose: Pose) -> np.ndarray:
         out = np.zeros((len(names), 3))

@@ -20,11 +20,11 @@ import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import warpknee
-from warpknee.driver import DriverOptions, InstantDriver, IterationRecord, checkpoint_passive_path
+from warpknee.driver import DriverOptions, InstantDriver, IterationRecord, checkpoint_passive_path, prestrain_options
 from warpknee.gait.cohort import Cohort, load_cohort
 from warpknee.knee import Knee
 from warpknee.report.atomic import write_json_atomic
@@ -111,7 +111,7 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
             progress(f"         {record['message']}")
             if "InfeasibleDemandError: knee" in record["message"] and meta["adduction"] == "prescribed":
                 progress("         (the cohort's knee angles may lie off this knee's passive path, where the "
-                         "muscles cannot balance it: see --adduction passive in docs/stance.md)")  # fmt: skip
+                         "muscles cannot balance it: see --adduction passive or free in docs/stance.md)")  # fmt: skip
 
     todo = [p for p in wanted if p not in done]
     if jobs > 1 and len(todo) > 1:
@@ -239,9 +239,7 @@ def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress:
     if not job.resume or not all(checkpoint_file(job.out, p).exists() for p in todo):
         t0 = time.perf_counter()
         # the prestrain is solved at the reference pose: whatever the instants' angles
-        first = InstantDriver(
-            job.knee, job.cohort, todo[0], replace(job.options, adduction="prescribed", internal_rotation="prescribed")
-        )
+        first = InstantDriver(job.knee, job.cohort, todo[0], prestrain_options(job.options))
         if job.verbose:
             verbose_progress(first.run, progress, "shared")
         prestrained = first.prestrain_state()  # None where each instant prestrains at its own pose
