@@ -501,6 +501,15 @@ def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee, tmp_
     again = []
     resumed = InstantDriver(knee, cohort, 25.0, cases["both"], watch=again.append, passive_path=path)
     assert resumed.pose.knee == driver.pose.knee and len(again) == 1 and resumed.passive_path == path
+    # another instant's passive path starts from this one's prestrained state, to the same angles
+    watched["adopted"] = []
+    adopted = InstantDriver(knee, cohort, 25.0, cases["both"], watch=watched["adopted"].append,
+                            passive_start=driver.passive_prestrained)  # fmt: skip
+    log = watched["adopted"][0].log
+    assert log[0]["step"] == "passive path: prestrain" and log[0]["reused"]
+    for name in ("adduction", "internal"):
+        assert adopted.passive_path[f"{name}_deg"] == pytest.approx(path[f"{name}_deg"], abs=1e-6)
+    assert adopted.passive_path["newton_iterations"] < path["newton_iterations"]
     with pytest.raises(ValueError, match="lacks internal_deg"):
         InstantDriver(knee, cohort, 25.0, cases["both"], passive_path=paths["adduction"])
     with pytest.raises(ValueError, match="adduction must be one of prescribed, passive, free, got 'own'"):
@@ -512,14 +521,16 @@ def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee, tmp_
 def test_a_resumed_instant_keeps_its_passive_path(knee, tmp_path, monkeypatch):
     """With ``adduction="passive"``, an instant interrupted after its loading phases goes on
     with the passive path its checkpoint holds: the path is not solved again, and the record
-    keeps it. (The path is scripted here: its solve is the other test's.)"""
+    keeps it. The study's next instant starts its path from the first one's prestrained state.
+    (The path is scripted here: its solve is the other test's.)"""
     import warpknee.driver as driver_module
 
-    solved = []
+    solved, starts = [], []
 
-    def scripted_path(knee_, instant, options, free, watch=None):
+    def scripted_path(knee_, instant, options, free, watch=None, start=None):
         solved.append(instant.stance_pct)
-        return {"adduction": 0.4}, 7
+        starts.append(start)
+        return {"adduction": 0.4}, 7, {"prestrained at": instant.stance_pct}
 
     monkeypatch.setattr(driver_module, "passive_path_deg", scripted_path)
     options = DriverOptions(mode="local", adduction="passive", max_iterations=0)
@@ -538,6 +549,9 @@ def test_a_resumed_instant_keeps_its_passive_path(knee, tmp_path, monkeypatch):
     record = resumed["instants"][0]
     assert record["passive_path"]["adduction_deg"] == 0.4 and record["passive_path"]["newton_iterations"] == 7
     assert record["knee_angles_deg"]["adduction"] == 0.4 and record["passive_path"]["gait_adduction_deg"] == 0.5
+    # the study's next instant adopts the passive path's prestrain of the first it solved
+    run_stance(knee, "normal", [0.0, 5.0], tmp_path / "two", options, progress=lines.append, figures=False)
+    assert solved == [0.0, 0.0, 5.0] and starts[-2:] == [None, {"prestrained at": 0.0}]
 
 
 def test_free_rotations_are_balanced_by_the_knee(knee, monkeypatch):

@@ -180,15 +180,18 @@ class InstantDriver:
     """One instant's FE knee, its loads and the muscle iteration."""
 
     def __init__(self, knee: Knee, cohort: Cohort, stance_pct: float, options: DriverOptions,
-                 watch: Callable[[KneeRun], None] | None = None, passive_path: dict | None = None) -> None:  # fmt: skip
+                 watch: Callable[[KneeRun], None] | None = None, passive_path: dict | None = None,
+                 passive_start: dict | None = None) -> None:  # fmt: skip
         """``watch`` is called with every KneeRun the instant solves, as it is made (the passive
         path's, then the instant's own): to attach progress reports. ``passive_path``: the
         record of a passive path solved before for this instant (``checkpoint_passive_path``),
         whose angles are taken instead of solving it again (on the refined knee it takes an
-        hour)."""
+        hour). ``passive_start``: the passive path's prestrained state from another instant of
+        the same knee and options (its ``passive_prestrained``), adopted instead of solving it."""
         self.knee, self.cohort, self.options = knee, cohort, options
         instant = cohort.instant(stance_pct)
         self.passive_path: dict = {}
+        self.passive_prestrained: dict | None = passive_start  # for the study's other instants
         free = passive_angles(options)
         # the rotations held (JCS columns) and the knee equations the muscles balance: a free
         # rotation balances its own moment
@@ -203,7 +206,9 @@ class InstantDriver:
         elif free:
             t0 = time.perf_counter()
             # the path frees the free angles too: they are not held at the cohort's
-            angles, newton = passive_path_deg(knee, instant, options, free + free_angles(options), watch)
+            angles, newton, self.passive_prestrained = passive_path_deg(
+                knee, instant, options, free + free_angles(options), watch, start=passive_start
+            )
             for name in free:
                 self.passive_path[f"gait_{name}_deg"] = getattr(instant, _INSTANT_ANGLE[name])
                 self.passive_path[f"{name}_deg"] = angles[name]
@@ -616,33 +621,59 @@ def prestrain_options(options: DriverOptions) -> DriverOptions:
 
 
 def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[str, ...] = ("adduction",),
-                     watch: Callable[[KneeRun], None] | None = None) -> tuple[dict[str, float], int]:  # fmt: skip
+                     watch: Callable[[KneeRun], None] | None = None,
+                     start: dict | None = None) -> tuple[dict[str, float], int, dict]:  # fmt: skip
     """The knee's own angles (deg) named in ``free`` ("adduction", "internal") at ``instant``'s
-    flexion and its other angle, and the Newton iterations it took: those rotations and the
-    tibia's translations free, the joint loaded only by the ligament prestrain, the axial
-    preload and the quadriceps tone (the passive flexion study's loads), the stabilising
-    springs released."""
+    flexion and its other angle, the Newton iterations it took and the path's prestrained
+    state: those rotations and the tibia's translations free, the joint loaded only by the
+    ligament prestrain, the axial preload and the quadriceps tone (the passive flexion study's
+    loads), the stabilising springs released. The prestrain is solved with the held angles at
+    zero, so its state is the same for every instant of a knee, its run options and ``free``:
+    ``start`` adopts one solved before instead (on the refined knee it takes 11 minutes)."""
     o = options
-    bad = set(free) - set(_INSTANT_ANGLE)
-    if bad or not free:
-        raise ValueError(f"driver: the passive path frees adduction and/or internal rotation, got {free!r}")
     held = {0: instant.knee_flexion_deg}  # JCS column (COMPONENTS): angle (deg)
     for name, field_name in _INSTANT_ANGLE.items():
         if name not in free:
             held[COMPONENTS.index(name)] = getattr(instant, field_name)
-    run = KneeRun.start(knee, o.run, held_rotations=tuple(sorted(held)))
-    if watch is not None:
-        watch(run)
-    preload = o.run.preload_N
-    run.reach_released("passive path: prestrain", run.loads(axial_N=preload), increments=4)
-    target = run.loads(axial_N=preload)
+    run = _prestrained_path(knee, o, free, watch, start)
+    prestrained = run.snapshot()
+    target = run.loads(axial_N=o.run.preload_N)
     r = run.layout.rotation_node("tibia")
     for i, deg in held.items():
         target.displacement[r, i] = math.radians(deg)
     largest = max(abs(d) for d in held.values())
     run.reach_released("passive path: rotate", target, increments=max(1, math.ceil(largest / o.rotation_step_deg)))
     newton = sum(e.get("newton_iterations", 0) for e in run.log)
-    return {n: float(np.degrees(run.solver.u[r, COMPONENTS.index(n)])) for n in free}, newton
+    return {n: float(np.degrees(run.solver.u[r, COMPONENTS.index(n)])) for n in free}, newton, prestrained
+
+
+def passive_path_prestrain(knee: Knee, options: DriverOptions, free: tuple[str, ...],
+                           watch: Callable[[KneeRun], None] | None = None) -> dict:  # fmt: skip
+    """The passive path's prestrained state (``passive_path_deg``'s third result) solved alone,
+    for a study's instants to start their paths from: the same for all of them."""
+    return _prestrained_path(knee, options, free, watch).snapshot()
+
+
+def _prestrained_path(knee: Knee, options: DriverOptions, free: tuple[str, ...],
+                      watch: Callable[[KneeRun], None] | None = None,
+                      start: dict | None = None) -> KneeRun:  # fmt: skip
+    """The passive path's FE knee (flexion held, and the angles not in ``free``), prestrained
+    with its held angles at zero under the preload and quadriceps tone, or put in ``start`` (a
+    ``KneeRun.snapshot``: with its stabilising springs' anchors, so that the rotation that
+    follows starts as it does in place)."""
+    bad = set(free) - set(_INSTANT_ANGLE)
+    if bad or not free:
+        raise ValueError(f"driver: the passive path frees adduction and/or internal rotation, got {free!r}")
+    held = (0, *(COMPONENTS.index(name) for name in _INSTANT_ANGLE if name not in free))
+    run = KneeRun.start(knee, options.run, held_rotations=tuple(sorted(held)))
+    if watch is not None:
+        watch(run)
+    if start is not None:
+        run.restore(start)
+        run.log.append({"step": "passive path: prestrain", "reused": True, "newton_iterations": 0, "seconds": 0.0})
+    else:
+        run.reach_released("passive path: prestrain", run.loads(axial_N=options.run.preload_N), increments=4)
+    return run
 
 
 def checkpoint_passive_path(path, options: DriverOptions) -> dict | None:

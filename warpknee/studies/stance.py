@@ -24,7 +24,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import warpknee
-from warpknee.driver import DriverOptions, InstantDriver, IterationRecord, checkpoint_passive_path, prestrain_options
+from warpknee.driver import (
+    DriverOptions,
+    InstantDriver,
+    IterationRecord,
+    checkpoint_passive_path,
+    free_angles,
+    passive_angles,
+    passive_path_prestrain,
+    prestrain_options,
+)
 from warpknee.gait.cohort import Cohort, load_cohort
 from warpknee.knee import Knee
 from warpknee.report.atomic import write_json_atomic
@@ -118,11 +127,12 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
         summary["meta"]["jobs"] = min(jobs, len(todo))
         _solve_in_parallel(job, todo, jobs, progress, finished, summary["meta"])
     else:
-        prestrained = None
+        prestrained = passive = None
         for p in todo:
-            record, state = job.solve(p, prestrained, progress)
-            # every instant starts from the same prestrained reference state: solve it once
-            prestrained = prestrained or state
+            record, state, passive_state = job.solve(p, prestrained, progress, passive)
+            # every instant starts from the same prestrained reference state, and every
+            # passive path from the same prestrained one of its own: solve each once
+            prestrained, passive = prestrained or state, passive or passive_state
             finished(p, record)
     write_summary()
     summary["meta"]["elapsed_s"] = time.perf_counter() - began  # this sitting, on the clock
@@ -146,9 +156,12 @@ class _InstantJob:
     verbose: bool
     figures: bool
 
-    def solve(self, p: float, prestrained: dict | None, progress: Callable[[str], None]) -> tuple[dict, dict | None]:
+    def solve(self, p: float, prestrained: dict | None, progress: Callable[[str], None],
+              passive_start: dict | None = None) -> tuple[dict, dict | None, dict | None]:  # fmt: skip
         """Solve the instant at ``p`` % of stance from ``prestrained`` (None: prestrain first),
-        write its record, fields and figures; returns the record and the prestrained state."""
+        its passive path (where the options take angles from it) from ``passive_start`` (None:
+        prestrain it first), write its record, fields and figures; returns the record and the
+        two prestrained states."""
         out, start = self.out, time.perf_counter()
 
         def say(h: IterationRecord) -> None:
@@ -168,7 +181,8 @@ class _InstantJob:
             partial.unlink()
         # a resumed instant keeps the passive path its checkpoint was solved on
         driver = InstantDriver(self.knee, self.cohort, p, self.options, watch=watch,
-                               passive_path=checkpoint_passive_path(partial, self.options))  # fmt: skip
+                               passive_path=checkpoint_passive_path(partial, self.options),
+                               passive_start=passive_start)  # fmt: skip
         if partial.exists():
             progress(f"  {p:5.1f} %: going on from {partial}")
         result = driver.solve(say, start=prestrained, checkpoint=partial)
@@ -195,7 +209,7 @@ class _InstantJob:
             }  # fmt: skip
         write_json_atomic(instant_file(out, p), {"meta": self.meta, "instant": record})
         partial.unlink(missing_ok=True)
-        return record, driver.prestrained
+        return record, driver.prestrained, driver.passive_prestrained
 
 
 # -- instants in worker processes ------------------------------------------------------------
@@ -214,8 +228,8 @@ def _start_worker(lines, threads: int) -> None:
     init_warp()
 
 
-def _worker_solve(job: _InstantJob, p: float, prestrained: dict | None) -> dict:
-    record, _ = job.solve(p, prestrained, _worker_lines.put)
+def _worker_solve(job: _InstantJob, p: float, prestrained: dict | None, passive_start: dict | None) -> dict:
+    record, _, _ = job.solve(p, prestrained, _worker_lines.put, passive_start)
     return record
 
 
@@ -235,7 +249,7 @@ def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress:
     ``finished`` gets each record as it arrives. An instant that raises does not stop the
     others: their records are kept, and the first error is raised once all have ended."""
     workers = min(jobs, len(todo))
-    prestrained = None
+    prestrained = passive = None
     if not job.resume or not all(checkpoint_file(job.out, p).exists() for p in todo):
         t0 = time.perf_counter()
         # the prestrain is solved at the reference pose: whatever the instants' angles
@@ -244,6 +258,10 @@ def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress:
             verbose_progress(first.run, progress, "shared")
         prestrained = first.prestrain_state()  # None where each instant prestrains at its own pose
         del first  # its FE problem is not needed while the workers run
+        o = job.options
+        if passive_angles(o):  # the passive paths' own prestrain, with their angles free
+            watch = (lambda run: verbose_progress(run, progress, "shared")) if job.verbose else None
+            passive = passive_path_prestrain(job.knee, o, passive_angles(o) + free_angles(o), watch)
         if prestrained is not None:
             meta["shared_prestrain_s"] = time.perf_counter() - t0
             progress(f"  prestrained once for all instants ({meta['shared_prestrain_s']:.1f} s); "
@@ -254,7 +272,7 @@ def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress:
     errors: list[tuple[float, BaseException]] = []
     with ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
                              initargs=(lines, threads)) as pool:  # fmt: skip
-        pending = {pool.submit(_worker_solve, job, p, prestrained): p for p in todo}
+        pending = {pool.submit(_worker_solve, job, p, prestrained, passive): p for p in todo}
         while pending:
             ended, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
             _forward(lines, progress)
