@@ -202,3 +202,59 @@ def test_iterations_of_failed_increments_are_counted():
     with pytest.raises(ConvergenceError):
         solver.run_step("crush and shear", target)
     assert stats.failed_iterations == 8
+
+
+def _damped(solver, share: float) -> list[float]:
+    """Make every Newton correction ``share`` of the true one (a tangent ``1 / share`` too
+    stiff): the residual then falls by about ``1 - share`` per iteration. Returns the list the
+    relative residuals are recorded in."""
+    solve = solver._solve
+    seen: list[float] = []
+    solver._solve = lambda rhs, stats: (lambda du, k: (share * du, k))(*solve(rhs, stats))
+    solver.on_iteration = lambda t, it, r, lin: seen.append(r)
+    solver.options.line_search = False
+    return seen
+
+
+def test_a_stalled_increment_fails_after_its_stall_window():
+    """Corrections a thousandth of Newton's leave the residual where it was: with
+    ``stall_iterations`` 6 the increment gives up at its 7th residual, not at max_iterations,
+    and says it made no progress; with the stall test off it runs all 25."""
+    from warpknee.fe.newton import ConvergenceError
+
+    for window, spent, words in ((6, 7, "no progress in 6 iterations"), (0, 25, "no convergence in 25")):
+        _, solver, target, *_ = _crushed_block_first_step(0.5)
+        seen = _damped(solver, 1e-3)
+        solver.options.max_iterations, solver.options.max_cutbacks = 25, 0
+        solver.options.stall_iterations = window
+        with pytest.raises(ConvergenceError, match=words):
+            solver.run_step("stalled", target)
+        assert len(seen) == spent
+        assert np.all(solver.u == 0.0)  # a failed increment leaves the state it started from
+
+
+def test_slow_steady_convergence_is_not_taken_for_a_stall():
+    """Corrections half of Newton's: the residual halves each iteration, linear convergence
+    that takes 20-odd iterations. The stall test (6 iterations, 10 %) lets it finish, with the
+    same iterates as without it."""
+    runs = []
+    for window in (6, 0):
+        _, solver, target, *_ = _crushed_block_first_step(0.5)
+        seen = _damped(solver, 0.5)
+        solver.options.rtol, solver.options.max_iterations = 1e-6, 40
+        solver.options.stall_iterations = window
+        stats = solver.run_step("slow", target)
+        assert stats.cutbacks == 0 and stats.failed_iterations == 0
+        runs.append((seen, solver.u.copy()))
+    (seen6, u6), (seen0, u0) = runs
+    assert len(seen6) > 15 and seen6 == seen0
+    np.testing.assert_array_equal(u6, u0)
+
+
+def test_stalled_compares_the_window_with_the_best_before_it():
+    from warpknee.fe.newton import stalled
+
+    assert not stalled([1.0, 0.5, 0.5, 0.5], 3, 0.9)  # the window holds the fall from 1 to 0.5
+    assert stalled([1.0, 0.5, 0.5, 0.5, 0.5], 3, 0.9)
+    assert not stalled([1.0, 0.5, 0.5, 0.5, 0.44], 3, 0.9)  # 12 % below the best: progress
+    assert not stalled([1.0, 2.0, 2.0, 2.0, 2.0], 0, 0.9)  # off

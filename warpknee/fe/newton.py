@@ -52,6 +52,22 @@ class NewtonOptions:
     krylov_vectors: int = 0
     krylov_when_ratio: float = 0.3
     krylov_tolerance: float = 1e-3
+    # an increment that has made no progress for ``stall_iterations`` iterations (none of them
+    # brought the residual below ``stall_ratio`` times the smallest before them) fails at once
+    # and is cut back, instead of running on to ``max_iterations``: a stalled increment
+    # discards its state anyway. On the knee's loaded stance instants the failed increments
+    # sat on a flat residual for 20 or more iterations, each with a Krylov correction of up
+    # to 8 evaluations, half the Newton iterations of the distal-load step; 0: off
+    stall_iterations: int = 0
+    stall_ratio: float = 0.9
+
+
+def stalled(residuals: list[float], window: int, ratio: float) -> bool:
+    """True when none of the last ``window`` residuals fell below ``ratio`` times the smallest
+    of those before them (``window`` 0: never)."""
+    if window <= 0 or len(residuals) <= window:
+        return False
+    return min(residuals[-window:]) > ratio * min(residuals[:-window])
 
 
 @dataclass
@@ -263,6 +279,10 @@ class NewtonSolver:
                 return IncrementRecord(t, it, residuals, lin)
             if it == max_iterations or not np.isfinite(rnorm) or rnorm > 1e8 * reference:
                 break
+            if stalled(residuals, opt.stall_iterations, opt.stall_ratio):
+                r = np.where(self.free, ev.residual, 0.0)
+                raise _IncrementFailed(f"no progress in {opt.stall_iterations} iterations (residual "
+                                       f"{rnorm:.3e} N, {self._worst_node(r)})")  # fmt: skip
             du, lits = self._solve(-ev.residual, stats)
             du = np.where(self.free, du, 0.0)
             if opt.krylov_vectors > 0 and it >= 2 and rnorm > opt.krylov_when_ratio * residuals[-2]:
@@ -271,11 +291,14 @@ class NewtonSolver:
             lin.append(lits)
             u, pending = self._line_search(u, du, ev, target) if opt.line_search else (u + du, None)
         r = np.where(self.free, ev.residual, 0.0)
+        raise _IncrementFailed(f"no convergence in {max_iterations} iterations (residual {residuals[-1]:.3e} N, "
+                               f"{self._worst_node(r)})")  # fmt: skip
+
+    def _worst_node(self, r: np.ndarray) -> str:
+        """Where the largest free residual ``r`` (per node) sits, in words."""
         worst = int(np.argmax(np.linalg.norm(r, axis=1)))
         where = self.describe_node(worst) if self.describe_node is not None else f"node {worst}"
-        worst_text = f"largest {np.linalg.norm(r[worst]):.3e} N (N mm on a rotation) at {where}"
-        raise _IncrementFailed(f"no convergence in {max_iterations} iterations (residual {residuals[-1]:.3e} N, "
-                               f"{worst_text})")  # fmt: skip
+        return f"largest {np.linalg.norm(r[worst]):.3e} N (N mm on a rotation) at {where}"
 
     def _line_search(self, u: np.ndarray, du: np.ndarray, ev: Evaluation, target: LoadState
                      ) -> tuple[np.ndarray, Evaluation | None]:  # fmt: skip

@@ -37,6 +37,9 @@ class KneeRunOptions:
     rtol: float = 5e-5
     atol: float = 5e-3
     max_iterations: int = 30
+    # an increment that has not lowered its residual by 10 % in this many iterations is cut
+    # back at once (NewtonOptions.stall_iterations); 0: it runs to max_iterations
+    stall_iterations: int = 8
     krylov_vectors: int = 8  # Newton-Krylov correction of slow iterations (NewtonOptions)
     gap_tolerance: float = 0.01  # mm, 0.5 % of the cartilage thickness
     # mm of gap over which contact pressure rises smoothly at first touch (ContactOptions)
@@ -120,6 +123,7 @@ class KneeRun:
                 atol=options.atol,
                 max_iterations=options.max_iterations,
                 krylov_vectors=options.krylov_vectors,
+                stall_iterations=options.stall_iterations,
                 augment_each_increment=options.augment_each_increment,
             ),
         )
