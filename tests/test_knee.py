@@ -405,6 +405,30 @@ def test_springs_without_stiffness_stay_finite_when_stiffened_and_restored():
     assert np.all(np.isfinite(prob.evaluate(u, run.solver.loads, want_tangent=False).residual))
 
 
+def test_a_restored_snapshot_evaluates_with_its_own_springs():
+    """``KneeRun.restore`` puts back the springs before it evaluates the state: a snapshot taken
+    after the springs were re-anchored and softened (a settle pass) and restored into a run whose
+    springs are nominal gives the residual of the run it was taken from, bit for bit."""
+    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+
+    knee = _reduced()
+    run = KneeRun.start(knee, KneeRunOptions())
+    run.solve("load", run.loads(axial_N=100.0), increments=2)
+    prob = run.layout.problem
+    u = run.solver.u.copy()
+    t = run.layout.translation_node("tibia")
+    u[t] += np.array([0.2, -0.1, 0.05])  # the springs then carry load at the state
+    prob.anchor_springs(run.solver.u)
+    prob.scale_springs(0.1)
+    run.set_state({**run.state(), "u": u})
+    arrays = run.snapshot()
+    other = KneeRun.start(knee, KneeRunOptions())
+    assert not np.array_equal(other.layout.problem.spring_state()[1], arrays["spring_anchor"])
+    other.restore(arrays)
+    assert np.array_equal(other.solver.last.residual, run.solver.last.residual)
+    assert np.any(other.solver.last.residual[t] != 0.0)
+
+
 def test_committed_meshes_match_the_generator(simplified):
     """meshes/simplified.vtu is what ``Knee.parametric("simplified")`` builds (regenerate with
     ``warpknee mesh generate all --out meshes`` after changing the geometry)."""

@@ -346,8 +346,9 @@ class KneeRun:
 
     def restore(self, arrays: dict[str, np.ndarray]) -> None:
         """Put back a ``snapshot``: the solver's state, and its evaluation there."""
-        self.set_state(arrays_state("", arrays, self.layout.problem))
+        # the springs first: the evaluation in ``set_state`` includes the loads they carry
         self.layout.problem.restore_springs((arrays["spring_k"], arrays["spring_anchor"]))
+        self.set_state(arrays_state("", arrays, self.layout.problem))
 
     def set_state(self, state: dict) -> None:
         """Displacements, loads and contact multipliers (``{"u", "loads", "multipliers"}``)."""
