@@ -396,6 +396,11 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
     from warpknee.driver import ANGLE_CHOICES
 
     assert cli_knee.ANGLE_CHOICES == ANGLE_CHOICES
+    from warpknee.fe.linear.direct import PRECISIONS
+
+    assert cli_knee.PRECISIONS == PRECISIONS and seen["options"].run.direct_precision == "mixed"
+    main(["stance", "--instants", "0", "--out", str(tmp_path), "--precision", "double"])
+    assert seen["options"].run.direct_precision == "double"
     with pytest.raises(SystemExit):
         main(["stance", "--mean-dilatation", "1.5"])
     assert "expected a number in [0, 1], got 1.5" in capsys.readouterr().err

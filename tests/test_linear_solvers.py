@@ -155,7 +155,7 @@ def test_pardiso_matches_superlu_and_keeps_its_analysis(rng):
     a = _tangent(1.0)
     b = rng.standard_normal(a.shape[0])
     x_lu, _, _ = _solve_direct(a, b)
-    x_pd, stats, solver = _solve_direct(a, b, backend="pardiso")
+    x_pd, stats, solver = _solve_direct(a, b, backend="pardiso", precision="double")
     assert solver._lu is None and solver.fallbacks == 0 and stats.relative_residual < 1e-12
     assert np.linalg.norm(x_pd - x_lu) <= 1e-10 * np.linalg.norm(x_lu)
     assert solver._pardiso.inertia == (a.shape[0], 0)  # the tangent is positive definite here
@@ -182,14 +182,57 @@ def test_pardiso_saddle_point_and_unsymmetric_matrices():
     c = sp.csr_matrix(np.array([[1.0, 2.0, 0.0], [0.0, 1.0, 3.0], [1.0, 0.0, 1.0]]))
     a = sp.bmat([[k, c.T], [c, None]]).tocsc()
     b = np.arange(1.0, 7.0)
-    x, stats, solver = _solve_direct(a, b, backend="pardiso")
+    x, stats, solver = _solve_direct(a, b, backend="pardiso", precision="double")
     assert np.allclose(a @ x, b, rtol=0, atol=1e-12) and solver.fallbacks == 0
     assert solver._pardiso.inertia == (3, 3) and solver._pardiso._mtype == pardiso.SYMMETRIC_INDEFINITE
 
     u = (a + sp.csc_matrix(([0.5], ([0], [4])), shape=a.shape)).tocsc()  # one entry above, none below
-    x, stats, solver = _solve_direct(u, b, backend="pardiso")
+    x, stats, solver = _solve_direct(u, b, backend="pardiso", precision="double")
     assert solver._pardiso._mtype == pardiso.NONSYMMETRIC
     assert np.allclose(u @ x, b, rtol=0, atol=1e-12) and stats.relative_residual < 1e-12
+
+
+@needs_mkl
+def test_mixed_precision_refines_the_single_factor_to_the_double_answer(rng):
+    """The default "mixed" precision factorises in float32 and refines in float64: on an FE
+    tangent (symmetric) and a non-symmetric variant of it, the answer has a residual below
+    ``refine_tolerance`` and matches the double-precision factor's answer; the single factor
+    alone is only float32-accurate, so the refinement is what gets it there."""
+    import scipy.sparse as sp
+
+    a = _tangent(1.0)
+    n = a.shape[0]
+    b = rng.standard_normal(n)
+    skew = sp.random(n, n, density=2e-4, random_state=4, format="csc")
+    for m in (a, (a + 0.05 * abs(a).max() * (skew - skew.T)).tocsc()):
+        x_double, _, _ = _solve_direct(m, b, backend="pardiso", precision="double")
+        x_mixed, stats, solver = _solve_direct(m, b, backend="pardiso")
+        assert solver._pardiso.precision == "single" and solver.precision_fallbacks == 0
+        assert solver.refinement_solves >= 1
+        assert stats.relative_residual <= 1e-10
+        assert np.linalg.norm(x_mixed - x_double) <= 1e-8 * np.linalg.norm(x_double)
+        single = solver._pardiso.solve(b)  # the factor's own answer, unrefined
+        assert np.linalg.norm(m @ single - b) > 1e-12 * np.linalg.norm(b)
+
+
+@needs_mkl
+def test_a_stalled_refinement_factorises_in_double_precision(rng):
+    """Where the single-precision factor cannot refine the answer (here: ill-conditioned
+    beyond float32, a diagonal spanning 1e-12 to 1), the matrix is factorised again in double
+    precision and its answer is the double factor's."""
+    import scipy.sparse as sp
+
+    a = _tangent(1.0)
+    n = a.shape[0]
+    d = sp.diags(np.logspace(-6, 0, n))
+    m = (d @ a @ d).tocsc()  # symmetric, condition number about 1e12 times the tangent's
+    b = rng.standard_normal(n)
+    x_double, _, _ = _solve_direct(m, b, backend="pardiso", precision="double")
+    x, stats, solver = _solve_direct(m, b, backend="pardiso")
+    assert solver.precision_fallbacks == 1 and solver._pardiso.precision == "double"
+    assert np.array_equal(x, x_double)
+    with pytest.raises(ValueError, match="unknown direct-solver precision 'half'"):
+        _solve_direct(a, b, backend="pardiso", precision="half")
 
 
 @needs_mkl

@@ -12,8 +12,11 @@ MODELS = ("simplified", "refined")
 # how the knee's adduction and internal rotation are taken (warpknee.driver.ANGLE_CHOICES; kept
 # here so that the parser does not import the FE stack)
 ANGLE_CHOICES = ("prescribed", "passive", "free")
+PRECISIONS = ("mixed", "double")  # warpknee.fe.linear.direct.PRECISIONS
 
 SOLVER_HELP = "the direct solver's library (default auto: MKL's PARDISO on the refined knee, SuperLU on the simplified)"
+PRECISION_HELP = ("PARDISO's factor: mixed (float32, each answer refined in float64; the default) or double "
+                  "(SuperLU is always double)")  # fmt: skip
 
 
 def add_commands(sub) -> None:
@@ -36,6 +39,7 @@ def add_commands(sub) -> None:
                     help="share of the hexahedra's bulk potential on their mean dilatation (default 0.9; "
                          "0: full integration, 1: pure mean dilatation)")  # fmt: skip
     st.add_argument("--solver", choices=("auto", "pardiso", "superlu"), default="auto", help=SOLVER_HELP)
+    st.add_argument("--precision", choices=PRECISIONS, default="mixed", help=PRECISION_HELP)
     st.add_argument("--out", default=None, help="output folder (default runs/stance-<cohort>-<mode>-<model>)")
     st.add_argument(
         "--resume",
@@ -79,6 +83,7 @@ def add_commands(sub) -> None:
     s.add_argument("--step", type=float, default=15.0, help="degrees between reported angles (flexion)")
     s.add_argument("--device", default="cpu")
     s.add_argument("--solver", choices=("auto", "pardiso", "superlu"), default="auto", help=SOLVER_HELP)
+    s.add_argument("--precision", choices=PRECISIONS, default="mixed", help=PRECISION_HELP)
     s.add_argument("--out", default=None, help="output folder (default: runs/<study>-<model>)")
     s.add_argument("--resume", action="store_true", help="go on from the last level an interrupted run finished")
     s.add_argument("--json", action="store_true", help="print summary.json")
@@ -96,7 +101,8 @@ def _stance(args: argparse.Namespace) -> int:
     instants = _instants(args.instants)
     cohort_tag = Path(args.cohort).stem
     out = Path(args.out or f"runs/stance-{cohort_tag}-{args.mode}-{args.model}")
-    run = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver)
+    run = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver,
+                         direct_precision=args.precision)  # fmt: skip
     if args.mean_dilatation is not None:
         run = replace(run, mean_dilatation=args.mean_dilatation)
     options = DriverOptions(mode=args.mode, run=run, adduction=args.adduction, internal_rotation=args.internal_rotation)
@@ -258,7 +264,8 @@ def _study(args: argparse.Namespace) -> int:
 
     init_warp()
     out = Path(args.out or f"runs/{args.name}-{args.model}")
-    opts = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver)
+    opts = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver,
+                          direct_precision=args.precision)  # fmt: skip
     knee = _knee(args.model, args.dimension)
     if args.name == "flexion":
         summary = run_flexion(knee, out, args.max_angle, args.step, opts, resume=args.resume,

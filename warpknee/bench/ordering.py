@@ -9,7 +9,9 @@ same matrix in turn, ``repeat`` times, alternating, so that all see the same loa
 machine, and solves one right-hand side with it: SuperLU in its symmetric mode with nested
 dissection (METIS on the nonzero 3x3 blocks) and with its minimum degree on A^T + A, and MKL's
 PARDISO (where installed) with its analysis and with the analysis of the previous
-factorisation kept. The fill counts L and U for SuperLU and for PARDISO's LU of a
+factorisation kept, in double precision and in mixed precision (a float32 factor whose answer
+is refined in float64 to 1e-10, the solver's default; its solve column includes the
+refinement). The fill counts L and U for SuperLU and for PARDISO's LU of a
 non-symmetric tangent, L for PARDISO's symmetric factorisation.
 """
 
@@ -31,8 +33,10 @@ from .timing import machine, print_table, save
 VARIANTS = (
     ("SuperLU, nested dissection", {"backend": "superlu", "ordering": "nested-dissection"}),
     ("SuperLU, minimum degree", {"backend": "superlu", "ordering": "MMD_AT_PLUS_A"}),
-    ("PARDISO, with analysis", {"backend": "pardiso"}),
-    ("PARDISO, analysis kept", {"backend": "pardiso"}),
+    ("PARDISO, with analysis", {"backend": "pardiso", "precision": "double"}),
+    ("PARDISO, analysis kept", {"backend": "pardiso", "precision": "double"}),
+    ("PARDISO mixed precision, with analysis", {"backend": "pardiso", "precision": "mixed"}),
+    ("PARDISO mixed precision, analysis kept", {"backend": "pardiso", "precision": "mixed"}),
 )
 
 

@@ -31,6 +31,10 @@ class KneeRunOptions:
     # the direct solver's library: "auto" (MKL's PARDISO on large tangents, the refined knee's,
     # where installed; else SuperLU), "pardiso" or "superlu" (fe/linear/direct.py)
     direct_backend: str = "auto"
+    # PARDISO's factor: "mixed" (float32, each answer refined in float64 to 1e-10 of its
+    # right-hand side; on the refined knee's loaded tangents half the factorisation time) or
+    # "double" (fe/linear/direct.py)
+    direct_precision: str = "mixed"
     # converged when the free residual is below atol (N) or rtol of the largest load or
     # reaction. Newton's residual stalls near 1e-5 of the load: the tangent leaves out how the
     # contact overlaps move as the surfaces slide (docs/contact.md)
@@ -518,7 +522,7 @@ class KneeRun:
 
 def _linear_options(options: KneeRunOptions) -> dict:
     if options.linear == "direct":
-        return {"ordering": options.ordering, "backend": options.direct_backend}
+        return {"ordering": options.ordering, "backend": options.direct_backend, "precision": options.direct_precision}
     return {}
 
 

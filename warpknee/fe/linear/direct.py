@@ -13,6 +13,7 @@ from . import pardiso
 from .base import LinearSolver, LinearStats
 
 BACKENDS = ("auto", "pardiso", "superlu")
+PRECISIONS = ("mixed", "double")
 
 
 class DirectSolver(LinearSolver):
@@ -38,6 +39,19 @@ class DirectSolver(LinearSolver):
     solving by GMRES preconditioned with it was tried: the factorisation took as long (14.3 s)
     and GMRES then needed more than 40 iterations for a unit load on the free dofs, so
     non-symmetric tangents stay with the LU.
+
+    ``precision`` (PARDISO): "mixed" (the default) factorises in single precision and refines
+    each answer in double precision against the matrix itself, x += F^-1 (b - A x), until the
+    residual is below ``refine_tolerance`` of the right-hand side's; "double" factorises in
+    double precision. On the refined knee's loaded tangent at 75 % stance (222,114 dofs, LU of
+    173.5 million entries, one thread, two refined runs beside it) the single-precision factor
+    took 7.3 to 7.7 s against 14.5 s, and the residual went 5.0e-6, 2.2e-8, 5.0e-10, 1.0e-11
+    over the first four solves, each 0.2 s. Solving one load step from that state (its loads
+    times 1.02: 3 Newton iterations and a failed augmentation round of 9), the iterates had the
+    same residuals and the final states differed by 2.4e-10 mm; factorising took 118.6 against
+    231.2 s and the step 332 against 443 s. A matrix whose refinement stalls (a residual that
+    does not halve in a step) is factorised again in double precision, which is then used.
+    The simplified knee's tangents go to SuperLU, always in double precision.
 
     SuperLU:
 
@@ -71,9 +85,12 @@ class DirectSolver(LinearSolver):
 
     def __init__(self, ordering: str = "auto", diag_pivot_thresh: float = 0.01, symmetric: bool = True,
                  check_residual: float = 1e-6, nested_dissection_dofs: int = 100_000, backend: str = "auto",
-                 symmetric_tolerance: float = 1e-10, pardiso_dofs: int = 100_000) -> None:  # fmt: skip
+                 symmetric_tolerance: float = 1e-10, pardiso_dofs: int = 100_000, precision: str = "mixed",
+                 refine_tolerance: float = 1e-10, refine_steps: int = 10) -> None:  # fmt: skip
         if backend not in BACKENDS:
             raise ValueError(f"unknown direct-solver backend {backend!r} (expected one of {', '.join(BACKENDS)})")
+        if precision not in PRECISIONS:
+            raise ValueError(f"unknown direct-solver precision {precision!r} (expected one of {', '.join(PRECISIONS)})")
         if backend == "pardiso" and not pardiso.available():
             raise RuntimeError("backend 'pardiso' asked for, but MKL is not installed: pip install mkl")
         self.requested_backend = backend
@@ -95,6 +112,11 @@ class DirectSolver(LinearSolver):
         self.factorisations = 0
         self.factor_seconds = 0.0  # spent factorising, all factorisations
         self.last_fill = 0  # entries of L + U in the last factorisation
+        self.precision = precision
+        self.refine_tolerance = refine_tolerance
+        self.refine_steps = refine_steps
+        self.refinement_solves = 0  # solves with the single-precision factor beyond each answer's first
+        self.precision_fallbacks = 0  # matrices factorised again in double precision (refinement stalled)
 
     def backend_for(self, dofs: int) -> str:
         """The library a matrix of ``dofs`` unknowns is factorised with."""
@@ -152,11 +174,17 @@ class DirectSolver(LinearSolver):
         self.factor_seconds += time.perf_counter() - t0
         self.last_fill = int(self._lu.L.nnz + self._lu.U.nnz)
 
-    def _factor_pardiso(self) -> None:
+    def _factor_pardiso(self, precision: str | None = None) -> None:
+        """PARDISO's factorisation of the matrix, in ``precision`` ("single" or "double"; default
+        the one ``precision`` of the solver asks for)."""
         t0 = time.perf_counter()
         self._lu = None
-        if self._pardiso is None:
-            self._pardiso = pardiso.Pardiso()
+        precision = precision or ("single" if self.precision == "mixed" else "double")
+        if self._pardiso is None or self._pardiso.precision != precision:
+            # a new handle: its analysis is redone (a switch happens only where refinement stalled)
+            if self._pardiso is not None:
+                self._pardiso.release()
+            self._pardiso = pardiso.Pardiso(precision)
         try:
             self._pardiso.factor(*self._pattern.matrix(self._a, self.symmetric and self.is_symmetric()))
             self.last_fill = self._pardiso.fill
@@ -178,6 +206,8 @@ class DirectSolver(LinearSolver):
     def _lu_solve(self, rhs: np.ndarray) -> np.ndarray:
         """The factorised matrix's inverse applied to ``rhs`` (in the original dof order)."""
         if self._lu is None:  # PARDISO's factorisation
+            if self._pardiso.precision == "single":
+                return self._refined_solve(rhs)
             return self._pardiso.solve(rhs)
         perm = self._factored_perm
         if perm is None:
@@ -185,6 +215,32 @@ class DirectSolver(LinearSolver):
         x = np.empty_like(rhs)
         x[perm] = self._lu.solve(rhs[perm])
         return x
+
+    def _refined_solve(self, rhs: np.ndarray) -> np.ndarray:
+        """The single-precision factor's answer refined in double precision against the matrix:
+        until the residual is below ``refine_tolerance`` of ``rhs``. Where a step fails to halve
+        the residual (or ``refine_steps`` are spent), the matrix is factorised again in double
+        precision and solved directly."""
+        a, solve = self._a, self._pardiso.solve
+        scale = max(float(np.linalg.norm(rhs)), 1e-300)
+        x = solve(rhs)
+        r = rhs - a @ x
+        last = float(np.linalg.norm(r))
+        for _ in range(self.refine_steps):
+            if last <= self.refine_tolerance * scale:
+                return x
+            x = x + solve(r)
+            self.refinement_solves += 1
+            r = rhs - a @ x
+            now = float(np.linalg.norm(r))
+            if not now <= 0.5 * last:
+                break
+            last = now
+        if last <= self.refine_tolerance * scale:
+            return x
+        self.precision_fallbacks += 1
+        self._factor_pardiso("double")  # counted in factor_seconds
+        return self._pardiso.solve(rhs)
 
     def solve(self, b: wp.array, x: wp.array) -> LinearStats:
         t0 = time.perf_counter()

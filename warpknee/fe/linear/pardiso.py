@@ -80,15 +80,27 @@ class PardisoError(RuntimeError):
         super().__init__(f"PARDISO phase {phase} failed: error {code} ({self.MEANINGS.get(code, 'unknown')})")
 
 
+PRECISIONS = ("double", "single")
+
+
 class Pardiso:
     """One matrix's PARDISO factorisation. ``factor(a)`` with a square scipy sparse matrix, then
     ``solve(rhs)`` with one or several right-hand sides (columns); ``release()`` frees MKL's
-    memory (also done when the object is collected)."""
+    memory (also done when the object is collected).
 
-    def __init__(self) -> None:
+    ``precision``: "double", or "single" (iparm 28: the matrix, the right-hand sides and the
+    factor in float32). A single-precision factor takes half the memory and, on the refined
+    knee's loaded tangent, half the time; its answers are accurate to about 1e-6 only, so the
+    direct solver refines them in double precision (``DirectSolver``, precision "mixed")."""
+
+    def __init__(self, precision: str = "double") -> None:
+        if precision not in PRECISIONS:
+            raise ValueError(f"unknown PARDISO precision {precision!r} (expected one of {', '.join(PRECISIONS)})")
         lib = _load()
         if lib is None:
             raise RuntimeError("MKL's PARDISO is not installed: pip install mkl")
+        self.precision = precision
+        self._dtype = np.float32 if precision == "single" else np.float64
         self._fn = lib.pardiso
         self._pt = np.zeros(64, dtype=np.int64)  # PARDISO's internal handle; zero before the first call
         self._iparm = np.zeros(64, dtype=np.int32)
@@ -112,6 +124,12 @@ class Pardiso:
         ip[17] = -1  # report the factor's nonzeros
         ip[20] = 1  # Bunch-Kaufman 1x1 and 2x2 pivots
         ip[34] = 1  # zero-based indices
+        if self.precision == "single":
+            ip[27] = 1  # float32 matrix, right-hand sides and factor
+            # pivots below 1e-6 of the norm perturbed (1e-13 is under float32's resolution), and
+            # no refinement here: it would be in single precision too; the caller refines in double
+            ip[9] = 6
+            ip[7] = 0
 
     def _call(self, phase: int, a: sp.csr_matrix | None, b: np.ndarray | None = None) -> np.ndarray | None:
         i32 = ctypes.c_int32
@@ -120,10 +138,10 @@ class Pardiso:
         err = i32(0)
         x = None
         if b is not None:
-            b = np.asfortranarray(b, dtype=np.float64)
+            b = np.asfortranarray(b, dtype=self._dtype)
             x = np.zeros_like(b, order="F")
         indptr, indices = self._pattern if self._pattern is not None else (np.zeros(1, np.int32),) * 2
-        data = a.data if a is not None else np.zeros(0)
+        data = a.data if a is not None else np.zeros(0, dtype=self._dtype)
         pt = self._pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64))
         ip = self._iparm.ctypes.data_as(ctypes.POINTER(i32))
         null = ctypes.POINTER(i32)()
@@ -145,20 +163,21 @@ class Pardiso:
         same = (self._pattern is not None and mtype == self._mtype and indptr.size == self._pattern[0].size
                 and indices.size == self._pattern[1].size and np.array_equal(indptr, self._pattern[0])
                 and np.array_equal(indices, self._pattern[1]))  # fmt: skip
+        # the values in the factor's precision; PARDISO reads them again when it solves, so kept
+        values = sp.csr_matrix((np.ascontiguousarray(m.data, dtype=self._dtype), m.indices, m.indptr), shape=m.shape)
         if not same:
             self.release()
             self._mtype = mtype
             self._defaults(mtype)
             self._pattern = (indptr.copy(), indices.copy())
-            self._call(11, m)
+            self._call(11, values)
             self.analyses += 1
-        m.data = np.ascontiguousarray(m.data, dtype=np.float64)
-        self._matrix = m
-        self._call(22, m)
+        self._matrix = values
+        self._call(22, values)
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        """The factorised matrix's inverse applied to ``rhs`` (n or n x k)."""
-        return np.ascontiguousarray(self._call(33, self._matrix, rhs))
+        """The factorised matrix's inverse applied to ``rhs`` (n or n x k), in float64."""
+        return np.ascontiguousarray(self._call(33, self._matrix, rhs), dtype=np.float64)
 
     @property
     def fill(self) -> int:
