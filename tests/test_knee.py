@@ -233,8 +233,10 @@ def test_the_knee_runs_with_any_hexahedron_blend():
 def test_the_traverse_reaches_the_equilibrium_load_control_reaches():
     """``KneeRun.traverse`` (re-anchored springs over pseudo-time, for levels load control cannot
     reach) ends where load control and the springs' release end: the reduced knee at 300 N
-    axial, the tibia's translation within 0.05 mm and its rotations within 0.2 degrees; every
-    traverse solve is stabilised and the springs end released."""
+    axial, the tibia's translation within 0.05 mm and its rotations within 0.2 degrees; the
+    springs end released. Every traverse solve is stabilised and keeps the contact multipliers
+    as they are (no augmented-Lagrangian round), except a last one at the state reached, which
+    closes the gaps where they exceed the tolerance."""
     from warpknee.studies.knee_state import KneeRun, KneeRunOptions
 
     knee = _reduced()
@@ -246,7 +248,11 @@ def test_the_traverse_reaches_the_equilibrium_load_control_reaches():
         if traverse:
             first = len(run.log)
             assert run.traverse("300 N", target, 2) >= 1
-            assert all(e.get("stabilised") for e in run.log[first:])
+            passes = [e for e in run.log[first:] if e.get("stabilised")]
+            closing = [e for e in run.log[first:] if not e.get("stabilised")]
+            assert passes and all(e["augmentations"] == 0 for e in passes)
+            assert len(closing) <= 1 and all(e["gaps_closed"] and e is run.log[-1] for e in closing)
+            assert run.solver.options.augment
         else:
             run.reach_released("300 N", target, 2)
         assert run.springs_released()
@@ -255,6 +261,28 @@ def test_the_traverse_reaches_the_equilibrium_load_control_reaches():
         ends.append((u[lay.translation_node("tibia")].copy(), np.degrees(u[lay.rotation_node("tibia")])))
     (t0, r0), (t1, r1) = ends
     assert np.abs(t1 - t0).max() < 0.05 and np.abs(r1 - r0).max() < 0.2, ends
+
+
+def test_close_gaps_augments_a_state_solved_with_its_multipliers_held():
+    """A level solved without augmented-Lagrangian rounds (``NewtonOptions.augment`` off, as a
+    traverse's passes are) penetrates beyond the gap tolerance; ``close_gaps`` solves it again
+    with the rounds on, which brings the penetration within it, and a state within it is left
+    alone (no solve)."""
+    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+
+    run = KneeRun.start(_reduced(), KneeRunOptions())
+    run.solve("prestrain", run.loads(axial_N=20.0), 4)
+    target = run.loads(axial_N=300.0)
+    run.solver.options.augment = False
+    run.solve("300 N, multipliers held", target, 2)
+    run.solver.options.augment = True
+    prob = run.layout.problem
+    assert run.log[-1]["augmentations"] == 0 and prob.penetrating()
+    held = prob.contact.penetration()
+    assert run.close_gaps("300 N", target) == 1
+    assert run.log[-1]["gaps_closed"] and run.log[-1]["augmentations"] >= 1
+    assert not prob.penetrating() and prob.contact.penetration() < held
+    assert run.close_gaps("300 N", target) == 0
 
 
 def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):

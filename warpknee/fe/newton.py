@@ -41,6 +41,9 @@ class NewtonOptions:
     # the increments before it are a path to the step's end, and for frictionless elastic
     # contact their gaps need not be closed to the tolerance (each round costs Newton iterations)
     augment_each_increment: bool = True
+    # False: no augmented-Lagrangian rounds at all, the contact multipliers stay as they are (a
+    # path of intermediate states, such as a traverse's passes, whose gaps are closed after it)
+    augment: bool = True
     # Newton iterations an augmentation round may take before it is given up (the state and
     # multipliers before it kept); None: max_iterations
     augment_max_iterations: int | None = None
@@ -396,7 +399,7 @@ class NewtonSolver:
             rounds = 0
             saved = self._multipliers()
             last = t >= 1.0 - 1e-12
-            while (last or opt.augment_each_increment) and self.problem_augments(rounds):
+            while opt.augment and (last or opt.augment_each_increment) and self.problem_augments(rounds):
                 # augmented Lagrangian: same load, updated contact multipliers
                 rounds += 1
                 try:

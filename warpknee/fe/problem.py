@@ -217,12 +217,17 @@ class StaticProblem:
         updated (the increment must be solved again)."""
         if self.contact is None:
             return False
-        opts = [pair.options for pair in self.contact.pairs]
-        tol = min(o.gap_tolerance for o in opts)
-        if round_ >= max(o.max_augmentations for o in opts) or self.contact.penetration() <= tol:
+        if round_ >= max(pair.options.max_augmentations for pair in self.contact.pairs) or not self.penetrating():
             return False
         self.contact.augment()
         return True
+
+    def penetrating(self) -> bool:
+        """Whether the largest penetration at the last evaluation exceeds the pairs' gap
+        tolerance (mm): an augmented-Lagrangian round would update the multipliers."""
+        if self.contact is None:
+            return False
+        return self.contact.penetration() > min(pair.options.gap_tolerance for pair in self.contact.pairs)
 
     def zero_loads(self) -> LoadState:
         return LoadState(np.zeros((self.n, 3)), np.zeros((self.n, 3)), np.zeros(len(self.faces)))

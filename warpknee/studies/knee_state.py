@@ -274,6 +274,12 @@ class KneeRun:
                        for f, m in prob.spring_loads(self.solver.u).values())  # fmt: skip
 
         scale, solves, reached, last = 1.0, 0, False, np.inf
+        newton = self.solver.options
+        # the passes are a path: their contact multipliers stay as they are, and the gaps are
+        # closed once, at the state the traverse reaches (``close_gaps``). On the refined knee
+        # at 75 % stance a pass spent 2 to 5 Newton iterations and then 300 s or more in an
+        # augmentation round, pass after pass
+        augment, newton.augment = newton.augment, False
         try:
             for _ in range(o.traverse_passes):
                 dissipated = prob.spring_energy(self.solver.u)
@@ -292,15 +298,31 @@ class KneeRun:
                 solves, reached = solves + 1, True
                 now = unbalanced()
                 if now <= 1.0:
-                    return solves
+                    break
                 if now > 0.5 * last:
                     scale = max(0.5 * scale, floor)
                 last = now
-            raise ConvergenceError(f"the springs still carry load after {o.traverse_passes} re-anchoring passes")
+            else:
+                raise ConvergenceError(f"the springs still carry load after {o.traverse_passes} re-anchoring passes")
         except STEP_FAILURES as exc:
             raise ConvergenceError(f"{failure}; then traversed with re-anchored springs: {exc}") from None
         finally:
+            newton.augment = augment
             prob.set_springs(nominal, self.solver.u)
+        return solves + self.close_gaps(f"{name} (stabilised {solves})", target)
+
+    def close_gaps(self, name: str, target) -> int:
+        """Where the state penetrates beyond the gap tolerance, solve ``target`` again from it with
+        the augmented-Lagrangian rounds on (a round that fails keeps the state before it, as in
+        any step). Returns the solves logged (0 or 1)."""
+        if not self.solver.options.augment or not self.layout.problem.penetrating():
+            return 0
+        try:
+            self.solve(f"{name}, gaps closed", target)
+        except STEP_FAILURES:
+            pass  # the state reached is an equilibrium of the target: it is kept, its gaps as they are
+        self.log[-1]["gaps_closed"] = True
+        return 1
 
     def settle(self, name: str, target) -> int:
         """Release the stabilising springs from a converged level: re-anchor them at the state,
