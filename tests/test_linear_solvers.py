@@ -219,7 +219,8 @@ def test_mixed_precision_refines_the_single_factor_to_the_double_answer(rng):
 def test_a_stalled_refinement_factorises_in_double_precision(rng):
     """Where the single-precision factor cannot refine the answer (here: ill-conditioned
     beyond float32, a diagonal spanning 1e-12 to 1), the matrix is factorised again in double
-    precision and its answer is the double factor's."""
+    precision and its answer is the double factor's; the solver's later factorisations stay in
+    double precision."""
     import scipy.sparse as sp
 
     a = _tangent(1.0)
@@ -231,6 +232,8 @@ def test_a_stalled_refinement_factorises_in_double_precision(rng):
     x, stats, solver = _solve_direct(m, b, backend="pardiso")
     assert solver.precision_fallbacks == 1 and solver._pardiso.precision == "double"
     assert np.array_equal(x, x_double)
+    solver.setup(_Csr(a))  # the next tangent: factorised in double precision at once
+    assert solver._pardiso.precision == "double" and solver.precision_fallbacks == 1
     with pytest.raises(ValueError, match="unknown direct-solver precision 'half'"):
         _solve_direct(a, b, backend="pardiso", precision="half")
 

@@ -50,7 +50,8 @@ class DirectSolver(LinearSolver):
     times 1.02: 3 Newton iterations and a failed augmentation round of 9), the iterates had the
     same residuals and the final states differed by 2.4e-10 mm; factorising took 118.6 against
     231.2 s and the step 332 against 443 s. A matrix whose refinement stalls (a residual that
-    does not halve in a step) is factorised again in double precision, which is then used.
+    does not halve in a step) is factorised again in double precision, which is then used,
+    and so are the solver's later factorisations.
     The simplified knee's tangents go to SuperLU, always in double precision.
 
     SuperLU:
@@ -179,9 +180,12 @@ class DirectSolver(LinearSolver):
         the one ``precision`` of the solver asks for)."""
         t0 = time.perf_counter()
         self._lu = None
-        precision = precision or ("single" if self.precision == "mixed" else "double")
+        # after a stalled refinement the factor stays float64: the next tangents are much like
+        # this one, and switching back would redo the analysis and a wasted float32 factor each time
+        mixed = self.precision == "mixed" and self.precision_fallbacks == 0
+        precision = precision or ("single" if mixed else "double")
         if self._pardiso is None or self._pardiso.precision != precision:
-            # a new handle: its analysis is redone (a switch happens only where refinement stalled)
+            # a new handle: its analysis is redone
             if self._pardiso is not None:
                 self._pardiso.release()
             self._pardiso = pardiso.Pardiso(precision)
