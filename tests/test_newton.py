@@ -258,3 +258,31 @@ def test_stalled_compares_the_window_with_the_best_before_it():
     assert stalled([1.0, 0.5, 0.5, 0.5, 0.5], 3, 0.9)
     assert not stalled([1.0, 0.5, 0.5, 0.5, 0.44], 3, 0.9)  # 12 % below the best: progress
     assert not stalled([1.0, 2.0, 2.0, 2.0, 2.0], 0, 0.9)  # off
+
+
+def test_a_step_with_nothing_to_ramp_fails_without_repeating_itself():
+    """A state solved again with the loads it has (``LoadState.same_as``: a re-anchored spring, a
+    gap to close, a tighter tolerance) poses the whole problem in every increment: when it fails
+    the step stops at once, saying so, instead of cutting back to the same problem; a step
+    that does ramp its loads still cuts back."""
+    from warpknee.fe.newton import ConvergenceError
+
+    mesh, top, fixed = _block()
+    solver = make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
+    target = solver.problem.zero_loads()
+    target.displacement[top] = [0.25, 0.0, -0.2]
+    solver.run_step("crush and shear", target)
+    assert solver.loads.same_as(target) and not solver.problem.zero_loads().same_as(target)
+    converged = solver.u.copy()
+    solver.u = converged + 0.02 * np.where(solver.free, 1.0, 0.0)  # off the equilibrium
+    solver.options.max_iterations = 1
+    iterations = []
+    solver.on_iteration = lambda t, it, r, lin: iterations.append(t)
+    with pytest.raises(ConvergenceError, match="with loads that do not change along it"):
+        solver.run_step("again", target)
+    assert iterations == [1.0]  # one increment, not max_cutbacks + 1 of them
+    solver.u, solver.loads, iterations[:] = np.zeros_like(converged), solver.problem.zero_loads(), []
+    solver.options.max_cutbacks = 2
+    with pytest.raises(ConvergenceError, match="at load factor"):
+        solver.run_step("crush and shear in one iteration", target)
+    assert iterations == [1.0, 0.5, 0.25]

@@ -234,3 +234,50 @@ def test_newton_krylov_restores_quadratic_convergence_of_the_symmetrised_tangent
     free = nk.free
     change = (nk.u - u0)[free]
     assert np.abs(du[free] - change).max() < 1e-3 * np.abs(change).max()
+
+
+def test_held_spring_loads_are_released_along_a_step_and_fold_into_the_anchors():
+    """``StaticProblem.hold_spring_loads`` and ``fold_held_loads`` against the closed form of a
+    weight hung from a cord (linear range, F = k (eps - e_t / 2)) and a grounded spring k_s
+    anchored d_a below the reference: 2000 (eps - 0.03) + k_s (l0 (1 + eps) - 20 - d_a) = F.
+    Loaded with the spring anchored at the reference (d_a = 0), then re-anchored at that state
+    d1 with its load held: the residual is unchanged at ``spring_hold`` 1; released to 0, the
+    spring acts from d_a = d1; stopped at a share s, it acts from (1 - s) d1, and folding that
+    share into the anchor leaves the same state an equilibrium with nothing held."""
+    bodies = [RigidBody("ground", (0.0, 0.0, 0.0)), RigidBody("weight", (0.0, -20.0, 0.0))]
+    lig = LigamentBundle("cord", ((BodyPoint("ground", (0.0, 0.0, 0.0)), BodyPoint("weight", (0.0, -20.0, 0.0))),),
+                         stiffness=2000.0, reference_strain=0.02)  # fmt: skip
+    k_s, force, l0 = 40.0, 300.0, 20.0 / 1.02
+    layout = build_problem(EMPTY, [], "cpu", bodies=bodies, ligaments=[lig], body_springs={"weight": (k_s, 0.0)},
+                           body_fixed={"ground": ([0, 1, 2], [0, 1, 2]), "weight": ([0, 2], [0, 1, 2])})  # fmt: skip
+    prob, solver = layout.problem, _newton(layout)
+    t = layout.translation_node("weight")
+
+    def travel(anchor_travel: float) -> float:  # the weight's drop d (mm)
+        eps = (force + 60.0 - k_s * (l0 - 20.0 - anchor_travel)) / (2000.0 + k_s * l0)
+        return l0 * (1.0 + eps) - 20.0
+
+    target = prob.zero_loads()
+    target.force[t, 1] = -force
+    solver.run_step("hang", target, increments=2)
+    d1 = -solver.u[t, 1]
+    assert d1 == pytest.approx(travel(0.0), rel=1e-10)
+    before = solver.last.residual.copy()
+    prob.hold_spring_loads(solver.u)
+    held = target.copy()
+    held.spring_hold = 1.0
+    assert prob.evaluate(solver.u, held, want_tangent=False).residual == pytest.approx(before, abs=1e-9)
+    solver.loads = held
+    partial = target.copy()
+    partial.spring_hold = 0.4
+    solver.run_step("release 60 %", partial)
+    assert -solver.u[t, 1] == pytest.approx(travel(0.6 * d1), rel=1e-10)
+    prob.fold_held_loads(0.4, solver.u)
+    after = prob.evaluate(solver.u, target, want_tangent=False)
+    assert np.abs(after.residual[solver.free]).max() < 1e-8 * force
+    ((spring_force, _),) = prob.spring_loads(solver.u).values()
+    assert spring_force[1] == pytest.approx(-k_s * (-solver.u[t, 1] - 0.6 * d1), rel=1e-10)
+    prob.hold_spring_loads(solver.u)
+    solver.loads = held
+    solver.run_step("release the rest", target)
+    assert -solver.u[t, 1] == pytest.approx(travel(travel(0.6 * d1)), rel=1e-10)

@@ -377,6 +377,10 @@ class NewtonSolver:
         done, dt = 0.0, 1.0 / max(1, int(increments))
         nominal = dt
         easy = 0
+        # a step whose loads do not change along it (a state solved again: springs re-anchored
+        # at once, gaps closed, a tighter tolerance) poses the whole problem in every increment,
+        # so a cutback would only repeat the increment that failed
+        nothing_ramped = start.same_as(target)
         while done < 1.0 - 1e-12:
             dt = min(dt, 1.0 - done)
             t = done + dt
@@ -385,14 +389,15 @@ class NewtonSolver:
             except _IncrementFailed as exc:
                 stats.failed_iterations += exc.iterations
                 stats.cutbacks += 1
-                if stats.cutbacks > opt.max_cutbacks or dt / 2 < opt.min_increment:
+                if stats.cutbacks > opt.max_cutbacks or dt / 2 < opt.min_increment or nothing_ramped:
                     stats.seconds = time.perf_counter() - t0
+                    where = "with loads that do not change along it" if nothing_ramped else f"at load factor {t:.4f}"
                     if exc.inverted is not None:
                         e, j = exc.inverted
                         raise InvertedElementError(
-                            e, self.problem.solid.mesh.centroids()[e], j, f"in step {name!r} at load factor {t:.4f}"
+                            e, self.problem.solid.mesh.centroids()[e], j, f"in step {name!r} {where}"
                         ) from None
-                    raise ConvergenceError(f"step {name!r} failed at load factor {t:.4f}: {exc}") from None
+                    raise ConvergenceError(f"step {name!r} failed {where}: {exc}") from None
                 dt /= 2
                 easy = 0
                 continue
