@@ -33,13 +33,9 @@ class LoadState:
     force: np.ndarray
     pressure: np.ndarray
     prestrain: float = 1.0  # share of the ligaments' reference strains applied (0 ... 1)
-    # share of the stabilising springs' held loads still applied (StaticProblem.hold_spring_loads;
-    # 0 ... 1): a step from 1 to 0 releases them gradually, where re-anchoring drops them at once
-    spring_hold: float = 0.0
 
     def copy(self) -> LoadState:
-        return LoadState(self.displacement.copy(), self.force.copy(), self.pressure.copy(), self.prestrain,
-                         self.spring_hold)  # fmt: skip
+        return LoadState(self.displacement.copy(), self.force.copy(), self.pressure.copy(), self.prestrain)
 
     def blend(self, other: LoadState, t: float) -> LoadState:
         """(1 - t) self + t other."""
@@ -48,15 +44,13 @@ class LoadState:
             (1 - t) * self.force + t * other.force,
             (1 - t) * self.pressure + t * other.pressure,
             (1 - t) * self.prestrain + t * other.prestrain,
-            (1 - t) * self.spring_hold + t * other.spring_hold,
         )
 
     def same_as(self, other: LoadState) -> bool:
         """Whether every ramped value equals ``other``'s: a step between the two has nothing to
         ramp, and each of its increments is the whole problem."""
-        return (self.prestrain == other.prestrain and self.spring_hold == other.spring_hold
-                and np.array_equal(self.displacement, other.displacement) and np.array_equal(self.force, other.force)
-                and np.array_equal(self.pressure, other.pressure))  # fmt: skip
+        same = self.prestrain == other.prestrain and np.array_equal(self.displacement, other.displacement)
+        return same and np.array_equal(self.force, other.force) and np.array_equal(self.pressure, other.pressure)
 
 
 @dataclass
@@ -184,8 +178,6 @@ class StaticProblem:
                     self._spring_k = np.array(k, dtype=float)
                     # where each spring is unstretched (mm, rad): the reference state unless re-anchored
                     self._spring_anchor = np.zeros((len(nodes), 3))
-                    # loads the springs carried when last re-anchored gradually (hold_spring_loads)
-                    self._spring_held = np.zeros((len(nodes), 3))
                 self._spring_diag = wp.array(np.searchsorted(keys, nodes * self.n + nodes).astype(np.int32),
                                              dtype=wp.int32, device=self.device)  # fmt: skip
                 eye = np.eye(3)[None] * self._spring_k[:, None, None]
@@ -357,8 +349,6 @@ class StaticProblem:
                       device=self.device)  # fmt: skip
         if self.body_springs:
             internal[self._spring_nodes] += self._spring_k[:, None] * (u[self._spring_nodes] - self._spring_anchor)
-            if loads.spring_hold:
-                internal[self._spring_nodes] += loads.spring_hold * self._spring_held  # constant: no tangent
             if want_tangent:
                 inputs = [self._spring_diag, self._spring_blocks, self.matrix.values]
                 wp.launch(ks.add_blocks, dim=len(self._spring_nodes), inputs=inputs, device=self.device)
@@ -413,7 +403,6 @@ class StaticProblem:
     def restore_springs(self, state: tuple[np.ndarray, np.ndarray]) -> None:
         if self.body_springs:
             self._spring_k, self._spring_anchor = state[0].copy(), state[1].copy()
-            self._spring_held = np.zeros_like(self._spring_anchor)
             self._spring_blocks.assign(np.eye(3)[None] * self._spring_k[:, None, None])
 
     def anchor_springs(self, u: np.ndarray) -> None:
@@ -423,27 +412,3 @@ class StaticProblem:
         its trochlea in flexion)."""
         if self.body_springs:
             self._spring_anchor = u[self._spring_nodes].copy()
-
-    def hold_spring_loads(self, u: np.ndarray) -> None:
-        """Anchor the springs at ``u`` (``anchor_springs``) and keep the loads they carried there
-        as a separate constant term, applied with the share ``LoadState.spring_hold``: at
-        ``u`` with a share of 1 the residual is what it was, and a step to a share of 0
-        releases the loads gradually, so that load control and its cutbacks act on the
-        release. (Re-anchoring alone drops them at once: a body that only the springs held
-        then has the whole load to find its way from, and a cutback repeats the same problem.)
-        ``fold_held_loads`` ends it."""
-        if self.body_springs:
-            self._spring_held = self._spring_k[:, None] * (u[self._spring_nodes] - self._spring_anchor)
-            self.anchor_springs(u)
-
-    def fold_held_loads(self, share: float, u: np.ndarray) -> None:
-        """Move ``share`` of the held loads into the springs themselves (their anchors shift, so
-        that at ``u`` they carry what they carried with that share held) and hold nothing more:
-        the state a step left at ``spring_hold = share`` is then an equilibrium of loads with
-        ``spring_hold`` 0."""
-        if self.body_springs:
-            carried = self._spring_k[:, None] * (u[self._spring_nodes] - self._spring_anchor)
-            carried = carried + share * self._spring_held
-            self._spring_held = np.zeros_like(self._spring_held)
-            k = np.where(self._spring_k > 0, self._spring_k, np.inf)[:, None]
-            self._spring_anchor = u[self._spring_nodes] - carried / k

@@ -163,25 +163,6 @@ class KneeRun:
         self._solved()
         return stats
 
-    def solve_releasing(self, name: str, target, increments: int = 1, stiffness: np.ndarray | None = None) -> StepStats:
-        """``solve`` with the stabilising springs re-anchored at the state (and given ``stiffness``,
-        N/mm and N mm/rad per spring, where given) and the loads they carried there released
-        along the step instead of at once (``StaticProblem.hold_spring_loads``): an increment
-        that fails is cut back to a part of the release. If the step fails, the state it
-        reached is kept, and what it had not released stays in the springs
-        (``fold_held_loads``): that state is an equilibrium of ``target``'s loads with them."""
-        prob, solver = self.layout.problem, self.solver
-        prob.hold_spring_loads(solver.u)
-        if stiffness is not None:
-            prob.set_springs(stiffness, solver.u)
-        solver.loads = solver.loads.copy()
-        solver.loads.spring_hold = 1.0
-        try:
-            return self.solve(name, target, increments)
-        finally:
-            prob.fold_held_loads(solver.loads.spring_hold, solver.u)
-            solver.loads.spring_hold = 0.0
-
     def _solved(self) -> None:
         if self.on_solve is not None:
             self.on_solve(self.log[-1])
@@ -271,11 +252,10 @@ class KneeRun:
         The springs of the free bodies are anchored at the state with ``traverse_stiffness``, so
         the stiffened problem has a nearby equilibrium; after each solve they are re-anchored and
         the bodies creep on towards where the knee alone is in equilibrium, which they have
-        reached when the springs carry under the settle thresholds. Each pass releases the loads
-        the re-anchored springs carried gradually (``solve_releasing``). A solve that fails (the
-        springs too soft for the knee's negative stiffness there) is retried from the state it
-        reached with springs four times stiffer; a pass whose unbalanced load fell by less than
-        half halves them (it crept too slowly). The energy the springs held before each re-anchoring,
+        reached when the springs carry under the settle thresholds. A solve that fails (the
+        springs too soft for the knee's negative stiffness there) is retried from the same state
+        with springs four times stiffer; a pass whose unbalanced load fell by less than half
+        halves them (it crept too slowly). The energy the springs held before each re-anchoring,
         which the traverse takes out of the system, is logged as ``dissipated_Nmm``. The springs
         then get their nominal stiffness back, still carrying the small loads left. Raises
         ConvergenceError after ``traverse_passes`` passes or at 1000 times the start stiffness.
@@ -300,16 +280,13 @@ class KneeRun:
         # at 75 % stance a pass spent 2 to 5 Newton iterations and then 300 s or more in an
         # augmentation round, pass after pass
         augment, newton.augment = newton.augment, False
-        # a pass that fails is retried with stiffer springs from the part of its release it
-        # reached: cheap to give up. With all 8 cutbacks, the refined 75 % instant's eighth pass
-        # spent 2,449 s before it failed
-        cutbacks, newton.max_cutbacks = newton.max_cutbacks, min(newton.max_cutbacks, o.traverse_after_cutbacks)
         try:
             for _ in range(o.traverse_passes):
                 dissipated = prob.spring_energy(self.solver.u)
+                prob.set_springs(scale * start, self.solver.u)
+                prob.anchor_springs(self.solver.u)
                 try:
-                    self.solve_releasing(f"{name} (stabilised {solves + 1})", target, 1 if reached else increments,
-                                         stiffness=scale * start)  # fmt: skip
+                    self.solve(f"{name} (stabilised {solves + 1})", target, 1 if reached else increments)
                 except STEP_FAILURES:
                     self.log[-1].update(stabilised=True, dissipated_Nmm=dissipated)
                     solves += 1
@@ -330,7 +307,7 @@ class KneeRun:
         except STEP_FAILURES as exc:
             raise ConvergenceError(f"{failure}; then traversed with re-anchored springs: {exc}") from None
         finally:
-            newton.augment, newton.max_cutbacks = augment, cutbacks
+            newton.augment = augment
             prob.set_springs(nominal, self.solver.u)
         return solves + self.close_gaps(f"{name} (stabilised {solves})", target)
 
@@ -353,9 +330,8 @@ class KneeRun:
         options' thresholds (or after ``settle_passes`` passes). A body that only the springs
         held along some direction (a patella sliding down its trochlea) then moves on to where
         the knee itself holds it. The springs get their stiffness back for the next step, still
-        carrying the small loads of the last pass, which are reported. Each pass releases the
-        loads the springs carried gradually (``solve_releasing``); one that fails keeps the part
-        of the release it reached. Returns the solves made (each logged)."""
+        carrying the small loads of the last pass, which are reported. A pass that fails leaves the
+        state of the one before. Returns the solves made (each logged)."""
         o, prob = self.options, self.layout.problem
         stiffness = prob.spring_stiffness()
         small = self.springs_released
@@ -367,12 +343,15 @@ class KneeRun:
         passes = 0
         try:
             while passes < o.settle_passes and not small():
+                before = prob.spring_state()
+                prob.anchor_springs(self.solver.u)
+                prob.scale_springs(0.1)
                 passes += 1
                 try:
-                    self.solve_releasing(f"{name} (settle {passes})", target, stiffness=0.1 * prob.spring_stiffness())
+                    self.solve(f"{name} (settle {passes})", target)
                 except STEP_FAILURES:
-                    # the level itself converged: keep the part of the release reached, the rest
-                    # still in the springs
+                    # the level itself converged: keep the state of the pass before, with its springs
+                    prob.restore_springs(before)
                     break
         finally:
             newton.max_cutbacks = cutbacks
