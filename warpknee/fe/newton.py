@@ -378,7 +378,7 @@ class NewtonSolver:
         nominal = dt
         easy = 0
         # a step whose loads do not change along it (a state solved again: springs re-anchored
-        # at once, gaps closed, a tighter tolerance) poses the whole problem in every increment,
+        # by a settle or traverse pass, gaps closed, a tighter tolerance) poses the whole problem in every increment,
         # so a cutback would only repeat the increment that failed
         nothing_ramped = start.same_as(target)
         while done < 1.0 - 1e-12:

@@ -331,15 +331,12 @@ class KneeRun:
         held along some direction (a patella sliding down its trochlea) then moves on to where
         the knee itself holds it. The springs get their stiffness back for the next step, still
         carrying the small loads of the last pass, which are reported. A pass that fails leaves the
-        state of the one before. Returns the solves made (each logged)."""
+        state of the one before; it fails at its first failed increment, since its loads are the
+        state's own (``NewtonSolver.run_step`` cuts back nothing then), and the level goes on with
+        ``traverse``. Returns the solves made (each logged)."""
         o, prob = self.options, self.layout.problem
         stiffness = prob.spring_stiffness()
         small = self.springs_released
-        newton = self.solver.options
-        cutbacks = newton.max_cutbacks
-        if o.traverse_passes > 0:
-            # a pass that fails is cheap to give up: the level goes on with ``traverse``
-            newton.max_cutbacks = min(cutbacks, o.traverse_after_cutbacks)
         passes = 0
         try:
             while passes < o.settle_passes and not small():
@@ -354,7 +351,6 @@ class KneeRun:
                     prob.restore_springs(before)
                     break
         finally:
-            newton.max_cutbacks = cutbacks
             prob.set_springs(stiffness, self.solver.u)
         return passes
 
