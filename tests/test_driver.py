@@ -20,7 +20,11 @@ from warpknee.driver import (
     next_relaxation,
 )
 from warpknee.gait.cohort import load_cohort
+from warpknee.geometry.knee.assemble import assemble
+from warpknee.geometry.knee.dimensions import KneeSpec
+from warpknee.knee import Knee
 from warpknee.studies.stance import checkpoint_file, instant_file, run_stance
+from warpknee.studies.warm_start import state_file
 
 
 class Interrupted(Exception):
@@ -597,3 +601,91 @@ def test_free_rotations_are_balanced_by_the_knee(knee, monkeypatch):
     moments = held.unbalanced_Nm()
     assert np.abs(moments[1:]).max() < 0.1
     assert abs(moments[0] - res.history[-1].unbalanced_Nm[0]) < 0.05
+
+
+def test_an_instant_started_from_its_own_final_state_is_already_balanced(study, knee, tmp_path):
+    """A finished instant keeps its final state (``instants/stance_PPP.state.npz``). Started from
+    it on the same mesh (``start_from``), the instant gets that state back: its first moments
+    are the finished ones, it converges at once and its results are the study's."""
+    out, reference, _ = study
+    ref = reference["instants"][0]
+    lines: list[str] = []
+    summary = run_stance(knee, "normal", [0.0], tmp_path, DriverOptions(mode="global"), progress=lines.append,
+                         figures=False, start_from=out)  # fmt: skip
+    inst = summary["instants"][0]
+    assert summary["meta"]["start_from"] == str(out)
+    assert any("starting from" in ln and "stance_000.0.state.npz" in ln for ln in lines), lines
+    assert inst["converged"] and inst["iterations"] == 1
+    assert inst["steps"][0]["step"] == "warm start" and inst["steps"][0]["largest_outside_natural"] < 1e-9
+    assert not any(s["step"].startswith(("prestrain", "rotate", "distal")) for s in inst["steps"])
+    np.testing.assert_allclose(inst["history"][0]["unbalanced_Nm"], ref["history"][-1]["unbalanced_Nm"], atol=2e-3)
+    for pair in ("tf_medial", "tf_lateral"):
+        assert inst["contact"][pair]["force_N"] == pytest.approx(ref["contact"][pair]["force_N"], rel=1e-3)
+    for name, force in ref["ligaments"].items():
+        assert inst["ligaments"][name] == pytest.approx(force, rel=1e-3, abs=0.05), name
+    assert inst["muscles"] == ref["muscles"]  # no muscle step was needed
+    assert state_file(tmp_path, 0.0).exists()  # and it keeps its own
+
+
+def test_a_start_from_another_computation_is_a_clear_error(study, knee, tmp_path):
+    """Before anything is solved: a start solved in another mode, or one that is missing, is
+    refused with the file and what differs."""
+    out, _, _ = study
+    with pytest.raises(ValueError, match=r"stance_000.0.state.npz: a state of another computation: mode 'global'"):
+        run_stance(knee, "normal", [0.0], tmp_path, DriverOptions(mode="local"), progress=lambda _: None,
+                   start_from=out)  # fmt: skip
+    with pytest.raises(FileNotFoundError, match=r"stance_005.0.state.npz: no final state to start from"):
+        run_stance(knee, "normal", [5.0], tmp_path, DriverOptions(mode="global"), progress=lambda _: None,
+                   start_from=out)  # fmt: skip
+    assert not (tmp_path / "summary.json").exists()
+
+
+def _finer(knee):
+    """The reduced knee's geometry meshed finer (2.4 against 3 mm in-plane)."""
+    spec = KneeSpec(replace(knee.spec.resolution, name="reduced-fine", element_size=2.4), knee.spec.dimensions)
+    mesh, info = assemble(spec)
+    return Knee._from_parts("reduced-fine", mesh, info, spec)
+
+
+def test_a_finer_mesh_started_from_the_coarse_solution_converges_near_it(study, knee, tmp_path):
+    """The reduced knee's heel strike started on a finer mesh of the same knee: the bodies'
+    poses copied, the deformation and the contact pressures interpolated, the muscle forces
+    applied. The finer knee balances the moments within two muscle iterations (its own path:
+    a prestrain, a rotation, the distal loads and three), with tibiofemoral forces and muscle
+    forces within a few per cent of the coarse knee's (the meshes differ)."""
+    out, reference, _ = study
+    ref = reference["instants"][0]
+    fine = _finer(knee)
+    assert fine.mesh.n_elements > 1.4 * knee.mesh.n_elements
+    summary = run_stance(fine, "normal", [0.0], tmp_path, DriverOptions(mode="global"), progress=lambda _: None,
+                         figures=False, start_from=out)  # fmt: skip
+    inst = summary["instants"][0]
+    assert inst["converged"] and inst["iterations"] <= 2 and inst["max_unbalanced_Nm"] < 0.1
+    assert inst["history"][0]["max_unbalanced_Nm"] < 0.2 * ref["history"][0]["max_unbalanced_Nm"]
+    # the menisci's wedges differ most between the meshes: nodes up to 1.5 elements outside
+    assert 0.0 < inst["steps"][0]["largest_outside_natural"] < 2.0
+    for pair in ("tf_medial", "tf_lateral"):
+        assert inst["contact"][pair]["force_N"] == pytest.approx(ref["contact"][pair]["force_N"], rel=0.05), pair
+    big = {n: f for n, f in ref["muscles"].items() if f > 20.0}
+    for name, force in big.items():
+        assert inst["muscles"][name] == pytest.approx(force, rel=0.1), name
+    assert sum(s.get("newton_iterations", 0) for s in inst["steps"]) < 20
+
+
+@pytest.mark.slow
+def test_a_warm_started_finer_mesh_reaches_the_equilibrium_of_its_own_path(study, knee, tmp_path):
+    """The finer mesh's heel strike solved along its own path (prestrain, rotation, loads, muscle
+    steps) and started from the coarse solution reach the same equilibrium: the forces agree
+    to the muscle iteration's tolerance (0.1 N m on the moments)."""
+    out, _, _ = study
+    fine = _finer(knee)
+    own = run_stance(fine, "normal", [0.0], tmp_path / "own", DriverOptions(mode="global"),
+                     progress=lambda _: None, figures=False)["instants"][0]  # fmt: skip
+    warm = run_stance(fine, "normal", [0.0], tmp_path / "warm", DriverOptions(mode="global"),
+                      progress=lambda _: None, figures=False, start_from=out)["instants"][0]  # fmt: skip
+    assert own["converged"] and warm["converged"]
+    for pair in ("tf_medial", "tf_lateral"):
+        assert warm["contact"][pair]["force_N"] == pytest.approx(own["contact"][pair]["force_N"], rel=0.02), pair
+    np.testing.assert_allclose(warm["tibia_translation_mm"], own["tibia_translation_mm"], atol=0.05)
+    for name, force in own["ligaments"].items():
+        assert warm["ligaments"][name] == pytest.approx(force, rel=0.05, abs=2.0), name

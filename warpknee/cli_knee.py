@@ -46,6 +46,10 @@ def add_commands(sub) -> None:
         action="store_true",
         help="keep the instants a previous run finished, go on from the last muscle step of an unfinished one",
     )
+    st.add_argument("--start-from", default=None, metavar="DIR",
+                    help="start each instant from the final state a finished stance run of the same cohort and "
+                         "options kept of it (DIR/instants/stance_PPP.state.npz), on another mesh of this knee: "
+                         "the refined knee from the simplified one's solution (docs/stance.md)")  # fmt: skip
     st.add_argument("--jobs", type=_jobs, default=1, metavar="N",
                     help="instants solved at once, each in its own process (default 1; up to the cores, "
                          "memory allowing: the refined knee takes a few GB per process)")  # fmt: skip
@@ -108,7 +112,8 @@ def _stance(args: argparse.Namespace) -> int:
     options = DriverOptions(mode=args.mode, run=run, adduction=args.adduction, internal_rotation=args.internal_rotation)
     knee = _knee(args.model, args.dimension)
     summary = run_stance(knee, args.cohort, instants, out, options, resume=args.resume,
-                         figures=not args.no_figures, verbose=args.verbose, jobs=args.jobs)  # fmt: skip
+                         figures=not args.no_figures, verbose=args.verbose, jobs=args.jobs,
+                         start_from=args.start_from)  # fmt: skip
     if args.json:
         print(json.dumps(summary, indent=2))
     failed = [i["stance_pct"] for i in summary["instants"] if not i["converged"]]

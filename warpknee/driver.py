@@ -30,6 +30,7 @@ from warpknee.msk.optimize import (
 )
 from warpknee.studies.knee_state import KneeRun, KneeRunOptions, arrays_state, state_arrays
 from warpknee.studies.results import instant_state
+from warpknee.studies.warm_start import WarmStart
 
 COMPONENTS = ("flexion", "adduction", "internal")
 
@@ -228,6 +229,7 @@ class InstantDriver:
         self.angles_rad = np.radians(np.array(self.pose.knee, dtype=float))
         self.forces_N = {m.name: 0.0 for m in self.muscles}
         self.optimizer_fallbacks = 0  # muscle problems SLSQP left to cvxpy/Clarabel
+        self.warm: WarmStart | None = None  # where ``solve`` started from, if not the reference state
 
     # -- loads ---------------------------------------------------------------------------------
     def loads(self, angles_rad: np.ndarray, distal: float, forces: dict[str, float], preload: float = 0.0):
@@ -393,7 +395,9 @@ class InstantDriver:
         return {"model": self.knee.name, "knee_fingerprint": self.knee.fingerprint(), "cohort": self.cohort.name,
                 "stance_pct": self.instant.stance_pct, "mode": o.mode, "tolerance_Nm": o.tolerance_Nm,
                 "adduction": o.adduction, "internal_rotation": o.internal_rotation,
-                "dofs": int(self.run.solver.u.size)}  # fmt: skip
+                "dofs": int(self.run.solver.u.size),
+                **({"warm_start": f"{self.warm.model} {self.warm.info['knee_fingerprint']}"}
+                   if self.warm is not None else {})}  # fmt: skip
 
     def _save(self, path, it: _Iteration, elapsed_s: float) -> None:
         """Write the iteration's state to ``path`` (a checkpoint), if one is asked for."""
@@ -421,7 +425,9 @@ class InstantDriver:
             return None
         arrays, info = read_checkpoint(path)
         mine = self._identity()
-        differ = [k for k in mine if info["identity"].get(k) != mine[k]]
+        # both ways: a checkpoint of a warm-started instant is not the plain instant's
+        keys = list(mine) + [k for k in info["identity"] if k not in mine]
+        differ = [k for k in keys if info["identity"].get(k) != mine.get(k)]
         if differ:
             raise ValueError(f"{path}: a checkpoint of another computation ({', '.join(differ)} differ); "
                              "remove it to start this instant afresh")  # fmt: skip
@@ -437,14 +443,19 @@ class InstantDriver:
             it.note = f"{it.note}; {part}" if it.note else part
         return it, float(info["elapsed_s"])
 
-    def solve(self, progress=None, start: dict | None = None, checkpoint=None) -> InstantResult:
+    def solve(self, progress=None, start: dict | None = None, checkpoint=None,
+              warm: WarmStart | None = None) -> InstantResult:  # fmt: skip
         """The instant's iteration; ``start``: a prestrained state (``state()`` of another
         instant's driver after its prestrain) to begin from instead of solving it again.
         ``checkpoint``: a file (``.npz``) to which the state is written after the prestrain,
         the rotation, the distal loads and every muscle step; if it exists, the instant goes on
-        from the state it holds, and the result is the uninterrupted one."""
+        from the state it holds, and the result is the uninterrupted one. ``warm``: the final
+        state of this instant solved on another mesh of the knee (``studies.warm_start``): the
+        prestrain, rotation and distal loads are replaced by one solve from that state, under
+        the loads of its muscle forces, and the muscle iteration goes on from there."""
         o = self.options
         self.prestrained = None
+        self.warm = warm
         t0 = time.perf_counter()
         say = progress or (lambda *_: None)
         zero = np.zeros(3)
@@ -455,10 +466,13 @@ class InstantDriver:
             if resumed is not None:
                 it, elapsed = resumed
                 t0 -= elapsed
-            for k, phase in enumerate(self._loading_phases(start)):
+            phases = self._loading_phases(start) if warm is None else [self._warm_phase(warm)]
+            for k, phase in enumerate(phases):
                 if k < it.loaded:
                     continue
-                phase()
+                applied = phase()
+                if applied is not None:  # the muscle forces the phase loaded the knee with
+                    it.all_forces = applied
                 it.loaded, it.logged = k + 1, len(self.run.log)
                 self._save(checkpoint, it, time.perf_counter() - t0)
             history, w = it.history, it.relaxation
@@ -526,6 +540,27 @@ class InstantDriver:
         return InstantResult(self.instant.stance_pct, self.cohort.name, o.mode, self.knee.name, converged, message,
                              history, muscles, state, wrench, list(self.run.log), wall, tuple(angles),
                              self.passive_path)  # fmt: skip
+
+    def _warm_phase(self, warm: WarmStart) -> Callable[[], dict[str, float]]:
+        """The loading phase of an instant started from ``warm``: its state carried onto this
+        knee (``WarmStart.state_on``), the stabilising springs anchored there, and the loads of
+        its muscle forces solved from it (``_solve``: where Newton cannot reach the equilibrium
+        from there, the bodies creep to it on re-anchored springs). Returns every muscle's force."""
+
+        def phase() -> dict[str, float]:
+            t0 = time.perf_counter()
+            forces = warm.muscles_N
+            self.forces_N = {m.name: float(forces.get(m.name, 0.0)) for m in self.muscles}
+            target = self.loads(self.angles_rad, 1.0, self.forces_N)
+            state, record = warm.state_on(self.run, target)
+            self.run.set_state(state)
+            self.run.layout.problem.anchor_springs(self.run.solver.u)
+            self.run.log.append({"step": "warm start", **record, "newton_iterations": 0,
+                                 "seconds": time.perf_counter() - t0})  # fmt: skip
+            self._solve("warm start", target, 0.0)
+            return {k: float(v) for k, v in forces.items()}
+
+        return phase
 
     def prestrain_state(self) -> dict | None:
         """Solve the ligament prestrain alone (METHOD 6 step 1) and return the state, for

@@ -6,8 +6,9 @@ one its summary goes to ``instants/stance_PPP.json`` and its fields to ``fields/
 and ``summary.json`` is rewritten, all atomically: an interrupted study keeps every finished
 instant, and ``resume=True`` continues without recomputing them. While an instant runs, its
 state after every muscle step is in ``instants/stance_PPP.partial.npz``: a resumed study goes
-on from there (a refined-knee instant can take longer than one sitting). Tables and figures are drawn
-from the summaries at the end.
+on from there (a refined-knee instant can take longer than one sitting). A finished instant keeps
+its final state in ``instants/stance_PPP.state.npz``, from which the same instant on another mesh
+of the knee can start (``start_from``). Tables and figures are drawn from the summaries at the end.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from warpknee.gait.cohort import Cohort, load_cohort
 from warpknee.knee import Knee
 from warpknee.report.atomic import write_json_atomic
 from warpknee.studies.knee_state import live_progress, verbose_progress
+from warpknee.studies.warm_start import WarmStart, state_file, write_final_state
 
 from .stance_report import stance_figures, stance_tables
 
@@ -64,13 +66,17 @@ def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
 
 def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: str | Path = "runs/stance",
                options: DriverOptions | None = None, resume: bool = False, progress: Callable[[str], None] = print,
-               figures: bool = True, verbose: bool = False, jobs: int = 1) -> dict:  # fmt: skip
+               figures: bool = True, verbose: bool = False, jobs: int = 1,
+               start_from: str | Path | None = None) -> dict:  # fmt: skip
     """Solve the instants (stance %); returns the summary (also in ``out/summary.json``).
     ``verbose``: a progress line for every FE solve too (its Newton iterations and seconds).
     ``jobs``: instants solved at once, each in its own process, after one shared prestrain
     (1: in turn, in this process). The instants are independent: the results are those of the
     study in turn, to the solver's tolerance. The workers are spawned, so a script that calls
-    this with ``jobs > 1`` must do so under ``if __name__ == "__main__":``."""
+    this with ``jobs > 1`` must do so under ``if __name__ == "__main__":``. ``start_from``: the
+    output folder of a stance run of the same cohort and options on another mesh of this knee
+    (the simplified one, for a refined study): each instant starts from the final state that
+    run kept of it (``studies.warm_start``) instead of from the reference state."""
     if jobs < 1:
         raise ValueError(f"stance: jobs must be at least 1, got {jobs}")
     out, began = Path(out), time.perf_counter()
@@ -80,6 +86,11 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
     for p in wanted:
         cohort.instant(p)  # a clear error now rather than after hours of work
     meta = _meta(knee, cohort, options)
+    if start_from is not None:
+        start_from = Path(start_from)
+        for p in wanted:  # every start read now: a clear error before hours of work
+            WarmStart.read(state_file(start_from, p), meta, p)
+        meta["start_from"] = str(start_from)
     done: dict[float, dict] = {}
     if resume:
         for p in wanted:
@@ -105,7 +116,7 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
 
     progress(f"stance: {cohort.name} cohort, {options.mode} mode, {knee.name} knee "
              f"({knee.mesh.n_elements:,} elements), instants {', '.join(f'{p:g}' for p in wanted)} %")  # fmt: skip
-    job = _InstantJob(knee, cohort, options, out, meta, resume, verbose, figures)
+    job = _InstantJob(knee, cohort, options, out, meta, resume, verbose, figures, start_from)
 
     def finished(p: float, record: dict) -> None:
         done[p] = record
@@ -155,6 +166,7 @@ class _InstantJob:
     resume: bool
     verbose: bool
     figures: bool
+    start_from: Path | None = None
 
     def solve(self, p: float, prestrained: dict | None, progress: Callable[[str], None],
               passive_start: dict | None = None) -> tuple[dict, dict | None, dict | None]:  # fmt: skip
@@ -185,10 +197,17 @@ class _InstantJob:
                                passive_start=passive_start)  # fmt: skip
         if partial.exists():
             progress(f"  {p:5.1f} %: going on from {partial}")
-        result = driver.solve(say, start=prestrained, checkpoint=partial)
+        warm = None
+        if self.start_from is not None:
+            warm = WarmStart.read(state_file(self.start_from, p), self.meta, p)
+            progress(f"  {p:5.1f} %: starting from {warm.path} ({warm.model} knee)")
+        result = driver.solve(say, start=None if warm else prestrained, checkpoint=partial, warm=warm)
         record = result.summary()
         if driver.run.solver.last is not None:
             from warpknee.deck.run import write_fields
+
+            # the final state, for the same instant on another mesh to start from
+            write_final_state(state_file(out, p), driver.run, record["muscles"], self.meta, p)
 
             prob = driver.run.layout.problem
             prob.u.assign(driver.run.solver.u)
@@ -250,7 +269,9 @@ def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress:
     others: their records are kept, and the first error is raised once all have ended."""
     workers = min(jobs, len(todo))
     prestrained = passive = None
-    if not job.resume or not all(checkpoint_file(job.out, p).exists() for p in todo):
+    # warm-started instants need no shared prestrain (each starts from its own state); nor do
+    # resumed ones that all have checkpoints
+    if job.start_from is None and (not job.resume or not all(checkpoint_file(job.out, p).exists() for p in todo)):
         t0 = time.perf_counter()
         # the prestrain is solved at the reference pose: whatever the instants' angles
         first = InstantDriver(job.knee, job.cohort, todo[0], prestrain_options(job.options))

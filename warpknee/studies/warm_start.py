@@ -1,0 +1,140 @@
+"""An instant's final state, kept beside its record, and the start it gives the same instant on
+another mesh of the same knee (``warpknee stance --start-from DIR``).
+
+The refined knee follows the simplified knee's path to within a few per cent (25 % of stance:
+the same muscle forces, contact forces and rotations to 1-4 %), but it walks that path at
+20-30 s a Newton iteration: the prestrain, the rotation and the first muscle step take hours.
+Started at the simplified knee's equilibrium instead (its bodies' poses copied, its
+deformation and contact pressures interpolated onto the refined mesh, its muscle forces
+applied), the refined knee only has to find the nearby equilibrium of its own mesh and the
+muscle iteration goes on from a small imbalance. The equilibrium found is the refined knee's
+own (the solve is the same, only its start differs); a knee with several equilibria under one
+load could be led to another one than the full path reaches, which the instant's record lets
+one check (``warm_start`` names where it started).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from warpknee.geometry.transfer import HexLocator, nearest_average
+from warpknee.report.checkpoint import read_checkpoint, write_checkpoint
+
+# what an instant's start must share with the instant it starts (the meta of the stance study)
+MATCHING = ("cohort", "mode", "tolerance_Nm", "adduction", "internal_rotation")
+
+
+def state_file(out: Path, pct: float) -> Path:
+    """Where a finished instant keeps its final state (for ``--start-from``)."""
+    return Path(out) / "instants" / f"stance_{pct:05.1f}.state.npz"
+
+
+def _passes(run) -> list:
+    contact = run.layout.problem.contact
+    return list(contact.passes) if contact is not None else []
+
+
+def write_final_state(path: Path, run, muscles_N: dict[str, float], meta: dict, stance_pct: float) -> None:
+    """Keep ``run``'s converged state at ``path``: the displacements of every node (the bodies'
+    translations and rotations included), the mesh they belong to, the contact multipliers with
+    their slave nodes' reference positions, and the muscle forces (N) that loaded it."""
+    mesh, rigid = run.knee.mesh, run.layout.rigid
+    parts = [n for n in mesh.element_sets if n != "all"]
+    arrays = {"u": run.solver.u, "points": mesh.points, "hexes": mesh.hexes, "body_centres": rigid.centres}
+    arrays.update({f"part_{i}": mesh.element_sets[name] for i, name in enumerate(parts)})
+    for i, p in enumerate(_passes(run)):
+        arrays[f"multiplier_{i}"] = p.multiplier.numpy()
+        arrays[f"slave_points_{i}"] = mesh.points[p.slave.nodes]
+    info = {"model": run.knee.name, "knee_fingerprint": run.knee.fingerprint(), "stance_pct": float(stance_pct),
+            "meta": {k: meta.get(k) for k in MATCHING}, "parts": parts,
+            "bodies": [b.name for b in rigid.bodies], "t_base": int(rigid.t_base), "r_base": int(rigid.r_base),
+            "passes": [[p.slave.name, p.master.name] for p in _passes(run)],
+            "muscles_N": {k: float(v) for k, v in muscles_N.items()}}  # fmt: skip
+    write_checkpoint(path, arrays, info)
+
+
+@dataclass
+class WarmStart:
+    """A finished instant's state (``write_final_state``), read to start an instant from."""
+
+    path: Path
+    arrays: dict[str, np.ndarray]
+    info: dict
+
+    @classmethod
+    def read(cls, path: str | Path, meta: dict, stance_pct: float) -> WarmStart:
+        """The state at ``path``; an error names the file and what differs where it was solved
+        for another cohort, mode, tolerance, angle options or instant than ``meta`` and
+        ``stance_pct`` say."""
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: no final state to start from (a stance run of this version "
+                                    "keeps one per finished instant; solve the instant there first)")  # fmt: skip
+        arrays, info = read_checkpoint(path)
+        kept = info.get("meta", {})
+        differ = [f"{k} {kept.get(k)!r} (here {meta.get(k)!r})" for k in MATCHING if kept.get(k) != meta.get(k)]
+        if abs(float(info.get("stance_pct", -1.0)) - float(stance_pct)) > 1e-9:
+            differ.append(f"stance_pct {info.get('stance_pct')!r} (here {stance_pct!r})")
+        if differ:
+            raise ValueError(f"{path}: a state of another computation: {', '.join(differ)}")
+        return cls(path, arrays, info)
+
+    @property
+    def model(self) -> str:
+        return str(self.info["model"])
+
+    @property
+    def muscles_N(self) -> dict[str, float]:
+        return dict(self.info["muscles_N"])
+
+    def state_on(self, run, loads) -> tuple[dict, dict]:
+        """The solver state (``KneeRun.set_state``'s) this start gives ``run``'s knee under
+        ``loads``, and what the transfer did (``record``): the bodies' translations and
+        rotations copied, every part's nodes interpolated from the same part of the source mesh
+        (slave nodes then follow their bodies), each contact pass's multipliers carried over
+        from the same pass by their slave nodes' positions."""
+        a, info = self.arrays, self.info
+        mesh, rigid = run.knee.mesh, run.layout.rigid
+        names = [b.name for b in rigid.bodies]
+        if names != info["bodies"] or not np.allclose(rigid.centres, a["body_centres"], atol=1e-6):
+            raise ValueError(f"{self.path}: its bodies ({', '.join(info['bodies'])}) or their reference points "
+                             f"differ from this knee's ({', '.join(names)}): not the same knee")  # fmt: skip
+        src_u = a["u"]
+        u = np.zeros_like(run.solver.u)
+        nb = len(names)
+        u[rigid.t_base : rigid.t_base + nb] = src_u[info["t_base"] : info["t_base"] + nb]
+        u[rigid.r_base : rigid.r_base + nb] = src_u[info["r_base"] : info["r_base"] + nb]
+        src_parts = {name: a[f"part_{i}"] for i, name in enumerate(info["parts"])}
+        n_src_mesh = len(a["points"])
+        done = np.zeros(mesh.n_nodes, dtype=bool)
+        outside = 0.0
+        for name, elements in mesh.element_sets.items():
+            if name == "all":
+                continue
+            if name not in src_parts:
+                raise ValueError(f"{self.path}: the part {name!r} is not in the mesh it was solved on "
+                                 f"(its parts: {', '.join(info['parts'])})")  # fmt: skip
+            nodes = np.unique(mesh.hexes[elements])
+            nodes = nodes[~done[nodes]]
+            if not nodes.size:  # all on parts done before (a shared boundary)
+                continue
+            locator = HexLocator(a["points"], a["hexes"][src_parts[name]])
+            at = locator.locate(mesh.points[nodes])
+            u[nodes] = locator.interpolate(src_u[:n_src_mesh], at)
+            done[nodes] = True
+            outside = max(outside, float(at.outside.max(initial=0.0)))
+        rigid.kinematics(u)  # slave nodes and muscle points from their bodies
+        multipliers = []
+        passes = [tuple(p) for p in info["passes"]]
+        for p in _passes(run):
+            key = (p.slave.name, p.master.name)
+            if key not in passes:
+                raise ValueError(f"{self.path}: no contact of {key[0]!r} on {key[1]!r} in the state it holds")
+            k = passes.index(key)
+            lam = nearest_average(a[f"slave_points_{k}"], a[f"multiplier_{k}"], mesh.points[p.slave.nodes])
+            multipliers.append(np.maximum(lam, 0.0))
+        record = {"from": str(self.path), "model": self.model, "largest_outside_natural": outside}
+        return {"u": u, "loads": loads.copy(), "multipliers": multipliers}, record
