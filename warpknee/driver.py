@@ -246,17 +246,19 @@ class InstantDriver:
         return t
 
     def _solve(self, name: str, target, change_N: float, change_deg: float = 0.0, at_least: int = 1,
-               least_share: float = 1.0) -> tuple[int, float]:  # fmt: skip
+               least_share: float = 1.0, traverse_first: bool = False) -> tuple[int, float]:  # fmt: skip
         """Reach ``target`` in increments of at most ``force_step_N`` and ``rotation_step_deg``.
         Where load control cannot, the free bodies creep on with re-anchored springs, and the
         springs are then released (``KneeRun.reach_released``), so the tibia and patella are
         held by the knee alone when the moments are read. A 2 N/mm spring left stretched by
         the tibia's 5 mm of travel carries 10 N; at 25 % stance it moved the first unbalanced
         moment by 0.8 N m. Where load control fails past ``least_share`` of the way, that
-        equilibrium is kept. Returns the solves made and the share of the step reached."""
+        equilibrium is kept; with ``traverse_first`` the bodies creep from the start
+        (``KneeRun.reach_released``). Returns the solves made and the share of the step reached."""
         o = self.options
         n = max(at_least, math.ceil(change_N / o.force_step_N), math.ceil(change_deg / o.rotation_step_deg))
-        solves, passes, share = self.run.reach_released(name, target, increments=n, least_share=least_share)
+        solves, passes, share = self.run.reach_released(name, target, increments=n, least_share=least_share,
+                                                        traverse_first=traverse_first)  # fmt: skip
         return solves + passes, share
 
     # -- the state's moments ------------------------------------------------------------------
@@ -543,9 +545,13 @@ class InstantDriver:
 
     def _warm_phase(self, warm: WarmStart) -> Callable[[], dict[str, float]]:
         """The loading phase of an instant started from ``warm``: its state carried onto this
-        knee (``WarmStart.state_on``), the stabilising springs anchored there, and the loads of
-        its muscle forces solved from it (``_solve``: where Newton cannot reach the equilibrium
-        from there, the bodies creep to it on re-anchored springs). Returns every muscle's force."""
+        knee (``WarmStart.state_on``), and the loads of its muscle forces solved from it, the
+        bodies creeping from there to this knee's equilibrium on re-anchored springs
+        (``_solve`` with ``traverse_first``): the first pass lets the deformation settle onto
+        this mesh with the bodies held near their carried-over pose. Started with the weak
+        springs alone, Newton sat on the tibia's rotation on the refined knee (30 iterations,
+        872 and 1,009 s, at 75 % and 25 % of stance from the simplified knee's states) before
+        the traverse took over. Returns every muscle's force."""
 
         def phase() -> dict[str, float]:
             t0 = time.perf_counter()
@@ -554,10 +560,9 @@ class InstantDriver:
             target = self.loads(self.angles_rad, 1.0, self.forces_N)
             state, record = warm.state_on(self.run, target)
             self.run.set_state(state)
-            self.run.layout.problem.anchor_springs(self.run.solver.u)
             self.run.log.append({"step": "warm start", **record, "newton_iterations": 0,
                                  "seconds": time.perf_counter() - t0})  # fmt: skip
-            self._solve("warm start", target, 0.0)
+            self._solve("warm start", target, 0.0, traverse_first=True)
             return {k: float(v) for k, v in forces.items()}
 
         return phase
@@ -794,8 +799,15 @@ def _groups(forces: dict[str, float]) -> dict[str, float]:
 
 
 def solve_instant(knee: Knee, cohort: str | Cohort = "normal", stance: float = 25.0, mode: str = "global",
-                  options: DriverOptions | None = None, progress=None) -> InstantResult:  # fmt: skip
-    """Muscle forces and the knee's passive response at one instant (METHOD section 6)."""
+                  options: DriverOptions | None = None, progress=None, start_from=None) -> InstantResult:  # fmt: skip
+    """Muscle forces and the knee's passive response at one instant (METHOD section 6).
+    ``start_from``: a final state a stance run kept of this instant on another mesh of the knee
+    (``instants/stance_PPP.state.npz``, ``studies.warm_start``), to start from."""
     cohort = load_cohort(cohort) if not isinstance(cohort, Cohort) else cohort
     options = replace(options or DriverOptions(), mode=mode)
-    return InstantDriver(knee, cohort, float(stance), options).solve(progress)
+    warm = None
+    if start_from is not None:
+        meta = {"cohort": cohort.name, "mode": options.mode, "tolerance_Nm": options.tolerance_Nm,
+                "adduction": options.adduction, "internal_rotation": options.internal_rotation}  # fmt: skip
+        warm = WarmStart.read(start_from, meta, float(stance))
+    return InstantDriver(knee, cohort, float(stance), options).solve(progress, warm=warm)

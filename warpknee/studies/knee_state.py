@@ -197,16 +197,23 @@ class KneeRun:
         if self.notify is not None:
             self.notify(text)
 
-    def reach_released(self, name: str, target, increments: int = 1,
-                       least_share: float = 1.0) -> tuple[int, int, float]:  # fmt: skip
+    def reach_released(self, name: str, target, increments: int = 1, least_share: float = 1.0,
+                       traverse_first: bool = False) -> tuple[int, int, float]:  # fmt: skip
         """Reach ``target`` (``solve_level``) and release the stabilising springs (``settle``), so
         the knee alone holds the free bodies. Load control can converge just past a limit point
         with the weak springs holding the knee, and softening them then fails: if the springs
         are still loaded, the bodies creep on (``traverse``) and are settled again. With
         ``least_share`` below 1, a load-control failure past that share keeps the equilibrium
-        reached, and it is the one released (at its loads, ``solver.loads``). Returns the
-        solves, the settle passes made and the share of ``target`` reached."""
-        solves, share = self.solve_level(name, target, increments, least_share)
+        reached, and it is the one released (at its loads, ``solver.loads``). With
+        ``traverse_first`` the bodies creep to the equilibrium from the start (``traverse``),
+        without trying load control: for a state known to lie off equilibrium along the bodies'
+        soft modes (another mesh's solution carried over), where Newton with the weak springs
+        alone sat on the tibia's rotation for its 30 iterations. Returns the solves, the
+        settle passes made and the share of ``target`` reached."""
+        if traverse_first:
+            solves, share = self.traverse(name, target, increments, "started away from equilibrium"), 1.0
+        else:
+            solves, share = self.solve_level(name, target, increments, least_share)
         if share < 1.0:
             target = self.solver.loads.copy()
         passes = self.settle(name, target)
