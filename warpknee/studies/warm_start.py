@@ -3,14 +3,16 @@ another mesh of the same knee (``warpknee stance --start-from DIR``).
 
 The refined knee follows the simplified knee's path to within a few per cent (25 % of stance:
 the same muscle forces, contact forces and rotations to 1-4 %), but it walks that path at
-20-30 s a Newton iteration: the prestrain, the rotation and the first muscle step take hours.
+20-40 s a Newton iteration: the prestrain, the rotation and the first muscle step take hours.
 Started at the simplified knee's equilibrium instead (its bodies' poses copied, its
 deformation and contact pressures interpolated onto the refined mesh, its muscle forces
-applied), the refined knee only has to find the nearby equilibrium of its own mesh and the
-muscle iteration goes on from a small imbalance. The equilibrium found is the refined knee's
-own (the solve is the same, only its start differs); a knee with several equilibria under one
-load could be led to another one than the full path reaches, which the instant's record lets
-one check (``warm_start`` names where it started).
+applied), the refined knee has to find the nearby equilibrium of its own mesh, and the muscle
+iteration goes on from a small imbalance: at 75 % of stance 0.707 N m after 1,436 s, against
+0.499 N m after about 6,700 s along its own path (docs/stance.md, where the 25 % instant's
+carried-over state is also shown not to settle). The equilibrium found is the knee's own (the
+solve is the same, only its start differs); a knee with several equilibria under one load
+could be led to another one than its own path reaches, which the instant's record lets one
+check (its first step, ``warm start``, names where it started).
 """
 
 from __future__ import annotations
