@@ -372,7 +372,7 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
     seen = {}
 
     def fake_run(knee, cohort, instants, out, options, **kw):
-        seen["options"], seen["jobs"] = options, kw["jobs"]
+        seen["options"], seen["jobs"], seen["start_from"] = options, kw["jobs"], kw["start_from"]
         return {"instants": []}
 
     def fake_knee(model, dimensions=None):
@@ -404,7 +404,9 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
 
     assert cli_knee.PRECISIONS == PRECISIONS and seen["options"].run.direct_precision == "mixed"
     main(["stance", "--instants", "0", "--out", str(tmp_path), "--precision", "double"])
-    assert seen["options"].run.direct_precision == "double"
+    assert seen["options"].run.direct_precision == "double" and seen["start_from"] is None
+    main(["stance", "--model", "refined", "--instants", "75", "--out", str(tmp_path), "--start-from", "runs/s"])
+    assert seen["start_from"] == "runs/s" and seen["knee"] == ("refined", [])
     with pytest.raises(SystemExit):
         main(["stance", "--mean-dilatation", "1.5"])
     assert "expected a number in [0, 1], got 1.5" in capsys.readouterr().err
