@@ -619,6 +619,7 @@ def test_an_instant_started_from_its_own_final_state_is_already_balanced(study, 
     assert any("starting from" in ln and "stance_000.0.state.npz" in ln for ln in lines), lines
     assert inst["converged"] and inst["iterations"] == 1
     assert inst["steps"][0]["step"] == "warm start" and inst["steps"][0]["largest_outside_natural"] < 1e-9
+    assert inst["steps"][0]["source_converged"] is True
     assert not any(s["step"].startswith(("prestrain", "rotate", "distal")) for s in inst["steps"])
     np.testing.assert_allclose(inst["history"][0]["unbalanced_Nm"], ref["history"][-1]["unbalanced_Nm"], atol=2e-3)
     for pair in ("tf_medial", "tf_lateral"):

@@ -30,7 +30,7 @@ from warpknee.msk.optimize import (
 )
 from warpknee.studies.knee_state import KneeRun, KneeRunOptions, arrays_state, state_arrays
 from warpknee.studies.results import instant_state
-from warpknee.studies.warm_start import WarmStart
+from warpknee.studies.warm_start import WarmStart, matching_meta
 
 COMPONENTS = ("flexion", "adduction", "internal")
 
@@ -807,7 +807,5 @@ def solve_instant(knee: Knee, cohort: str | Cohort = "normal", stance: float = 2
     options = replace(options or DriverOptions(), mode=mode)
     warm = None
     if start_from is not None:
-        meta = {"cohort": cohort.name, "mode": options.mode, "tolerance_Nm": options.tolerance_Nm,
-                "adduction": options.adduction, "internal_rotation": options.internal_rotation}  # fmt: skip
-        warm = WarmStart.read(start_from, meta, float(stance))
+        warm = WarmStart.read(start_from, matching_meta(cohort.name, options), float(stance))
     return InstantDriver(knee, cohort, float(stance), options).solve(progress, warm=warm)

@@ -207,7 +207,7 @@ class _InstantJob:
             from warpknee.deck.run import write_fields
 
             # the final state, for the same instant on another mesh to start from
-            write_final_state(state_file(out, p), driver.run, record["muscles"], self.meta, p)
+            write_final_state(state_file(out, p), driver.run, record["muscles"], self.meta, p, record["converged"])
 
             prob = driver.run.layout.problem
             prob.u.assign(driver.run.solver.u)

@@ -29,6 +29,13 @@ from warpknee.report.checkpoint import read_checkpoint, write_checkpoint
 MATCHING = ("cohort", "mode", "tolerance_Nm", "adduction", "internal_rotation")
 
 
+def matching_meta(cohort_name: str, options) -> dict:
+    """What a start must share with the instant it starts (``MATCHING``), from the cohort's name
+    and the driver's options."""
+    return {"cohort": cohort_name, "mode": options.mode, "tolerance_Nm": options.tolerance_Nm,
+            "adduction": options.adduction, "internal_rotation": options.internal_rotation}  # fmt: skip
+
+
 def state_file(out: Path, pct: float) -> Path:
     """Where a finished instant keeps its final state (for ``--start-from``)."""
     return Path(out) / "instants" / f"stance_{pct:05.1f}.state.npz"
@@ -39,10 +46,12 @@ def _passes(run) -> list:
     return list(contact.passes) if contact is not None else []
 
 
-def write_final_state(path: Path, run, muscles_N: dict[str, float], meta: dict, stance_pct: float) -> None:
-    """Keep ``run``'s converged state at ``path``: the displacements of every node (the bodies'
+def write_final_state(path: Path, run, muscles_N: dict[str, float], meta: dict, stance_pct: float,
+                      converged: bool) -> None:  # fmt: skip
+    """Keep ``run``'s last state at ``path``: the displacements of every node (the bodies'
     translations and rotations included), the mesh they belong to, the contact multipliers with
-    their slave nodes' reference positions, and the muscle forces (N) that loaded it."""
+    their slave nodes' reference positions, the muscle forces (N) that loaded it, and whether
+    the instant converged there (an instant that stopped keeps its last equilibrium too)."""
     mesh, rigid = run.knee.mesh, run.layout.rigid
     parts = [n for n in mesh.element_sets if n != "all"]
     arrays = {"u": run.solver.u, "points": mesh.points, "hexes": mesh.hexes, "body_centres": rigid.centres}
@@ -51,6 +60,7 @@ def write_final_state(path: Path, run, muscles_N: dict[str, float], meta: dict, 
         arrays[f"multiplier_{i}"] = p.multiplier.numpy()
         arrays[f"slave_points_{i}"] = mesh.points[p.slave.nodes]
     info = {"model": run.knee.name, "knee_fingerprint": run.knee.fingerprint(), "stance_pct": float(stance_pct),
+            "converged": bool(converged),
             "meta": {k: meta.get(k) for k in MATCHING}, "parts": parts,
             "bodies": [b.name for b in rigid.bodies], "t_base": int(rigid.t_base), "r_base": int(rigid.r_base),
             "passes": [[p.slave.name, p.master.name] for p in _passes(run)],
@@ -138,5 +148,6 @@ class WarmStart:
             k = passes.index(key)
             lam = nearest_average(a[f"slave_points_{k}"], a[f"multiplier_{k}"], mesh.points[p.slave.nodes])
             multipliers.append(np.maximum(lam, 0.0))
-        record = {"from": str(self.path), "model": self.model, "largest_outside_natural": outside}
+        record = {"from": str(self.path), "model": self.model, "source_converged": self.info.get("converged"),
+                  "largest_outside_natural": outside}  # fmt: skip
         return {"u": u, "loads": loads.copy(), "multipliers": multipliers}, record
