@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from warpknee.fe.device import init_warp, resolve_device
+from warpknee.fe.launch import cpu_threads, using_threads
 from warpknee.fe.problem import StaticProblem
 from warpknee.fe.solid import HexSolid, element_parameters
 from warpknee.geometry.generators import box_mesh
@@ -83,7 +84,8 @@ def run_kernel_bench(sizes=None, device="cpu", peer=True, out=None, repeat=3, pe
     init_warp()
     device = resolve_device(device)
     sizes = sizes or [10_000, 100_000, 1_000_000]
-    rows, data = [], {"machine": machine(device), "rows": []}
+    threads = cpu_threads() if device == "cpu" else 1  # on a GPU a launch is one launch
+    rows, data = [], {"machine": machine(device), "threads": threads, "rows": []}
     for n in sizes:
         mesh, u = _mesh(n)
         row = {"elements": mesh.n_elements}
@@ -93,14 +95,21 @@ def run_kernel_bench(sizes=None, device="cpu", peer=True, out=None, repeat=3, pe
             prob = StaticProblem(solid, np.zeros((mesh.n_nodes, 3), dtype=bool))
             prob.u.assign(u)
             solid.evaluate(prob.u, True)  # compile and warm up
-            t_local = best_of(lambda s=solid, p=prob: s.evaluate(p.u, True), repeat, device)
 
             def gather(p=prob, s=solid):
                 p.hex_gather.vectors(s.fe, p.f_int)
                 p.hex_gather.blocks(s.ke, p.matrix, p.left_ops, p.right_ops, add=False)
 
-            t_gather = best_of(gather, repeat, device)
-            row[name] = {"local_s": t_local, "gather_s": t_gather, "hex_per_s": mesh.n_elements / (t_local + t_gather)}
+            gather()
+            times = {}
+            for n_threads in sorted({1, threads}):
+                with using_threads(n_threads):
+                    t_local = best_of(lambda s=solid, p=prob: s.evaluate(p.u, True), repeat, device)
+                    times[n_threads] = (t_local, best_of(gather, repeat, device))
+            t_local, t_gather = times[threads]
+            t1, n = sum(times[1]), mesh.n_elements
+            row[name] = {"local_s": t_local, "gather_s": t_gather, "hex_per_s": n / (t_local + t_gather),
+                         "threads": threads, "one_thread_s": t1, "hex_per_s_one_thread": n / t1}  # fmt: skip
             del solid, prob
         if peer and mesh.n_elements <= peer_limit:
             try:
@@ -115,6 +124,7 @@ def run_kernel_bench(sizes=None, device="cpu", peer=True, out=None, repeat=3, pe
         rows.append(
             [
                 f"{mesh.n_elements:,}",
+                f"{nh['hex_per_s_one_thread']:,.0f}",
                 f"{nh['hex_per_s']:,.0f}",
                 f"{row['ogden']['hex_per_s']:,.0f}",
                 f"{nh['local_s']:.3f} + {nh['gather_s']:.3f}",
@@ -124,7 +134,15 @@ def run_kernel_bench(sizes=None, device="cpu", peer=True, out=None, repeat=3, pe
         )
     print_table(
         f"Hexahedra per second, force + tangent assembled into BSR ({data['machine']})",
-        ["elements", "neo-Hookean", "Ogden a=5", "NH local + gather (s)", "scikit-fem NH", "warpknee / skfem"],
+        [
+            "elements",
+            "neo-Hookean, 1 thread",
+            f"neo-Hookean, {threads} threads",
+            f"Ogden a=5, {threads} threads",
+            "NH local + gather (s)",
+            "scikit-fem NH",
+            "warpknee / skfem",
+        ],
         rows,
     )
     save(out, data)

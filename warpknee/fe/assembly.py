@@ -7,6 +7,7 @@ import warp as wp
 
 from warpknee.kernels import sparse as ks
 
+from .launch import launch_items, per_item, per_item_offsets
 from .matrix import BlockMatrix
 from .sparsity import BlockPattern, Contributions, block_gather_map, node_gather_map
 
@@ -47,11 +48,11 @@ class GatherAssembler:
 
     def vectors(self, local: wp.array, out: wp.array) -> None:
         """out[n] = sum of the family's local vectors at node n (no rigid reduction)."""
-        inputs = [local.flatten(), self.node_offsets, self.node_slots, out]
-        wp.launch(ks.gather_vectors, dim=self.n_nodes, inputs=inputs, device=self.device)
+        inputs = [local.flatten(), per_item_offsets(self.node_offsets), self.node_slots, per_item(out)]
+        launch_items(ks.gather_vectors, self.n_nodes, inputs, self.device)
 
     def blocks(self, local: wp.array, matrix: BlockMatrix, left_ops: wp.array, right_ops: wp.array, add: bool) -> None:
         """Reduced blocks T^T K_local T into ``matrix`` (overwrite, or add when ``add``)."""
-        inputs = [local.flatten(), self.block_offsets, self.block_slots, self.block_left, self.block_right,
-                  left_ops, right_ops, int(add), matrix.values]  # fmt: skip
-        wp.launch(ks.gather_blocks_transformed, dim=self.n_blocks, inputs=inputs, device=self.device)
+        inputs = [local.flatten(), per_item_offsets(self.block_offsets), self.block_slots, self.block_left,
+                  self.block_right, left_ops, right_ops, int(add), per_item(matrix.values)]  # fmt: skip
+        launch_items(ks.gather_blocks_transformed, self.n_blocks, inputs, self.device)

@@ -32,6 +32,7 @@ from warpknee.kernels import contact as kc
 from warpknee.kernels import mortar as km
 
 from .contact_surface import ContactSurface
+from .launch import launch_items, per_item
 
 
 def node_points(slave: ContactSurface):
@@ -243,21 +244,22 @@ class MortarPass:
     def _integrate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool) -> None:
         total, d, m = self.n_segments, self.slave.device, self.master
         if total:
-            wp.launch(
+            shared = [m.quads_dev, self._quads, self._local_dev]
+            launch_items(
                 km.mortar_segments,
-                dim=total,
-                inputs=[m.quads_dev, self._quads, self._local_dev, self.segments, x_ref, disp, self.multiplier,
-                        self.eps, self.band, self.weight, self.conn, self.fe, self.ke, self.nodal,
-                        self.stiff, int(want_tangent)],
-                device=d,
+                total,
+                [*shared, per_item(self.segments), x_ref, disp, self.multiplier, self.eps, self.band, self.weight,
+                 per_item(self.conn), per_item(self.fe), per_item(self.ke), per_item(self.nodal),
+                 per_item(self.stiff), int(want_tangent)],
+                d,
             )  # fmt: skip
             if want_tangent and self.overlap_tangent:
-                wp.launch(
+                launch_items(
                     km.mortar_segment_jacobian,
-                    dim=total,
-                    inputs=[m.quads_dev, self._quads, self._local_dev, self.segments, x_ref, disp, self.multiplier,
-                            self.eps, self.band, self.weight, FD_STEP_MM, self.stiff, self.ke],
-                    device=d,
+                    total,
+                    [*shared, per_item(self.segments), x_ref, disp, self.multiplier, self.eps, self.band,
+                     self.weight, FD_STEP_MM, per_item(self.stiff), per_item(self.ke)],
+                    d,
                 )  # fmt: skip
 
     def cells(self, want_tangent: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:

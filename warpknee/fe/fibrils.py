@@ -8,6 +8,7 @@ import warp as wp
 from warpknee.kernels import fibrils as kf
 from warpknee.model.fibrils import HexFibrils, Membranes
 
+from .launch import launch_items, per_item
 from .solid import reference_gradients
 
 
@@ -49,12 +50,13 @@ class HexFibrilSet(_Family):
             # the reference mesh's gradients, once (x_ref is the problem's fixed reference)
             self._reference = (x_ref.ptr, *reference_gradients(self.conn_dev, x_ref))
         _, grad0, w0 = self._reference
-        wp.launch(
+        rows = [self.conn_dev, grad0, w0]
+        launch_items(
             kf.hex_fibrils,
-            dim=len(self.conn),
-            inputs=[self.conn_dev, grad0, w0, disp, self.kind, self.direction, self.phi, self.modulus, self.e_t,
-                    int(want_tangent), self.fe, self.ke, self.strain],
-            device=self.device,
+            len(self.conn),
+            [*map(per_item, rows), disp, *map(per_item, [self.kind, self.direction, self.phi, self.modulus, self.e_t]),
+             int(want_tangent), *map(per_item, [self.fe, self.ke, self.strain])],
+            self.device,
         )  # fmt: skip
 
     def report(self) -> dict[str, dict]:
@@ -81,12 +83,13 @@ class MembraneSet(_Family):
                             device=device)  # fmt: skip
 
     def evaluate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool) -> None:
-        wp.launch(
+        launch_items(
             kf.quad_membranes,
-            dim=len(self.conn),
-            inputs=[self.conn_dev, x_ref, disp, self.kind, self.direction, self.thickness, self.modulus, self.e_t,
-                    int(want_tangent), self.fe, self.ke, self.strain],
-            device=self.device,
+            len(self.conn),
+            [per_item(self.conn_dev), x_ref, disp,
+             *map(per_item, [self.kind, self.direction, self.thickness, self.modulus, self.e_t]),
+             int(want_tangent), *map(per_item, [self.fe, self.ke, self.strain])],
+            self.device,
         )  # fmt: skip
 
     def report(self) -> dict[str, dict]:

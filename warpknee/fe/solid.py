@@ -12,6 +12,8 @@ from warpknee.kernels import hex8
 from warpknee.kernels.materials import MODEL_NEO_HOOKEAN, MODEL_OGDEN
 from warpknee.model.materials import Material, NeoHookean, Ogden
 
+from .launch import launch_items, per_item
+
 
 class InvertedElementError(RuntimeError):
     """An element's Jacobian became non-positive."""
@@ -112,14 +114,14 @@ class HexSolid:
 
     def evaluate(self, disp: wp.array, want_tangent: bool) -> None:
         """Fill the local force/tangent buffers at displacement ``disp`` (vec3d, mm)."""
-        wp.launch(
+        each = per_item
+        launch_items(
             hex8.hex_local,
-            dim=self.mesh.n_elements,
-            inputs=[
-                self.conn, self.grad0, self.w0, disp, self.model, self.params, self.mean_dilatation,
-                int(want_tangent), self.fe, self.ke, self.energy, self.jmin,
-            ],
-            device=self.device,
+            self.mesh.n_elements,
+            [each(self.conn), each(self.grad0), each(self.w0), disp, each(self.model), each(self.params),
+             self.mean_dilatation, int(want_tangent), each(self.fe), each(self.ke), each(self.energy),
+             each(self.jmin)],
+            self.device,
         )  # fmt: skip
 
     def worst_element(self) -> tuple[int, float]:

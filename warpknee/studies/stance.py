@@ -240,7 +240,7 @@ def _start_worker(lines, threads: int) -> None:
     (MKL's PARDISO, loaded on first use) share the cores with the other workers."""
     global _worker_lines
     _worker_lines = lines
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "WARPKNEE_THREADS"):  # WARPKNEE_THREADS: fe/launch.py
         os.environ.setdefault(var, str(threads))
     from warpknee.fe.device import init_warp
 
