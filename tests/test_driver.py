@@ -387,7 +387,7 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
     main(["stance", "--instants", "25", "--out", str(tmp_path), "--dimension", "medial_slope_deg=5"])
     assert seen["knee"] == ("simplified", [("medial_slope_deg", 5.0)])
     main(["stance", "--instants", "25", "--out", str(tmp_path)])
-    assert seen["options"].run.mean_dilatation == 0.9 and seen["jobs"] == 1
+    assert seen["options"].run.mean_dilatation == 0.9 and seen["jobs"] == "auto"
     main(["stance", "--instants", "0,5", "--out", str(tmp_path), "--jobs", "2"])
     assert seen["jobs"] == 2 and seen["options"].adduction == "prescribed"
     main(["stance", "--instants", "25", "--out", str(tmp_path), "--adduction", "passive"])
@@ -413,6 +413,29 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["stance", "--jobs", "0"])
     assert "expected at least 1 process, got 0" in capsys.readouterr().err
+
+
+def test_auto_jobs_take_a_core_each_within_the_instants_and_the_memory(monkeypatch):
+    """``--jobs auto`` (the CLI's default): one process per core, no more than the instants to
+    solve, no more than fit in the available memory (about 6.4 GB for the refined knee's 59,320
+    hexahedra), one on a GPU; ``run_stance`` refuses anything else that is not a count."""
+    from warpknee.studies import stance
+
+    monkeypatch.setattr(stance.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(stance, "available_memory_bytes", lambda: 20e9)
+    assert stance.auto_jobs(6, 6_234) == 2
+    assert stance.auto_jobs(1, 6_234) == 1
+    assert stance.auto_jobs(6, 6_234, "cuda:0") == 1
+    assert stance.auto_jobs(6, 59_320) == 2
+    monkeypatch.setattr(stance, "available_memory_bytes", lambda: 8e9)
+    assert stance.auto_jobs(6, 59_320) == 1 and stance.auto_jobs(6, 6_234) == 2
+    monkeypatch.setattr(stance, "available_memory_bytes", lambda: 1e9)
+    assert stance.auto_jobs(6, 59_320) == 1  # never fewer than one
+    monkeypatch.setattr(stance, "available_memory_bytes", lambda: None)  # not known: the cores decide
+    assert stance.auto_jobs(6, 59_320) == 2
+    for bad in (0, "many", 1.5):
+        with pytest.raises(ValueError, match="jobs must be a whole number of at least 1 or 'auto'"):
+            stance.run_stance(None, jobs=bad)
 
 
 def test_relaxation_halves_on_growth_and_recovers_after_steady_progress():

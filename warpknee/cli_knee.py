@@ -50,9 +50,10 @@ def add_commands(sub) -> None:
                     help="start each instant from the final state a finished stance run of the same cohort and "
                          "options kept of it (DIR/instants/stance_PPP.state.npz), on another mesh of this knee: "
                          "the refined knee from the simplified one's solution (docs/stance.md)")  # fmt: skip
-    st.add_argument("--jobs", type=_jobs, default=1, metavar="N",
-                    help="instants solved at once, each in its own process (default 1; up to the cores, "
-                         "memory allowing: the refined knee takes a few GB per process)")  # fmt: skip
+    st.add_argument("--jobs", type=_jobs, default="auto", metavar="N",
+                    help="instants solved at once, each in its own process (default auto: one per core, no "
+                         "more than the instants, memory allowing: the refined knee takes about 6 GB per "
+                         "process; 1: in turn, in one process)")  # fmt: skip
     st.add_argument("--no-figures", action="store_true")
     st.add_argument("--verbose", action="store_true", help="a line for every FE solve (long runs: the refined knee)")
     st.add_argument("--json", action="store_true", help="print summary.json")
@@ -125,11 +126,13 @@ def _stance(args: argparse.Namespace) -> int:
     return 0
 
 
-def _jobs(text: str) -> int:
+def _jobs(text: str) -> int | str:
+    if text == "auto":
+        return text
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number of processes, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a whole number of processes or 'auto', got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected at least 1 process, got {value}")
     return value

@@ -66,19 +66,20 @@ def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
 
 def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: str | Path = "runs/stance",
                options: DriverOptions | None = None, resume: bool = False, progress: Callable[[str], None] = print,
-               figures: bool = True, verbose: bool = False, jobs: int = 1,
+               figures: bool = True, verbose: bool = False, jobs: int | str = 1,
                start_from: str | Path | None = None) -> dict:  # fmt: skip
     """Solve the instants (stance %); returns the summary (also in ``out/summary.json``).
     ``verbose``: a progress line for every FE solve too (its Newton iterations and seconds).
     ``jobs``: instants solved at once, each in its own process, after one shared prestrain
-    (1: in turn, in this process). The instants are independent: the results are those of the
-    study in turn, to the solver's tolerance. The workers are spawned, so a script that calls
-    this with ``jobs > 1`` must do so under ``if __name__ == "__main__":``. ``start_from``: the
+    (1: in turn, in this process; ``"auto"``: ``auto_jobs``). The instants are independent: the
+    results are those of the study in turn, to the solver's tolerance. The workers are spawned,
+    so a script that calls this with ``jobs > 1`` must do so under ``if __name__ == "__main__":``.
+    ``start_from``: the
     output folder of a stance run of the same cohort and options on another mesh of this knee
     (the simplified one, for a refined study): each instant starts from the final state that
     run kept of it (``studies.warm_start``) instead of from the reference state."""
-    if jobs < 1:
-        raise ValueError(f"stance: jobs must be at least 1, got {jobs}")
+    if jobs != "auto" and (not isinstance(jobs, int) or jobs < 1):
+        raise ValueError(f"stance: jobs must be a whole number of at least 1 or 'auto', got {jobs!r}")
     out, began = Path(out), time.perf_counter()
     cohort = load_cohort(cohort) if not isinstance(cohort, Cohort) else cohort
     options = options or DriverOptions()
@@ -134,6 +135,8 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
                          "muscles cannot balance it: see --adduction passive or free in docs/stance.md)")  # fmt: skip
 
     todo = [p for p in wanted if p not in done]
+    if jobs == "auto":
+        jobs = auto_jobs(len(todo), knee.mesh.n_elements, options.run.device)
     if jobs > 1 and len(todo) > 1:
         summary["meta"]["jobs"] = min(jobs, len(todo))
         _solve_in_parallel(job, todo, jobs, progress, finished, summary["meta"])
@@ -232,6 +235,39 @@ class _InstantJob:
 
 
 # -- instants in worker processes ------------------------------------------------------------
+# one process's memory: measured 5.1-5.7 GB resident for the refined knee (59,320 hexahedra)
+PROCESS_BASE_BYTES = 0.5e9
+PROCESS_BYTES_PER_ELEMENT = 1.0e5
+
+
+def available_memory_bytes() -> float | None:
+    """MemAvailable of /proc/meminfo (bytes), None where the system does not say."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return float(line.split()[1]) * 1024.0
+    except OSError:
+        pass
+    return None
+
+
+def auto_jobs(n_instants: int, n_elements: int, device: str = "cpu") -> int:
+    """Processes for ``jobs="auto"``: one per core this process may use, no more than the
+    instants, and no more than fit in the available memory at about 0.5 GB + 0.1 MB per
+    hexahedron each (the refined knee: 6.4 GB). One on a GPU: the instants would share it."""
+    if not str(device).startswith("cpu"):
+        return 1
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    jobs = min(cores, max(1, n_instants))
+    memory = available_memory_bytes()
+    if memory is not None:
+        jobs = min(jobs, int(memory // (PROCESS_BASE_BYTES + PROCESS_BYTES_PER_ELEMENT * n_elements)))
+    return max(1, jobs)
+
+
 _worker_lines = None  # in a worker process: the queue its progress lines go to
 
 
