@@ -690,12 +690,45 @@ def test_a_finer_mesh_started_from_the_coarse_solution_converges_near_it(study, 
     assert inst["history"][0]["max_unbalanced_Nm"] < 0.2 * ref["history"][0]["max_unbalanced_Nm"]
     # the menisci's wedges differ most between the meshes: nodes up to 1.5 elements outside
     assert 0.0 < inst["steps"][0]["largest_outside_natural"] < 2.0
+    assert inst["steps"][0]["imbalance_shed_N"]["largest_N"] > 0.0  # shed over the first solve
     for pair in ("tf_medial", "tf_lateral"):
         assert inst["contact"][pair]["force_N"] == pytest.approx(ref["contact"][pair]["force_N"], rel=0.05), pair
     big = {n: f for n, f in ref["muscles"].items() if f > 20.0}
     for name, force in big.items():
         assert inst["muscles"][name] == pytest.approx(force, rel=0.1), name
     assert sum(s.get("newton_iterations", 0) for s in inst["steps"]) < 20
+
+
+def test_a_carried_over_state_is_balanced_by_its_imbalance_and_sheds_it(study, knee):
+    """The coarse solution carried onto the finer mesh leaves the tissues out of equilibrium
+    there. ``KneeRun.balancing_loads`` adds that residual to the loads at the free mesh nodes:
+    under them the state is in equilibrium at those nodes (the bodies' rows untouched, their
+    imbalance the traverse springs'), and a step from them to the instant's loads ramps."""
+    from warpknee.studies.stance import _meta
+    from warpknee.studies.warm_start import WarmStart
+
+    out, _, _ = study
+    fine = _finer(knee)
+    options = DriverOptions(mode="global")
+    driver = InstantDriver(fine, load_cohort("normal"), 0.0, options)
+    warm = WarmStart.read(state_file(out, 0.0), _meta(fine, load_cohort("normal"), options), 0.0)
+    target = driver.loads(driver.angles_rad, 1.0, warm.muscles_N)
+    state, _ = warm.state_on(driver.run, target)
+    run = driver.run
+    run.set_state(state)
+    prob, base = run.layout.problem, run.layout.rigid.t_base
+    free_mesh = ~prob.fixed.copy()
+    free_mesh[base:] = False
+    before = np.abs(run.solver.last.residual[free_mesh]).max()
+    start, imbalance = run.balancing_loads(target)
+    assert imbalance["largest_N"] == pytest.approx(
+        np.linalg.norm(np.where(free_mesh, run.solver.last.residual, 0.0), axis=1).max()
+    )
+    assert before > 1.0 and imbalance["total_N"] > imbalance["largest_N"]
+    after = prob.evaluate(run.solver.u, start, want_tangent=False).residual
+    assert np.abs(after[free_mesh]).max() <= 1e-9 * before
+    np.testing.assert_array_equal(start.force[base:], target.force[base:])
+    assert not start.same_as(target)
 
 
 @pytest.mark.slow

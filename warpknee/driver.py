@@ -98,6 +98,11 @@ class DriverOptions:
     # cohort's 3 deg lies about 7 deg external of this knee's path, and internal rotation
     # was out of the muscles' reach by 1.7 N m; "free" as for the adduction
     internal_rotation: str = "prescribed"
+    # a warm start's carried-over state leaves the tissues out of equilibrium on this mesh (the
+    # simplified knee's strains in the refined knee's materials: 7 to 10 kN on the tibia at 25
+    # and 75 % of stance); that imbalance is added to the loads and shed over this many
+    # increments of the first solve, which can then cut back (0: posed at once)
+    warm_release_increments: int = 4
     run: KneeRunOptions = field(default_factory=KneeRunOptions)
     optimization: OptimizationOptions = field(default_factory=OptimizationOptions)
 
@@ -548,7 +553,8 @@ class InstantDriver:
         knee (``WarmStart.state_on``), and the loads of its muscle forces solved from it, the
         bodies creeping from there to this knee's equilibrium on re-anchored springs
         (``_solve`` with ``traverse_first``): the first pass lets the deformation settle onto
-        this mesh with the bodies held near their carried-over pose. Started with the weak
+        this mesh with the bodies held near their carried-over pose, shedding the tissues'
+        imbalance over ``warm_release_increments`` (``KneeRun.balancing_loads``). Started with the weak
         springs alone, Newton sat on the tibia's rotation on the refined knee (30 iterations,
         872 and 1,009 s, at 75 % and 25 % of stance from the simplified knee's states) before
         the traverse took over. Returns every muscle's force."""
@@ -560,9 +566,14 @@ class InstantDriver:
             target = self.loads(self.angles_rad, 1.0, self.forces_N)
             state, record = warm.state_on(self.run, target)
             self.run.set_state(state)
+            increments = self.options.warm_release_increments
+            if increments > 0:
+                start, imbalance = self.run.balancing_loads(target)
+                self.run.set_state({**state, "loads": start})
+                record["imbalance_shed_N"] = imbalance
             self.run.log.append({"step": "warm start", **record, "newton_iterations": 0,
                                  "seconds": time.perf_counter() - t0})  # fmt: skip
-            self._solve("warm start", target, 0.0, traverse_first=True)
+            self._solve("warm start", target, 0.0, at_least=max(1, increments), traverse_first=True)
             return {k: float(v) for k, v in forces.items()}
 
         return phase

@@ -387,6 +387,24 @@ class KneeRun:
         solver._restore_multipliers(state["multipliers"])
         solver.last = self.layout.problem.evaluate(solver.u, solver.loads, want_tangent=False)
 
+    def balancing_loads(self, target) -> tuple[object, dict[str, float]]:
+        """``target`` plus the residual the current state leaves at the free mesh nodes under it:
+        loads under which the tissues are in equilibrium at the state (the bodies are not; their
+        imbalance is the traverse springs' to take). A solve from these loads to ``target``
+        sheds the tissues' imbalance gradually, with cutbacks where an increment fails, where a
+        solve posed at ``target`` at once has nothing to ramp and stops at its first failure.
+        Returns the loads and the imbalance's size: the largest nodal force and the sum of
+        their magnitudes (N)."""
+        prob = self.layout.problem
+        residual = prob.evaluate(self.solver.u, target, want_tangent=False).residual
+        rows = ~prob.fixed.copy()
+        rows[self.layout.rigid.t_base :] = False  # the bodies' own rows (translations, rotations)
+        shed = np.where(rows, residual, 0.0)  # internal - external: added to the external loads
+        start = target.copy()
+        start.force = start.force + shed
+        norms = np.linalg.norm(shed, axis=1)
+        return start, {"largest_N": float(norms.max(initial=0.0)), "total_N": float(norms.sum())}
+
     def springs_released(self) -> bool:
         """Whether the stabilising springs carry under the settle thresholds: the knee alone
         holds the bodies."""
