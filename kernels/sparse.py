@@ -133,3 +133,32 @@ def add_blocks(index: wp.array(dtype=wp.int32), blocks: wp.array(dtype=wp.mat33d
     """values[index[i]] += blocks[i] (a few body blocks per evaluation)."""
     i = wp.tid()
     values[index[i]] = values[index[i]] + blocks[i]
+
+
+@wp.kernel(enable_backward=False)
+def block_asymmetry(
+    own: wp.array(dtype=wp.mat33d),
+    values: wp.array(dtype=wp.mat33d),
+    transpose: wp.array(dtype=wp.int32),
+    out: wp.array(dtype=wp.vec2d),
+):
+    """out[k] = (largest entry of |own[k] - values[transpose[k]]^T|, largest |entry| of own[k]):
+    block k's departure from symmetry, its mirror block being values[transpose[k]]. ``own`` is
+    ``values`` itself, passed apart so that a launch over a range of blocks reads its own rows."""
+    k = wp.tid()
+    a = own[k]
+    b = values[transpose[k]]
+    d = wp.float64(0.0)
+    m = wp.float64(0.0)
+    for i in range(3):
+        for j in range(3):
+            d = wp.max(d, wp.abs(a[i, j] - b[j, i]))
+            m = wp.max(m, wp.abs(a[i, j]))
+    out[k] = wp.vec2d(d, m)
+
+
+@wp.kernel(enable_backward=False)
+def gather_scalars(src: wp.array(dtype=wp.float64), index: wp.array(dtype=wp.int64), out: wp.array(dtype=wp.float64)):
+    """out[i] = src[index[i]] (a matrix's entries in another order)."""
+    i = wp.tid()
+    out[i] = src[index[i]]

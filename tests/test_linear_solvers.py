@@ -54,13 +54,20 @@ def test_pcg_matches_direct(preconditioner, device, rng):
 
 
 class _Csr:
-    """A matrix in the one form DirectSolver.setup reads."""
+    """A matrix in the forms DirectSolver.setup reads: scalar CSC (SuperLU) and 3x3 blocks
+    (PARDISO)."""
 
     def __init__(self, a):
         self.a = a
+        self.shape = a.shape
 
     def to_scipy_csc(self):
         return self.a.tocsc()
+
+    def to_scipy_bsr(self):
+        b = self.a.tobsr(blocksize=(3, 3))
+        b.sort_indices()
+        return b
 
 
 def _solve_direct(a, b, **options):
@@ -266,6 +273,37 @@ def test_direct_backend_choice(monkeypatch):
     assert DirectSolver().backend_for(213_012) == "superlu"
     with pytest.raises(RuntimeError, match="MKL is not installed"):
         DirectSolver(backend="pardiso")
+
+
+@needs_mkl
+def test_the_block_pattern_gives_the_scalar_pattern_s_matrices(rng):
+    """``StablePattern`` read from 3x3 blocks (the solver's path: the assembled tangent's BSR)
+    gives PARDISO the same matrices, entry for entry, and the same symmetry verdicts, as read
+    from the scalar CSC, for a symmetric tangent, a non-symmetric one and a tangent whose
+    structure grows; the block transpose and the gather kernels are split over threads."""
+    import scipy.sparse as sp
+
+    from warpknee.fe.launch import using_threads
+
+    a = _tangent(1.0).tocsc()
+    n = a.shape[0]
+    skew = sp.random(n, n, density=2e-4, random_state=5, format="csc")
+    unsym = (a + 0.01 * abs(a).max() * (skew - skew.T)).tocsc()
+    grown = (a + sp.csc_matrix(([0.0, 0.0, 1e-3], ([0, n - 4, 5], [n - 4, 0, n - 2])), shape=a.shape)).tocsc()
+    scalar, blocks = pardiso.StablePattern(), pardiso.StablePattern()
+    for m in (a, unsym, grown, a):
+        bsr = _Csr(m).to_scipy_bsr()
+        m = bsr.tocsc()  # the same slots, every entry of every block, as the assembled tangent's CSC
+        assert m.nnz == bsr.nnz
+        with using_threads(3):
+            sym = blocks.is_symmetric(bsr, 1e-10)
+            assert sym == scalar.is_symmetric(m, 1e-10) == (abs(m - m.T).max() <= 1e-10 * abs(m).max())
+            for want in {sym, False}:
+                m1, t1 = scalar.matrix(m, want)
+                m2, t2 = blocks.matrix(bsr, want)
+                assert t1 == t2
+                assert np.array_equal(m1.indptr, m2.indptr) and np.array_equal(m1.indices, m2.indices)
+                assert np.array_equal(m1.data, m2.data)
 
 
 @needs_mkl

@@ -98,7 +98,9 @@ def launch_items(kernel, dim: int, inputs: Sequence, device: str, threads: int |
     """``wp.launch(kernel, dim, inputs)``, split over ``threads`` (default ``cpu_threads()``)
     contiguous item ranges of at least ``MIN_ITEMS_PER_THREAD`` items on a CPU. Arguments
     wrapped in ``per_item``/``per_item_offsets`` are sliced to each range; every other argument
-    is shared and must only be read, or written at rows no other item writes (never by atomics)."""
+    is shared: the kernel must never index it by its own ``tid`` (a range's items count from 0),
+    only through values it reads, and must only read it, or write rows no other item writes
+    (never by atomics). A kernel that reads an array both at ``tid`` and elsewhere takes it twice."""
     plain = [x.array if isinstance(x, PerItem) else x for x in inputs]
     key = (id(kernel), str(device))
     is_cpu = wp.get_device(device).is_cpu

@@ -52,6 +52,13 @@ class BlockMatrix:
         bsr = sp.bsr_matrix((data, p.columns, p.offsets), shape=self.shape)
         return bsr.tocsr()
 
+    def to_scipy_bsr(self) -> sp.bsr_matrix:
+        """Host copy as scipy BSR (3x3 blocks, sorted columns in each block row), for PARDISO
+        (``pardiso.StablePattern`` reads the blocks directly). The values are copied: the
+        matrix is reassembled while the factorisation of this copy is still in use."""
+        p = self.pattern
+        return sp.bsr_matrix((self.values.numpy().copy(), p.columns, p.offsets), shape=self.shape)
+
     def to_scipy_csc(self) -> sp.csc_matrix:
         """Host copy as scipy CSC (scalar), for the direct solver. The CSC structure and where
         each block entry goes in it depend on the pattern only, so they are worked out once per

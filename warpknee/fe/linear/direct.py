@@ -126,9 +126,14 @@ class DirectSolver(LinearSolver):
         return "pardiso" if dofs >= self.pardiso_dofs and pardiso.available() else "superlu"
 
     def setup(self, matrix: BlockMatrix, near_null=None, reuse: bool = False) -> None:
-        self._a = matrix.to_scipy_csc()
-        self.backend = self.backend_for(self._a.shape[0])
-        if self.backend == "superlu":
+        self.backend = self.backend_for(matrix.shape[0])
+        if self.backend == "pardiso":
+            # its pattern is read from the blocks (pardiso.StablePattern): on the refined knee a
+            # CSC copy, a scalar symmetry gather and a reordering gather took 3 s of loaded CPU
+            # per factorisation, against 7 to 15 s for the factorisation
+            self._a = matrix.to_scipy_bsr()
+        else:
+            self._a = matrix.to_scipy_csc()
             self._a.eliminate_zeros()  # PARDISO's pattern keeps them where it can (pardiso.StablePattern)
         self._factor()
 
@@ -203,7 +208,7 @@ class DirectSolver(LinearSolver):
         self._factored_perm = None
         a = self._a
         if self.backend == "pardiso":  # its copy keeps the zero slots, which SuperLU would fill in
-            a = a.copy()
+            a = a.tocsc(copy=True)
             a.eliminate_zeros()
         self._lu = spla.splu(a, permc_spec="COLAMD")
 

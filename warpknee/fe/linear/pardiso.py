@@ -25,6 +25,11 @@ from ctypes.util import find_library
 
 import numpy as np
 import scipy.sparse as sp
+import warp as wp
+
+from warpknee.kernels import sparse as ks
+
+from ..launch import launch_items, per_item
 
 _lib = None  # the loaded mkl_rt, or False once looking for it failed
 
@@ -248,22 +253,42 @@ class StablePattern:
         self.slack = slack
         self._structure: tuple[np.ndarray, np.ndarray] | None = None
         self._checked = None  # the last matrix found to have that structure
-        self._order = self._rows = self._cols = self._transpose = self._diag = None
+        self._order = self._rows = self._cols = self._transpose = self._diag = self._upper = None
+        self._block_transpose = None  # BSR input: where each block's mirror block lies
+        self._order_dev = None  # BSR input: ``_order`` for the gather kernel
         self._kept: np.ndarray | None = None  # the slots (of the CSR order) factorised now
         self._kept_symmetric = True
         self._stale = True
         self._sel = self._indptr = self._indices = None
 
-    def _learn(self, a: sp.csc_matrix) -> None:
+    def _learn(self, a: sp.csc_matrix | sp.bsr_matrix) -> None:
         """Index arrays for the slot structure of ``a``: its entries in CSR order, their rows and
         columns, where each entry's transpose lies, the diagonal's slots. The kept pattern
         carries over to the new structure by its slots' rows and columns: the tangent's
         structure grows as contact reaches new cells, and each growth would otherwise cost an
         analysis."""
-        nnz, n = a.nnz, a.shape[0]
+        n = a.shape[0]
         previous = None
         if self._kept is not None:
             previous = self._rows[self._kept] * n + self._cols[self._kept]  # sorted: CSR order
+        self._transpose = self._block_transpose = self._order_dev = None
+        if _is_blocks(a):
+            self._learn_blocks(a)
+        else:
+            self._learn_scalars(a)
+        self._diag = self._rows == self._cols
+        self._upper = self._cols >= self._rows
+        self._structure = (a.indptr.copy(), a.indices.copy())
+        self._checked = a
+        if previous is not None and previous.size:
+            keys = self._rows * n + self._cols
+            self._kept = previous[np.minimum(np.searchsorted(previous, keys), previous.size - 1)] == keys
+        elif previous is not None:
+            self._kept = np.zeros(self._rows.size, dtype=bool)
+        self._stale = True  # the selection below must be rebuilt for this structure
+
+    def _learn_scalars(self, a: sp.csc_matrix) -> None:
+        nnz, n = a.nnz, a.shape[0]
         tag = sp.csc_matrix((np.arange(1, nnz + 1, dtype=np.float64), a.indices, a.indptr), shape=a.shape).tocsr()
         tag.sort_indices()
         self._order = (tag.data - 1).astype(np.int64)
@@ -273,25 +298,43 @@ class StablePattern:
         tr.sort_indices()
         symmetric_structure = np.array_equal(tr.indptr, tag.indptr) and np.array_equal(tr.indices, tag.indices)
         # tr's entry k sits at (rows[k], cols[k]) and holds the CSC position + 1 of (cols[k], rows[k])
-        self._transpose = None
         if symmetric_structure:
             # CSC position of each entry's transpose, by CSC position: the symmetry check is one gather
             self._transpose = np.empty(nnz, dtype=np.int64)
             self._transpose[self._order] = (tr.data - 1).astype(np.int64)
-        self._diag = self._rows == self._cols
-        self._structure = (a.indptr.copy(), a.indices.copy())
-        self._checked = a
-        if previous is not None and previous.size:
-            keys = self._rows * n + self._cols
-            self._kept = previous[np.minimum(np.searchsorted(previous, keys), previous.size - 1)] == keys
-        elif previous is not None:
-            self._kept = np.zeros(nnz, dtype=bool)
-        self._stale = True  # the selection below must be rebuilt for this structure
 
-    def _same_structure(self, a: sp.csc_matrix) -> bool:
+    def _learn_blocks(self, a: sp.bsr_matrix) -> None:
+        """The same maps for a matrix of 3x3 blocks with sorted columns in each block row,
+        worked out from the blocks without sorting the scalar entries: block k of block row I
+        (its j-th, of c in the row starting at block k0) puts its row i's three entries at CSR
+        positions 9 k0 + 3 c i + 3 j + (0, 1, 2). On the refined knee's tangent (20 million
+        entries) this and the block symmetry check below replace a CSC copy, a scalar sort and
+        a scalar gather per factorisation."""
+        nb, nrows = a.indices.size, a.shape[0] // 3
+        offsets = a.indptr.astype(np.int64)
+        counts = np.diff(offsets)
+        brow = np.repeat(np.arange(nrows, dtype=np.int64), counts)
+        bcol = a.indices.astype(np.int64)
+        k0 = offsets[:-1][brow]
+        i = np.arange(3, dtype=np.int64)
+        pos = (9 * k0 + 3 * (np.arange(nb) - k0))[:, None, None] + (3 * counts[brow])[:, None, None] * i[None, :, None]
+        pos = (pos + i[None, None, :]).reshape(-1)
+        self._order = np.empty(9 * nb, dtype=np.int64)
+        self._order[pos] = np.arange(9 * nb, dtype=np.int64)
+        block, within = np.divmod(self._order, 9)  # entry (i, j) of block k sits at 9 k + 3 i + j
+        self._rows = 3 * brow[block] + within // 3
+        self._cols = 3 * bcol[block] + within % 3
+        keys = brow * nrows + bcol  # ascending: block rows in turn, sorted columns in each
+        mirror = bcol * nrows + brow
+        where = np.minimum(np.searchsorted(keys, mirror), nb - 1)
+        if nb and np.array_equal(keys[where], mirror):
+            self._block_transpose = wp.array(where.astype(np.int32), dtype=wp.int32, device="cpu")
+        self._order_dev = wp.array(self._order, dtype=wp.int64, device="cpu", copy=False)  # shares _order
+
+    def _same_structure(self, a) -> bool:
         if a is self._checked:  # the symmetry check and the matrix read the same copy
             return True
-        if self._structure is None:
+        if self._structure is None or _is_blocks(a) != (self._order_dev is not None):
             return False
         indptr, indices = self._structure
         same = (indptr.size == a.indptr.size and indices.size == a.indices.size
@@ -299,10 +342,18 @@ class StablePattern:
         self._checked = a if same else None
         return same
 
-    def is_symmetric(self, a: sp.csc_matrix, tolerance: float) -> bool:
+    def is_symmetric(self, a: sp.csc_matrix | sp.bsr_matrix, tolerance: float) -> bool:
         """Whether ``a`` equals its transpose to ``tolerance`` of its largest entry."""
         if not self._same_structure(a):
             self._learn(a)
+        if _is_blocks(a) and self._block_transpose is not None:
+            nb = a.indices.size
+            out = wp.empty(nb, dtype=wp.vec2d, device="cpu")
+            values = wp.array(np.ascontiguousarray(a.data), dtype=wp.mat33d, device="cpu", copy=False)
+            inputs = [per_item(values), values, per_item(self._block_transpose), per_item(out)]
+            launch_items(ks.block_asymmetry, nb, inputs, "cpu")
+            worst = out.numpy().max(axis=0, initial=0.0)
+            return float(worst[0]) <= tolerance * float(worst[1])
         if self._transpose is None:
             return float(abs(a - a.T).max()) <= tolerance * float(abs(a).max()) if a.nnz else True
         data = a.data
@@ -310,15 +361,25 @@ class StablePattern:
             np.abs(data).max(initial=0.0)
         )
 
-    def matrix(self, a: sp.csc_matrix, symmetric: bool) -> tuple[sp.csr_matrix, int]:
-        """PARDISO's matrix for ``a`` and its type (``pardiso_matrix``), on the kept pattern."""
+    def _csr_data(self, a) -> np.ndarray:
+        """``a``'s entries in CSR order."""
+        if self._order_dev is None:
+            return a.data[self._order]
+        src = wp.array(np.ascontiguousarray(a.data).reshape(-1), dtype=wp.float64, device="cpu", copy=False)
+        out = wp.empty(self._order.size, dtype=wp.float64, device="cpu")
+        launch_items(ks.gather_scalars, out.shape[0], [src, per_item(self._order_dev), per_item(out)], "cpu")
+        return out.numpy()
+
+    def matrix(self, a: sp.csc_matrix | sp.bsr_matrix, symmetric: bool) -> tuple[sp.csr_matrix, int]:
+        """PARDISO's matrix for ``a`` (scalar CSC, or 3x3 blocks with sorted columns) and its
+        type (``pardiso_matrix``), on the kept pattern."""
         if not self._same_structure(a):
             self._learn(a)
         if symmetric and not self._diag.any():
             return pardiso_matrix(a, symmetric)
-        data = a.data[self._order]
-        part = (self._cols >= self._rows) if symmetric else np.ones(data.size, dtype=bool)
-        needed = part & ((data != 0.0) | self._diag)
+        data = self._csr_data(a)
+        nonzero = (data != 0.0) | self._diag
+        needed = self._upper & nonzero if symmetric else nonzero
         kept = self._kept
         if kept is None or self._kept_symmetric != symmetric:
             kept = needed
@@ -336,3 +397,7 @@ class StablePattern:
             self._indices = self._cols[self._sel]
         m = sp.csr_matrix((data[self._sel], self._indices, self._indptr), shape=a.shape)
         return m, SYMMETRIC_INDEFINITE if symmetric else NONSYMMETRIC
+
+
+def _is_blocks(a) -> bool:
+    return sp.issparse(a) and a.format == "bsr" and a.blocksize == (3, 3)
