@@ -690,7 +690,8 @@ def test_a_finer_mesh_started_from_the_coarse_solution_converges_near_it(study, 
     assert inst["history"][0]["max_unbalanced_Nm"] < 0.2 * ref["history"][0]["max_unbalanced_Nm"]
     # the menisci's wedges differ most between the meshes: nodes up to 1.5 elements outside
     assert 0.0 < inst["steps"][0]["largest_outside_natural"] < 2.0
-    assert inst["steps"][0]["imbalance_shed_N"]["largest_N"] > 0.0  # shed over the first solve
+    assert inst["steps"][0]["imbalance_N"]["largest_N"] > 0.0  # shed only if the first solve fails
+    assert not any("then" in s for s in inst["steps"])
     for pair in ("tf_medial", "tf_lateral"):
         assert inst["contact"][pair]["force_N"] == pytest.approx(ref["contact"][pair]["force_N"], rel=0.05), pair
     big = {n: f for n, f in ref["muscles"].items() if f > 20.0}
@@ -699,11 +700,12 @@ def test_a_finer_mesh_started_from_the_coarse_solution_converges_near_it(study, 
     assert sum(s.get("newton_iterations", 0) for s in inst["steps"]) < 20
 
 
-def test_a_carried_over_state_is_balanced_by_its_imbalance_and_sheds_it(study, knee):
+def test_a_carried_over_state_is_balanced_by_its_imbalance_and_sheds_it(study, knee, monkeypatch):
     """The coarse solution carried onto the finer mesh leaves the tissues out of equilibrium
     there. ``KneeRun.balancing_loads`` adds that residual to the loads at the free mesh nodes:
     under them the state is in equilibrium at those nodes (the bodies' rows untouched, their
-    imbalance the traverse springs'), and a step from them to the instant's loads ramps."""
+    imbalance the traverse springs'), and a step from them to the instant's loads ramps: the
+    traverse goes on from them where its first pass, posed at the instant's loads, fails."""
     from warpknee.studies.stance import _meta
     from warpknee.studies.warm_start import WarmStart
 
@@ -729,6 +731,29 @@ def test_a_carried_over_state_is_balanced_by_its_imbalance_and_sheds_it(study, k
     assert np.abs(after[free_mesh]).max() <= 1e-9 * before
     np.testing.assert_array_equal(start.force[base:], target.force[base:])
     assert not start.same_as(target)
+
+    # a traverse whose first pass fails goes on from those loads, ramped, the springs as they were
+    from warpknee.fe.newton import ConvergenceError
+    from warpknee.studies.knee_state import KneeRun
+
+    calls = []
+    solve = KneeRun.solve
+
+    def failing_first(self, name, loads, increments=1):
+        calls.append((name, self.solver.loads.copy(), increments, self.layout.problem.spring_stiffness().copy()))
+        if len(calls) == 1:
+            self.log.append({"step": name, "failed": "posed at once"})
+            raise ConvergenceError("posed at once")
+        return solve(self, name, loads, increments)
+
+    monkeypatch.setattr(KneeRun, "solve", failing_first)
+    run.traverse("warm start", target, 1, "carried over", balanced=(start, 3))
+    assert calls[0][1].same_as(target) and calls[0][2] == 1
+    assert calls[1][1].same_as(start) and calls[1][2] == 3
+    np.testing.assert_array_equal(calls[1][3], calls[0][3])
+    failed = next(e for e in run.log if e.get("failed") == "posed at once")
+    assert failed["then"] == "the state's imbalance shed over 3 increments"
+    assert run.solver.loads.same_as(target)
 
 
 @pytest.mark.slow

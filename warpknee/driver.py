@@ -100,8 +100,11 @@ class DriverOptions:
     internal_rotation: str = "prescribed"
     # a warm start's carried-over state leaves the tissues out of equilibrium on this mesh (the
     # simplified knee's strains in the refined knee's materials: 7 to 10 kN on the tibia at 25
-    # and 75 % of stance); that imbalance is added to the loads and shed over this many
-    # increments of the first solve, which can then cut back (0: posed at once)
+    # and 75 % of stance). Its first solve is posed at the instant's loads at once; where that
+    # fails, the imbalance is added to the loads and shed over this many increments, which can
+    # cut back (0: never). Shed from the start, the refined 75 % instant in local mode was
+    # still in that solve after 22 minutes alone on the 2 cores; posed at once it took 20
+    # Newton iterations (869 s, sharing the cores three ways)
     warm_release_increments: int = 4
     run: KneeRunOptions = field(default_factory=KneeRunOptions)
     optimization: OptimizationOptions = field(default_factory=OptimizationOptions)
@@ -251,7 +254,8 @@ class InstantDriver:
         return t
 
     def _solve(self, name: str, target, change_N: float, change_deg: float = 0.0, at_least: int = 1,
-               least_share: float = 1.0, traverse_first: bool = False) -> tuple[int, float]:  # fmt: skip
+               least_share: float = 1.0, traverse_first: bool = False,
+               balanced: tuple | None = None) -> tuple[int, float]:  # fmt: skip
         """Reach ``target`` in increments of at most ``force_step_N`` and ``rotation_step_deg``.
         Where load control cannot, the free bodies creep on with re-anchored springs, and the
         springs are then released (``KneeRun.reach_released``), so the tibia and patella are
@@ -259,11 +263,12 @@ class InstantDriver:
         the tibia's 5 mm of travel carries 10 N; at 25 % stance it moved the first unbalanced
         moment by 0.8 N m. Where load control fails past ``least_share`` of the way, that
         equilibrium is kept; with ``traverse_first`` the bodies creep from the start
-        (``KneeRun.reach_released``). Returns the solves made and the share of the step reached."""
+        (``KneeRun.reach_released``, with ``balanced`` its fallback). Returns the solves made and
+        the share of the step reached."""
         o = self.options
         n = max(at_least, math.ceil(change_N / o.force_step_N), math.ceil(change_deg / o.rotation_step_deg))
         solves, passes, share = self.run.reach_released(name, target, increments=n, least_share=least_share,
-                                                        traverse_first=traverse_first)  # fmt: skip
+                                                        traverse_first=traverse_first, balanced=balanced)  # fmt: skip
         return solves + passes, share
 
     # -- the state's moments ------------------------------------------------------------------
@@ -553,8 +558,8 @@ class InstantDriver:
         knee (``WarmStart.state_on``), and the loads of its muscle forces solved from it, the
         bodies creeping from there to this knee's equilibrium on re-anchored springs
         (``_solve`` with ``traverse_first``): the first pass lets the deformation settle onto
-        this mesh with the bodies held near their carried-over pose, shedding the tissues'
-        imbalance over ``warm_release_increments`` (``KneeRun.balancing_loads``). Started with the weak
+        this mesh with the bodies held near their carried-over pose; where it fails, the
+        tissues' imbalance is shed over ``warm_release_increments`` (``KneeRun.balancing_loads``). Started with the weak
         springs alone, Newton sat on the tibia's rotation on the refined knee (30 iterations,
         872 and 1,009 s, at 75 % and 25 % of stance from the simplified knee's states) before
         the traverse took over. Returns every muscle's force."""
@@ -566,14 +571,13 @@ class InstantDriver:
             target = self.loads(self.angles_rad, 1.0, self.forces_N)
             state, record = warm.state_on(self.run, target)
             self.run.set_state(state)
-            increments = self.options.warm_release_increments
+            increments, balanced = self.options.warm_release_increments, None
             if increments > 0:
-                start, imbalance = self.run.balancing_loads(target)
-                self.run.set_state({**state, "loads": start})
-                record["imbalance_shed_N"] = imbalance
+                start, record["imbalance_N"] = self.run.balancing_loads(target)
+                balanced = (start, increments)
             self.run.log.append({"step": "warm start", **record, "newton_iterations": 0,
                                  "seconds": time.perf_counter() - t0})  # fmt: skip
-            self._solve("warm start", target, 0.0, at_least=max(1, increments), traverse_first=True)
+            self._solve("warm start", target, 0.0, traverse_first=True, balanced=balanced)
             return {k: float(v) for k, v in forces.items()}
 
         return phase

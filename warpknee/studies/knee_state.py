@@ -198,7 +198,8 @@ class KneeRun:
             self.notify(text)
 
     def reach_released(self, name: str, target, increments: int = 1, least_share: float = 1.0,
-                       traverse_first: bool = False) -> tuple[int, int, float]:  # fmt: skip
+                       traverse_first: bool = False,
+                       balanced: tuple | None = None) -> tuple[int, int, float]:  # fmt: skip
         """Reach ``target`` (``solve_level``) and release the stabilising springs (``settle``), so
         the knee alone holds the free bodies. Load control can converge just past a limit point
         with the weak springs holding the knee, and softening them then fails: if the springs
@@ -208,10 +209,11 @@ class KneeRun:
         ``traverse_first`` the bodies creep to the equilibrium from the start (``traverse``),
         without trying load control: for a state known to lie off equilibrium along the bodies'
         soft modes (another mesh's solution carried over), where Newton with the weak springs
-        alone sat on the tibia's rotation for its 30 iterations. Returns the solves, the
-        settle passes made and the share of ``target`` reached."""
+        alone sat on the tibia's rotation for its 30 iterations; ``balanced``: its fallback
+        (``traverse``). Returns the solves, the settle passes made and the share of ``target``
+        reached."""
         if traverse_first:
-            solves, share = self.traverse(name, target, increments, "started away from equilibrium"), 1.0
+            solves, share = self.traverse(name, target, increments, "started away from equilibrium", balanced), 1.0
         else:
             solves, share = self.solve_level(name, target, increments, least_share)
         if share < 1.0:
@@ -254,7 +256,7 @@ class KneeRun:
         finally:
             newton.rtol, newton.atol = saved
 
-    def traverse(self, name: str, target, increments: int, failure: str = "") -> int:
+    def traverse(self, name: str, target, increments: int, failure: str = "", balanced: tuple | None = None) -> int:
         """Reach ``target`` from the last equilibrium through a snap-through, quasi-statically.
         The springs of the free bodies are anchored at the state with ``traverse_stiffness``, so
         the stiffened problem has a nearby equilibrium; after each solve they are re-anchored and
@@ -266,7 +268,11 @@ class KneeRun:
         which the traverse takes out of the system, is logged as ``dissipated_Nmm``. The springs
         then get their nominal stiffness back, still carrying the small loads left. Raises
         ConvergenceError after ``traverse_passes`` passes or at 1000 times the start stiffness.
-        Returns the solves logged (``stabilised`` set on each)."""
+        ``balanced``: (loads, increments), loads under which the starting state is balanced
+        (``balancing_loads``): where the first pass fails, the passes go on from them instead,
+        ramped to ``target`` over that many increments, the springs as they were; a pass posed
+        at ``target`` at once has nothing to ramp and could only be retried whole. Returns the
+        solves logged (``stabilised`` set on each)."""
         o, prob = self.options, self.layout.problem
         nominal = prob.spring_stiffness()
         n = len(prob.body_springs)
@@ -297,6 +303,12 @@ class KneeRun:
                 except STEP_FAILURES:
                     self.log[-1].update(stabilised=True, dissipated_Nmm=dissipated)
                     solves += 1
+                    if balanced is not None and not reached:
+                        loads, increments = balanced
+                        balanced = None
+                        self.set_state({**self.state(), "loads": loads})  # the failed pass left the state
+                        self.log[-1]["then"] = f"the state's imbalance shed over {increments} increments"
+                        continue
                     scale *= 4.0
                     if scale > 1e3:
                         raise ConvergenceError("no equilibrium even with springs 1000 times stiffer") from None
