@@ -192,7 +192,7 @@ def test_instants_in_worker_processes_reach_the_states_of_the_study_in_turn(stud
                        figures=False, jobs=2)  # fmt: skip
     assert sum("kept from" in ln for ln in lines) == 2 and not any("prestrained once" in ln for ln in lines)
     assert again["instants"] == summary["instants"]
-    with pytest.raises(ValueError, match="jobs must be at least 1"):
+    with pytest.raises(ValueError, match="jobs must be a whole number of at least 1"):
         run_stance(knee, "normal", [0.0], tmp_path, options, jobs=0)
 
 
