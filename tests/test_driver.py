@@ -417,7 +417,7 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
 
 def test_auto_jobs_take_a_core_each_within_the_instants_and_the_memory(monkeypatch):
     """``--jobs auto`` (the CLI's default): one process per core, no more than the instants to
-    solve, no more than fit in the available memory (about 6.4 GB for the refined knee's 59,320
+    solve, no more than fit in the available memory (about 7 GB for the refined knee's 59,320
     hexahedra), one on a GPU; ``run_stance`` refuses anything else that is not a count."""
     from warpknee.studies import stance
 

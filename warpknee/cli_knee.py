@@ -52,7 +52,7 @@ def add_commands(sub) -> None:
                          "the refined knee from the simplified one's solution (docs/stance.md)")  # fmt: skip
     st.add_argument("--jobs", type=_jobs, default="auto", metavar="N",
                     help="instants solved at once, each in its own process (default auto: one per core, no "
-                         "more than the instants, memory allowing: the refined knee takes about 6 GB per "
+                         "more than the instants, memory allowing: the refined knee takes about 7 GB per "
                          "process; 1: in turn, in one process)")  # fmt: skip
     st.add_argument("--no-figures", action="store_true")
     st.add_argument("--verbose", action="store_true", help="a line for every FE solve (long runs: the refined knee)")

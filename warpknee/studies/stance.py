@@ -235,9 +235,9 @@ class _InstantJob:
 
 
 # -- instants in worker processes ------------------------------------------------------------
-# one process's memory: measured 5.1-5.7 GB resident for the refined knee (59,320 hexahedra)
+# one process's memory: measured 5.1-6.6 GB resident for the refined knee (59,320 hexahedra)
 PROCESS_BASE_BYTES = 0.5e9
-PROCESS_BYTES_PER_ELEMENT = 1.0e5
+PROCESS_BYTES_PER_ELEMENT = 1.1e5
 
 
 def available_memory_bytes() -> float | None:
@@ -253,8 +253,8 @@ def available_memory_bytes() -> float | None:
 
 def auto_jobs(n_instants: int, n_elements: int, device: str = "cpu") -> int:
     """Processes for ``jobs="auto"``: one per core this process may use, no more than the
-    instants, and no more than fit in the available memory at about 0.5 GB + 0.1 MB per
-    hexahedron each (the refined knee: 6.4 GB). One on a GPU: the instants would share it."""
+    instants, and no more than fit in the available memory at about 0.5 GB + 0.11 MB per
+    hexahedron each (the refined knee: 7.0 GB). One on a GPU: the instants would share it."""
     if not str(device).startswith("cpu"):
         return 1
     try:
