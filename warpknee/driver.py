@@ -559,10 +559,11 @@ class InstantDriver:
         bodies creeping from there to this knee's equilibrium on re-anchored springs
         (``_solve`` with ``traverse_first``): the first pass lets the deformation settle onto
         this mesh with the bodies held near their carried-over pose; where it fails, the
-        tissues' imbalance is shed over ``warm_release_increments`` (``KneeRun.balancing_loads``). Started with the weak
-        springs alone, Newton sat on the tibia's rotation on the refined knee (30 iterations,
-        872 and 1,009 s, at 75 % and 25 % of stance from the simplified knee's states) before
-        the traverse took over. Returns every muscle's force."""
+        tissues' imbalance is shed over ``warm_release_increments`` increments
+        (``KneeRun.balancing_loads``). Started with the weak springs alone, Newton sat on the
+        tibia's rotation on the refined knee (30 iterations, 872 and 1,009 s, at 75 % and 25 %
+        of stance from the simplified knee's states) before the traverse took over. Returns
+        every muscle's force."""
 
         def phase() -> dict[str, float]:
             t0 = time.perf_counter()
