@@ -310,6 +310,8 @@ class StablePattern:
         positions 9 k0 + 3 c i + 3 j + (0, 1, 2). On the refined knee's tangent (20 million
         entries) this and the block symmetry check below replace a CSC copy, a scalar sort and
         a scalar gather per factorisation."""
+        if not a.has_sorted_indices:
+            raise ValueError("StablePattern: a block matrix needs sorted columns in each block row (sort_indices())")
         nb, nrows = a.indices.size, a.shape[0] // 3
         offsets = a.indptr.astype(np.int64)
         counts = np.diff(offsets)
