@@ -421,7 +421,7 @@ def test_auto_jobs_take_a_core_each_within_the_instants_and_the_memory(monkeypat
     hexahedra), one on a GPU; ``run_stance`` refuses anything else that is not a count."""
     from warpknee.studies import stance
 
-    monkeypatch.setattr(stance.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(stance, "available_cores", lambda: 2)
     monkeypatch.setattr(stance, "available_memory_bytes", lambda: 20e9)
     assert stance.auto_jobs(6, 6_234) == 2
     assert stance.auto_jobs(1, 6_234) == 1

@@ -68,6 +68,11 @@ def cpu_threads() -> int:
                 return max(1, int(value))
             except ValueError as exc:
                 raise ValueError(f"${var} must be a whole number of threads, got {value!r}") from exc
+    return available_cores()
+
+
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the system has one); at least 1."""
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
@@ -94,18 +99,17 @@ def _ranges(dim: int, threads: int, min_items: int) -> list[tuple[int, int]]:
     return list(zip(bounds[:-1], bounds[1:], strict=True))
 
 
-def launch_items(kernel, dim: int, inputs: Sequence, device: str, threads: int | None = None) -> None:
-    """``wp.launch(kernel, dim, inputs)``, split over ``threads`` (default ``cpu_threads()``)
-    contiguous item ranges of at least ``MIN_ITEMS_PER_THREAD`` items on a CPU. Arguments
-    wrapped in ``per_item``/``per_item_offsets`` are sliced to each range; every other argument
-    is shared: the kernel must never index it by its own ``tid`` (a range's items count from 0),
-    only through values it reads, and must only read it, or write rows no other item writes
-    (never by atomics). A kernel that reads an array both at ``tid`` and elsewhere takes it twice."""
+def launch_items(kernel, dim: int, inputs: Sequence, device: str) -> None:
+    """``wp.launch(kernel, dim, inputs)``, split over ``cpu_threads()`` contiguous item ranges
+    of at least ``MIN_ITEMS_PER_THREAD`` items on a CPU. Arguments wrapped in
+    ``per_item``/``per_item_offsets`` are sliced to each range; every other argument is shared:
+    the kernel must never index it by its own ``tid`` (a range's items count from 0), only
+    through values it reads, and must only read it, or write rows no other item writes (never
+    by atomics). A kernel that reads an array both at ``tid`` and elsewhere takes it twice."""
     plain = [x.array if isinstance(x, PerItem) else x for x in inputs]
     key = (id(kernel), str(device))
     is_cpu = wp.get_device(device).is_cpu
-    threads = cpu_threads() if threads is None else threads
-    ranges = _ranges(dim, threads, MIN_ITEMS_PER_THREAD) if is_cpu else [(0, dim)]
+    ranges = _ranges(dim, cpu_threads(), MIN_ITEMS_PER_THREAD) if is_cpu else [(0, dim)]
     if len(ranges) == 1 or key not in _loaded:
         # the first launch is whole: it compiles and loads the module in this thread alone
         wp.launch(kernel, dim=dim, inputs=plain, device=device)

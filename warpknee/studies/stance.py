@@ -35,6 +35,7 @@ from warpknee.driver import (
     passive_path_prestrain,
     prestrain_options,
 )
+from warpknee.fe.launch import available_cores
 from warpknee.gait.cohort import Cohort, load_cohort
 from warpknee.knee import Knee
 from warpknee.report.atomic import write_json_atomic
@@ -257,11 +258,7 @@ def auto_jobs(n_instants: int, n_elements: int, device: str = "cpu") -> int:
     hexahedron each (the refined knee: 7.0 GB). One on a GPU: the instants would share it."""
     if not str(device).startswith("cpu"):
         return 1
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
-    jobs = min(cores, max(1, n_instants))
+    jobs = min(available_cores(), max(1, n_instants))
     memory = available_memory_bytes()
     if memory is not None:
         jobs = min(jobs, int(memory // (PROCESS_BASE_BYTES + PROCESS_BYTES_PER_ELEMENT * n_elements)))
@@ -325,7 +322,7 @@ def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress:
                      f"{len(todo)} instants in {workers} processes")  # fmt: skip
     context = multiprocessing.get_context("spawn")
     lines = context.Queue()
-    threads = max(1, (os.cpu_count() or 1) // workers)
+    threads = max(1, available_cores() // workers)
     errors: list[tuple[float, BaseException]] = []
     with ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
                              initargs=(lines, threads)) as pool:  # fmt: skip
