@@ -474,7 +474,7 @@ def test_committed_meshes_match_the_generator(simplified):
     assert meta["elements"] == simplified.mesh.n_elements
 
 
-def test_an_interrupted_passive_study_resumes_to_the_same_levels(tmp_path):
+def test_an_interrupted_passive_study_resumes_to_the_same_levels(reduced_compression, tmp_path):
     """A compression study interrupted after its prestrain level goes on from the checkpoint
     with ``resume`` (the prestrain is not solved again) and ends with the uninterrupted run's
     levels; the checkpoint is gone once the study ends, and one of another study, or of another
@@ -484,7 +484,7 @@ def test_an_interrupted_passive_study_resumes_to_the_same_levels(tmp_path):
 
     knee = _reduced()
     quiet = lambda *a: None  # noqa: E731
-    ref = run_compression(knee, tmp_path / "ref", max_force_N=250.0, levels=1, progress=quiet, maps_at=())
+    _, ref = reduced_compression  # the same study, uninterrupted
 
     class Interrupted(Exception):
         pass
@@ -712,3 +712,88 @@ def test_tibial_spines_hold_the_tibia_across_the_knee():
             bound = spec.dimensions.tibial_spine_clearance + shear / K + D_T / 2
             assert -bound < moved[radius] < 0.0
     assert moved[0.0] < moved[2.5] - 3.0
+
+
+def _reduced_finer() -> Knee:
+    """The reduced knee's geometry meshed finer (2.4 against 3 mm in-plane)."""
+    from dataclasses import replace
+
+    spec = KneeSpec(replace(REDUCED, name="reduced-fine", element_size=2.4))
+    mesh, info = assemble(spec)
+    return Knee._from_parts("reduced-fine", mesh, info, spec)
+
+
+@pytest.fixture(scope="module")
+def reduced_compression(tmp_path_factory):
+    """The reduced knee's compression to 250 N (the prestrain and one level), its folder and
+    summary: every level keeps its state there."""
+    from warpknee.studies.compression import run_compression
+
+    out = tmp_path_factory.mktemp("compression")
+    summary = run_compression(_reduced(), out, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=())
+    return out, summary
+
+
+def _level_forces(level: dict) -> dict[str, float]:
+    return {pair: level["contact"][pair]["force_N"] for pair in ("tf_medial", "tf_lateral")}
+
+
+def test_a_study_started_from_its_own_level_states_is_already_at_equilibrium(reduced_compression, tmp_path):
+    """Every converged level keeps its state (``levels/compression_VALUE.state.npz``). A study
+    started from them on the same mesh (``start_from``) starts each level at its equilibrium:
+    no Newton iteration beyond tightening, and the levels are the study's."""
+    from warpknee.studies.compression import run_compression
+    from warpknee.studies.warm_start import level_state_file
+
+    out, ref = reduced_compression
+    for value in (20.0, 250.0):
+        assert level_state_file(out, "compression", value).exists()
+    lines: list[str] = []
+    again = run_compression(_reduced(), tmp_path, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(),
+                            start_from=out, verbose=True)  # fmt: skip
+    assert again["meta"]["completed"] and again["meta"]["start_from"] == str(out)
+    for level, done in zip(again["levels"], ref["levels"], strict=True):
+        assert level["started_from"].endswith(f"compression_{done['axial_force_N']:07.1f}.state.npz")
+        assert level["newton_iterations"] <= 2, level["newton_iterations"]
+        assert level["tightened"] and level["tibia_balance"]["relative"] < 1e-6
+        for pair, force in _level_forces(done).items():
+            assert _level_forces(level)[pair] == pytest.approx(force, rel=1e-4, abs=1e-3), pair
+    assert any("warm start" in ln for ln in lines), lines  # verbose: the carried-over state is a logged step
+
+
+def test_a_study_start_of_another_study_or_missing_level_is_a_clear_error(reduced_compression, tmp_path):
+    """Before anything is solved: a level the start lacks, or a start solved under another
+    quadriceps tone, is refused with the file and what differs."""
+    from warpknee.studies.compression import run_compression
+    from warpknee.studies.knee_state import KneeRunOptions
+
+    out, _ = reduced_compression
+    quiet = lambda *a: None  # noqa: E731
+    with pytest.raises(FileNotFoundError, match=r"compression_00500.0.state.npz: no final state to start from"):
+        run_compression(_reduced(), tmp_path, max_force_N=500.0, levels=2, progress=quiet, maps_at=(), start_from=out)
+    with pytest.raises(ValueError, match=r"compression_00020.0.state.npz: a state of another computation: "
+                                         r"quadriceps_tone_N 20.0 \(here 30.0\)"):  # fmt: skip
+        run_compression(_reduced(), tmp_path, max_force_N=250.0, levels=1, progress=quiet, maps_at=(),
+                        options=KneeRunOptions(quadriceps_tone_N=30.0), start_from=out)  # fmt: skip
+    assert not (tmp_path / "summary.json").exists()
+
+
+def test_a_finer_knee_started_from_the_coarse_study_converges_near_it(reduced_compression, tmp_path):
+    """The reduced knee's compression solved again on a finer mesh of the same knee, each level
+    started from the coarse study's state at that level (the deformation and contact pressures
+    interpolated, the bodies' poses copied): every level converges and is tightened, the
+    tibia's balance holds to 1e-6, and the contact forces are the coarse knee's within a few
+    per cent (the meshes differ)."""
+    from warpknee.studies.compression import run_compression
+
+    out, ref = reduced_compression
+    fine = _reduced_finer()
+    assert fine.mesh.n_elements > 1.4 * _reduced().mesh.n_elements
+    s = run_compression(fine, tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(),
+                        start_from=out)  # fmt: skip
+    assert s["meta"]["completed"], s["meta"]["message"]
+    for level, done in zip(s["levels"], ref["levels"], strict=True):
+        assert level["tightened"] and level["tibia_balance"]["relative"] < 1e-6
+        assert level["started_from"]
+        for pair, force in _level_forces(done).items():
+            assert _level_forces(level)[pair] == pytest.approx(force, rel=0.08), (level["axial_force_N"], pair)

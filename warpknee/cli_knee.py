@@ -91,6 +91,9 @@ def add_commands(sub) -> None:
     s.add_argument("--precision", choices=PRECISIONS, default="mixed", help=PRECISION_HELP)
     s.add_argument("--out", default=None, help="output folder (default: runs/<study>-<model>)")
     s.add_argument("--resume", action="store_true", help="go on from the last level an interrupted run finished")
+    s.add_argument("--start-from", default=None, metavar="DIR",
+                   help="start each level from the state the same study on another mesh (its --out DIR) kept "
+                        "there: run the simplified study first, then the refined one from it")  # fmt: skip
     s.add_argument("--json", action="store_true", help="print summary.json")
     s.add_argument("--verbose", action="store_true", help="a line for every FE solve (long runs: the refined knee)")
     s.set_defaults(func=_study)
@@ -277,10 +280,10 @@ def _study(args: argparse.Namespace) -> int:
     knee = _knee(args.model, args.dimension)
     if args.name == "flexion":
         summary = run_flexion(knee, out, args.max_angle, args.step, opts, resume=args.resume,
-                              verbose=args.verbose)  # fmt: skip
+                              verbose=args.verbose, start_from=args.start_from)  # fmt: skip
     else:
         summary = run_compression(knee, out, args.max_force, args.levels, opts, resume=args.resume,
-                                  verbose=args.verbose)  # fmt: skip
+                                  verbose=args.verbose, start_from=args.start_from)  # fmt: skip
     if args.json:
         print(json.dumps(summary, indent=2))
     print(f"wrote {out / 'summary.json'}, {out / 'levels.csv'} and figures in {out / 'figures'}")

@@ -22,14 +22,15 @@ from .tables import write_levels_csv
 def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_deg: float = 15.0,
                 options: KneeRunOptions | None = None, progress=print, rotation_step_deg: float = 1.0,
                 maps_at: tuple[float, ...] = (0.0, 45.0, 90.0), resume: bool = False,
-                verbose: bool = False) -> dict:  # fmt: skip
+                verbose: bool = False, start_from: str | Path | None = None) -> dict:  # fmt: skip
     """Prestrain at full extension, then flex in levels of ``step_deg`` (degrees) up to
     ``max_angle_deg``, each reached in increments of at most ``rotation_step_deg`` (larger ones
     let the femur slide over the menisci and cut back). summary.json is written after every
     level; a level that does not converge ends the study with ``meta.message`` set and
     ``meta.completed`` false, keeping the levels before it. ``resume``: go on from the
     checkpoint an interrupted run of the same study left in ``out`` (``levels.sweep``). ``verbose``: a
-    progress line for every FE solve too."""
+    progress line for every FE solve too. ``start_from``: the output folder of this study on another
+    mesh of the knee, whose state at each angle that level starts from (``levels.sweep``)."""
     if not 0.0 < step_deg <= max_angle_deg:
         raise ValueError(f"flexion study: step_deg must lie in (0, max_angle_deg], got {step_deg} and {max_angle_deg}")
     out = Path(out)
@@ -70,9 +71,9 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
             pf += f", patella flexion {level['patella']['rotation_deg']['flexion']:5.1f} deg"
         return progress_line(f"{level['flexion_deg']:5.1f} deg", level, pf)
 
-    figures = sweep(
-        run, plan, summary, "flexion_deg", "deg", out, progress, t0, describe, maps_at, flexion_moment, resume=resume
-    )
+    start = None if start_from is None else Path(start_from)
+    figures = sweep(run, plan, summary, "flexion_deg", "deg", out, progress, t0, describe, maps_at, flexion_moment,
+                    resume=resume, start_from=start)  # fmt: skip
     if not summary["meta"]["completed"] and knee.spec is not None:
         note = trochlea_note(summary["levels"], knee.spec.dimensions.trochlea_from_deg)
         if note:

@@ -224,15 +224,18 @@ class KneeRun:
             passes += self.settle(name, target)
         return solves, passes, share
 
-    def reach_tightened(self, name: str, target, increments: int = 1) -> tuple[int, int, bool]:
-        """``reach_released``, then ``tighten``, as the passive studies solve each level. Near a
+    def reach_tightened(self, name: str, target, increments: int = 1, traverse_first: bool = False,
+                        balanced: tuple | None = None) -> tuple[int, int, bool]:  # fmt: skip
+        """``reach_released`` (with ``traverse_first`` and ``balanced``, for a level started from
+        another mesh's state), then ``tighten``, as the passive studies solve each level. Near a
         limit point of the joint, the equilibrium at the study tolerance can lie far from the
         exact one: a residual r leaves a body r/k from it, and the stiffness k falls towards zero
         there. Tightening then moves the bodies on, onto the springs again; they are released
         again and the level tightened again, up to ``release_rounds`` rounds. Returns the solves
         logged (tightening included), the settle passes and whether the last tightening reached
         the final tolerance."""
-        solves, passes, _ = self.reach_released(name, target, increments)
+        solves, passes, _ = self.reach_released(name, target, increments, traverse_first=traverse_first,
+                                                balanced=balanced)  # fmt: skip
         tight, rounds = self.tighten(name, target), 1
         if tight and not self.springs_released():
             # settle again at the final tolerance: at the study's, the bodies would go back

@@ -4,7 +4,18 @@ springs, tighten the level to the final tolerance (releasing the springs again i
 them), record it, report it, draw its pressure maps and write summary.json, stopping at the
 first level that does not converge. After every level the solver's state goes to a checkpoint,
 ``levels.partial.npz`` in the output folder, from which ``resume`` goes on (a refined-knee
-study can take longer than one sitting); it is removed when the sweep ends."""
+study can take longer than one sitting); it is removed when the sweep ends.
+
+Every converged level also keeps its state (``levels/<study>_<value>.state.npz``,
+``studies.warm_start``). A sweep given ``start_from``, the folder of the same study on another
+mesh of the knee, starts each level from that study's state at the level instead of from its
+own last level: the refined knee's prestrain along its own path took 60 to 75 Newton
+iterations and 3,259 to 4,949 s, and its levels up to 1,393 s each (docs/knee.md), where a
+state carried over from the simplified knee needs only the nearby equilibrium of the finer mesh.
+The levels are then independent solves, each an equilibrium of the knee alone under its load;
+in a knee with several equilibria under one load (past a snap through internal rotation) a
+carried-over level could settle on another one than its own path reaches, which its record
+(``started_from``) lets one check."""
 
 from __future__ import annotations
 
@@ -19,6 +30,7 @@ from warpknee.report.checkpoint import read_checkpoint, write_checkpoint
 
 from .figures import pressure_maps
 from .knee_state import KneeRun, level_record, stability_note
+from .warm_start import LEVEL_MATCHING, WarmStart, level_state_file, write_level_state
 
 
 @dataclass
@@ -37,6 +49,9 @@ class Level:
 
 
 CHECKPOINT = "levels.partial.npz"
+# increments over which a carried-over level sheds its tissues' imbalance, where the first
+# stabilised pass from it fails (``KneeRun.traverse``'s ``balanced``; the stance driver's too)
+WARM_RELEASE_INCREMENTS = 4
 
 
 def elapsed_s(summary: dict, t0: float) -> float:
@@ -47,14 +62,25 @@ def elapsed_s(summary: dict, t0: float) -> float:
 
 def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: str, out: Path,
           progress, t0: float, describe: Callable[[dict], str], maps_at: tuple[float, ...] = (),
-          extra: Callable[[dict], None] | None = None, resume: bool = False) -> dict[str, str]:  # fmt: skip
+          extra: Callable[[dict], None] | None = None, resume: bool = False,
+          start_from: Path | None = None) -> dict[str, str]:  # fmt: skip
     """Solve the levels in order into ``summary["levels"]`` (``x_key``: the value's key, in
     ``unit``). ``describe`` gives the progress line of a level's record, ``extra`` adds
     study-specific fields to it. Sets ``meta.completed``, or ``meta.message`` with the trend of
     the tibia's rotational stiffness when a level fails. With ``resume``, a checkpoint of the
-    same study in ``out`` is continued after its last level. Returns the pressure maps drawn."""
+    same study in ``out`` is continued after its last level. ``start_from``: the folder of the
+    same study on another mesh, whose level states each level starts from (all checked before
+    anything is solved: a missing one or one of another study is a clear error). Returns the
+    pressure maps drawn."""
     figures: dict[str, str] = {}
     checkpoint = out / CHECKPOINT
+    study = summary["meta"]["study"]
+    starts: dict[float, WarmStart] = {}
+    if start_from is not None:
+        summary["meta"]["start_from"] = str(start_from)
+        for lv in levels:
+            path = level_state_file(start_from, study, lv.value)
+            starts[lv.value] = WarmStart.read(path, summary["meta"], lv.value, "level", LEVEL_MATCHING)
     identity = _identity(run, levels, summary)
     start = 0
     if checkpoint.exists():
@@ -78,11 +104,17 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
             checkpoint.unlink()
     try:
         for lv in levels[start:]:
-            solves, passes, tight = run.reach_tightened(lv.name, lv.target, increments=lv.increments)
+            if lv.value in starts:
+                solves, passes, tight = _reach_from(run, starts[lv.value], lv)
+            else:
+                solves, passes, tight = run.reach_tightened(lv.name, lv.target, increments=lv.increments)
             level = {x_key: float(lv.value), **level_record(run, lv.axial_N, solves + passes, passes),
                      "tightened": tight}  # fmt: skip
+            if lv.value in starts:
+                level["started_from"] = str(starts[lv.value].path)
             if extra is not None:
                 extra(level)
+            write_level_state(level_state_file(out, study, lv.value), run, summary["meta"], lv.value)
             summary["levels"].append(level)
             if any(abs(lv.value - m) < 1e-6 for m in maps_at):
                 figures.update(pressure_maps(run, out / "figures", lv.map_tag, lv.map_title))
@@ -102,6 +134,26 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
         progress(f"  stopped: {summary['meta']['message']}")
     checkpoint.unlink(missing_ok=True)
     return figures
+
+
+def _reach_from(run: KneeRun, warm: WarmStart, lv: Level) -> tuple[int, int, bool]:
+    """Solve level ``lv`` from ``warm``'s state carried onto ``run``'s knee
+    (``WarmStart.state_on``): the bodies creep from their carried-over poses to this mesh's
+    equilibrium on re-anchored springs, the tissues' imbalance shed over
+    ``WARM_RELEASE_INCREMENTS`` where the first pass fails (``KneeRun.traverse``), then the
+    springs are released and the level tightened (``KneeRun.reach_tightened``). Returns what
+    ``reach_tightened`` does, the carried-over state's log entry counted among the solves."""
+    t0 = time.perf_counter()
+    state, record = warm.state_on(run, lv.target)
+    run.set_state(state)
+    balanced, record["imbalance_N"] = run.balancing_loads(lv.target)
+    run.log.append({"step": f"{lv.name} (warm start)", **record, "newton_iterations": 0,
+                    "seconds": time.perf_counter() - t0})  # fmt: skip
+    if run.on_solve is not None:  # a long run's progress names where each level started
+        run.on_solve(run.log[-1])
+    solves, passes, tight = run.reach_tightened(lv.name, lv.target, 1, traverse_first=True,
+                                                balanced=(balanced, WARM_RELEASE_INCREMENTS))  # fmt: skip
+    return solves + 1, passes, tight
 
 
 def _identity(run: KneeRun, levels: list[Level], summary: dict) -> dict:

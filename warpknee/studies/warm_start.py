@@ -13,6 +13,10 @@ carried-over state is also shown not to settle). The equilibrium found is the kn
 solve is the same, only its start differs); a knee with several equilibria under one load
 could be led to another one than its own path reaches, which the instant's record lets one
 check (its first step, ``warm start``, names where it started).
+
+The passive studies keep the same state after every level (``level_state_file``), and
+``warpknee study --start-from DIR`` starts each level of a refined study from the simplified
+study's state at that level (``studies.levels``).
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ from warpknee.report.checkpoint import read_checkpoint, write_checkpoint
 
 # what an instant's start must share with the instant it starts (the meta of the stance study)
 MATCHING = ("cohort", "mode", "tolerance_Nm", "adduction", "internal_rotation")
+# what a passive study's level must share with the level it starts (the meta of the study)
+LEVEL_MATCHING = ("study", "preload_N", "quadriceps_tone_N", "axial_N", "dimensions")
 
 
 def matching_meta(cohort_name: str, options) -> dict:
@@ -41,6 +47,12 @@ def state_file(out: Path, pct: float) -> Path:
     return Path(out) / "instants" / f"stance_{pct:05.1f}.state.npz"
 
 
+def level_state_file(out: Path, study: str, value: float) -> Path:
+    """Where a passive study keeps the state of a finished level (``value`` on its axis: N or
+    degrees), for ``--start-from``."""
+    return Path(out) / "levels" / f"{study}_{value:07.1f}.state.npz"
+
+
 def _passes(run) -> list:
     contact = run.layout.problem.contact
     return list(contact.passes) if contact is not None else []
@@ -52,6 +64,20 @@ def write_final_state(path: Path, run, muscles_N: dict[str, float], meta: dict, 
     translations and rotations included), the mesh they belong to, the contact multipliers with
     their slave nodes' reference positions, the muscle forces (N) that loaded it, and whether
     the instant converged there (an instant that stopped keeps its last equilibrium too)."""
+    _write_state(path, run, {"stance_pct": float(stance_pct), "converged": bool(converged),
+                             "meta": {k: meta.get(k) for k in MATCHING},
+                             "muscles_N": {k: float(v) for k, v in muscles_N.items()}})  # fmt: skip
+
+
+def write_level_state(path: Path, run, meta: dict, value: float) -> None:
+    """Keep the state of a passive study's converged level (``value`` on its axis) at ``path``,
+    as ``write_final_state`` keeps an instant's: no muscles load it."""
+    _write_state(path, run, {"level": float(value), "converged": True,
+                             "meta": {k: meta.get(k) for k in LEVEL_MATCHING}, "muscles_N": {}})  # fmt: skip
+
+
+def _write_state(path: Path, run, info: dict) -> None:
+    """The arrays and the mesh's description behind ``write_final_state``, with ``info``."""
     mesh, rigid = run.knee.mesh, run.layout.rigid
     parts = [n for n in mesh.element_sets if n != "all"]
     arrays = {"u": run.solver.u, "points": mesh.points, "hexes": mesh.hexes, "body_centres": rigid.centres}
@@ -59,12 +85,9 @@ def write_final_state(path: Path, run, muscles_N: dict[str, float], meta: dict, 
     for i, p in enumerate(_passes(run)):
         arrays[f"multiplier_{i}"] = p.multiplier.numpy()
         arrays[f"slave_points_{i}"] = mesh.points[p.slave.nodes]
-    info = {"model": run.knee.name, "knee_fingerprint": run.knee.fingerprint(), "stance_pct": float(stance_pct),
-            "converged": bool(converged),
-            "meta": {k: meta.get(k) for k in MATCHING}, "parts": parts,
+    info = {"model": run.knee.name, "knee_fingerprint": run.knee.fingerprint(), **info, "parts": parts,
             "bodies": [b.name for b in rigid.bodies], "t_base": int(rigid.t_base), "r_base": int(rigid.r_base),
-            "passes": [[p.slave.name, p.master.name] for p in _passes(run)],
-            "muscles_N": {k: float(v) for k, v in muscles_N.items()}}  # fmt: skip
+            "passes": [[p.slave.name, p.master.name] for p in _passes(run)]}  # fmt: skip
     write_checkpoint(path, arrays, info)
 
 
@@ -77,19 +100,22 @@ class WarmStart:
     info: dict
 
     @classmethod
-    def read(cls, path: str | Path, meta: dict, stance_pct: float) -> WarmStart:
+    def read(cls, path: str | Path, meta: dict, at: float, at_key: str = "stance_pct",
+             matching: tuple[str, ...] = MATCHING) -> WarmStart:  # fmt: skip
         """The state at ``path``; an error names the file and what differs where it was solved
-        for another cohort, mode, tolerance, angle options or instant than ``meta`` and
-        ``stance_pct`` say."""
+        for another computation than ``meta`` says (its ``matching`` keys: for an instant the
+        cohort, mode, tolerance and angle options), or at another instant or level (``at``, kept
+        as ``at_key``: ``stance_pct`` or ``level``)."""
         path = Path(path)
         if not path.exists():
-            raise FileNotFoundError(f"{path}: no final state to start from (a stance run of this version "
-                                    "keeps one per finished instant; solve the instant there first)")  # fmt: skip
+            what = "instant" if at_key == "stance_pct" else "level"
+            raise FileNotFoundError(f"{path}: no final state to start from (a run of this version keeps one per "
+                                    f"finished {what}; solve the {what} there first)")  # fmt: skip
         arrays, info = read_checkpoint(path)
         kept = info.get("meta", {})
-        differ = [f"{k} {kept.get(k)!r} (here {meta.get(k)!r})" for k in MATCHING if kept.get(k) != meta.get(k)]
-        if abs(float(info.get("stance_pct", -1.0)) - float(stance_pct)) > 1e-9:
-            differ.append(f"stance_pct {info.get('stance_pct')!r} (here {stance_pct!r})")
+        differ = [f"{k} {kept.get(k)!r} (here {meta.get(k)!r})" for k in matching if kept.get(k) != meta.get(k)]
+        if abs(float(info.get(at_key, -1.0)) - float(at)) > 1e-9:
+            differ.append(f"{at_key} {info.get(at_key)!r} (here {at!r})")
         if differ:
             raise ValueError(f"{path}: a state of another computation: {', '.join(differ)}")
         return cls(path, arrays, info)
