@@ -566,18 +566,10 @@ class InstantDriver:
         every muscle's force."""
 
         def phase() -> dict[str, float]:
-            t0 = time.perf_counter()
             forces = warm.muscles_N
             self.forces_N = {m.name: float(forces.get(m.name, 0.0)) for m in self.muscles}
             target = self.loads(self.angles_rad, 1.0, self.forces_N)
-            state, record = warm.state_on(self.run, target)
-            self.run.set_state(state)
-            increments, balanced = self.options.warm_release_increments, None
-            if increments > 0:
-                start, record["imbalance_N"] = self.run.balancing_loads(target)
-                balanced = (start, increments)
-            self.run.log.append({"step": "warm start", **record, "newton_iterations": 0,
-                                 "seconds": time.perf_counter() - t0})  # fmt: skip
+            balanced = warm.carry_onto(self.run, target, "warm start", self.options.warm_release_increments)
             self._solve("warm start", target, 0.0, traverse_first=True, balanced=balanced)
             return {k: float(v) for k, v in forces.items()}
 

@@ -143,16 +143,8 @@ def _reach_from(run: KneeRun, warm: WarmStart, lv: Level) -> tuple[int, int, boo
     ``WARM_RELEASE_INCREMENTS`` where the first pass fails (``KneeRun.traverse``), then the
     springs are released and the level tightened (``KneeRun.reach_tightened``). Returns what
     ``reach_tightened`` does, the carried-over state's log entry counted among the solves."""
-    t0 = time.perf_counter()
-    state, record = warm.state_on(run, lv.target)
-    run.set_state(state)
-    balanced, record["imbalance_N"] = run.balancing_loads(lv.target)
-    run.log.append({"step": f"{lv.name} (warm start)", **record, "newton_iterations": 0,
-                    "seconds": time.perf_counter() - t0})  # fmt: skip
-    if run.on_solve is not None:  # a long run's progress names where each level started
-        run.on_solve(run.log[-1])
-    solves, passes, tight = run.reach_tightened(lv.name, lv.target, 1, traverse_first=True,
-                                                balanced=(balanced, WARM_RELEASE_INCREMENTS))  # fmt: skip
+    balanced = warm.carry_onto(run, lv.target, f"{lv.name} (warm start)", WARM_RELEASE_INCREMENTS)
+    solves, passes, tight = run.reach_tightened(lv.name, lv.target, 1, traverse_first=True, balanced=balanced)
     return solves + 1, passes, tight
 
 
@@ -168,10 +160,12 @@ def _identity(run: KneeRun, levels: list[Level], summary: dict) -> dict:
 def progress_line(head: str, level: dict, detail: str) -> str:
     """A level's progress line: ``head`` (its value), the tibiofemoral forces, the study's
     ``detail``, the tibia's internal rotation, the Newton iterations (and a traverse through a
-    limit point, if there was one) and the time."""
+    limit point or from a carried-over state, if there was one) and the time."""
     c = level["contact"]
     n = level.get("stabilised_solves", 0)
-    traverse = f" (through a limit point: {n} stabilised solves)" if n else ""
+    # a level started from another mesh's state creeps from there on the same springs
+    how = "from the carried-over state" if "started_from" in level else "through a limit point"
+    traverse = f" ({how}: {n} stabilised solves)" if n else ""
     return (f"  {head}: medial {c['tf_medial']['force_N']:7.1f} N, lateral {c['tf_lateral']['force_N']:7.1f} N, "
             f"{detail}, tibia internal {level['tibia']['rotation_deg']['internal']:5.1f} deg, "
             f"Newton {level['newton_iterations']}{traverse}, {level['seconds']:.1f} s")  # fmt: skip

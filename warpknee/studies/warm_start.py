@@ -21,6 +21,7 @@ study's state at that level (``studies.levels``).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -177,3 +178,21 @@ class WarmStart:
         record = {"from": str(self.path), "model": self.model, "source_converged": self.info.get("converged"),
                   "largest_outside_natural": outside}  # fmt: skip
         return {"u": u, "loads": loads.copy(), "multipliers": multipliers}, record
+
+    def carry_onto(self, run, target, step: str, release_increments: int) -> tuple | None:
+        """Put this state onto ``run`` (a ``KneeRun``) under ``target`` (``state_on``) and log
+        the transfer as the solve ``step`` (no Newton iterations; its record, with the tissues'
+        imbalance on this mesh). Returns the ``balanced`` fallback of ``KneeRun.traverse``: the
+        loads that balance the carried-over tissues, to shed over ``release_increments``
+        increments (None for 0: never)."""
+        t0 = time.perf_counter()
+        state, record = self.state_on(run, target)
+        run.set_state(state)
+        balanced = None
+        if release_increments > 0:
+            loads, record["imbalance_N"] = run.balancing_loads(target)
+            balanced = (loads, release_increments)
+        run.log.append({"step": step, **record, "newton_iterations": 0, "seconds": time.perf_counter() - t0})
+        if run.on_solve is not None:  # a long run's progress names where it started
+            run.on_solve(run.log[-1])
+        return balanced
