@@ -778,6 +778,7 @@ def test_a_study_start_of_another_study_or_missing_level_is_a_clear_error(reduce
     assert not (tmp_path / "summary.json").exists()
 
 
+@pytest.mark.slow  # 30 s; the transfer across meshes runs in CI with the stance instant's (test_driver)
 def test_a_finer_knee_started_from_the_coarse_study_converges_near_it(reduced_compression, tmp_path):
     """The reduced knee's compression solved again on a finer mesh of the same knee, each level
     started from the coarse study's state at that level (the deformation and contact pressures
