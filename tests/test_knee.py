@@ -761,6 +761,40 @@ def test_a_study_started_from_its_own_level_states_is_already_at_equilibrium(red
     assert any("warm start" in ln for ln in lines), lines  # verbose: the carried-over state is a logged step
 
 
+def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(reduced_compression, tmp_path,
+                                                                               monkeypatch):  # fmt: skip
+    """Where the traverse from a carried-over state fails at its first pass, the level is
+    solved along the study's own path from the level before instead (the state before the
+    carry-over put back), to the levels of the study solved along its own path, and its record
+    says so (``start_failed``); the first pass is not retried stiffer."""
+    from warpknee.fe.newton import ConvergenceError
+    from warpknee.studies.compression import run_compression
+    from warpknee.studies.knee_state import KneeRun
+
+    out, ref = reduced_compression
+    traverse, calls = KneeRun.traverse, []
+
+    def failing(self, name, target, increments, failure="", balanced=None, give_up_first=False):
+        calls.append((name, give_up_first))
+        if name == "250 N":
+            assert give_up_first
+            self.log.append({"step": f"{name} (stabilised 1)", "failed": "stalled", "seconds": 0.0})
+            raise ConvergenceError("stalled")
+        return traverse(self, name, target, increments, failure, balanced, give_up_first)
+
+    monkeypatch.setattr(KneeRun, "traverse", failing)
+    s = run_compression(_reduced(), tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(),
+                        start_from=out)  # fmt: skip
+    assert s["meta"]["completed"]
+    first, second = s["levels"]
+    assert "started_from" in first and "start_failed" not in first
+    assert "start_failed" in second and "started_from" not in second
+    assert second["tightened"] and second["tibia_balance"]["relative"] < 1e-6
+    for pair, force in _level_forces(ref["levels"][1]).items():
+        assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-3), pair
+    assert [c for c in calls if c[0] == "250 N"] == [("250 N", True)]
+
+
 def test_a_study_start_of_another_study_or_missing_level_is_a_clear_error(reduced_compression, tmp_path):
     """Before anything is solved: a level the start lacks, or a start solved under another
     quadriceps tone, is refused with the file and what differs."""

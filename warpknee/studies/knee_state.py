@@ -198,8 +198,8 @@ class KneeRun:
             self.notify(text)
 
     def reach_released(self, name: str, target, increments: int = 1, least_share: float = 1.0,
-                       traverse_first: bool = False,
-                       balanced: tuple | None = None) -> tuple[int, int, float]:  # fmt: skip
+                       traverse_first: bool = False, balanced: tuple | None = None,
+                       give_up_first: bool = False) -> tuple[int, int, float]:  # fmt: skip
         """Reach ``target`` (``solve_level``) and release the stabilising springs (``settle``), so
         the knee alone holds the free bodies. Load control can converge just past a limit point
         with the weak springs holding the knee, and softening them then fails: if the springs
@@ -209,11 +209,12 @@ class KneeRun:
         ``traverse_first`` the bodies creep to the equilibrium from the start (``traverse``),
         without trying load control: for a state known to lie off equilibrium along the bodies'
         soft modes (another mesh's solution carried over), where Newton with the weak springs
-        alone sat on the tibia's rotation for its 30 iterations; ``balanced``: its fallback
-        (``traverse``). Returns the solves, the settle passes made and the share of ``target``
-        reached."""
+        alone sat on the tibia's rotation for its 30 iterations; ``balanced`` and
+        ``give_up_first``: what its first failed pass does (``traverse``). Returns the solves,
+        the settle passes made and the share of ``target`` reached."""
         if traverse_first:
-            solves, share = self.traverse(name, target, increments, "started away from equilibrium", balanced), 1.0
+            solves = self.traverse(name, target, increments, "started away from equilibrium", balanced, give_up_first)
+            share = 1.0
         else:
             solves, share = self.solve_level(name, target, increments, least_share)
         if share < 1.0:
@@ -225,9 +226,10 @@ class KneeRun:
         return solves, passes, share
 
     def reach_tightened(self, name: str, target, increments: int = 1, traverse_first: bool = False,
-                        balanced: tuple | None = None) -> tuple[int, int, bool]:  # fmt: skip
-        """``reach_released`` (with ``traverse_first`` and ``balanced``, for a level started from
-        another mesh's state), then ``tighten``, as the passive studies solve each level. Near a
+                        balanced: tuple | None = None,
+                        give_up_first: bool = False) -> tuple[int, int, bool]:  # fmt: skip
+        """``reach_released`` (with ``traverse_first``, ``balanced`` and ``give_up_first``, for a
+        level started from another mesh's state), then ``tighten``, as the passive studies solve each level. Near a
         limit point of the joint, the equilibrium at the study tolerance can lie far from the
         exact one: a residual r leaves a body r/k from it, and the stiffness k falls towards zero
         there. Tightening then moves the bodies on, onto the springs again; they are released
@@ -235,7 +237,7 @@ class KneeRun:
         logged (tightening included), the settle passes and whether the last tightening reached
         the final tolerance."""
         solves, passes, _ = self.reach_released(name, target, increments, traverse_first=traverse_first,
-                                                balanced=balanced)  # fmt: skip
+                                                balanced=balanced, give_up_first=give_up_first)  # fmt: skip
         tight, rounds = self.tighten(name, target), 1
         if tight and not self.springs_released():
             # settle again at the final tolerance: at the study's, the bodies would go back
@@ -259,7 +261,8 @@ class KneeRun:
         finally:
             newton.rtol, newton.atol = saved
 
-    def traverse(self, name: str, target, increments: int, failure: str = "", balanced: tuple | None = None) -> int:
+    def traverse(self, name: str, target, increments: int, failure: str = "", balanced: tuple | None = None,
+                 give_up_first: bool = False) -> int:  # fmt: skip
         """Reach ``target`` from the last equilibrium through a snap-through, quasi-statically.
         The springs of the free bodies are anchored at the state with ``traverse_stiffness``, so
         the stiffened problem has a nearby equilibrium; after each solve they are re-anchored and
@@ -274,8 +277,9 @@ class KneeRun:
         ``balanced``: (loads, increments), loads under which the starting state is balanced
         (``balancing_loads``): where the first pass fails, the passes go on from them instead,
         ramped to ``target`` over that many increments, the springs as they were; a pass posed
-        at ``target`` at once has nothing to ramp and could only be retried whole. Returns the
-        solves logged (``stabilised`` set on each)."""
+        at ``target`` at once has nothing to ramp and could only be retried whole. With
+        ``give_up_first``, a failed first pass raises at once instead (the caller has another way
+        to the target). Returns the solves logged (``stabilised`` set on each)."""
         o, prob = self.options, self.layout.problem
         nominal = prob.spring_stiffness()
         n = len(prob.body_springs)
@@ -306,6 +310,8 @@ class KneeRun:
                 except STEP_FAILURES:
                     self.log[-1].update(stabilised=True, dissipated_Nmm=dissipated)
                     solves += 1
+                    if give_up_first and not reached:
+                        raise
                     if balanced is not None and not reached:
                         loads, increments = balanced
                         balanced = None

@@ -49,9 +49,6 @@ class Level:
 
 
 CHECKPOINT = "levels.partial.npz"
-# increments over which a carried-over level sheds its tissues' imbalance, where the first
-# stabilised pass from it fails (``KneeRun.traverse``'s ``balanced``; the stance driver's too)
-WARM_RELEASE_INCREMENTS = 4
 
 
 def elapsed_s(summary: dict, t0: float) -> float:
@@ -104,14 +101,17 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
             checkpoint.unlink()
     try:
         for lv in levels[start:]:
+            carried = False
             if lv.value in starts:
-                solves, passes, tight = _reach_from(run, starts[lv.value], lv)
+                solves, passes, tight, carried = _reach_from(run, starts[lv.value], lv)
             else:
                 solves, passes, tight = run.reach_tightened(lv.name, lv.target, increments=lv.increments)
             level = {x_key: float(lv.value), **level_record(run, lv.axial_N, solves + passes, passes),
                      "tightened": tight}  # fmt: skip
-            if lv.value in starts:
+            if carried:
                 level["started_from"] = str(starts[lv.value].path)
+            elif lv.value in starts:  # its start found no equilibrium nearby: solved from the level before
+                level["start_failed"] = str(starts[lv.value].path)
             if extra is not None:
                 extra(level)
             write_level_state(level_state_file(out, study, lv.value), run, summary["meta"], lv.value)
@@ -136,16 +136,28 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
     return figures
 
 
-def _reach_from(run: KneeRun, warm: WarmStart, lv: Level) -> tuple[int, int, bool]:
+def _reach_from(run: KneeRun, warm: WarmStart, lv: Level) -> tuple[int, int, bool, bool]:
     """Solve level ``lv`` from ``warm``'s state carried onto ``run``'s knee
     (``WarmStart.state_on``): the bodies creep from their carried-over poses to this mesh's
-    equilibrium on re-anchored springs, the tissues' imbalance shed over
-    ``WARM_RELEASE_INCREMENTS`` where the first pass fails (``KneeRun.traverse``), then the
-    springs are released and the level tightened (``KneeRun.reach_tightened``). Returns what
-    ``reach_tightened`` does, the carried-over state's log entry counted among the solves."""
-    balanced = warm.carry_onto(run, lv.target, f"{lv.name} (warm start)", WARM_RELEASE_INCREMENTS)
-    solves, passes, tight = run.reach_tightened(lv.name, lv.target, 1, traverse_first=True, balanced=balanced)
-    return solves + 1, passes, tight
+    equilibrium on re-anchored springs (``KneeRun.traverse``), then the springs are released
+    and the level tightened (``KneeRun.reach_tightened``). Where the traverse's first pass
+    fails, the level is solved along the study's own path instead, from the state of the
+    level before (for the first level, the reference state): on the refined knee at 250 N of
+    compression the first pass stalled at the tibia's rotation after 430 s, and shedding the
+    carried-over tissues' imbalance over increments was still in its first solve 20 minutes
+    later, where a level along the own path takes 6 to 23 minutes. Returns the solves logged
+    for the level (the carried-over state's entry and a failed start's included), the settle
+    passes, whether the level was tightened and whether it was reached from ``warm``."""
+    before, logged = run.snapshot(), len(run.log)
+    warm.carry_onto(run, lv.target, f"{lv.name} (warm start)", 0)
+    try:
+        _, passes, tight = run.reach_tightened(lv.name, lv.target, 1, traverse_first=True, give_up_first=True)
+        return len(run.log) - logged - passes, passes, tight, True
+    except STEP_FAILURES:
+        run.log[-1]["then"] = "the level solved along the study's own path from the level before"
+    run.restore(before)
+    _, passes, tight = run.reach_tightened(lv.name, lv.target, increments=lv.increments)
+    return len(run.log) - logged - passes, passes, tight, False
 
 
 def _identity(run: KneeRun, levels: list[Level], summary: dict) -> dict:
@@ -166,6 +178,8 @@ def progress_line(head: str, level: dict, detail: str) -> str:
     # a level started from another mesh's state creeps from there on the same springs
     how = "from the carried-over state" if "started_from" in level else "through a limit point"
     traverse = f" ({how}: {n} stabilised solves)" if n else ""
+    if "start_failed" in level:
+        traverse += " (its carried-over start found no equilibrium nearby: solved from the level before)"
     return (f"  {head}: medial {c['tf_medial']['force_N']:7.1f} N, lateral {c['tf_lateral']['force_N']:7.1f} N, "
             f"{detail}, tibia internal {level['tibia']['rotation_deg']['internal']:5.1f} deg, "
             f"Newton {level['newton_iterations']}{traverse}, {level['seconds']:.1f} s")  # fmt: skip
