@@ -770,6 +770,7 @@ def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(
     from warpknee.fe.newton import ConvergenceError
     from warpknee.studies.compression import run_compression
     from warpknee.studies.knee_state import KneeRun
+    from warpknee.studies.levels import progress_line
 
     out, ref = reduced_compression
     traverse, calls = KneeRun.traverse, []
@@ -778,7 +779,9 @@ def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(
         calls.append((name, give_up_first))
         if name == "250 N":
             assert give_up_first
-            self.log.append({"step": f"{name} (stabilised 1)", "failed": "stalled", "seconds": 0.0})
+            # as the traverse logs a failed pass
+            failed = {"step": f"{name} (stabilised 1)", "failed": "stalled", "seconds": 0.0, "stabilised": True}
+            self.log.append({**failed, "dissipated_Nmm": 5.0})
             raise ConvergenceError("stalled")
         return traverse(self, name, target, increments, failure, balanced, give_up_first)
 
@@ -793,6 +796,11 @@ def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(
     for pair, force in _level_forces(ref["levels"][1]).items():
         assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-3), pair
     assert [c for c in calls if c[0] == "250 N"] == [("250 N", True)]
+    # the failed pass is not counted among the level's stabilised solves (its path was put back)
+    assert second["stabilised_solves"] == ref["levels"][1]["stabilised_solves"]
+    assert second["stabilisation_dissipated_Nmm"] == pytest.approx(ref["levels"][1]["stabilisation_dissipated_Nmm"])
+    if not ref["levels"][1]["stabilised_solves"]:
+        assert "stabilised" not in progress_line("250 N", second, "the study's detail")
 
 
 def test_a_study_start_of_another_study_or_missing_level_is_a_clear_error(reduced_compression, tmp_path):

@@ -154,7 +154,11 @@ def _reach_from(run: KneeRun, warm: WarmStart, lv: Level) -> tuple[int, int, boo
         _, passes, tight = run.reach_tightened(lv.name, lv.target, 1, traverse_first=True, give_up_first=True)
         return len(run.log) - logged - passes, passes, tight, True
     except STEP_FAILURES:
-        run.log[-1]["then"] = "the level solved along the study's own path from the level before"
+        # the failed pass is not one of the level's stabilised solves: its path was put back
+        failed = run.log[-1]
+        failed.pop("stabilised", None)
+        failed["carried_start_failed"] = True
+        failed["then"] = "the level solved along the study's own path from the level before"
     run.restore(before)
     _, passes, tight = run.reach_tightened(lv.name, lv.target, increments=lv.increments)
     return len(run.log) - logged - passes, passes, tight, False
