@@ -286,3 +286,31 @@ def test_a_step_with_nothing_to_ramp_fails_without_repeating_itself():
     with pytest.raises(ConvergenceError, match="at load factor"):
         solver.run_step("crush and shear in one iteration", target)
     assert iterations == [1.0, 0.5, 0.25]
+
+
+def test_a_loose_path_tolerance_ends_the_step_at_the_same_equilibrium_in_fewer_iterations():
+    """``path_rtol``: the increments before a step's last stop at the looser tolerance (their
+    residuals above ``rtol``, below ``path_rtol``), the last one converges to ``rtol``, and the
+    hyperelastic block ends where the step converged throughout ends, in fewer iterations."""
+    mesh, top, fixed = _block()
+
+    def crush(path_rtol):
+        solver = make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
+        solver.options.path_rtol = path_rtol
+        target = solver.problem.zero_loads()
+        target.displacement[top] = [0.25, 0.0, -0.3]
+        return solver, solver.run_step("crush and shear", target, increments=4)
+
+    tight, tight_stats = crush(None)
+    loose, loose_stats = crush(1e-3)
+    assert [rec.load_factor for rec in loose_stats.increments] == [0.25, 0.5, 0.75, 1.0]
+    rtol = loose.options.rtol
+    for rec, tight_rec in zip(loose_stats.increments[:-1], tight_stats.increments[:-1], strict=True):
+        first = max(rec.residuals[0], 1e-300)
+        assert rec.residuals[-1] > rtol * first  # stopped before the step's tolerance ...
+        assert rec.iterations < tight_rec.iterations  # ... and so earlier
+    last = loose_stats.increments[-1]
+    assert last.residuals[-1] / last.residuals[0] < 1e-9
+    assert loose_stats.newton_iterations < tight_stats.newton_iterations
+    scale = float(np.abs(tight.u).max())
+    assert np.abs(loose.u - tight.u).max() < 1e-8 * scale

@@ -40,6 +40,7 @@ def add_commands(sub) -> None:
                          "0: full integration, 1: pure mean dilatation)")  # fmt: skip
     st.add_argument("--solver", choices=("auto", "pardiso", "superlu"), default="auto", help=SOLVER_HELP)
     st.add_argument("--precision", choices=PRECISIONS, default="mixed", help=PRECISION_HELP)
+    _path_rtol_option(st)
     st.add_argument("--out", default=None, help="output folder (default runs/stance-<cohort>-<mode>-<model>)")
     st.add_argument(
         "--resume",
@@ -113,6 +114,8 @@ def _stance(args: argparse.Namespace) -> int:
                          direct_precision=args.precision)  # fmt: skip
     if args.mean_dilatation is not None:
         run = replace(run, mean_dilatation=args.mean_dilatation)
+    if args.path_rtol is not None:
+        run = replace(run, path_rtol=args.path_rtol or None)
     options = DriverOptions(mode=args.mode, run=run, adduction=args.adduction, internal_rotation=args.internal_rotation)
     knee = _knee(args.model, args.dimension)
     summary = run_stance(knee, args.cohort, instants, out, options, resume=args.resume,
@@ -158,6 +161,12 @@ def _instants(text: str | None) -> list[float] | None:
         return [float(v) for v in text.split(",")]
     except ValueError:
         raise ValueError(f"--instants {text!r}: expected comma-separated numbers, e.g. 0,25,50") from None
+
+
+def _path_rtol_option(parser) -> None:
+    parser.add_argument("--path-rtol", type=_share, default=None, metavar="TOL",
+                        help="Newton tolerance of the increments before each step's last, relative to the "
+                             "load (default: the solver's; 0: the step's own tolerance throughout)")  # fmt: skip
 
 
 def _dimension_option(parser) -> None:

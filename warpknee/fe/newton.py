@@ -63,6 +63,11 @@ class NewtonOptions:
     # to 8 evaluations, half the Newton iterations of the distal-load step; 0: off
     stall_iterations: int = 0
     stall_ratio: float = 0.9
+    # the increments before a step's last converge to this tolerance instead of ``rtol`` (None:
+    # ``rtol``): they are a path to the step's end, and for elastic, frictionless problems the
+    # end does not depend on how closely the path was followed; the last increment and every
+    # augmentation round converge to ``rtol``
+    path_rtol: float | None = None
 
 
 def stalled(residuals: list[float], window: int, ratio: float) -> bool:
@@ -228,18 +233,19 @@ class NewtonSolver:
     def _norm_free(self, r: np.ndarray) -> float:
         return float(np.linalg.norm(r[self.free]))
 
-    def _increment(self, target: LoadState, stats: StepStats, t: float, max_iterations: int | None = None
-                   ) -> IncrementRecord:  # fmt: skip
-        """One increment to ``target``; ``max_iterations`` caps its Newton iterations (default
-        the options'). A failure carries the iterations it spent."""
+    def _increment(self, target: LoadState, stats: StepStats, t: float, max_iterations: int | None = None,
+                   rtol: float | None = None) -> IncrementRecord:  # fmt: skip
+        """One increment to ``target``; ``max_iterations`` caps its Newton iterations and ``rtol``
+        is its tolerance (defaults the options'). A failure carries the iterations it spent."""
         try:
-            return self._increment_iterations(target, stats, t, max_iterations or self.options.max_iterations)
+            return self._increment_iterations(target, stats, t, max_iterations or self.options.max_iterations,
+                                              self.options.rtol if rtol is None else rtol)  # fmt: skip
         except _IncrementFailed as exc:
             exc.iterations = self._spent
             raise
 
-    def _increment_iterations(self, target: LoadState, stats: StepStats, t: float, max_iterations: int
-                              ) -> IncrementRecord:  # fmt: skip
+    def _increment_iterations(self, target: LoadState, stats: StepStats, t: float, max_iterations: int,
+                              rtol: float) -> IncrementRecord:  # fmt: skip
         opt = self.options
         self._spent = 0
         prob = self.problem
@@ -277,7 +283,7 @@ class NewtonSolver:
             reference = max(reference, reaction, np.linalg.norm(ev.external), residuals[0])
             if self.on_iteration is not None:
                 self.on_iteration(t, it, rnorm / reference, lin[-1])
-            if rnorm <= opt.rtol * reference or rnorm <= opt.atol:
+            if rnorm <= rtol * reference or rnorm <= opt.atol:
                 self.u, self.last = u, ev
                 return IncrementRecord(t, it, residuals, lin)
             if it == max_iterations or not np.isfinite(rnorm) or rnorm > 1e8 * reference:
@@ -384,8 +390,10 @@ class NewtonSolver:
         while done < 1.0 - 1e-12:
             dt = min(dt, 1.0 - done)
             t = done + dt
+            last = t >= 1.0 - 1e-12
+            path = None if last or opt.path_rtol is None else max(opt.path_rtol, opt.rtol)
             try:
-                rec = self._increment(start.blend(target, t), stats, t)
+                rec = self._increment(start.blend(target, t), stats, t, rtol=path)
             except _IncrementFailed as exc:
                 stats.failed_iterations += exc.iterations
                 stats.cutbacks += 1
@@ -403,7 +411,6 @@ class NewtonSolver:
                 continue
             rounds = 0
             saved = self._multipliers()
-            last = t >= 1.0 - 1e-12
             while opt.augment and (last or opt.augment_each_increment) and self.problem_augments(rounds):
                 # augmented Lagrangian: same load, updated contact multipliers
                 rounds += 1

@@ -40,6 +40,8 @@ class KneeRunOptions:
     # contact overlaps move as the surfaces slide (docs/contact.md)
     rtol: float = 5e-5
     atol: float = 5e-3
+    # the increments before a step's last converge to this (NewtonOptions.path_rtol; None: rtol)
+    path_rtol: float | None = None
     max_iterations: int = 30
     # an increment that has not lowered its residual by 10 % in this many iterations is cut
     # back at once (NewtonOptions.stall_iterations); 0: it runs to max_iterations
@@ -129,6 +131,7 @@ class KneeRun:
                 krylov_vectors=options.krylov_vectors,
                 stall_iterations=options.stall_iterations,
                 augment_each_increment=options.augment_each_increment,
+                path_rtol=options.path_rtol,
             ),
         )
         solver.loads.prestrain = 0.0
