@@ -254,10 +254,10 @@ def test_a_muscle_step_the_knee_cannot_finish_keeps_the_equilibrium_it_reached(k
         current["name"] = name
         return run_step(name, target, increments)
 
-    def stalling(target, stats, t, *cap):
+    def stalling(target, stats, t, *cap, **tolerance):
         if current["name"] == "muscles 1" and t > 0.6:
             raise newton._IncrementFailed("simulated stall")
-        return increment(target, stats, t, *cap)
+        return increment(target, stats, t, *cap, **tolerance)
 
     solver.run_step, solver._increment = step, stalling
     res = d.solve()

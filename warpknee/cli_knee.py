@@ -90,6 +90,7 @@ def add_commands(sub) -> None:
     s.add_argument("--device", default="cpu")
     s.add_argument("--solver", choices=("auto", "pardiso", "superlu"), default="auto", help=SOLVER_HELP)
     s.add_argument("--precision", choices=PRECISIONS, default="mixed", help=PRECISION_HELP)
+    _path_rtol_option(s)
     s.add_argument("--out", default=None, help="output folder (default: runs/<study>-<model>)")
     s.add_argument("--resume", action="store_true", help="go on from the last level an interrupted run finished")
     s.add_argument("--start-from", default=None, metavar="DIR",
@@ -166,7 +167,8 @@ def _instants(text: str | None) -> list[float] | None:
 def _path_rtol_option(parser) -> None:
     parser.add_argument("--path-rtol", type=_share, default=None, metavar="TOL",
                         help="Newton tolerance of the increments before each step's last, relative to the "
-                             "load (default: the solver's; 0: the step's own tolerance throughout)")  # fmt: skip
+                             "load (default 1e-3; the last increment converges to the full tolerance; 0: the "
+                             "full tolerance throughout)")  # fmt: skip
 
 
 def _dimension_option(parser) -> None:
@@ -286,6 +288,8 @@ def _study(args: argparse.Namespace) -> int:
     out = Path(args.out or f"runs/{args.name}-{args.model}")
     opts = KneeRunOptions(device=resolve_device(args.device), direct_backend=args.solver,
                           direct_precision=args.precision)  # fmt: skip
+    if args.path_rtol is not None:
+        opts = replace(opts, path_rtol=args.path_rtol or None)
     knee = _knee(args.model, args.dimension)
     if args.name == "flexion":
         summary = run_flexion(knee, out, args.max_angle, args.step, opts, resume=args.resume,

@@ -40,8 +40,11 @@ class KneeRunOptions:
     # contact overlaps move as the surfaces slide (docs/contact.md)
     rtol: float = 5e-5
     atol: float = 5e-3
-    # the increments before a step's last converge to this (NewtonOptions.path_rtol; None: rtol)
-    path_rtol: float | None = None
+    # the increments before a step's last converge to this (NewtonOptions.path_rtol; None: rtol):
+    # on the simplified knee's 5 % and 50 % instants 1e-3 took 113 and 142 Newton iterations
+    # against 132 and 156, to the same muscle forces within 0.3 N; 1e-2 moved the 50 % instant's
+    # muscle steps enough to need one more of them
+    path_rtol: float | None = 1e-3
     max_iterations: int = 30
     # an increment that has not lowered its residual by 10 % in this many iterations is cut
     # back at once (NewtonOptions.stall_iterations); 0: it runs to max_iterations
