@@ -763,10 +763,10 @@ def test_a_study_started_from_its_own_level_states_is_already_at_equilibrium(red
 
 def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(reduced_compression, tmp_path,
                                                                                monkeypatch):  # fmt: skip
-    """Where the traverse from a carried-over state fails at its first pass, the level is
-    solved along the study's own path from the level before instead (the state before the
-    carry-over put back), to the levels of the study solved along its own path, and its record
-    says so (``start_failed``); the first pass is not retried stiffer."""
+    """Where the traverse from the carried-over state and from the change fails at its first
+    pass, the level is solved along the study's own path from the level before instead (the
+    state before the starts put back), to the levels of the study solved along its own path,
+    and its record says so (``start_failed``); no first pass is retried stiffer."""
     from warpknee.fe.newton import ConvergenceError
     from warpknee.studies.compression import run_compression
     from warpknee.studies.knee_state import KneeRun
@@ -795,12 +795,102 @@ def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(
     assert second["tightened"] and second["tibia_balance"]["relative"] < 1e-6
     for pair, force in _level_forces(ref["levels"][1]).items():
         assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-3), pair
-    assert [c for c in calls if c[0] == "250 N"] == [("250 N", True)]
+    # carried over, then the change from the level before: each tried once
+    assert [c for c in calls if c[0] == "250 N"] == [("250 N", True)] * 2
     # the failed pass is not counted among the level's stabilised solves (its path was put back)
     assert second["stabilised_solves"] == ref["levels"][1]["stabilised_solves"]
     assert second["stabilisation_dissipated_Nmm"] == pytest.approx(ref["levels"][1]["stabilisation_dissipated_Nmm"])
     if not ref["levels"][1]["stabilised_solves"]:
         assert "stabilised" not in progress_line("250 N", second, "the study's detail")
+
+
+def test_a_change_start_adds_the_start_s_step_to_this_mesh_s_level_before(reduced_compression):
+    """``WarmStart.change_on``: this mesh's state plus the start's change since its level
+    before. On the start's own mesh, from the start's level before, that is the start's level
+    itself: every displacement to round-off, and the contact multipliers alike."""
+    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+    from warpknee.studies.warm_start import LEVEL_MATCHING, WarmStart, level_state_file
+
+    out, ref = reduced_compression
+    before, after = (WarmStart.read(level_state_file(out, "compression", v), ref["meta"], v, "level", LEVEL_MATCHING)
+                     for v in (20.0, 250.0))  # fmt: skip
+    run = KneeRun.start(_reduced(), KneeRunOptions())
+    loads = run.loads(axial_N=250.0)
+    run.set_state(before.state_on(run, loads)[0])
+    state, record = after.change_on(run, before, loads)
+    direct, _ = after.state_on(run, loads)
+    assert np.abs(direct["u"] - run.solver.u).max() > 0.1  # mm: the level's change is not nothing
+    assert np.abs(state["u"] - direct["u"]).max() < 1e-9 * np.abs(direct["u"]).max()
+    assert sum(lam.max() for lam in direct["multipliers"]) > 0.0
+    for lam, lam_direct in zip(state["multipliers"], direct["multipliers"], strict=True):
+        np.testing.assert_allclose(lam, lam_direct, rtol=1e-9, atol=1e-9 * lam_direct.max())
+    assert record["change_since"] == str(before.path)
+
+
+def test_a_level_whose_carried_over_start_fails_starts_from_the_level_before_plus_the_change(
+        reduced_compression, tmp_path, monkeypatch):  # fmt: skip
+    """Where the carried-over state's first pass fails, the level starts next from this mesh's
+    level before plus the start's change since its own level before (``WarmStart.change_on``),
+    and its record says so (``started_from_change_since``); the failed pass is not one of its
+    stabilised solves, and the level is the study's."""
+    from warpknee.fe.newton import ConvergenceError
+    from warpknee.studies.compression import run_compression
+    from warpknee.studies.knee_state import KneeRun
+
+    out, ref = reduced_compression
+    traverse, starts = KneeRun.traverse, []
+
+    def failing(self, name, target, increments, failure="", balanced=None, give_up_first=False):
+        starts.append(self.log[-1]["step"])
+        if starts[-1] == "250 N (warm start)":
+            failed = {"step": f"{name} (stabilised 1)", "failed": "stalled", "seconds": 0.0, "stabilised": True}
+            self.log.append({**failed, "dissipated_Nmm": 5.0})
+            raise ConvergenceError("stalled")
+        return traverse(self, name, target, increments, failure, balanced, give_up_first)
+
+    monkeypatch.setattr(KneeRun, "traverse", failing)
+    s = run_compression(_reduced(), tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(),
+                        start_from=out)  # fmt: skip
+    assert s["meta"]["completed"]
+    first, second = s["levels"]
+    assert "started_from_change_since" not in first  # the first level has no level before
+    assert second["started_from_change_since"].endswith("compression_00020.0.state.npz")
+    assert "start_failed" not in second and second["started_from"]
+    assert "250 N (warm start, its change)" in starts
+    assert second["stabilised_solves"] >= 1 and second["newton_iterations"] <= 4  # the change's traverse only
+    assert second["tightened"] and second["tibia_balance"]["relative"] < 1e-6
+    for pair, force in _level_forces(ref["levels"][1]).items():
+        assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-4, abs=1e-3), pair
+
+
+def test_after_a_level_whose_carried_over_start_failed_the_change_is_tried_first(reduced_compression, tmp_path,
+                                                                                   monkeypatch):  # fmt: skip
+    """Once a level's carried-over state has failed (here the prestrain's, solved then along
+    the own path), the meshes have parted, and the next level starts from this mesh's level
+    before plus the start's change, without trying the carried-over state first."""
+    from warpknee.fe.newton import ConvergenceError
+    from warpknee.studies.compression import run_compression
+    from warpknee.studies.knee_state import KneeRun
+
+    out, ref = reduced_compression
+    traverse, starts = KneeRun.traverse, []
+
+    def failing(self, name, target, increments, failure="", balanced=None, give_up_first=False):
+        starts.append(self.log[-1]["step"])
+        if starts[-1] == "prestrain (warm start)":
+            self.log.append({"step": f"{name} (stabilised 1)", "failed": "stalled", "seconds": 0.0, "stabilised": True})
+            raise ConvergenceError("stalled")
+        return traverse(self, name, target, increments, failure, balanced, give_up_first)
+
+    monkeypatch.setattr(KneeRun, "traverse", failing)
+    s = run_compression(_reduced(), tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(),
+                        start_from=out)  # fmt: skip
+    first, second = s["levels"]
+    assert "start_failed" in first
+    assert second["started_from_change_since"] and "250 N (warm start)" not in starts
+    assert starts.count("250 N (warm start, its change)") == 1
+    for pair, force in _level_forces(ref["levels"][1]).items():
+        assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-4, abs=1e-3), pair
 
 
 def test_a_study_start_of_another_study_or_missing_level_is_a_clear_error(reduced_compression, tmp_path):

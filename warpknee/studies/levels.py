@@ -101,16 +101,24 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
             checkpoint.unlink()
     try:
         for lv in levels[start:]:
-            carried = False
+            carried = None
             if lv.value in starts:
-                solves, passes, tight, carried = _reach_from(run, starts[lv.value], lv)
+                i = levels.index(lv)
+                since = starts.get(levels[i - 1].value) if i > 0 else None
+                # once the meshes have parted (the level before's carried-over state failed), the
+                # change from this mesh's own level before is the nearer start
+                last = summary["levels"][-1] if summary["levels"] else {}
+                change_first = "start_failed" in last or "started_from_change_since" in last
+                solves, passes, tight, carried = _reach_from(run, starts[lv.value], lv, since, change_first)
             else:
                 solves, passes, tight = run.reach_tightened(lv.name, lv.target, increments=lv.increments)
             level = {x_key: float(lv.value), **level_record(run, lv.axial_N, solves + passes, passes),
                      "tightened": tight}  # fmt: skip
-            if carried:
+            if carried is not None:
                 level["started_from"] = str(starts[lv.value].path)
-            elif lv.value in starts:  # its start found no equilibrium nearby: solved from the level before
+                if carried == "change":  # this mesh's level before plus the start's change since its own
+                    level["started_from_change_since"] = str(since.path)
+            elif lv.value in starts:  # its starts found no equilibrium nearby: solved from the level before
                 level["start_failed"] = str(starts[lv.value].path)
             if extra is not None:
                 extra(level)
@@ -136,32 +144,53 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
     return figures
 
 
-def _reach_from(run: KneeRun, warm: WarmStart, lv: Level) -> tuple[int, int, bool, bool]:
-    """Solve level ``lv`` from ``warm``'s state carried onto ``run``'s knee
-    (``WarmStart.state_on``): the bodies creep from their carried-over poses to this mesh's
-    equilibrium on re-anchored springs (``KneeRun.traverse``), then the springs are released
-    and the level tightened (``KneeRun.reach_tightened``). Where the traverse's first pass
-    fails, the level is solved along the study's own path instead, from the state of the
-    level before (for the first level, the reference state): on the refined knee at 250 N of
-    compression the first pass stalled at the tibia's rotation after 430 s, and shedding the
-    carried-over tissues' imbalance over increments was still in its first solve 20 minutes
-    later, where a level along the own path takes 6 to 23 minutes. Returns the solves logged
-    for the level (the carried-over state's entry and a failed start's included), the settle
-    passes, whether the level was tightened and whether it was reached from ``warm``."""
+# the ways a level of a sweep given ``start_from`` is started, tried in turn: "carried", the
+# start's state carried over (``WarmStart.state_on``); "change", this mesh's level before plus
+# the start's change since its level before (``WarmStart.change_on``; from the second level)
+START_WAYS: tuple[str, ...] = ("carried", "change")
+
+
+def _reach_from(run: KneeRun, warm: WarmStart, lv: Level, since: WarmStart | None = None,
+                change_first: bool = False) -> tuple[int, int, bool, str | None]:  # fmt: skip
+    """Solve level ``lv`` from ``warm``'s state on ``run``'s knee, each of ``START_WAYS`` in
+    turn: carried over (``WarmStart.state_on``), or, with ``since`` (the start's level before)
+    and this mesh at its own solution of that level, that solution plus the start's change
+    (``WarmStart.change_on``). From the start the bodies creep to this mesh's equilibrium on
+    re-anchored springs (``KneeRun.traverse``), then the springs are released and the level
+    tightened (``KneeRun.reach_tightened``). Where a start's first traverse pass fails, the
+    state before it is put back and the next way tried; after the last, the level is solved
+    along the study's own path from the level before (for the first level, the reference
+    state). On the refined knee the carried-over state failed at 5 of its first 12 levels:
+    at 250 N of compression the first pass stalled at the tibia's rotation after 366 s (and
+    shedding the carried-over tissues' imbalance over increments was still in its first solve
+    20 minutes later, where a level along the own path takes 6 to 23 minutes); at 75° and 90°
+    of flexion the interpolated displacements inverted a meniscus element at once, where the
+    femur rolls onto the horn. Returns the solves logged for the level (the carried-over
+    states' entries and failed starts' included), the settle passes, whether the level was
+    tightened and the way it was started (None: along the own path). ``change_first``: the
+    change is tried before the carried-over state."""
     before, logged = run.snapshot(), len(run.log)
-    warm.carry_onto(run, lv.target, f"{lv.name} (warm start)", 0)
-    try:
-        _, passes, tight = run.reach_tightened(lv.name, lv.target, 1, traverse_first=True, give_up_first=True)
-        return len(run.log) - logged - passes, passes, tight, True
-    except STEP_FAILURES:
-        # the failed pass is not one of the level's stabilised solves: its path was put back
-        failed = run.log[-1]
-        failed.pop("stabilised", None)
-        failed["carried_start_failed"] = True
-        failed["then"] = "the level solved along the study's own path from the level before"
-    run.restore(before)
+    tried = False
+    for way in sorted(START_WAYS, key=lambda w: w != "change") if change_first else START_WAYS:
+        base = since if way == "change" else None
+        if way == "change" and base is None:
+            continue
+        tried = True
+        warm.carry_onto(run, lv.target, f"{lv.name} (warm start{', its change' if base else ''})", 0, since=base)
+        try:
+            _, passes, tight = run.reach_tightened(lv.name, lv.target, 1, traverse_first=True, give_up_first=True)
+            return len(run.log) - logged - passes, passes, tight, way
+        except STEP_FAILURES:
+            # the failed pass is not one of the level's stabilised solves: its path was put back
+            failed = run.log[-1]
+            failed.pop("stabilised", None)
+            failed["carried_start_failed"] = True
+            failed["then"] = "the state before the start put back"
+        run.restore(before)
+    if tried:
+        run.log[-1]["then"] = "the level solved along the study's own path from the level before"
     _, passes, tight = run.reach_tightened(lv.name, lv.target, increments=lv.increments)
-    return len(run.log) - logged - passes, passes, tight, False
+    return len(run.log) - logged - passes, passes, tight, None
 
 
 def _identity(run: KneeRun, levels: list[Level], summary: dict) -> dict:

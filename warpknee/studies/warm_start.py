@@ -179,14 +179,32 @@ class WarmStart:
                   "largest_outside_natural": outside}  # fmt: skip
         return {"u": u, "loads": loads.copy(), "multipliers": multipliers}, record
 
-    def carry_onto(self, run, target, step: str, release_increments: int) -> tuple | None:
-        """Put this state onto ``run`` (a ``KneeRun``) under ``target`` (``state_on``) and log
-        the transfer as the solve ``step`` (no Newton iterations; its record, with the tissues'
-        imbalance on this mesh). Returns the ``balanced`` fallback of ``KneeRun.traverse``: the
-        loads that balance the carried-over tissues, to shed over ``release_increments``
-        increments (None for 0: never)."""
+    def change_on(self, run, since: WarmStart, loads) -> tuple[dict, dict]:
+        """``run``'s current state plus this state's change since ``since`` (the same study's
+        state at the level before), both carried onto ``run``'s mesh (``state_on``), under
+        ``loads``: the finer mesh keeps its own solution of the level before, its contact where
+        it lies, and takes the coarse mesh's step from there. The slave nodes follow the
+        bodies' summed poses; a multiplier that the change would make negative is 0."""
+        here, record = self.state_on(run, loads)
+        before, _ = since.state_on(run, loads)
+        u = run.solver.u + (here["u"] - before["u"])
+        run.layout.rigid.kinematics(u)
+        current = [p.multiplier.numpy() for p in _passes(run)]
+        steps = zip(current, here["multipliers"], before["multipliers"], strict=True)
+        multipliers = [np.maximum(now + (then - first), 0.0) for now, then, first in steps]
+        record["change_since"] = str(since.path)
+        return {"u": u, "loads": loads.copy(), "multipliers": multipliers}, record
+
+    def carry_onto(self, run, target, step: str, release_increments: int,
+                   since: WarmStart | None = None) -> tuple | None:  # fmt: skip
+        """Put this state onto ``run`` (a ``KneeRun``) under ``target`` (``state_on``; with
+        ``since``, ``run``'s state plus the change from it, ``change_on``) and log the transfer
+        as the solve ``step`` (no Newton iterations; its record, with the tissues' imbalance on
+        this mesh). Returns the ``balanced`` fallback of ``KneeRun.traverse``: the loads that
+        balance the carried-over tissues, to shed over ``release_increments`` increments (None
+        for 0: never)."""
         t0 = time.perf_counter()
-        state, record = self.state_on(run, target)
+        state, record = self.state_on(run, target) if since is None else self.change_on(run, since, target)
         run.set_state(state)
         balanced = None
         if release_increments > 0:
