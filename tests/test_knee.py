@@ -761,25 +761,21 @@ def test_a_study_started_from_its_own_level_states_is_already_at_equilibrium(red
     assert any("warm start" in ln for ln in lines), lines  # verbose: the carried-over state is a logged step
 
 
-def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(reduced_compression, tmp_path,
-                                                                               monkeypatch):  # fmt: skip
-    """Where the traverse from the carried-over state and from the change fails at its first
-    pass, the level is solved along the study's own path from the level before instead (the
-    state before the starts put back), to the levels of the study solved along its own path,
-    and its record says so (``start_failed``); no first pass is retried stiffer."""
+def _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch, fails) -> tuple[dict, list]:
+    """The reduced compression started from ``reduced_compression``'s level states, with every
+    traverse whose start (the step logged before it) ``fails`` names failing at its first pass
+    as the traverse logs one. Returns the summary and the traverses asked for, as (start,
+    level, give_up_first)."""
     from warpknee.fe.newton import ConvergenceError
     from warpknee.studies.compression import run_compression
     from warpknee.studies.knee_state import KneeRun
-    from warpknee.studies.levels import progress_line
 
-    out, ref = reduced_compression
-    traverse, calls = KneeRun.traverse, []
+    out, _ = reduced_compression
+    traverse, asked = KneeRun.traverse, []
 
     def failing(self, name, target, increments, failure="", balanced=None, give_up_first=False):
-        calls.append((name, give_up_first))
-        if name == "250 N":
-            assert give_up_first
-            # as the traverse logs a failed pass
+        asked.append((self.log[-1]["step"], name, give_up_first))
+        if fails(self.log[-1]["step"]):
             failed = {"step": f"{name} (stabilised 1)", "failed": "stalled", "seconds": 0.0, "stabilised": True}
             self.log.append({**failed, "dissipated_Nmm": 5.0})
             raise ConvergenceError("stalled")
@@ -788,6 +784,20 @@ def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(
     monkeypatch.setattr(KneeRun, "traverse", failing)
     s = run_compression(_reduced(), tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(),
                         start_from=out)  # fmt: skip
+    return s, asked
+
+
+def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(reduced_compression, tmp_path,
+                                                                               monkeypatch):  # fmt: skip
+    """Where the traverse from the carried-over state and from the change fails at its first
+    pass, the level is solved along the study's own path from the level before instead (the
+    state before the starts put back), to the levels of the study solved along its own path,
+    and its record says so (``start_failed``); no first pass is retried stiffer."""
+    from warpknee.studies.levels import progress_line
+
+    _, ref = reduced_compression
+    s, asked = _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch,
+                                              lambda start: start.startswith("250 N (warm start"))  # fmt: skip
     assert s["meta"]["completed"]
     first, second = s["levels"]
     assert "started_from" in first and "start_failed" not in first
@@ -796,7 +806,8 @@ def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(
     for pair, force in _level_forces(ref["levels"][1]).items():
         assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-3), pair
     # carried over, then the change from the level before: each tried once
-    assert [c for c in calls if c[0] == "250 N"] == [("250 N", True)] * 2
+    assert [a for a in asked if a[1] == "250 N"] == [("250 N (warm start)", "250 N", True),
+                                                     ("250 N (warm start, its change)", "250 N", True)]  # fmt: skip
     # the failed pass is not counted among the level's stabilised solves (its path was put back)
     assert second["stabilised_solves"] == ref["levels"][1]["stabilised_solves"]
     assert second["stabilisation_dissipated_Nmm"] == pytest.approx(ref["levels"][1]["stabilisation_dissipated_Nmm"])
@@ -833,24 +844,10 @@ def test_a_level_whose_carried_over_start_fails_starts_from_the_level_before_plu
     level before plus the start's change since its own level before (``WarmStart.change_on``),
     and its record says so (``started_from_change_since``); the failed pass is not one of its
     stabilised solves, and the level is the study's."""
-    from warpknee.fe.newton import ConvergenceError
-    from warpknee.studies.compression import run_compression
-    from warpknee.studies.knee_state import KneeRun
-
-    out, ref = reduced_compression
-    traverse, starts = KneeRun.traverse, []
-
-    def failing(self, name, target, increments, failure="", balanced=None, give_up_first=False):
-        starts.append(self.log[-1]["step"])
-        if starts[-1] == "250 N (warm start)":
-            failed = {"step": f"{name} (stabilised 1)", "failed": "stalled", "seconds": 0.0, "stabilised": True}
-            self.log.append({**failed, "dissipated_Nmm": 5.0})
-            raise ConvergenceError("stalled")
-        return traverse(self, name, target, increments, failure, balanced, give_up_first)
-
-    monkeypatch.setattr(KneeRun, "traverse", failing)
-    s = run_compression(_reduced(), tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(),
-                        start_from=out)  # fmt: skip
+    _, ref = reduced_compression
+    s, asked = _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch,
+                                              lambda start: start == "250 N (warm start)")  # fmt: skip
+    starts = [a[0] for a in asked]
     assert s["meta"]["completed"]
     first, second = s["levels"]
     assert "started_from_change_since" not in first  # the first level has no level before
@@ -868,23 +865,10 @@ def test_after_a_level_whose_carried_over_start_failed_the_change_is_tried_first
     """Once a level's carried-over state has failed (here the prestrain's, solved then along
     the own path), the meshes have parted, and the next level starts from this mesh's level
     before plus the start's change, without trying the carried-over state first."""
-    from warpknee.fe.newton import ConvergenceError
-    from warpknee.studies.compression import run_compression
-    from warpknee.studies.knee_state import KneeRun
-
-    out, ref = reduced_compression
-    traverse, starts = KneeRun.traverse, []
-
-    def failing(self, name, target, increments, failure="", balanced=None, give_up_first=False):
-        starts.append(self.log[-1]["step"])
-        if starts[-1] == "prestrain (warm start)":
-            self.log.append({"step": f"{name} (stabilised 1)", "failed": "stalled", "seconds": 0.0, "stabilised": True})
-            raise ConvergenceError("stalled")
-        return traverse(self, name, target, increments, failure, balanced, give_up_first)
-
-    monkeypatch.setattr(KneeRun, "traverse", failing)
-    s = run_compression(_reduced(), tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(),
-                        start_from=out)  # fmt: skip
+    _, ref = reduced_compression
+    s, asked = _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch,
+                                              lambda start: start == "prestrain (warm start)")  # fmt: skip
+    starts = [a[0] for a in asked]
     first, second = s["levels"]
     assert "start_failed" in first
     assert second["started_from_change_since"] and "250 N (warm start)" not in starts
