@@ -100,10 +100,9 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
         else:
             checkpoint.unlink()
     try:
-        for lv in levels[start:]:
+        for i, lv in enumerate(levels[start:], start):
             carried = None
             if lv.value in starts:
-                i = levels.index(lv)
                 since = starts.get(levels[i - 1].value) if i > 0 else None
                 # once the meshes have parted (the level before's carried-over state failed), the
                 # change from this mesh's own level before is the nearer start
@@ -160,22 +159,21 @@ def _reach_from(run: KneeRun, warm: WarmStart, lv: Level, since: WarmStart | Non
     tightened (``KneeRun.reach_tightened``). Where a start's first traverse pass fails, the
     state before it is put back and the next way tried; after the last, the level is solved
     along the study's own path from the level before (for the first level, the reference
-    state). On the refined knee the carried-over state failed at 5 of its first 12 levels:
-    at 250 N of compression the first pass stalled at the tibia's rotation after 366 s (and
-    shedding the carried-over tissues' imbalance over increments was still in its first solve
-    20 minutes later, where a level along the own path takes 6 to 23 minutes); at 75° and 90°
-    of flexion the interpolated displacements inverted a meniscus element at once, where the
-    femur rolls onto the horn. Returns the solves logged for the level (the carried-over
-    states' entries and failed starts' included), the settle passes, whether the level was
-    tightened and the way it was started (None: along the own path). ``change_first``: the
-    change is tried before the carried-over state."""
+    state). On the refined knee the carried-over state failed at 6 of the compression's first
+    9 levels and at 75° and 90° of flexion: at 250 N the first pass stalled at the tibia's
+    rotation after 366 s (and shedding the carried-over tissues' imbalance over increments was
+    still in its first solve 20 minutes later, where a level along the own path takes 6 to 100
+    minutes); at 75° and 90° the interpolated displacements inverted a meniscus element at
+    once, where the femur rolls onto the horn. Returns the solves logged for the level (the
+    carried-over states' entries and failed starts' included), the settle passes, whether the
+    level was tightened and the way it was started (None: along the own path).
+    ``change_first``: the change is tried before the carried-over state."""
     before, logged = run.snapshot(), len(run.log)
-    tried = False
-    for way in sorted(START_WAYS, key=lambda w: w != "change") if change_first else START_WAYS:
+    ways = [way for way in START_WAYS if way != "change" or since is not None]
+    if change_first:
+        ways.sort(key=lambda way: way != "change")
+    for way in ways:
         base = since if way == "change" else None
-        if way == "change" and base is None:
-            continue
-        tried = True
         warm.carry_onto(run, lv.target, f"{lv.name} (warm start{', its change' if base else ''})", 0, since=base)
         try:
             _, passes, tight = run.reach_tightened(lv.name, lv.target, 1, traverse_first=True, give_up_first=True)
@@ -187,7 +185,7 @@ def _reach_from(run: KneeRun, warm: WarmStart, lv: Level, since: WarmStart | Non
             failed["carried_start_failed"] = True
             failed["then"] = "the state before the start put back"
         run.restore(before)
-    if tried:
+    if ways:
         run.log[-1]["then"] = "the level solved along the study's own path from the level before"
     _, passes, tight = run.reach_tightened(lv.name, lv.target, increments=lv.increments)
     return len(run.log) - logged - passes, passes, tight, None
