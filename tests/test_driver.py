@@ -310,6 +310,7 @@ def test_out_of_reach_steps_stop_once_the_iteration_stalls(knee):
     res = _scripted_driver(knee, path, reachable=False).solve()
     assert not res.converged
     assert res.message.startswith("InfeasibleDemandError: knee internal")
+    assert res.out_of_reach == "knee internal"  # the equation, for the study to release its rotation
     assert [h.max_unbalanced_Nm for h in res.history] == pytest.approx([6.76, 3.0, 3.5, 3.2])
     # creeping towards the closest reach is no progress either (toe-off: 0.936, 0.935 N m)
     creep = [[6.76, 0, 0], [0, 0.936, 0], [0.935, 0, 0], [0, 0, 0.934], [0.933, 0, 0]]
@@ -773,3 +774,80 @@ def test_a_warm_started_finer_mesh_reaches_the_equilibrium_of_its_own_path(study
     np.testing.assert_allclose(warm["tibia_translation_mm"], own["tibia_translation_mm"], atol=0.05)
     for name, force in own["ligaments"].items():
         assert warm["ligaments"][name] == pytest.approx(force, rel=0.05, abs=2.0), name
+
+
+def test_only_a_held_knee_rotation_out_of_reach_is_released():
+    """``rotation_to_release`` names the knee rotation whose equation stopped the instant out of
+    the muscles' reach, only where the options hold it and release such rotations; the released
+    options leave it free and keep the rest."""
+    from warpknee.driver import InstantResult, released_options, rotation_to_release
+
+    def stopped(equation: str, converged: bool = False) -> InstantResult:
+        return InstantResult(25.0, "normal", "global", "reduced", converged, "", [], {}, {}, {}, [], 0.0,
+                             out_of_reach=equation)  # fmt: skip
+
+    held = DriverOptions()
+    assert held.out_of_reach == "release"
+    assert rotation_to_release(stopped("knee internal"), held) == "internal"
+    assert rotation_to_release(stopped("knee adduction"), DriverOptions(adduction="passive")) == "adduction"
+    assert rotation_to_release(stopped("knee internal", converged=True), held) is None
+    assert rotation_to_release(stopped("knee flexion"), held) is None  # the flexion is always held
+    assert rotation_to_release(stopped("hip adduction"), held) is None
+    assert rotation_to_release(stopped(""), held) is None  # stopped by something else
+    assert rotation_to_release(stopped("knee internal"), DriverOptions(internal_rotation="free")) is None
+    assert rotation_to_release(stopped("knee internal"), DriverOptions(out_of_reach="stop")) is None
+    with pytest.raises(ValueError, match="out_of_reach must be one of release, stop, got 'later'"):
+        rotation_to_release(stopped("knee internal"), DriverOptions(out_of_reach="later"))
+    free = released_options(DriverOptions(mode="local", adduction="passive"), "internal")
+    assert (free.internal_rotation, free.adduction, free.mode) == ("free", "passive", "local")
+
+
+def test_an_instant_out_of_reach_goes_on_with_that_rotation_free(knee, tmp_path, monkeypatch):
+    """An instant stopped because its held internal rotation's moment is out of the muscles'
+    reach goes on from its last state with the internal rotation free (``out_of_reach="release"``,
+    the default): it converges to the equilibrium of the instant solved with the rotation free
+    from the start (the same muscle forces and contact forces, the knee's own rotation), the
+    adduction stays held, and its record keeps the stopped attempt. The reach is cut here by a
+    double of the optimiser that calls every demand with the internal rotation held out of reach
+    (the real one has this knee's heel strike within reach); the FE solves are the knee's."""
+    from warpknee.msk.optimize import InfeasibleDemandError
+
+    real = InstantDriver.optimise_closest
+
+    def cut(self, arms, target):
+        sol, short = real(self, arms, target)
+        if 2 in self.held:  # the internal rotation held: out of reach
+            short = InfeasibleDemandError("knee internal", float(target[2]), 1.0)
+        return sol, short
+
+    monkeypatch.setattr(InstantDriver, "optimise_closest", cut)
+    options = DriverOptions(mode="local", out_of_reach_patience=0)
+    lines: list[str] = []
+    summary = run_stance(knee, "normal", [0.0], tmp_path / "released", options, progress=lines.append,
+                         figures=False)  # fmt: skip
+    rec = summary["instants"][0]
+    assert rec["converged"], rec["message"]
+    assert summary["meta"]["out_of_reach"] == "release"
+    (released,) = rec["released"]
+    assert released["rotation"] == "internal" and released["equation"] == "knee internal"
+    assert released["held_deg"] == -2.0 and released["iterations"] == 1
+    assert released["message"].startswith("InfeasibleDemandError: knee internal")
+    assert any("internal rotation released" in ln for ln in lines), lines
+    # the second attempt started from the first's state on this very mesh: copied, not solved again
+    warm = [s for s in rec["steps"] if s["step"] == "warm start"]
+    assert warm and warm[0]["largest_outside_natural"] == 0.0
+    assert not any(s["step"].startswith("prestrain") for s in rec["steps"])
+    assert rec["knee_angles_deg"]["adduction"] == 0.5  # still held
+    assert abs(rec["knee_angles_deg"]["internal"] + 2.0) > 0.5  # the knee's own
+    assert not list((tmp_path / "released" / "instants").glob("*.partial.npz"))
+    free = run_stance(knee, "normal", [0.0], tmp_path / "free", replace(options, internal_rotation="free"),
+                      progress=lambda _: None, figures=False)["instants"][0]  # fmt: skip
+    assert free["converged"] and "released" not in free
+    # both end within the 0.1 N m tolerance of one equilibrium (measured: 0.0002 deg, 0.02 N apart)
+    assert rec["knee_angles_deg"]["internal"] == pytest.approx(free["knee_angles_deg"]["internal"], abs=0.02)
+    for pair in ("tf_medial", "tf_lateral", "pf"):
+        assert rec["contact"][pair]["force_N"] == pytest.approx(free["contact"][pair]["force_N"], rel=2e-3, abs=0.1)
+    for name, force in free["muscles"].items():
+        assert rec["muscles"][name] == pytest.approx(force, abs=0.5), name
+    # the stopped attempt's time counts in the instant's
+    assert rec["wall_time_s"] > released["wall_time_s"] > 0.0

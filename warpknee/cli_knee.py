@@ -35,6 +35,11 @@ def add_commands(sub) -> None:
                     help="the knee internal rotation: the cohort's, prescribed (default); passive: this knee's "
                          "own at the instant's flexion (and adduction, unless that is passive or free too); "
                          "free: not prescribed, balanced by the knee")  # fmt: skip
+    st.add_argument("--out-of-reach", choices=("release", "stop"), default="release",
+                    help="an instant stopped because a held knee adduction or internal rotation leaves its "
+                         "moment out of the muscles' reach: release (default), go on from its last state with "
+                         "that rotation free, balanced by the knee (its record says so); stop: keep it stopped "
+                         "(docs/stance.md)")  # fmt: skip
     st.add_argument("--mean-dilatation", type=_share, default=None, metavar="SHARE",
                     help="share of the hexahedra's bulk potential on their mean dilatation (default 0.9; "
                          "0: full integration, 1: pure mean dilatation)")  # fmt: skip
@@ -117,7 +122,8 @@ def _stance(args: argparse.Namespace) -> int:
         run = replace(run, mean_dilatation=args.mean_dilatation)
     if args.path_rtol is not None:
         run = replace(run, path_rtol=args.path_rtol or None)
-    options = DriverOptions(mode=args.mode, run=run, adduction=args.adduction, internal_rotation=args.internal_rotation)
+    options = DriverOptions(mode=args.mode, run=run, adduction=args.adduction, internal_rotation=args.internal_rotation,
+                            out_of_reach=args.out_of_reach)  # fmt: skip
     knee = _knee(args.model, args.dimension)
     summary = run_stance(knee, args.cohort, instants, out, options, resume=args.resume,
                          figures=not args.no_figures, verbose=args.verbose, jobs=args.jobs,

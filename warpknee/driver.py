@@ -98,6 +98,15 @@ class DriverOptions:
     # cohort's 3 deg lies about 7 deg external of this knee's path, and internal rotation
     # was out of the muscles' reach by 1.7 N m; "free" as for the adduction
     internal_rotation: str = "prescribed"
+    # what a stance study does with an instant that stops because a prescribed knee rotation's
+    # moment is out of the muscles' reach (the InfeasibleDemandError on the knee adduction or
+    # internal rotation equation): "release", solve it on from its last state with that
+    # rotation free, the knee balancing its moment (``released_options``; the record says so);
+    # "stop", keep the stopped instant. The cohorts' angles are the subject's knee's, or
+    # another model's estimate of it: on this knee they can lie off its passive path by more
+    # than the muscles can pull back (normal cohort, 25 % and 100 % of stance: 4.5 and 1.3 N m
+    # short at internal rotation), where the instant has no solution with the angle held
+    out_of_reach: str = "release"
     # a warm start's carried-over state leaves the tissues out of equilibrium on this mesh (the
     # simplified knee's strains in the refined knee's materials: 7 to 10 kN on the tibia at 25
     # and 75 % of stance). Its first solve is posed at the instant's loads at once; where that
@@ -142,6 +151,7 @@ class InstantResult:
     wall_time_s: float
     knee_angles_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the JCS angles prescribed
     passive_path: dict = field(default_factory=dict)  # where the adduction came from the knee's own path
+    out_of_reach: str = ""  # the equation whose InfeasibleDemandError stopped the instant, if one did
 
     @property
     def iterations(self) -> int:
@@ -174,6 +184,7 @@ class InstantResult:
             "distal_wrench": self.wrench,
             "knee_angles_deg": dict(zip(COMPONENTS, self.knee_angles_deg, strict=True)),
             **({"passive_path": self.passive_path} if self.passive_path else {}),
+            **({"out_of_reach": self.out_of_reach} if self.out_of_reach else {}),
             "history": [{"iteration": h.iteration, "max_unbalanced_Nm": h.max_unbalanced_Nm,
                          "unbalanced_Nm": h.unbalanced_Nm, "muscle_groups_N": h.muscle_groups_N,
                          "newton_iterations": h.newton_iterations, "seconds": h.seconds,
@@ -471,7 +482,7 @@ class InstantDriver:
         t0 = time.perf_counter()
         say = progress or (lambda *_: None)
         zero = np.zeros(3)
-        converged, message = False, ""
+        converged, message, out_of_reach = False, "", ""
         it = _Iteration(history=[], all_forces={}, relaxation=o.relaxation)
         try:
             resumed = self._resume(checkpoint)
@@ -537,6 +548,7 @@ class InstantDriver:
                 self._save(checkpoint, it, time.perf_counter() - t0)
         except (ConvergenceError, InfeasibleDemandError, RuntimeError) as exc:
             message = f"{type(exc).__name__}: {exc}"
+            out_of_reach = exc.equation if isinstance(exc, InfeasibleDemandError) else ""
         all_forces, history = it.all_forces, it.history
         state = instant_state(self) if self.run.solver.last is not None else {}
         wrench = {"force_N": self.wrench.force_N.tolist(), "moment_Nm": self.wrench.moment_Nm.tolist(),
@@ -551,7 +563,7 @@ class InstantDriver:
                     angles[i] = float(a)
         return InstantResult(self.instant.stance_pct, self.cohort.name, o.mode, self.knee.name, converged, message,
                              history, muscles, state, wrench, list(self.run.log), wall, tuple(angles),
-                             self.passive_path)  # fmt: skip
+                             self.passive_path, out_of_reach)  # fmt: skip
 
     def _warm_phase(self, warm: WarmStart) -> Callable[[], dict[str, float]]:
         """The loading phase of an instant started from ``warm``: its state carried onto this
@@ -656,6 +668,30 @@ def held_rotations(options: DriverOptions) -> tuple[int, ...]:
     the others unless ``options`` leave them free."""
     free = free_angles(options)
     return tuple(i for i, name in enumerate(COMPONENTS) if name not in free)
+
+
+OUT_OF_REACH_CHOICES = ("release", "stop")  # DriverOptions.out_of_reach
+# the knee equation of each rotation an instant may release, and the option that holds it
+_RELEASABLE = {"knee adduction": ("adduction", "adduction"), "knee internal": ("internal", "internal_rotation")}
+
+
+def rotation_to_release(result: InstantResult, options: DriverOptions) -> str | None:
+    """The knee rotation ("adduction", "internal") whose moment stopped ``result`` out of the
+    muscles' reach, where ``options`` hold it (prescribed, or at the passive path's angle) and
+    release such rotations; None otherwise."""
+    if options.out_of_reach not in OUT_OF_REACH_CHOICES:
+        raise ValueError(f"driver: out_of_reach must be one of {', '.join(OUT_OF_REACH_CHOICES)}, "
+                         f"got {options.out_of_reach!r}")  # fmt: skip
+    if result.converged or options.out_of_reach != "release" or result.out_of_reach not in _RELEASABLE:
+        return None
+    name, option = _RELEASABLE[result.out_of_reach]
+    return name if getattr(options, option) != "free" else None
+
+
+def released_options(options: DriverOptions, rotation: str) -> DriverOptions:
+    """``options`` with the knee ``rotation`` ("adduction", "internal") left free."""
+    option = {name: opt for name, opt in _RELEASABLE.values()}[rotation]
+    return replace(options, **{option: "free"})
 
 
 def prestrain_options(options: DriverOptions) -> DriverOptions:

@@ -34,6 +34,8 @@ from warpknee.driver import (
     passive_angles,
     passive_path_prestrain,
     prestrain_options,
+    released_options,
+    rotation_to_release,
 )
 from warpknee.fe.launch import available_cores
 from warpknee.gait.cohort import Cohort, load_cohort
@@ -51,9 +53,11 @@ def instant_file(out: Path, pct: float) -> Path:
     return out / "instants" / f"stance_{pct:05.1f}.json"
 
 
-def checkpoint_file(out: Path, pct: float) -> Path:
-    """Where an unfinished instant keeps its state after every muscle step (``--resume``)."""
-    return out / "instants" / f"stance_{pct:05.1f}.partial.npz"
+def checkpoint_file(out: Path, pct: float, released: tuple[str, ...] = ()) -> Path:
+    """Where an unfinished instant keeps its state after every muscle step (``--resume``);
+    ``released``: the knee rotations an attempt of it has released, in turn (its own file)."""
+    tag = "".join(f".released-{r}" for r in released)
+    return out / "instants" / f"stance_{pct:05.1f}{tag}.partial.npz"
 
 
 def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
@@ -61,7 +65,7 @@ def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
             "device": options.run.device, "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,
             "body_weight_N": cohort.body_weight_N, "tolerance_Nm": options.tolerance_Nm,
             "adduction": options.adduction, "internal_rotation": options.internal_rotation,
-            "knee_fingerprint": knee.fingerprint(),
+            "out_of_reach": options.out_of_reach, "knee_fingerprint": knee.fingerprint(),
             **({"dimensions": knee.changed_dimensions()} if knee.changed_dimensions() else {})}  # fmt: skip
 
 
@@ -105,6 +109,9 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
                 same = all(kept.get(k) == meta[k] for k in ("model", "knee_fingerprint", "cohort", "mode",
                                                             "tolerance_Nm"))  # fmt: skip
                 same = same and all(kept.get(k, "prescribed") == meta[k] for k in ("adduction", "internal_rotation"))
+                # a converged instant is the same whatever an unconverged one would have done
+                reach = kept.get("out_of_reach", "stop") == meta["out_of_reach"]
+                same = same and (saved["instant"]["converged"] or reach)
                 if same:
                     done[p] = saved["instant"]
                     progress(f"  {p:5.1f} %: kept from {f}")
@@ -129,11 +136,15 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
                  if c else record["message"])  # fmt: skip
         progress(f"  {p:5.1f} %: {state} in {record['iterations']} iterations, {extra}, "
                  f"{record['wall_time_s']:.0f} s")  # fmt: skip
+        for r in record.get("released", []):
+            progress(f"         {_ROTATION_WORDS[r['rotation']]} released: held at the cohort's {r['held_deg']:.2f} "
+                     f"deg, the knee took {record['knee_angles_deg'][r['rotation']]:.2f} deg")  # fmt: skip
         if not record["converged"]:
             progress(f"         {record['message']}")
-            if "InfeasibleDemandError: knee" in record["message"] and meta["adduction"] == "prescribed":
+            if "InfeasibleDemandError: knee" in record["message"] and meta["out_of_reach"] == "stop":
                 progress("         (the cohort's knee angles may lie off this knee's passive path, where the "
-                         "muscles cannot balance it: see --adduction passive or free in docs/stance.md)")  # fmt: skip
+                         "muscles cannot balance it: see --out-of-reach release, or --adduction and "
+                         "--internal-rotation passive or free, in docs/stance.md)")  # fmt: skip
 
     todo = [p for p in wanted if p not in done]
     if jobs == "auto":
@@ -192,21 +203,40 @@ class _InstantJob:
                 verbose_progress(run, progress, f"{p:5.1f} %")
             live_progress(run, progress)
 
-        partial = checkpoint_file(out, p)
-        if partial.exists() and not self.resume:
-            partial.unlink()
-        # a resumed instant keeps the passive path its checkpoint was solved on
-        driver = InstantDriver(self.knee, self.cohort, p, self.options, watch=watch,
-                               passive_path=checkpoint_passive_path(partial, self.options),
-                               passive_start=passive_start)  # fmt: skip
-        if partial.exists():
-            progress(f"  {p:5.1f} %: going on from {partial}")
+        partials = [checkpoint_file(out, p)] + [checkpoint_file(out, p, r) for r in RELEASES]
+        if not self.resume:
+            for f in partials:
+                f.unlink(missing_ok=True)
         warm = None
         if self.start_from is not None:
             warm = WarmStart.read(state_file(self.start_from, p), self.meta, p)
             progress(f"  {p:5.1f} %: starting from {warm.path} ({warm.model} knee)")
-        result = driver.solve(say, start=None if warm else prestrained, checkpoint=partial, warm=warm)
+        options, released, first = self.options, [], None
+        while True:
+            partial = checkpoint_file(out, p, tuple(r["rotation"] for r in released))
+            # a resumed instant keeps the passive path its checkpoint was solved on
+            driver = InstantDriver(self.knee, self.cohort, p, options, watch=watch,
+                                   passive_path=checkpoint_passive_path(partial, options),
+                                   passive_start=None if released else passive_start)  # fmt: skip
+            first = first or driver
+            if partial.exists():
+                progress(f"  {p:5.1f} %: going on from {partial}")
+            result = driver.solve(say, start=None if warm else prestrained, checkpoint=partial, warm=warm)
+            rotation = rotation_to_release(result, options)
+            if rotation is None:
+                break
+            # the angle held has no solution within the muscles' reach: go on from this state
+            # with it free (the stopped attempt's record is kept in the instant's)
+            released.append(_release_record(rotation, result))
+            progress(f"  {p:5.1f} %: {_ROTATION_WORDS[rotation]} released ({result.out_of_reach} out of the muscles' "
+                     f"reach at the cohort's {released[-1]['held_deg']:.2f} deg); going on with it free")  # fmt: skip
+            options = released_options(options, rotation)
+            warm = WarmStart.of_run(driver.run, result.muscles_N, f"its state with the {rotation} held")
         record = result.summary()
+        if released:
+            record["released"] = released
+            record["wall_time_s"] += sum(r["wall_time_s"] for r in released)
+            record["factor_seconds"] += sum(r["factor_seconds"] for r in released)
         if driver.run.solver.last is not None:
             from warpknee.deck.run import write_fields
 
@@ -231,8 +261,27 @@ class _InstantJob:
                                                              f"Tibial cartilage strain, {p:g} % stance")),
             }  # fmt: skip
         write_json_atomic(instant_file(out, p), {"meta": self.meta, "instant": record})
-        partial.unlink(missing_ok=True)
-        return record, driver.prestrained, driver.passive_prestrained
+        for f in partials:
+            f.unlink(missing_ok=True)
+        return record, first.prestrained, first.passive_prestrained
+
+
+# the knee rotations an instant can release, in the order the checkpoints of released attempts name them
+RELEASES = (("adduction",), ("internal",), ("adduction", "internal"), ("internal", "adduction"))
+_ROTATION_WORDS = {"adduction": "adduction", "internal": "internal rotation"}
+
+
+def _release_record(rotation: str, result) -> dict:
+    """What an instant's attempt that stopped out of reach leaves in its record, once
+    ``rotation`` ("adduction", "internal") is released: the angle it held (deg), why it stopped,
+    its muscle iterations' largest unbalanced moments (N m), Newton iterations and seconds."""
+    record = result.summary()
+    return {"rotation": rotation, "held_deg": record["knee_angles_deg"][rotation], "equation": result.out_of_reach,
+            "message": result.message, "iterations": record["iterations"],
+            "max_unbalanced_Nm": [h["max_unbalanced_Nm"] for h in record["history"]],
+            "muscle_groups_N": record["history"][-1]["muscle_groups_N"] if record["history"] else {},
+            "newton_iterations": sum(st.get("newton_iterations", 0) for st in record["steps"]),
+            "wall_time_s": record["wall_time_s"], "factor_seconds": record["factor_seconds"]}  # fmt: skip
 
 
 # -- instants in worker processes ------------------------------------------------------------

@@ -78,6 +78,11 @@ def write_level_state(path: Path, run, meta: dict, value: float) -> None:
 
 
 def _write_state(path: Path, run, info: dict) -> None:
+    """Write ``run``'s state (``_state_arrays``) with ``info`` at ``path``."""
+    write_checkpoint(path, *_state_arrays(run, info))
+
+
+def _state_arrays(run, info: dict) -> tuple[dict[str, np.ndarray], dict]:
     """The arrays and the mesh's description behind ``write_final_state``, with ``info``."""
     mesh, rigid = run.knee.mesh, run.layout.rigid
     parts = [n for n in mesh.element_sets if n != "all"]
@@ -89,7 +94,7 @@ def _write_state(path: Path, run, info: dict) -> None:
     info = {"model": run.knee.name, "knee_fingerprint": run.knee.fingerprint(), **info, "parts": parts,
             "bodies": [b.name for b in rigid.bodies], "t_base": int(rigid.t_base), "r_base": int(rigid.r_base),
             "passes": [[p.slave.name, p.master.name] for p in _passes(run)]}  # fmt: skip
-    write_checkpoint(path, arrays, info)
+    return arrays, info
 
 
 @dataclass
@@ -121,6 +126,14 @@ class WarmStart:
             raise ValueError(f"{path}: a state of another computation: {', '.join(differ)}")
         return cls(path, arrays, info)
 
+    @classmethod
+    def of_run(cls, run, muscles_N: dict[str, float], label: str) -> WarmStart:
+        """``run``'s current state, kept in memory as ``write_final_state`` keeps it on disk
+        (``label`` names it where a ``path`` would): to go on from it with other options."""
+        arrays, info = _state_arrays(run, {"muscles_N": {k: float(v) for k, v in muscles_N.items()}})
+        # copies: the run goes on changing its own arrays
+        return cls(Path(label), {k: np.array(v, copy=True) for k, v in arrays.items()}, info)
+
     @property
     def model(self) -> str:
         return str(self.info["model"])
@@ -148,10 +161,16 @@ class WarmStart:
         u[rigid.r_base : rigid.r_base + nb] = src_u[info["r_base"] : info["r_base"] + nb]
         src_parts = {name: a[f"part_{i}"] for i, name in enumerate(info["parts"])}
         n_src_mesh = len(a["points"])
+        # the state of this very mesh (an instant going on with other options): copied
+        same_mesh = a["points"].shape == mesh.points.shape and np.array_equal(a["points"], mesh.points)
+        same_mesh = same_mesh and np.array_equal(a["hexes"], mesh.hexes)
         done = np.zeros(mesh.n_nodes, dtype=bool)
+        if same_mesh:
+            u[: mesh.n_nodes] = src_u[: mesh.n_nodes]
+            done[:] = True
         outside = 0.0
         for name, elements in mesh.element_sets.items():
-            if name == "all":
+            if name == "all" or same_mesh:
                 continue
             if name not in src_parts:
                 raise ValueError(f"{self.path}: the part {name!r} is not in the mesh it was solved on "
@@ -173,6 +192,9 @@ class WarmStart:
             if key not in passes:
                 raise ValueError(f"{self.path}: no contact of {key[0]!r} on {key[1]!r} in the state it holds")
             k = passes.index(key)
+            if np.array_equal(a[f"slave_points_{k}"], mesh.points[p.slave.nodes]):
+                multipliers.append(np.maximum(a[f"multiplier_{k}"], 0.0))
+                continue
             lam = nearest_average(a[f"slave_points_{k}"], a[f"multiplier_{k}"], mesh.points[p.slave.nodes])
             multipliers.append(np.maximum(lam, 0.0))
         record = {"from": str(self.path), "model": self.model, "source_converged": self.info.get("converged"),
