@@ -805,9 +805,10 @@ def test_only_a_held_knee_rotation_out_of_reach_is_released():
 def test_an_instant_out_of_reach_goes_on_with_that_rotation_free(knee, tmp_path, monkeypatch):
     """An instant stopped because its held internal rotation's moment is out of the muscles'
     reach goes on from its last state with the internal rotation free (``out_of_reach="release"``,
-    the default): it converges to the equilibrium of the instant solved with the rotation free
-    from the start (the same muscle forces and contact forces, the knee's own rotation), the
-    adduction stays held, and its record keeps the stopped attempt. The reach is cut here by a
+    the default): interrupted in that attempt and resumed, it converges to the equilibrium of
+    the instant solved with the rotation free from the start (the same muscle forces and contact
+    forces, the knee's own rotation), the adduction stays held, and its record keeps the stopped
+    attempt. The reach is cut here by a
     double of the optimiser that calls every demand with the internal rotation held out of reach
     (the real one has this knee's heel strike within reach); the FE solves are the knee's."""
     from warpknee.msk.optimize import InfeasibleDemandError
@@ -822,9 +823,23 @@ def test_an_instant_out_of_reach_goes_on_with_that_rotation_free(knee, tmp_path,
 
     monkeypatch.setattr(InstantDriver, "optimise_closest", cut)
     options = DriverOptions(mode="local", out_of_reach_patience=0)
-    lines: list[str] = []
-    summary = run_stance(knee, "normal", [0.0], tmp_path / "released", options, progress=lines.append,
-                         figures=False)  # fmt: skip
+    out, lines = tmp_path / "released", []
+
+    def interrupt(line: str) -> None:  # inside the released attempt, after its first muscle step
+        lines.append(line)
+        if "iteration  1" in line:
+            raise Interrupted
+
+    with pytest.raises(Interrupted):
+        run_stance(knee, "normal", [0.0], out, options, progress=interrupt, figures=False)
+    assert checkpoint_file(out, 0.0).exists() and checkpoint_file(out, 0.0, ("internal",)).exists()
+    assert any("internal rotation released" in ln for ln in lines), lines
+    lines = []
+    summary = run_stance(knee, "normal", [0.0], out, options, progress=lines.append, figures=False, resume=True)
+    # the stopped attempt replays its last muscle problem, the released one goes on from its step
+    after = lines[next(i for i, ln in enumerate(lines) if "internal rotation released" in ln) :]
+    assert any("going on from" in ln and "released-internal" in ln for ln in after), lines
+    assert not any("iteration  0" in ln for ln in after) and any("iteration  1" in ln for ln in after)
     rec = summary["instants"][0]
     assert rec["converged"], rec["message"]
     assert summary["meta"]["out_of_reach"] == "release"
@@ -832,14 +847,13 @@ def test_an_instant_out_of_reach_goes_on_with_that_rotation_free(knee, tmp_path,
     assert released["rotation"] == "internal" and released["equation"] == "knee internal"
     assert released["held_deg"] == -2.0 and released["iterations"] == 1
     assert released["message"].startswith("InfeasibleDemandError: knee internal")
-    assert any("internal rotation released" in ln for ln in lines), lines
     # the second attempt started from the first's state on this very mesh: copied, not solved again
     warm = [s for s in rec["steps"] if s["step"] == "warm start"]
     assert warm and warm[0]["largest_outside_natural"] == 0.0
     assert not any(s["step"].startswith("prestrain") for s in rec["steps"])
     assert rec["knee_angles_deg"]["adduction"] == 0.5  # still held
     assert abs(rec["knee_angles_deg"]["internal"] + 2.0) > 0.5  # the knee's own
-    assert not list((tmp_path / "released" / "instants").glob("*.partial.npz"))
+    assert not list((out / "instants").glob("*.partial.npz"))
     free = run_stance(knee, "normal", [0.0], tmp_path / "free", replace(options, internal_rotation="free"),
                       progress=lambda _: None, figures=False)["instants"][0]  # fmt: skip
     assert free["converged"] and "released" not in free
@@ -851,3 +865,6 @@ def test_an_instant_out_of_reach_goes_on_with_that_rotation_free(knee, tmp_path,
         assert rec["muscles"][name] == pytest.approx(force, abs=0.5), name
     # the stopped attempt's time counts in the instant's
     assert rec["wall_time_s"] > released["wall_time_s"] > 0.0
+    jsonschema = pytest.importorskip("jsonschema")
+    schema = json.loads(resources.files("warpknee.data").joinpath("stance_summary.schema.json").read_text())
+    jsonschema.validate(json.loads((out / "summary.json").read_text()), schema)
