@@ -868,3 +868,38 @@ def test_an_instant_out_of_reach_goes_on_with_that_rotation_free(knee, tmp_path,
     jsonschema = pytest.importorskip("jsonschema")
     schema = json.loads(resources.files("warpknee.data").joinpath("stance_summary.schema.json").read_text())
     jsonschema.validate(json.loads((out / "summary.json").read_text()), schema)
+
+
+def test_solve_instant_releases_a_rotation_out_of_reach_as_the_study_does(knee, monkeypatch):
+    """``solve_instant`` goes on with the rotation released, from the stopped attempt's state,
+    and returns the last attempt with the stopped one's record and seconds counted in it. A
+    double stands for the driver (each attempt's result is scripted); the FE side is tested
+    on the study above."""
+    import warpknee.driver as driver_module
+    from warpknee.driver import InstantResult, solve_instant
+
+    attempts = []
+
+    class Scripted:
+        def __init__(self, knee, cohort, pct, options):
+            self.options, self.run = options, f"run {len(attempts)}"
+
+        def solve(self, progress=None, warm=None):
+            attempts.append((self.options.internal_rotation, warm))
+            stopped = len(attempts) == 1
+            history = [IterationRecord(0, [0.0, 0.0, 5.0], {"quadriceps": 9.0}, 7, 1.0)]
+            steps = [{"step": "muscles 1", "newton_iterations": 7, "factor_seconds": 0.5}]
+            return InstantResult(25.0, "normal", "global", "reduced", not stopped, "stopped" if stopped else "ok",
+                                 history, {"VL": 9.0}, {}, {}, steps, 10.0 + 25.0 * stopped, (17.0, 1.8, 2.0),
+                                 out_of_reach="knee internal" * stopped)  # fmt: skip
+
+    monkeypatch.setattr(driver_module, "InstantDriver", Scripted)
+    kept = []
+    keep = classmethod(lambda cls, run, forces, label: kept.append(run) or run)
+    monkeypatch.setattr(driver_module.WarmStart, "of_run", keep)
+    res = solve_instant(knee, "normal", 25.0, "global")
+    assert [a[0] for a in attempts] == ["prescribed", "free"]
+    assert attempts[1][1] == "run 0" and kept == ["run 0"]  # the second from the first's state
+    assert res.converged and res.released[0]["rotation"] == "internal" and res.released[0]["held_deg"] == 2.0
+    assert res.wall_time_s == 10.0 + 35.0 and res.summary()["factor_seconds"] == 1.0
+    assert res.released[0]["newton_iterations"] == 7 and res.released[0]["max_unbalanced_Nm"] == [5.0]

@@ -152,6 +152,9 @@ class InstantResult:
     knee_angles_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the JCS angles prescribed
     passive_path: dict = field(default_factory=dict)  # where the adduction came from the knee's own path
     out_of_reach: str = ""  # the equation whose InfeasibleDemandError stopped the instant, if one did
+    # the attempts before this one that stopped out of reach, each rotation then released
+    # (``stopped_attempt``); their seconds count in ``wall_time_s``
+    released: list[dict] = field(default_factory=list)
 
     @property
     def iterations(self) -> int:
@@ -185,6 +188,7 @@ class InstantResult:
             "knee_angles_deg": dict(zip(COMPONENTS, self.knee_angles_deg, strict=True)),
             **({"passive_path": self.passive_path} if self.passive_path else {}),
             **({"out_of_reach": self.out_of_reach} if self.out_of_reach else {}),
+            **({"released": self.released} if self.released else {}),
             "history": [{"iteration": h.iteration, "max_unbalanced_Nm": h.max_unbalanced_Nm,
                          "unbalanced_Nm": h.unbalanced_Nm, "muscle_groups_N": h.muscle_groups_N,
                          "newton_iterations": h.newton_iterations, "seconds": h.seconds,
@@ -192,8 +196,28 @@ class InstantResult:
             "steps": self.steps,
             "wall_time_s": self.wall_time_s,
             # of which the linear solver's factorisations (or preconditioners), all steps
-            "factor_seconds": sum(st.get("factor_seconds", 0.0) for st in self.steps),
+            "factor_seconds": sum(st.get("factor_seconds", 0.0) for st in self.steps)
+            + sum(r["factor_seconds"] for r in self.released),
         }  # fmt: skip
+
+    def stopped_attempt(self, rotation: str) -> dict:
+        """What this attempt, stopped out of reach, leaves in the record of the instant that
+        goes on with ``rotation`` ("adduction", "internal") released: the angle it held (deg),
+        why it stopped, its muscle iterations' largest unbalanced moments (N m) and last muscle
+        groups (N), Newton iterations and seconds (of which factorising)."""
+        record = self.summary()
+        return {"rotation": rotation, "held_deg": record["knee_angles_deg"][rotation], "equation": self.out_of_reach,
+                "message": self.message, "iterations": self.iterations,
+                "max_unbalanced_Nm": [h.max_unbalanced_Nm for h in self.history],
+                "muscle_groups_N": self.history[-1].muscle_groups_N if self.history else {},
+                "newton_iterations": sum(st.get("newton_iterations", 0) for st in self.steps),
+                "wall_time_s": self.wall_time_s, "factor_seconds": record["factor_seconds"]}  # fmt: skip
+
+    def after(self, stopped: list[dict]) -> InstantResult:
+        """This result as the attempt after the ``stopped`` ones (``stopped_attempt``): their
+        records kept, their seconds counted in its wall time."""
+        wall = self.wall_time_s + sum(r["wall_time_s"] for r in stopped)
+        return replace(self, released=list(stopped), wall_time_s=wall)
 
 
 class InstantDriver:
@@ -852,4 +876,14 @@ def solve_instant(knee: Knee, cohort: str | Cohort = "normal", stance: float = 2
     warm = None
     if start_from is not None:
         warm = WarmStart.read(start_from, matching_meta(cohort.name, options), float(stance))
-    return InstantDriver(knee, cohort, float(stance), options).solve(progress, warm=warm)
+    stopped: list[dict] = []
+    while True:
+        driver = InstantDriver(knee, cohort, float(stance), options)
+        result = driver.solve(progress, warm=warm)
+        rotation = rotation_to_release(result, options)
+        if rotation is None:
+            return result.after(stopped)
+        # as the stance study does: go on from this state with the rotation free
+        stopped.append(result.stopped_attempt(rotation))
+        options = released_options(options, rotation)
+        warm = WarmStart.of_run(driver.run, result.muscles_N, f"its state with the {rotation} held")

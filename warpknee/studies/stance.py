@@ -227,16 +227,12 @@ class _InstantJob:
                 break
             # the angle held has no solution within the muscles' reach: go on from this state
             # with it free (the stopped attempt's record is kept in the instant's)
-            released.append(_release_record(rotation, result))
+            released.append(result.stopped_attempt(rotation))
             progress(f"  {p:5.1f} %: {_ROTATION_WORDS[rotation]} released ({result.out_of_reach} out of the muscles' "
                      f"reach at the cohort's {released[-1]['held_deg']:.2f} deg); going on with it free")  # fmt: skip
             options = released_options(options, rotation)
             warm = WarmStart.of_run(driver.run, result.muscles_N, f"its state with the {rotation} held")
-        record = result.summary()
-        if released:
-            record["released"] = released
-            record["wall_time_s"] += sum(r["wall_time_s"] for r in released)
-            record["factor_seconds"] += sum(r["factor_seconds"] for r in released)
+        record = result.after(released).summary()
         if driver.run.solver.last is not None:
             from warpknee.deck.run import write_fields
 
@@ -269,19 +265,6 @@ class _InstantJob:
 # the knee rotations an instant can release, in the order the checkpoints of released attempts name them
 RELEASES = (("adduction",), ("internal",), ("adduction", "internal"), ("internal", "adduction"))
 _ROTATION_WORDS = {"adduction": "adduction", "internal": "internal rotation"}
-
-
-def _release_record(rotation: str, result) -> dict:
-    """What an instant's attempt that stopped out of reach leaves in its record, once
-    ``rotation`` ("adduction", "internal") is released: the angle it held (deg), why it stopped,
-    its muscle iterations' largest unbalanced moments (N m), Newton iterations and seconds."""
-    record = result.summary()
-    return {"rotation": rotation, "held_deg": record["knee_angles_deg"][rotation], "equation": result.out_of_reach,
-            "message": result.message, "iterations": record["iterations"],
-            "max_unbalanced_Nm": [h["max_unbalanced_Nm"] for h in record["history"]],
-            "muscle_groups_N": record["history"][-1]["muscle_groups_N"] if record["history"] else {},
-            "newton_iterations": sum(st.get("newton_iterations", 0) for st in record["steps"]),
-            "wall_time_s": record["wall_time_s"], "factor_seconds": record["factor_seconds"]}  # fmt: skip
 
 
 # -- instants in worker processes ------------------------------------------------------------
