@@ -903,3 +903,41 @@ def test_solve_instant_releases_a_rotation_out_of_reach_as_the_study_does(knee, 
     assert res.converged and res.released[0]["rotation"] == "internal" and res.released[0]["held_deg"] == 2.0
     assert res.wall_time_s == 10.0 + 35.0 and res.summary()["factor_seconds"] == 1.0
     assert res.released[0]["newton_iterations"] == 7 and res.released[0]["max_unbalanced_Nm"] == [5.0]
+
+
+def test_a_released_instant_whose_start_fails_is_solved_again_from_the_reference_state(knee, monkeypatch):
+    """Where the attempt started from the stopped state finds no equilibrium (toe-off: the
+    stopped state's muscle forces turned the released knee 35 deg), the released instant is
+    solved again from the reference state; the failed attempt is kept as ``restarted``, its
+    seconds counted. A double stands for the driver."""
+    import warpknee.driver as driver_module
+    from warpknee.driver import InstantResult, solve_instant
+
+    attempts = []
+    outcomes = [("InfeasibleDemandError: knee internal", "knee internal"), ("ConvergenceError: no equilibrium", ""),
+                ("converged in 2 muscle iterations", "")]  # fmt: skip
+
+    class Scripted:
+        def __init__(self, knee, cohort, pct, options):
+            self.options, self.run = options, f"run {len(attempts)}"
+
+        def solve(self, progress=None, warm=None):
+            message, equation = outcomes[len(attempts)]
+            attempts.append((self.options.internal_rotation, warm))
+            history = [IterationRecord(0, [0.0, 0.0, 5.0], {"quadriceps": 9.0}, 7, 1.0)]
+            return InstantResult(100.0, "normal", "global", "reduced", message.startswith("converged"), message,
+                                 history, {"VL": 9.0}, {}, {}, [], 10.0, (38.0, 3.5, 3.0),
+                                 out_of_reach=equation)  # fmt: skip
+
+    monkeypatch.setattr(driver_module, "InstantDriver", Scripted)
+    monkeypatch.setattr(driver_module.WarmStart, "of_run", classmethod(lambda cls, run, forces, label: run))
+    res = solve_instant(knee, "normal", 100.0, "global")
+    assert attempts == [("prescribed", None), ("free", "run 0"), ("free", None)]
+    assert res.converged and [r.get("restarted", False) for r in res.released] == [False, True]
+    assert res.released[1]["held_deg"] == 3.0 and res.released[1]["message"].startswith("ConvergenceError")
+    assert res.wall_time_s == 30.0
+    # an attempt from the reference state that fails is not solved again
+    attempts.clear()
+    outcomes[2] = ("ConvergenceError: no equilibrium again", "")
+    res = solve_instant(knee, "normal", 100.0, "global")
+    assert len(attempts) == 3 and not res.converged and res.message.endswith("again")

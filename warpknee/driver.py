@@ -712,6 +712,12 @@ def rotation_to_release(result: InstantResult, options: DriverOptions) -> str | 
     return name if getattr(options, option) != "free" else None
 
 
+def restart_from_reference(result: InstantResult) -> bool:
+    """Whether an attempt started from a stopped attempt's state (a released rotation) failed
+    in a way a start from the reference state may not: its FE solve found no equilibrium."""
+    return not result.converged and result.message.startswith(("ConvergenceError", "RuntimeError"))
+
+
 def released_options(options: DriverOptions, rotation: str) -> DriverOptions:
     """``options`` with the knee ``rotation`` ("adduction", "internal") left free."""
     option = {name: opt for name, opt in _RELEASABLE.values()}[rotation]
@@ -877,10 +883,19 @@ def solve_instant(knee: Knee, cohort: str | Cohort = "normal", stance: float = 2
     if start_from is not None:
         warm = WarmStart.read(start_from, matching_meta(cohort.name, options), float(stance))
     stopped: list[dict] = []
+    start = warm
     while True:
         driver = InstantDriver(knee, cohort, float(stance), options)
         result = driver.solve(progress, warm=warm)
         rotation = rotation_to_release(result, options)
+        if rotation is None and warm is not start and restart_from_reference(result):
+            # as the stance study does: the released instant again, from the reference state
+            last = stopped[-1]
+            stopped.append(
+                {**result.stopped_attempt(last["rotation"]), "held_deg": last["held_deg"], "restarted": True}
+            )
+            warm = start
+            continue
         if rotation is None:
             return result.after(stopped)
         # as the stance study does: go on from this state with the rotation free

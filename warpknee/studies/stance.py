@@ -35,6 +35,7 @@ from warpknee.driver import (
     passive_path_prestrain,
     prestrain_options,
     released_options,
+    restart_from_reference,
     rotation_to_release,
 )
 from warpknee.fe.launch import available_cores
@@ -53,10 +54,11 @@ def instant_file(out: Path, pct: float) -> Path:
     return out / "instants" / f"stance_{pct:05.1f}.json"
 
 
-def checkpoint_file(out: Path, pct: float, released: tuple[str, ...] = ()) -> Path:
+def checkpoint_file(out: Path, pct: float, released: tuple[str, ...] = (), restarted: bool = False) -> Path:
     """Where an unfinished instant keeps its state after every muscle step (``--resume``);
-    ``released``: the knee rotations an attempt of it has released, in turn (its own file)."""
-    tag = "".join(f".released-{r}" for r in released)
+    ``released``: the knee rotations an attempt of it has released, in turn, and
+    ``restarted``: solved again from the reference state (each attempt its own file)."""
+    tag = "".join(f".released-{r}" for r in released) + (".restarted" if restarted else "")
     return out / "instants" / f"stance_{pct:05.1f}{tag}.partial.npz"
 
 
@@ -136,7 +138,7 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
                  if c else record["message"])  # fmt: skip
         progress(f"  {p:5.1f} %: {state} in {record['iterations']} iterations, {extra}, "
                  f"{record['wall_time_s']:.0f} s")  # fmt: skip
-        for r in record.get("released", []):
+        for r in (r for r in record.get("released", []) if not r.get("restarted")):
             progress(f"         {_ROTATION_WORDS[r['rotation']]} released: held at the cohort's {r['held_deg']:.2f} "
                      f"deg, the knee took {record['knee_angles_deg'][r['rotation']]:.2f} deg")  # fmt: skip
         if not record["converged"]:
@@ -203,17 +205,17 @@ class _InstantJob:
                 verbose_progress(run, progress, f"{p:5.1f} %")
             live_progress(run, progress)
 
-        partials = [checkpoint_file(out, p)] + [checkpoint_file(out, p, r) for r in RELEASES]
         if not self.resume:
-            for f in partials:
-                f.unlink(missing_ok=True)
-        warm = None
+            for f in _checkpoints(out, p):
+                f.unlink()
+        start_warm = None
         if self.start_from is not None:
-            warm = WarmStart.read(state_file(self.start_from, p), self.meta, p)
-            progress(f"  {p:5.1f} %: starting from {warm.path} ({warm.model} knee)")
-        options, released, first = self.options, [], None
+            start_warm = WarmStart.read(state_file(self.start_from, p), self.meta, p)
+            progress(f"  {p:5.1f} %: starting from {start_warm.path} ({start_warm.model} knee)")
+        options, released, first, warm = self.options, [], None, start_warm
         while True:
-            partial = checkpoint_file(out, p, tuple(r["rotation"] for r in released))
+            freed = tuple(r["rotation"] for r in released if not r.get("restarted"))
+            partial = checkpoint_file(out, p, freed, restarted=bool(released) and released[-1].get("restarted", False))
             # a resumed instant keeps the passive path its checkpoint was solved on
             driver = InstantDriver(self.knee, self.cohort, p, options, watch=watch,
                                    passive_path=checkpoint_passive_path(partial, options),
@@ -223,6 +225,18 @@ class _InstantJob:
                 progress(f"  {p:5.1f} %: going on from {partial}")
             result = driver.solve(say, start=None if warm else prestrained, checkpoint=partial, warm=warm)
             rotation = rotation_to_release(result, options)
+            if rotation is None and warm is not start_warm and restart_from_reference(result):
+                # the stopped state (its muscle forces stepped to the closest reach) led the
+                # released knee nowhere (toe-off: 35 deg of internal rotation, then no
+                # equilibrium): solve the released instant again from the reference state
+                last = released[-1]
+                released.append(
+                    {**result.stopped_attempt(last["rotation"]), "held_deg": last["held_deg"], "restarted": True}
+                )
+                progress(f"  {p:5.1f} %: from the stopped state: {result.message}; solving it again from "
+                         "the reference state")  # fmt: skip
+                warm = start_warm
+                continue
             if rotation is None:
                 break
             # the angle held has no solution within the muscles' reach: go on from this state
@@ -257,13 +271,16 @@ class _InstantJob:
                                                              f"Tibial cartilage strain, {p:g} % stance")),
             }  # fmt: skip
         write_json_atomic(instant_file(out, p), {"meta": self.meta, "instant": record})
-        for f in partials:
+        for f in _checkpoints(out, p):
             f.unlink(missing_ok=True)
         return record, first.prestrained, first.passive_prestrained
 
 
-# the knee rotations an instant can release, in the order the checkpoints of released attempts name them
-RELEASES = (("adduction",), ("internal",), ("adduction", "internal"), ("internal", "adduction"))
+def _checkpoints(out: Path, pct: float) -> list[Path]:
+    """The instant's checkpoints: its own and those of its released attempts."""
+    return sorted((out / "instants").glob(f"stance_{pct:05.1f}*.partial.npz"))
+
+
 _ROTATION_WORDS = {"adduction": "adduction", "internal": "internal rotation"}
 
 
