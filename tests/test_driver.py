@@ -780,7 +780,7 @@ def test_only_a_held_knee_rotation_out_of_reach_is_released():
     """``rotation_to_release`` names the knee rotation whose equation stopped the instant out of
     the muscles' reach, only where the options hold it and release such rotations; the released
     options leave it free and keep the rest."""
-    from warpknee.driver import InstantResult, released_options, rotation_to_release
+    from warpknee.driver import InstantResult, released_options, rotation_to_release, solve_releasing
 
     def stopped(equation: str, converged: bool = False) -> InstantResult:
         return InstantResult(25.0, "normal", "global", "reduced", converged, "", [], {}, {}, {}, [], 0.0,
@@ -796,8 +796,9 @@ def test_only_a_held_knee_rotation_out_of_reach_is_released():
     assert rotation_to_release(stopped(""), held) is None  # stopped by something else
     assert rotation_to_release(stopped("knee internal"), DriverOptions(internal_rotation="free")) is None
     assert rotation_to_release(stopped("knee internal"), DriverOptions(out_of_reach="stop")) is None
+    # a bad option is refused before the first attempt is solved
     with pytest.raises(ValueError, match="out_of_reach must be one of release, stop, got 'later'"):
-        rotation_to_release(stopped("knee internal"), DriverOptions(out_of_reach="later"))
+        solve_releasing(lambda *_: pytest.fail("solved"), DriverOptions(out_of_reach="later"))
     free = released_options(DriverOptions(mode="local", adduction="passive"), "internal")
     assert (free.internal_rotation, free.adduction, free.mode) == ("free", "passive", "local")
 

@@ -205,13 +205,15 @@ class InstantResult:
         goes on with ``rotation`` ("adduction", "internal") released: the angle it held (deg),
         why it stopped, its muscle iterations' largest unbalanced moments (N m) and last muscle
         groups (N), Newton iterations and seconds (of which factorising)."""
-        record = self.summary()
-        return {"rotation": rotation, "held_deg": record["knee_angles_deg"][rotation], "equation": self.out_of_reach,
-                "message": self.message, "iterations": self.iterations,
+        factor = sum(st.get("factor_seconds", 0.0) for st in self.steps) + sum(
+            r["factor_seconds"] for r in self.released
+        )
+        return {"rotation": rotation, "held_deg": self.knee_angles_deg[COMPONENTS.index(rotation)],
+                "equation": self.out_of_reach, "message": self.message, "iterations": self.iterations,
                 "max_unbalanced_Nm": [h.max_unbalanced_Nm for h in self.history],
                 "muscle_groups_N": self.history[-1].muscle_groups_N if self.history else {},
                 "newton_iterations": sum(st.get("newton_iterations", 0) for st in self.steps),
-                "wall_time_s": self.wall_time_s, "factor_seconds": record["factor_seconds"]}  # fmt: skip
+                "wall_time_s": self.wall_time_s, "factor_seconds": factor}  # fmt: skip
 
     def after(self, stopped: list[dict]) -> InstantResult:
         """This result as the attempt after the ``stopped`` ones (``stopped_attempt``): their
@@ -703,9 +705,6 @@ def rotation_to_release(result: InstantResult, options: DriverOptions) -> str | 
     """The knee rotation ("adduction", "internal") whose moment stopped ``result`` out of the
     muscles' reach, where ``options`` hold it (prescribed, or at the passive path's angle) and
     release such rotations; None otherwise."""
-    if options.out_of_reach not in OUT_OF_REACH_CHOICES:
-        raise ValueError(f"driver: out_of_reach must be one of {', '.join(OUT_OF_REACH_CHOICES)}, "
-                         f"got {options.out_of_reach!r}")  # fmt: skip
     if result.converged or options.out_of_reach != "release" or result.out_of_reach not in _RELEASABLE:
         return None
     name, option = _RELEASABLE[result.out_of_reach]
@@ -876,29 +875,63 @@ def solve_instant(knee: Knee, cohort: str | Cohort = "normal", stance: float = 2
                   options: DriverOptions | None = None, progress=None, start_from=None) -> InstantResult:  # fmt: skip
     """Muscle forces and the knee's passive response at one instant (METHOD section 6).
     ``start_from``: a final state a stance run kept of this instant on another mesh of the knee
-    (``instants/stance_PPP.state.npz``, ``studies.warm_start``), to start from."""
+    (``instants/stance_PPP.state.npz``, ``studies.warm_start``), to start from. A held rotation
+    out of the muscles' reach is released as ``options.out_of_reach`` says (``solve_releasing``)."""
     cohort = load_cohort(cohort) if not isinstance(cohort, Cohort) else cohort
     options = replace(options or DriverOptions(), mode=mode)
     warm = None
     if start_from is not None:
         warm = WarmStart.read(start_from, matching_meta(cohort.name, options), float(stance))
+
+    def attempt(o: DriverOptions, start: WarmStart | None, *_) -> tuple[InstantDriver, InstantResult]:
+        driver = InstantDriver(knee, cohort, float(stance), o)
+        return driver, driver.solve(progress, warm=start)
+
+    result, _, _ = solve_releasing(attempt, options, warm)
+    return result
+
+
+ROTATION_WORDS = {"adduction": "adduction", "internal": "internal rotation"}
+
+
+def solve_releasing(attempt: Callable, options: DriverOptions, start: WarmStart | None = None,
+                    notify: Callable[[str], None] | None = None) -> tuple[InstantResult, object, object]:  # fmt: skip
+    """An instant solved in attempts: ``attempt(options, warm, released, restarted)`` makes and
+    solves one (an ``InstantDriver`` and its ``InstantResult``) from ``warm`` (None or
+    ``start``: the instant's own start), ``released`` naming the rotations freed so far and
+    ``restarted`` whether it is solved again from ``start``. Where an attempt stops with a held
+    rotation out of the muscles' reach (``rotation_to_release``), the next goes on from its
+    state with that rotation free; where that start finds no equilibrium, the released
+    instant is solved again from ``start``, once. ``notify`` gets a line for each. Returns the
+    last attempt's result with the stopped ones kept (``InstantResult.after``), the first
+    attempt's driver and the last's."""
+    if options.out_of_reach not in OUT_OF_REACH_CHOICES:  # before hours of work, not after
+        raise ValueError(f"driver: out_of_reach must be one of {', '.join(OUT_OF_REACH_CHOICES)}, "
+                         f"got {options.out_of_reach!r}")  # fmt: skip
+    say = notify or (lambda _: None)
     stopped: list[dict] = []
-    start = warm
+    warm, first = start, None
     while True:
-        driver = InstantDriver(knee, cohort, float(stance), options)
-        result = driver.solve(progress, warm=warm)
+        freed = tuple(r["rotation"] for r in stopped if not r.get("restarted"))
+        driver, result = attempt(options, warm, freed, bool(stopped) and stopped[-1].get("restarted", False))
+        first = first or driver
         rotation = rotation_to_release(result, options)
         if rotation is None and warm is not start and restart_from_reference(result):
-            # as the stance study does: the released instant again, from the reference state
+            # the stopped state (its muscle forces stepped to the closest reach) led the released
+            # knee nowhere (toe-off: 35 deg of internal rotation, then no equilibrium)
             last = stopped[-1]
             stopped.append(
                 {**result.stopped_attempt(last["rotation"]), "held_deg": last["held_deg"], "restarted": True}
             )
+            say(f"from the stopped state: {result.message}; solving it again from the reference state")
             warm = start
             continue
         if rotation is None:
-            return result.after(stopped)
-        # as the stance study does: go on from this state with the rotation free
+            return result.after(stopped), first, driver
+        # the angle held has no solution within the muscles' reach: go on from this state with
+        # it free (the stopped attempt's record is kept in the instant's)
         stopped.append(result.stopped_attempt(rotation))
+        say(f"{ROTATION_WORDS[rotation]} released ({result.out_of_reach} out of the muscles' reach at the "
+            f"cohort's {stopped[-1]['held_deg']:.2f} deg); going on with it free")  # fmt: skip
         options = released_options(options, rotation)
         warm = WarmStart.of_run(driver.run, result.muscles_N, f"its state with the {rotation} held")

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import warpknee
 from warpknee.driver import (
+    ROTATION_WORDS,
     DriverOptions,
     InstantDriver,
     IterationRecord,
@@ -34,9 +35,7 @@ from warpknee.driver import (
     passive_angles,
     passive_path_prestrain,
     prestrain_options,
-    released_options,
-    restart_from_reference,
-    rotation_to_release,
+    solve_releasing,
 )
 from warpknee.fe.launch import available_cores
 from warpknee.gait.cohort import Cohort, load_cohort
@@ -139,7 +138,7 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
         progress(f"  {p:5.1f} %: {state} in {record['iterations']} iterations, {extra}, "
                  f"{record['wall_time_s']:.0f} s")  # fmt: skip
         for r in (r for r in record.get("released", []) if not r.get("restarted")):
-            progress(f"         {_ROTATION_WORDS[r['rotation']]} released: held at the cohort's {r['held_deg']:.2f} "
+            progress(f"         {ROTATION_WORDS[r['rotation']]} released: held at the cohort's {r['held_deg']:.2f} "
                      f"deg, the knee took {record['knee_angles_deg'][r['rotation']]:.2f} deg")  # fmt: skip
         if not record["converged"]:
             progress(f"         {record['message']}")
@@ -212,41 +211,20 @@ class _InstantJob:
         if self.start_from is not None:
             start_warm = WarmStart.read(state_file(self.start_from, p), self.meta, p)
             progress(f"  {p:5.1f} %: starting from {start_warm.path} ({start_warm.model} knee)")
-        options, released, first, warm = self.options, [], None, start_warm
-        while True:
-            freed = tuple(r["rotation"] for r in released if not r.get("restarted"))
-            partial = checkpoint_file(out, p, freed, restarted=bool(released) and released[-1].get("restarted", False))
+
+        def attempt(options, warm, released, restarted):
+            partial = checkpoint_file(out, p, released, restarted)
             # a resumed instant keeps the passive path its checkpoint was solved on
             driver = InstantDriver(self.knee, self.cohort, p, options, watch=watch,
                                    passive_path=checkpoint_passive_path(partial, options),
-                                   passive_start=None if released else passive_start)  # fmt: skip
-            first = first or driver
+                                   passive_start=None if released or restarted else passive_start)  # fmt: skip
             if partial.exists():
                 progress(f"  {p:5.1f} %: going on from {partial}")
-            result = driver.solve(say, start=None if warm else prestrained, checkpoint=partial, warm=warm)
-            rotation = rotation_to_release(result, options)
-            if rotation is None and warm is not start_warm and restart_from_reference(result):
-                # the stopped state (its muscle forces stepped to the closest reach) led the
-                # released knee nowhere (toe-off: 35 deg of internal rotation, then no
-                # equilibrium): solve the released instant again from the reference state
-                last = released[-1]
-                released.append(
-                    {**result.stopped_attempt(last["rotation"]), "held_deg": last["held_deg"], "restarted": True}
-                )
-                progress(f"  {p:5.1f} %: from the stopped state: {result.message}; solving it again from "
-                         "the reference state")  # fmt: skip
-                warm = start_warm
-                continue
-            if rotation is None:
-                break
-            # the angle held has no solution within the muscles' reach: go on from this state
-            # with it free (the stopped attempt's record is kept in the instant's)
-            released.append(result.stopped_attempt(rotation))
-            progress(f"  {p:5.1f} %: {_ROTATION_WORDS[rotation]} released ({result.out_of_reach} out of the muscles' "
-                     f"reach at the cohort's {released[-1]['held_deg']:.2f} deg); going on with it free")  # fmt: skip
-            options = released_options(options, rotation)
-            warm = WarmStart.of_run(driver.run, result.muscles_N, f"its state with the {rotation} held")
-        record = result.after(released).summary()
+            return driver, driver.solve(say, start=None if warm else prestrained, checkpoint=partial, warm=warm)
+
+        result, first, driver = solve_releasing(attempt, self.options, start_warm,
+                                                lambda line: progress(f"  {p:5.1f} %: {line}"))  # fmt: skip
+        record = result.summary()
         if driver.run.solver.last is not None:
             from warpknee.deck.run import write_fields
 
@@ -279,9 +257,6 @@ class _InstantJob:
 def _checkpoints(out: Path, pct: float) -> list[Path]:
     """The instant's checkpoints: its own and those of its released attempts."""
     return sorted((out / "instants").glob(f"stance_{pct:05.1f}*.partial.npz"))
-
-
-_ROTATION_WORDS = {"adduction": "adduction", "internal": "internal rotation"}
 
 
 # -- instants in worker processes ------------------------------------------------------------
