@@ -815,6 +815,33 @@ def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(
         assert "stabilised" not in progress_line("250 N", second, "the study's detail")
 
 
+def test_carrying_the_first_level_only_solves_the_others_along_the_own_path(reduced_compression, tmp_path):
+    """``carry="first"``: the prestrain starts from the other study's state, the levels after it
+    along this mesh's own path (no warm start logged for them, no failed start recorded), to
+    the levels of the study solved along its own path; the choice is in the summary and an
+    unknown one is refused before anything is solved."""
+    from warpknee.cli_knee import CARRY as CLI_CARRY
+    from warpknee.studies.compression import run_compression
+    from warpknee.studies.levels import CARRY
+
+    out, ref = reduced_compression
+    assert CLI_CARRY == CARRY
+    lines: list[str] = []
+    s = run_compression(_reduced(), tmp_path / "first", max_force_N=250.0, levels=1, progress=lines.append,
+                        maps_at=(), start_from=out, carry="first", verbose=True)  # fmt: skip
+    assert s["meta"]["completed"] and s["meta"]["carry"] == "first"
+    first, second = s["levels"]
+    assert first["started_from"].endswith("compression_00020.0.state.npz")
+    assert "started_from" not in second and "start_failed" not in second
+    assert not any(ln.lstrip().startswith("solve 250 N (warm start") for ln in lines), lines
+    assert second["tightened"] and second["tibia_balance"]["relative"] < 1e-6
+    for pair, force in _level_forces(ref["levels"][1]).items():
+        assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-3), pair
+    with pytest.raises(ValueError, match="carry 'second'"):
+        run_compression(_reduced(), tmp_path / "bad", max_force_N=250.0, levels=1, progress=lines.append,
+                        maps_at=(), start_from=out, carry="second")  # fmt: skip
+
+
 def test_a_change_start_adds_the_start_s_step_to_this_mesh_s_level_before(reduced_compression):
     """``WarmStart.change_on``: this mesh's state plus the start's change since its level
     before. On the start's own mesh, from the start's level before, that is the start's level

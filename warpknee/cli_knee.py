@@ -13,6 +13,7 @@ MODELS = ("simplified", "refined")
 # here so that the parser does not import the FE stack)
 ANGLE_CHOICES = ("prescribed", "passive", "free")
 PRECISIONS = ("mixed", "double")  # warpknee.fe.linear.direct.PRECISIONS
+CARRY = ("all", "first")  # warpknee.studies.levels.CARRY
 
 SOLVER_HELP = "the direct solver's library (default auto: MKL's PARDISO on the refined knee, SuperLU on the simplified)"
 PRECISION_HELP = ("PARDISO's factor: mixed (float32, each answer refined in float64; the default) or double "
@@ -101,6 +102,10 @@ def add_commands(sub) -> None:
     s.add_argument("--start-from", default=None, metavar="DIR",
                    help="start each level from the state the same study on another mesh (its --out DIR) kept "
                         "there: run the simplified study first, then the refined one from it")  # fmt: skip
+    s.add_argument("--carry", choices=CARRY, default="all",
+                   help="which levels start from --start-from's states: all (the default), or first (the prestrain "
+                        "or 0 deg; the others along this knee's own path, which on the refined compression cost no "
+                        "more than the carried-over starts and found every level they missed)")  # fmt: skip
     s.add_argument("--json", action="store_true", help="print summary.json")
     s.add_argument("--verbose", action="store_true", help="a line for every FE solve (long runs: the refined knee)")
     s.set_defaults(func=_study)
@@ -299,10 +304,10 @@ def _study(args: argparse.Namespace) -> int:
     knee = _knee(args.model, args.dimension)
     if args.name == "flexion":
         summary = run_flexion(knee, out, args.max_angle, args.step, opts, resume=args.resume,
-                              verbose=args.verbose, start_from=args.start_from)  # fmt: skip
+                              verbose=args.verbose, start_from=args.start_from, carry=args.carry)  # fmt: skip
     else:
         summary = run_compression(knee, out, args.max_force, args.levels, opts, resume=args.resume,
-                                  verbose=args.verbose, start_from=args.start_from)  # fmt: skip
+                                  verbose=args.verbose, start_from=args.start_from, carry=args.carry)  # fmt: skip
     if args.json:
         print(json.dumps(summary, indent=2))
     print(f"wrote {out / 'summary.json'}, {out / 'levels.csv'} and figures in {out / 'figures'}")

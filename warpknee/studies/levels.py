@@ -15,7 +15,10 @@ state carried over from the simplified knee needs only the nearby equilibrium of
 The levels are then independent solves, each an equilibrium of the knee alone under its load;
 in a knee with several equilibria under one load (past a snap through internal rotation) a
 carried-over level could settle on another one than its own path reaches, which its record
-(``started_from``) lets one check."""
+(``started_from``) lets one check. With ``carry`` "first" only the first level (the
+prestrain, or 0 degrees of flexion) starts from there and the others go along this mesh's own
+path: on the refined compression the own path's levels cost no more than the carried-over
+starts, which failed at 5 of its 8 loaded levels (docs/knee.md)."""
 
 from __future__ import annotations
 
@@ -50,6 +53,9 @@ class Level:
 
 CHECKPOINT = "levels.partial.npz"
 
+# which levels of a sweep given ``start_from`` start from its states: every one, or the first only
+CARRY: tuple[str, ...] = ("all", "first")
+
 
 def elapsed_s(summary: dict, t0: float) -> float:
     """Wall time of a study (s): this sitting's since ``t0`` plus the earlier sittings' of a
@@ -60,22 +66,27 @@ def elapsed_s(summary: dict, t0: float) -> float:
 def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: str, out: Path,
           progress, t0: float, describe: Callable[[dict], str], maps_at: tuple[float, ...] = (),
           extra: Callable[[dict], None] | None = None, resume: bool = False,
-          start_from: Path | None = None) -> dict[str, str]:  # fmt: skip
+          start_from: Path | None = None, carry: str = "all") -> dict[str, str]:  # fmt: skip
     """Solve the levels in order into ``summary["levels"]`` (``x_key``: the value's key, in
     ``unit``). ``describe`` gives the progress line of a level's record, ``extra`` adds
     study-specific fields to it. Sets ``meta.completed``, or ``meta.message`` with the trend of
     the tibia's rotational stiffness when a level fails. With ``resume``, a checkpoint of the
     same study in ``out`` is continued after its last level. ``start_from``: the folder of the
     same study on another mesh, whose level states each level starts from (all checked before
-    anything is solved: a missing one or one of another study is a clear error). Returns the
-    pressure maps drawn."""
+    anything is solved: a missing one or one of another study is a clear error); ``carry``:
+    which levels start from there, "all" or "first" (``CARRY``). Returns the pressure maps
+    drawn."""
+    if carry not in CARRY:
+        raise ValueError(f"carry {carry!r}: expected one of {', '.join(CARRY)}")
     figures: dict[str, str] = {}
     checkpoint = out / CHECKPOINT
     study = summary["meta"]["study"]
     starts: dict[float, WarmStart] = {}
     if start_from is not None:
         summary["meta"]["start_from"] = str(start_from)
-        for lv in levels:
+        if carry != "all":
+            summary["meta"]["carry"] = carry
+        for lv in levels if carry == "all" else levels[:1]:
             path = level_state_file(start_from, study, lv.value)
             starts[lv.value] = WarmStart.read(path, summary["meta"], lv.value, "level", LEVEL_MATCHING)
     identity = _identity(run, levels, summary)
