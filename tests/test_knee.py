@@ -497,13 +497,14 @@ def test_an_interrupted_passive_study_resumes_to_the_same_levels(reduced_compres
     with pytest.raises(Interrupted):
         run_compression(knee, out, max_force_N=250.0, levels=1, progress=interrupt, maps_at=())
     assert (out / CHECKPOINT).exists()
-    with pytest.raises(ValueError, match="a checkpoint of another study"):
+    with pytest.raises(ValueError, match=r"a checkpoint of another study \(levels: .*; meta.max_force_N: 250.0 in "
+                                         r"the checkpoint, 500.0 now\)"):  # fmt: skip
         run_compression(knee, out, max_force_N=500.0, levels=1, progress=quiet, maps_at=(), resume=True)
     # another knee with the same mesh and dofs (flatter plateaus): refused by its fingerprint
     spec = KneeSpec(REDUCED, KneeDimensions(medial_slope_deg=7.0))
     flatter = Knee._from_parts("reduced", *assemble(spec), spec)
     assert flatter.mesh.n_nodes == knee.mesh.n_nodes and flatter.fingerprint() != knee.fingerprint()
-    with pytest.raises(ValueError, match="a checkpoint of another study"):
+    with pytest.raises(ValueError, match="a checkpoint of another study .meta.knee_fingerprint: '"):
         run_compression(flatter, out, max_force_N=250.0, levels=1, progress=quiet, maps_at=(), resume=True)
     lines: list[str] = []
     again = run_compression(knee, out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(), resume=True,
