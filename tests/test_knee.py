@@ -835,6 +835,8 @@ def test_carrying_the_first_level_only_solves_the_others_along_the_own_path(redu
     assert first["started_from"].endswith("compression_00020.0.state.npz")
     assert "started_from" not in second and "start_failed" not in second
     assert not any(ln.lstrip().startswith("solve 250 N (warm start") for ln in lines), lines
+    # verbose: the level's increments before its last have a line each (3 of at most 100 N)
+    assert any(ln.lstrip().startswith("increment of 250 N at load factor 0.3333: Newton") for ln in lines), lines
     assert second["tightened"] and second["tibia_balance"]["relative"] < 1e-6
     for pair, force in _level_forces(ref["levels"][1]).items():
         assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-3), pair

@@ -54,6 +54,24 @@ def test_cutback_recovers_from_inversion():
     assert solver.u[top, 2] == pytest.approx(-0.7)
 
 
+def test_every_increment_is_told_with_its_load_factor_and_failure():
+    """``on_increment`` hears of each increment: the failed ones with why (an inverted element)
+    and the load factor they aimed at, the converged ones in order up to the step's end."""
+    mesh, top, fixed = _block(0.0)
+    solver = make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
+    target = solver.problem.zero_loads()
+    target.displacement[top, 2] = -0.7
+    told = []
+    solver.on_increment = lambda name, t, iterations, seconds, failure: told.append((name, t, iterations, failure))
+    stats = solver.run_step("crush", target, increments=1)
+    failed = [c for c in told if c[3] is not None]
+    done = [c for c in told if c[3] is None]
+    assert len(failed) == stats.cutbacks >= 1 and all("inverted element" in c[3] for c in failed)
+    assert failed[0][:2] == ("crush", 1.0)
+    assert [c[1] for c in done] == [r.load_factor for r in stats.increments] and done[-1][1] == 1.0
+    assert [c[2] for c in done] == [r.iterations for r in stats.increments]
+
+
 def test_inverted_element_stops_with_its_id():
     mesh, top, fixed = _block(0.0)
     solver = make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)

@@ -134,6 +134,9 @@ class NewtonSolver:
         self._setups = 0
         # called after each residual: (load factor, iteration, relative residual, linear iterations)
         self.on_iteration = None
+        # called after each increment of a step, converged or failed: (step name, load factor,
+        # Newton iterations, seconds, None or why it failed); a long step's progress in a log
+        self.on_increment = None
         # names a node in failure messages (a body, a part and place); default "node i"
         self.describe_node = None
 
@@ -371,6 +374,11 @@ class NewtonSolver:
         augment = getattr(self.problem, "augment", None)
         return bool(augment(round_)) if augment is not None else False
 
+    def _told(self, name: str, t: float, iterations: int, began: float, failure: str | None) -> None:
+        """``on_increment``, if set, of an increment that began at ``began`` (perf_counter, s)."""
+        if self.on_increment is not None:
+            self.on_increment(name, t, iterations, time.perf_counter() - began, failure)
+
     def run_step(self, name: str, target: LoadState, increments: int = 1) -> StepStats:
         """Ramp loads linearly from the current state to ``target`` in ``increments`` parts.
         ``reached`` is then the share of the step done: 1 after success; after a failure, the
@@ -392,9 +400,11 @@ class NewtonSolver:
             t = done + dt
             last = t >= 1.0 - 1e-12
             path = None if last or opt.path_rtol is None else max(opt.path_rtol, opt.rtol)
+            began = time.perf_counter()
             try:
                 rec = self._increment(start.blend(target, t), stats, t, rtol=path)
             except _IncrementFailed as exc:
+                self._told(name, t, exc.iterations, began, str(exc))
                 stats.failed_iterations += exc.iterations
                 stats.cutbacks += 1
                 if stats.cutbacks > opt.max_cutbacks or dt / 2 < opt.min_increment or nothing_ramped:
@@ -427,6 +437,7 @@ class NewtonSolver:
                 rec = IncrementRecord(t, rec.iterations + more.iterations, rec.residuals + more.residuals,
                                       rec.linear_iterations + more.linear_iterations)  # fmt: skip
             stats.augmentations += rounds
+            self._told(name, t, rec.iterations, began, None)
             stats.increments.append(rec)
             done = t
             self.loads = start.blend(target, t)
