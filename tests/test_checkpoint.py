@@ -31,3 +31,16 @@ def test_a_file_that_is_not_a_checkpoint_is_named(tmp_path):
         read_checkpoint(f)
     with pytest.raises(ValueError, match="reserved"):
         write_checkpoint(tmp_path / "x.npz", {"__info__": np.zeros(1)}, {})
+
+
+def test_identity_differences_name_each_key_with_both_values():
+    """Nested records are compared key by key; a key on one side only is "not set" on the other."""
+    from warpknee.report.checkpoint import identity_differences
+
+    saved = {"meta": {"study": "compression", "carry": "first"}, "levels": [20.0, 250.0], "dofs": 9}
+    now = {"meta": {"study": "compression"}, "levels": [20.0, 500.0], "dofs": 9}
+    assert identity_differences(saved, now) == [
+        "levels: [20.0, 250.0] in the checkpoint, [20.0, 500.0] now",
+        "meta.carry: 'first' in the checkpoint, not set now",
+    ]
+    assert identity_differences(now, now) == []

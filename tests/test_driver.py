@@ -328,7 +328,8 @@ def test_a_checkpoint_of_another_instant_is_a_clear_error(knee, tmp_path):
     res = _scripted_driver(knee, [[1.0, 0, 0], [0.01, 0, 0]], reachable=True).solve(checkpoint=f)
     assert res.converged and f.exists()
     other = InstantDriver(knee, load_cohort("normal"), 50.0, DriverOptions(mode="local"))
-    with pytest.raises(ValueError, match=r"partial.npz: a checkpoint of another computation \(stance_pct differ"):
+    with pytest.raises(ValueError, match=r"partial.npz: a checkpoint of another computation \(.*stance_pct: .* in the "
+                                         r"checkpoint, 50.0 now"):  # fmt: skip
         other.solve(checkpoint=f)
 
 

@@ -843,6 +843,9 @@ def test_carrying_the_first_level_only_solves_the_others_along_the_own_path(redu
     with pytest.raises(ValueError, match="carry 'second'"):
         run_compression(_reduced(), tmp_path / "bad", max_force_N=250.0, levels=1, progress=lines.append,
                         maps_at=(), start_from=out, carry="second")  # fmt: skip
+    with pytest.raises(ValueError, match="carry 'first' says which levels start from start_from's states, and none"):
+        run_compression(_reduced(), tmp_path / "bad", max_force_N=250.0, levels=1, progress=lines.append,
+                        maps_at=(), carry="first")  # fmt: skip
 
 
 def test_a_change_start_adds_the_start_s_step_to_this_mesh_s_level_before(reduced_compression):

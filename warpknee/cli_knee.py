@@ -104,8 +104,8 @@ def add_commands(sub) -> None:
                         "there: run the simplified study first, then the refined one from it")  # fmt: skip
     s.add_argument("--carry", choices=CARRY, default="all",
                    help="which levels start from --start-from's states: all (the default), or first (the prestrain "
-                        "or 0 deg; the others along this knee's own path, which on the refined compression cost no "
-                        "more than the carried-over starts and found every level they missed)")  # fmt: skip
+                        "or 0 deg; the others along this knee's own path, which on the refined compression took no "
+                        "longer than the carried-over starts, most of which failed)")  # fmt: skip
     s.add_argument("--json", action="store_true", help="print summary.json")
     s.add_argument("--verbose", action="store_true", help="a line for every FE solve (long runs: the refined knee)")
     s.set_defaults(func=_study)

@@ -468,17 +468,15 @@ class InstantDriver:
         of another knee, instant or options is an error that names the file and what differs."""
         from pathlib import Path
 
-        from warpknee.report.checkpoint import read_checkpoint
+        from warpknee.report.checkpoint import identity_differences, read_checkpoint
 
         if path is None or not Path(path).exists():
             return None
         arrays, info = read_checkpoint(path)
-        mine = self._identity()
         # both ways: a checkpoint of a warm-started instant is not the plain instant's
-        keys = list(mine) + [k for k in info["identity"] if k not in mine]
-        differ = [k for k in keys if info["identity"].get(k) != mine.get(k)]
+        differ = identity_differences(info["identity"], self._identity())
         if differ:
-            raise ValueError(f"{path}: a checkpoint of another computation ({', '.join(differ)} differ); "
+            raise ValueError(f"{path}: a checkpoint of another computation ({'; '.join(differ)}); "
                              "remove it to start this instant afresh")  # fmt: skip
         self.run.restore(arrays)
         if "prestrained_u" in arrays:

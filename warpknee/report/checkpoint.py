@@ -36,3 +36,23 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     except (OSError, ValueError, KeyError) as exc:
         raise ValueError(f"{path}: not a readable checkpoint ({exc})") from exc
     return arrays, info
+
+
+def identity_differences(saved: dict, now: dict, prefix: str = "") -> list[str]:
+    """What differs between the identity a checkpoint was written with and this computation's,
+    key by key (a nested record's keys one by one), in words: "meta.carry: 'first' in the
+    checkpoint, not set now"; a key missing on one side is "not set" there."""
+
+    def said(d: dict, k: str) -> str:
+        return repr(d[k]) if k in d else "not set"
+
+    out = []
+    for k in sorted(set(saved) | set(now), key=str):
+        a, b = saved.get(k), now.get(k)
+        if a == b:
+            continue
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += identity_differences(a, b, f"{prefix}{k}.")
+        else:
+            out.append(f"{prefix}{k}: {said(saved, k)} in the checkpoint, {said(now, k)} now")
+    return out

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from warpknee.fe.newton import STEP_FAILURES
 from warpknee.report.atomic import write_json_atomic
-from warpknee.report.checkpoint import read_checkpoint, write_checkpoint
+from warpknee.report.checkpoint import identity_differences, read_checkpoint, write_checkpoint
 
 from .figures import pressure_maps
 from .knee_state import KneeRun, level_record, stability_note
@@ -78,6 +78,8 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
     drawn."""
     if carry not in CARRY:
         raise ValueError(f"carry {carry!r}: expected one of {', '.join(CARRY)}")
+    if carry != "all" and start_from is None:
+        raise ValueError(f"carry {carry!r} says which levels start from start_from's states, and none is given")
     figures: dict[str, str] = {}
     checkpoint = out / CHECKPOINT
     study = summary["meta"]["study"]
@@ -95,7 +97,7 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
         if resume:
             arrays, info = read_checkpoint(checkpoint)
             if info["identity"] != identity:
-                differ = "; ".join(_differences(info["identity"], identity))
+                differ = "; ".join(identity_differences(info["identity"], identity))
                 raise ValueError(f"{checkpoint}: a checkpoint of another study ({differ}); "
                                  "remove it to start afresh")  # fmt: skip
             if info.get("options") != repr(run.options):
@@ -209,25 +211,6 @@ def _identity(run: KneeRun, levels: list[Level], summary: dict) -> dict:
     skip = ("completed", "message", "wall_time_s", "earlier_sittings_s", "resumed_with_other_options", "dimensions")
     meta = {k: v for k, v in summary["meta"].items() if k not in skip}
     return {"meta": meta, "levels": [float(lv.value) for lv in levels], "dofs": int(run.solver.u.size)}
-
-
-def _differences(saved: dict, now: dict, prefix: str = "") -> list[str]:
-    """What differs between a checkpoint's identity and this run's, key by key (``meta``'s
-    keys one by one), in words: "meta.carry: 'first' in the checkpoint, not set now"."""
-
-    def said(d: dict, k: str) -> str:
-        return repr(d[k]) if k in d else "not set"
-
-    out = []
-    for k in sorted(set(saved) | set(now), key=str):
-        a, b = saved.get(k), now.get(k)
-        if a == b:
-            continue
-        if isinstance(a, dict) and isinstance(b, dict):
-            out += _differences(a, b, f"{prefix}{k}.")
-        else:
-            out.append(f"{prefix}{k}: {said(saved, k)} in the checkpoint, {said(now, k)} now")
-    return out
 
 
 def progress_line(head: str, level: dict, detail: str) -> str:
