@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from warpknee.geometry.knee.assemble import assemble
-from warpknee.geometry.knee.dimensions import KneeDimensions, KneeSpec, Resolution
+from warpknee.geometry.knee.dimensions import RESOLUTIONS, KneeDimensions, KneeSpec, Resolution
 from warpknee.geometry.knee.files import inspect
 from warpknee.knee import CARTILAGE_PARTS, MENISCI, Knee
 
@@ -39,6 +39,34 @@ def test_simplified_knee_geometry(simplified):
     assert 0.0 < r["contact"]["tf_medial"]["smallest_gap_mm"] < 0.2
     # parts no contact pair keeps apart start well apart (the distal trochlea and the tibia)
     assert r["unpaired_clearance"]["smallest_mm"] > 2.0, r["unpaired_clearance"]
+
+
+def test_inspect_reports_each_meniscus_column_and_its_thinnest_layer(simplified):
+    """A meniscus's thickness range and thinnest element layer, against its node columns: the
+    menisci are swept upwards in vertical columns of equal layers, so a node column's height is
+    its nodes' span in y, an element column's the mean of its four corner columns', and its
+    thinnest layer that over the layer count."""
+    r = inspect(simplified)
+    m = simplified.mesh
+    layers = RESOLUTIONS["simplified"].meniscus_layers
+    for name in MENISCI:
+        hexes = m.hexes[m.element_sets[name]]
+        nodes = np.unique(hexes)
+        _, column = np.unique(np.round(m.points[nodes][:, [0, 2]], 9), axis=0, return_inverse=True)
+        column = column.ravel()
+        y = m.points[nodes, 1]
+        low, high = np.full(column.max() + 1, np.inf), np.full(column.max() + 1, -np.inf)
+        np.minimum.at(low, column, y)
+        np.maximum.at(high, column, y)
+        node_height = np.zeros(m.n_nodes)
+        node_height[nodes] = (high - low)[column]
+        element_height = node_height[hexes[:, :4]].mean(axis=1)  # the bottom face's corners
+        part = r["parts"][name]
+        assert part["thickness_mm"]["min"] == pytest.approx(element_height.min(), abs=1e-9), name
+        assert part["thickness_mm"]["max"] == pytest.approx(element_height.max(), abs=1e-9), name
+        assert part["thinnest_layer_mm"] == pytest.approx(element_height.min() / layers, abs=1e-9), name
+    # the medial meniscus is floored at 0.3 mm where the femur leaves it no room (parts.meniscus)
+    assert 0.3 <= r["parts"]["meniscus medial"]["thickness_mm"]["min"] < 0.5
 
 
 @pytest.mark.slow

@@ -247,7 +247,9 @@ def _inspect(args: argparse.Namespace) -> int:
         zones = " / ".join(f"{100 * f:.1f}" for f in p.get("layer_fractions", []))
         th = p.get("thickness_mm", {})
         print(f"  {name:26s} {p['elements']:7,d} el.  min SJ {p['min_scaled_jacobian']:.3f}  open edges "
-              f"{p['open_edges']}  thickness {th.get('mean', 0):.2f} mm  layers % {zones}")  # fmt: skip
+              f"{p['open_edges']}  thickness {th.get('mean', 0):.2f} mm ({th.get('min', 0):.2f} to "
+              f"{th.get('max', 0):.2f}), thinnest layer {p.get('thinnest_layer_mm', 0):.2f} mm  "
+              f"layers % {zones}")  # fmt: skip
     for name, c in report["contact"].items():
         if c["smallest_gap_mm"] is None:  # no node of either surface faces the other closely
             print(f"  contact {name:12s} surfaces apart (none within two element lengths)")
