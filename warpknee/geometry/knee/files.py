@@ -52,9 +52,9 @@ def write_mesh(knee, path: str | Path, file_format: str | None = None) -> Path:
 
 def inspect(knee, device: str = "cpu") -> dict:
     """Counts, smallest scaled Jacobian, open edges per part, depth zones, thickness (mean, min,
-    max) and thinnest element layer (mm),
-    the largest initial penetration of every contact pair (mm), and the clearance of the
-    surfaces no contact pair keeps out of a part (``knee.unpaired()``, mm, negative inside)."""
+    max) and thinnest element layer (mm), the largest initial penetration of every contact pair
+    (mm), and the clearance of the surfaces no contact pair keeps out of a part
+    (``knee.unpaired()``, mm, negative inside)."""
     import warp as wp
 
     from warpknee.fe.contact_passes import MortarPass
@@ -73,9 +73,9 @@ def inspect(knee, device: str = "cpu") -> dict:
             h = layer_thicknesses(m, *layers)
             total = h.sum(axis=0)
             entry["thickness_mm"] = {"mean": float(total.mean()), "min": float(total.min()), "max": float(total.max())}
-            # the thinnest element layer: where a part is squeezed to a sheet (the medial
-            # meniscus under the femur's anterior condyle, 0.3 mm in five layers on the refined
-            # knee), its elements are the ones that stall Newton under a large load
+            # the thinnest element layer shows a part squeezed to a sheet: the refined medial
+            # meniscus under the femur's anterior condyle, 0.3 mm in five layers, is where
+            # Newton stalled in the compression past 1,900 N (docs/knee.md)
             entry["thinnest_layer_mm"] = float(h.min())
             entry["layer_fractions"] = [float(v) for v in (h / total).mean(axis=1)]
         parts[name] = entry
