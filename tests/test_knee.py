@@ -1,6 +1,8 @@
 """The parametric knee: geometry invariants of both resolutions and a reduced compression
 study that must obey the statics of the tibia."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -953,6 +955,50 @@ def test_a_study_start_of_another_study_or_missing_level_is_a_clear_error(reduce
         run_compression(_reduced(), tmp_path, max_force_N=250.0, levels=1, progress=quiet, maps_at=(),
                         options=KneeRunOptions(quadriceps_tone_N=30.0), start_from=out)  # fmt: skip
     assert not (tmp_path / "summary.json").exists()
+
+
+def _reduced_with(**dimensions: float) -> Knee:
+    spec = KneeSpec(REDUCED, KneeDimensions(**dimensions))
+    mesh, info = assemble(spec)
+    return Knee._from_parts("reduced", mesh, info, spec)
+
+
+def test_a_start_of_a_knee_of_other_dimensions_is_refused_by_name(reduced_compression, tmp_path):
+    """A level starts only from a state of a knee of the same dimensions, all of them compared:
+    the study's record names only those that differ from the defaults of the day, so a changed
+    default would otherwise pass for the same knee. The error names each dimension that differs;
+    a state that does not keep its dimensions (written before states did) is checked by its
+    fingerprint, recomputed from this knee's dimensions at the state's named resolution."""
+    from warpknee.report.checkpoint import read_checkpoint, write_checkpoint
+    from warpknee.studies.compression import run_compression
+    from warpknee.studies.warm_start import LEVEL_MATCHING, WarmStart, level_state_file
+
+    out, summary = reduced_compression
+    quiet = lambda *a: None  # noqa: E731
+    with pytest.raises(ValueError, match=r"compression_00020.0.state.npz: a state of a knee of other dimensions: "
+                                         r"medial_slope_deg 8.0 \(here 5.0\)$"):  # fmt: skip
+        run_compression(_reduced_with(medial_slope_deg=5.0), tmp_path, max_force_N=250.0, levels=1, progress=quiet,
+                        maps_at=(), start_from=out)  # fmt: skip
+    assert not (tmp_path / "summary.json").exists()
+
+    knee, other = _reduced(), _reduced_with(medial_slope_deg=5.0)
+    meta, path = summary["meta"], level_state_file(out, "compression", 20.0)
+    arrays, info = read_checkpoint(path)
+    assert info["dimensions"] == knee.spec.dimensions.to_dict()
+    assert info["resolution"] == json.loads(json.dumps(REDUCED.to_dict()))  # as JSON keeps it: lists
+    legacy = {k: v for k, v in info.items() if k not in ("dimensions", "resolution")}
+    simplified = RESOLUTIONS["simplified"].to_dict()
+    old = tmp_path / "old.state.npz"
+    write_checkpoint(old, arrays, {**legacy, "model": "simplified", "knee_fingerprint": knee.fingerprint(simplified)})
+    assert WarmStart.read(old, meta, 20.0, "level", LEVEL_MATCHING, knee).model == "simplified"
+    with pytest.raises(ValueError, match=rf"old.state.npz: a state of a knee of other dimensions \(its fingerprint "
+                                         rf"{knee.fingerprint(simplified)}; this knee's dimensions at the simplified "
+                                         rf"resolution give {other.fingerprint(simplified)}\)"):  # fmt: skip
+        WarmStart.read(old, meta, 20.0, "level", LEVEL_MATCHING, other)
+    assert knee.fingerprint(simplified) != knee.fingerprint() == info["knee_fingerprint"]
+    write_checkpoint(old, arrays, legacy)  # a test knee's resolution has no name to look it up by
+    with pytest.raises(ValueError, match=r"a state of a 'reduced' knee that does not say its dimensions"):
+        WarmStart.read(old, meta, 20.0, "level", LEVEL_MATCHING, knee)
 
 
 @pytest.mark.slow  # 30 s; the transfer across meshes runs in CI with the stance instant's (test_driver)

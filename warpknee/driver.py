@@ -879,7 +879,7 @@ def solve_instant(knee: Knee, cohort: str | Cohort = "normal", stance: float = 2
     options = replace(options or DriverOptions(), mode=mode)
     warm = None
     if start_from is not None:
-        warm = WarmStart.read(start_from, matching_meta(cohort.name, options), float(stance))
+        warm = WarmStart.read(start_from, matching_meta(cohort.name, options), float(stance), knee=knee)
 
     def attempt(o: DriverOptions, start: WarmStart | None, *_) -> tuple[InstantDriver, InstantResult]:
         driver = InstantDriver(knee, cohort, float(stance), o)

@@ -102,13 +102,15 @@ class Knee:
         mine, default = self.spec.dimensions.to_dict(), KneeDimensions().to_dict()
         return {k: v for k, v in mine.items() if v != default[k]}
 
-    def fingerprint(self) -> str:
+    def fingerprint(self, resolution: dict | None = None) -> str:
         """A short digest (12 hex digits) of everything this knee is built from: its resolution
         and every dimension, not only those that differ from the defaults, so that a default
         changed between versions is not taken for the same knee (a knee without a spec: its
-        mesh). Studies resume only a checkpoint, and keep only an instant, of the same one."""
+        mesh). Studies resume only a checkpoint, and keep only an instant, of the same one.
+        ``resolution`` (a ``Resolution.to_dict()``): the digest a knee of these dimensions has
+        at that resolution instead, to tell whether a state of another mesh is of this knee."""
         if self.spec is not None:
-            text = json.dumps({"resolution": self.spec.resolution.to_dict(),
+            text = json.dumps({"resolution": resolution or self.spec.resolution.to_dict(),
                                "dimensions": self.spec.dimensions.to_dict()}, sort_keys=True)  # fmt: skip
             return hashlib.sha256(text.encode()).hexdigest()[:12]
         digest = hashlib.sha256(np.ascontiguousarray(self.mesh.points).tobytes())

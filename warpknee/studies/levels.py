@@ -90,7 +90,7 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
             summary["meta"]["carry"] = carry
         for lv in levels if carry == "all" else levels[:1]:
             path = level_state_file(start_from, study, lv.value)
-            starts[lv.value] = WarmStart.read(path, summary["meta"], lv.value, "level", LEVEL_MATCHING)
+            starts[lv.value] = WarmStart.read(path, summary["meta"], lv.value, "level", LEVEL_MATCHING, run.knee)
     identity = _identity(run, levels, summary)
     start = 0
     if checkpoint.exists():

@@ -96,7 +96,7 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
     if start_from is not None:
         start_from = Path(start_from)
         for p in wanted:  # every start read now: a clear error before hours of work
-            WarmStart.read(state_file(start_from, p), meta, p)
+            WarmStart.read(state_file(start_from, p), meta, p, knee=knee)
         meta["start_from"] = str(start_from)
     done: dict[float, dict] = {}
     if resume:
@@ -209,7 +209,7 @@ class _InstantJob:
                 f.unlink()
         start_warm = None
         if self.start_from is not None:
-            start_warm = WarmStart.read(state_file(self.start_from, p), self.meta, p)
+            start_warm = WarmStart.read(state_file(self.start_from, p), self.meta, p, knee=self.knee)
             progress(f"  {p:5.1f} %: starting from {start_warm.path} ({start_warm.model} knee)")
 
         def attempt(options, warm, released, restarted):

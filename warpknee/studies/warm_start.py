@@ -27,13 +27,16 @@ from pathlib import Path
 
 import numpy as np
 
+from warpknee.geometry.knee.dimensions import RESOLUTIONS
 from warpknee.geometry.transfer import HexLocator, nearest_average
 from warpknee.report.checkpoint import read_checkpoint, write_checkpoint
 
 # what an instant's start must share with the instant it starts (the meta of the stance study)
 MATCHING = ("cohort", "mode", "tolerance_Nm", "adduction", "internal_rotation")
-# what a passive study's level must share with the level it starts (the meta of the study)
-LEVEL_MATCHING = ("study", "preload_N", "quadriceps_tone_N", "axial_N", "dimensions")
+# what a passive study's level must share with the level it starts (the meta of the study);
+# the knee's dimensions are compared in full (``WarmStart.check_knee``), not the study's record
+# of those that differ from the defaults, which means another knee once a default changes
+LEVEL_MATCHING = ("study", "preload_N", "quadriceps_tone_N", "axial_N")
 
 
 def matching_meta(cohort_name: str, options) -> dict:
@@ -91,6 +94,9 @@ def _state_arrays(run, info: dict) -> tuple[dict[str, np.ndarray], dict]:
     for i, p in enumerate(_passes(run)):
         arrays[f"multiplier_{i}"] = p.multiplier.numpy()
         arrays[f"slave_points_{i}"] = mesh.points[p.slave.nodes]
+    spec = run.knee.spec
+    if spec is not None:  # every dimension, so that a start of another knee is told apart by name
+        info = {"resolution": spec.resolution.to_dict(), "dimensions": spec.dimensions.to_dict(), **info}
     info = {"model": run.knee.name, "knee_fingerprint": run.knee.fingerprint(), **info, "parts": parts,
             "bodies": [b.name for b in rigid.bodies], "t_base": int(rigid.t_base), "r_base": int(rigid.r_base),
             "passes": [[p.slave.name, p.master.name] for p in _passes(run)]}  # fmt: skip
@@ -107,11 +113,12 @@ class WarmStart:
 
     @classmethod
     def read(cls, path: str | Path, meta: dict, at: float, at_key: str = "stance_pct",
-             matching: tuple[str, ...] = MATCHING) -> WarmStart:  # fmt: skip
+             matching: tuple[str, ...] = MATCHING, knee=None) -> WarmStart:  # fmt: skip
         """The state at ``path``; an error names the file and what differs where it was solved
         for another computation than ``meta`` says (its ``matching`` keys: for an instant the
         cohort, mode, tolerance and angle options), or at another instant or level (``at``, kept
-        as ``at_key``: ``stance_pct`` or ``level``)."""
+        as ``at_key``: ``stance_pct`` or ``level``), or on a knee of other dimensions than
+        ``knee`` (``check_knee``)."""
         path = Path(path)
         if not path.exists():
             what = "instant" if at_key == "stance_pct" else "level"
@@ -124,7 +131,33 @@ class WarmStart:
             differ.append(f"{at_key} {info.get(at_key)!r} (here {at!r})")
         if differ:
             raise ValueError(f"{path}: a state of another computation: {', '.join(differ)}")
-        return cls(path, arrays, info)
+        start = cls(path, arrays, info)
+        if knee is not None:
+            start.check_knee(knee)
+        return start
+
+    def check_knee(self, knee) -> None:
+        """Refuse a state solved on a knee of other dimensions than ``knee``'s, on whatever
+        mesh: the error names each dimension that differs (mm, degrees). A state written before
+        states kept their dimensions is checked by its fingerprint, recomputed from ``knee``'s
+        dimensions at the state's resolution. A knee read from a mesh file (no dimensions) is
+        checked by its parts and bodies when the state is carried over (``state_on``)."""
+        if knee.spec is None:
+            return
+        mine = knee.spec.dimensions.to_dict()
+        theirs = self.info.get("dimensions")
+        if theirs is not None:
+            differ = [f"{k} {theirs.get(k)!r} (here {v!r})" for k, v in mine.items() if theirs.get(k) != v]
+            if differ:
+                raise ValueError(f"{self.path}: a state of a knee of other dimensions: {', '.join(differ)}")
+            return
+        known = RESOLUTIONS.get(self.model)
+        if known is None:
+            raise ValueError(f"{self.path}: a state of a {self.model!r} knee that does not say its dimensions")
+        if knee.fingerprint(known.to_dict()) != self.info["knee_fingerprint"]:
+            raise ValueError(f"{self.path}: a state of a knee of other dimensions (its fingerprint "
+                             f"{self.info['knee_fingerprint']}; this knee's dimensions at the {self.model} "
+                             f"resolution give {knee.fingerprint(known.to_dict())})")  # fmt: skip
 
     @classmethod
     def of_run(cls, run, muscles_N: dict[str, float], label: str) -> WarmStart:
