@@ -793,6 +793,18 @@ def test_only_a_held_knee_rotation_out_of_reach_is_released():
     assert rotation_to_release(stopped("knee adduction"), DriverOptions(adduction="passive")) == "adduction"
     assert rotation_to_release(stopped("knee internal", converged=True), held) is None
     assert rotation_to_release(stopped("knee flexion"), held) is None  # the flexion is always held
+    # ... but once a rotation was released, the flexion out of reach releases the one still held
+    internal_free = released_options(held, "internal")
+    assert rotation_to_release(stopped("knee flexion"), internal_free, ("internal",)) == "adduction"
+    assert (
+        rotation_to_release(stopped("knee flexion"), released_options(held, "adduction"), ("adduction",)) == "internal"
+    )
+    both_free = released_options(internal_free, "adduction")
+    assert rotation_to_release(stopped("knee flexion"), both_free, ("internal", "adduction")) is None
+    assert rotation_to_release(stopped("hip adduction"), internal_free, ("internal",)) is None
+    assert (
+        rotation_to_release(stopped("knee flexion"), replace(internal_free, out_of_reach="stop"), ("internal",)) is None
+    )
     assert rotation_to_release(stopped("hip adduction"), held) is None
     assert rotation_to_release(stopped(""), held) is None  # stopped by something else
     assert rotation_to_release(stopped("knee internal"), DriverOptions(internal_rotation="free")) is None

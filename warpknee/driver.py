@@ -699,11 +699,20 @@ OUT_OF_REACH_CHOICES = ("release", "stop")  # DriverOptions.out_of_reach
 _RELEASABLE = {"knee adduction": ("adduction", "adduction"), "knee internal": ("internal", "internal_rotation")}
 
 
-def rotation_to_release(result: InstantResult, options: DriverOptions) -> str | None:
+def rotation_to_release(result: InstantResult, options: DriverOptions, released: tuple[str, ...] = ()) -> str | None:
     """The knee rotation ("adduction", "internal") whose moment stopped ``result`` out of the
     muscles' reach, where ``options`` hold it (prescribed, or at the passive path's angle) and
-    release such rotations; None otherwise."""
-    if result.converged or options.out_of_reach != "release" or result.out_of_reach not in _RELEASABLE:
+    release such rotations; None otherwise. After a rotation was released (``released``, by
+    earlier attempts of the instant), the knee's flexion out of reach releases the rotation
+    still held: the knee took its own angle for the released one, and the muscles cannot meet
+    the flexion moment with the held one's moment met as well (on the knee with the 150 mm
+    medial plateau, toe-off: 6.1 N m short in flexion once the internal rotation was free)."""
+    if result.converged or options.out_of_reach != "release":
+        return None
+    if result.out_of_reach == "knee flexion" and released:
+        held = [name for name, option in _RELEASABLE.values() if getattr(options, option) != "free"]
+        return held[0] if len(held) == 1 else None
+    if result.out_of_reach not in _RELEASABLE:
         return None
     name, option = _RELEASABLE[result.out_of_reach]
     return name if getattr(options, option) != "free" else None
@@ -913,7 +922,7 @@ def solve_releasing(attempt: Callable, options: DriverOptions, start: WarmStart 
         freed = tuple(r["rotation"] for r in stopped if not r.get("restarted"))
         driver, result = attempt(options, warm, freed, bool(stopped) and stopped[-1].get("restarted", False))
         first = first or driver
-        rotation = rotation_to_release(result, options)
+        rotation = rotation_to_release(result, options, freed)
         if rotation is None and warm is not start and restart_from_reference(result):
             # the stopped state (its muscle forces stepped to the closest reach) led the released
             # knee nowhere (toe-off: 35 deg of internal rotation, then no equilibrium)
