@@ -67,8 +67,13 @@ def test_inspect_reports_each_meniscus_column_and_its_thinnest_layer(simplified)
         assert part["thickness_mm"]["min"] == pytest.approx(element_height.min(), abs=1e-9), name
         assert part["thickness_mm"]["max"] == pytest.approx(element_height.max(), abs=1e-9), name
         assert part["thinnest_layer_mm"] == pytest.approx(element_height.min() / layers, abs=1e-9), name
-    # the medial meniscus is floored at 0.3 mm where the femur leaves it no room (parts.meniscus)
-    assert 0.3 <= r["parts"]["meniscus medial"]["thickness_mm"]["min"] < 0.5
+    # the femur leaves the default knee's medial meniscus more than twice the 0.3 mm floor of
+    # parts.meniscus everywhere; on a deeper medial plateau (sagittal radius 80 mm, 2.5 mm deep)
+    # the anterior condyle presses it down to that floor, the sheet that stopped the refined
+    # compression short of 2,000 N
+    assert r["parts"]["meniscus medial"]["thickness_mm"]["min"] > 0.6
+    deep = inspect(Knee.parametric("simplified", KneeDimensions(medial_sagittal_radius=80.0)))
+    assert 0.3 <= deep["parts"]["meniscus medial"]["thickness_mm"]["min"] < 0.5
 
 
 @pytest.mark.slow

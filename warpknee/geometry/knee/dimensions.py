@@ -48,7 +48,11 @@ class KneeDimensions:
     plateau_gap: float = 5.0
     medial_slope_deg: float = 8.0
     lateral_slope_deg: float = 10.0
-    medial_sagittal_radius: float = 80.0  # concave
+    # the medial plateau is concave, 1.33 mm deep over its 40 mm (a sagittal radius of 150 mm,
+    # inside the 1.2 to 2.2 mm measured); at 80 mm (2.5 mm deep) the femur's anterior condyle
+    # comes so close to the plateau's periphery that the medial meniscus there is a 0.3 mm
+    # sheet, and the refined knee's compression cannot pass 1,906 N (docs/knee.md)
+    medial_sagittal_radius: float = 150.0
     medial_frontal_radius: float = 150.0  # concave
     lateral_sagittal_radius: float = 23.0  # convex
     medial_tibial_cartilage: float = 2.5
