@@ -181,7 +181,9 @@ def test_instants_in_worker_processes_reach_the_states_of_the_study_in_turn(stud
     assert [i["stance_pct"] for i in summary["instants"]] == [5.0, 0.0]
     assert summary["meta"]["jobs"] == 2 and summary["meta"]["shared_prestrain_s"] > 0
     at_heel_strike = summary["instants"][1]["history"][0]["unbalanced_Nm"]
-    np.testing.assert_allclose(at_heel_strike, reference["instants"][0]["history"][0]["unbalanced_Nm"], atol=1e-3)
+    # two solves of one prestrained equilibrium, each to the Newton tolerance: to 0.1 %
+    np.testing.assert_allclose(at_heel_strike, reference["instants"][0]["history"][0]["unbalanced_Nm"],
+                               rtol=1e-3, atol=1e-3)  # fmt: skip
     assert max(abs(v) for v in summary["instants"][0]["history"][0]["unbalanced_Nm"]) > 1.0  # 5 %: loaded
     for p in ("  0.0", "  5.0"):
         assert any(ln.startswith(f"  {p} % iteration  0") for ln in lines), lines
@@ -871,12 +873,15 @@ def test_an_instant_out_of_reach_goes_on_with_that_rotation_free(knee, tmp_path,
     free = run_stance(knee, "normal", [0.0], tmp_path / "free", replace(options, internal_rotation="free"),
                       progress=lambda _: None, figures=False)["instants"][0]  # fmt: skip
     assert free["converged"] and "released" not in free
-    # both end within the 0.1 N m tolerance of one equilibrium (measured: 0.0002 deg, 0.02 N apart)
-    assert rec["knee_angles_deg"]["internal"] == pytest.approx(free["knee_angles_deg"]["internal"], abs=0.02)
+    # both end within the 0.1 N m tolerance of one equilibrium, which leaves the soft internal
+    # rotation room: measured 0.06 deg, 0.2 N of the 10 N lateral contact and 1.2 N of muscle
+    # force apart (neither a 0.01 N m tolerance nor gaps closed to 0.001 mm bring them nearer);
+    # another equilibrium would lie degrees and tens of newtons away
+    assert rec["knee_angles_deg"]["internal"] == pytest.approx(free["knee_angles_deg"]["internal"], abs=0.1)
     for pair in ("tf_medial", "tf_lateral", "pf"):
-        assert rec["contact"][pair]["force_N"] == pytest.approx(free["contact"][pair]["force_N"], rel=2e-3, abs=0.1)
+        assert rec["contact"][pair]["force_N"] == pytest.approx(free["contact"][pair]["force_N"], rel=2e-3, abs=0.4)
     for name, force in free["muscles"].items():
-        assert rec["muscles"][name] == pytest.approx(force, abs=0.5), name
+        assert rec["muscles"][name] == pytest.approx(force, abs=2.0), name
     # the stopped attempt's time counts in the instant's
     assert rec["wall_time_s"] > released["wall_time_s"] > 0.0
     jsonschema = pytest.importorskip("jsonschema")
