@@ -555,6 +555,43 @@ def test_an_interrupted_passive_study_resumes_to_the_same_levels(reduced_compres
     assert without_times(again["levels"]) == without_times(ref["levels"])
 
 
+def test_a_study_stopped_at_a_level_keeps_its_checkpoint_and_resumes_there(reduced_compression, tmp_path,
+                                                                           monkeypatch):  # fmt: skip
+    """A level that does not converge stops the study (``meta.completed`` false, the message
+    says why) and keeps the checkpoint of the levels before it, so that ``resume`` solves that
+    level again from there, here to the uninterrupted run's levels."""
+    from warpknee.fe.newton import ConvergenceError
+    from warpknee.studies.compression import run_compression
+    from warpknee.studies.knee_state import KneeRun
+    from warpknee.studies.levels import CHECKPOINT
+
+    _, ref = reduced_compression  # the same study, uninterrupted
+    real = KneeRun.reach_tightened
+
+    def fail_at_250(self, name, *args, **kw):
+        if name.startswith("250"):
+            raise ConvergenceError("no convergence in the test's 250 N level")
+        return real(self, name, *args, **kw)
+
+    monkeypatch.setattr(KneeRun, "reach_tightened", fail_at_250)
+    out, lines = tmp_path / "stopped", []
+    stopped = run_compression(_reduced(), out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=())
+    assert not stopped["meta"]["completed"] and "the test's 250 N level" in stopped["meta"]["message"]
+    assert len(stopped["levels"]) == 1 and (out / CHECKPOINT).exists()
+    assert any(f"{out / CHECKPOINT} kept" in ln for ln in lines), lines
+    monkeypatch.setattr(KneeRun, "reach_tightened", real)
+    lines = []
+    again = run_compression(_reduced(), out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(),
+                            resume=True)  # fmt: skip
+    assert any("going on from" in ln and "after 1 of 2 levels" in ln for ln in lines), lines
+    assert again["meta"]["completed"] and not (out / CHECKPOINT).exists()
+
+    def without_times(levels):
+        return [{k: v for k, v in lv.items() if k != "seconds"} for lv in levels]
+
+    assert without_times(again["levels"]) == without_times(ref["levels"])
+
+
 def test_signed_distance_to_a_box_matches_the_closed_form():
     """Signed distances to the boundary of a hexahedral box (2 x 1 x 1 mm): inside, the
     distance to the nearest face, negative; outside, the Euclidean distance to the box."""

@@ -4,7 +4,8 @@ springs, tighten the level to the final tolerance (releasing the springs again i
 them), record it, report it, draw its pressure maps and write summary.json, stopping at the
 first level that does not converge. After every level the solver's state goes to a checkpoint,
 ``levels.partial.npz`` in the output folder, from which ``resume`` goes on (a refined-knee
-study can take longer than one sitting); it is removed when the sweep ends.
+study can take longer than one sitting); it is removed when the sweep completes, and kept when
+it stops at a level that does not converge, so that ``resume`` tries that level again.
 
 Every converged level also keeps its state (``levels/<study>_<value>.state.npz``,
 ``studies.warm_start``). A sweep given ``start_from``, the folder of the same study on another
@@ -152,6 +153,11 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
         note = stability_note(summary["levels"], x_key, unit)
         summary["meta"]["message"] = f"{type(exc).__name__}: {exc}" + (f"; {note}" if note else "")
         progress(f"  stopped: {summary['meta']['message']}")
+        # kept, so that ``resume`` (under other solver options, say) tries the level again from
+        # the last one that converged: a refined level can cost hours to reach
+        if checkpoint.exists():
+            progress(f"  {checkpoint} kept: --resume tries the level again from there")
+        return figures
     checkpoint.unlink(missing_ok=True)
     return figures
 
