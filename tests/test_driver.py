@@ -873,10 +873,13 @@ def test_an_instant_out_of_reach_goes_on_with_that_rotation_free(knee, tmp_path,
     free = run_stance(knee, "normal", [0.0], tmp_path / "free", replace(options, internal_rotation="free"),
                       progress=lambda _: None, figures=False)["instants"][0]  # fmt: skip
     assert free["converged"] and "released" not in free
-    # both end within the 0.1 N m tolerance of one equilibrium, which leaves the soft internal
-    # rotation room: measured 0.06 deg, 0.2 N of the 10 N lateral contact and 1.2 N of muscle
-    # force apart (neither a 0.01 N m tolerance nor gaps closed to 0.001 mm bring them nearer);
-    # another equilibrium would lie degrees and tens of newtons away
+    # both end within the 0.1 N m tolerance, but not at quite one state: measured 0.06 deg,
+    # 0.2 N of the 10 N lateral contact and 1.2 N of muscle force apart, and neither a 0.01 N m
+    # tolerance (0.04 deg, 1.0 N) nor gaps closed to 0.001 mm (0.14 deg, 2.3 N) brings them
+    # nearer, with the stabilising springs carrying under 0.1 N mm; why the soft internal
+    # rotation keeps that spread is not yet known. These bounds (widened from 0.02 deg, 0.1 N
+    # and 0.5 N, measured on the 80 mm medial plateau) still tell the instant's equilibrium from
+    # another one, which would lie degrees and tens of newtons away
     assert rec["knee_angles_deg"]["internal"] == pytest.approx(free["knee_angles_deg"]["internal"], abs=0.1)
     for pair in ("tf_medial", "tf_lateral", "pf"):
         assert rec["contact"][pair]["force_N"] == pytest.approx(free["contact"][pair]["force_N"], rel=2e-3, abs=0.4)

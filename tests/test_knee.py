@@ -14,8 +14,9 @@ from warpknee.knee import CARTILAGE_PARTS, MENISCI, Knee
 REDUCED = Resolution("reduced", 3.0, (0.0, 0.5, 1.0), 2, 2, False, False)
 
 
-def _reduced() -> Knee:
-    spec = KneeSpec(REDUCED)
+def _reduced(**dimensions: float) -> Knee:
+    """The tests' reduced knee, with ``dimensions`` (mm, degrees) changed from the defaults."""
+    spec = KneeSpec(REDUCED, KneeDimensions(**dimensions))
     mesh, info = assemble(spec)
     return Knee._from_parts("reduced", mesh, info, spec)
 
@@ -536,8 +537,7 @@ def test_an_interrupted_passive_study_resumes_to_the_same_levels(reduced_compres
                                          r"the checkpoint, 500.0 now\)"):  # fmt: skip
         run_compression(knee, out, max_force_N=500.0, levels=1, progress=quiet, maps_at=(), resume=True)
     # another knee with the same mesh and dofs (flatter plateaus): refused by its fingerprint
-    spec = KneeSpec(REDUCED, KneeDimensions(medial_slope_deg=7.0))
-    flatter = Knee._from_parts("reduced", *assemble(spec), spec)
+    flatter = _reduced(medial_slope_deg=7.0)
     assert flatter.mesh.n_nodes == knee.mesh.n_nodes and flatter.fingerprint() != knee.fingerprint()
     with pytest.raises(ValueError, match="a checkpoint of another study .meta.knee_fingerprint: '"):
         run_compression(flatter, out, max_force_N=250.0, levels=1, progress=quiet, maps_at=(), resume=True)
@@ -766,9 +766,9 @@ def test_tibial_spines_hold_the_tibia_across_the_knee():
     shear = 150.0
     moved = {}
     for radius in (2.5, 0.0):
-        spec = KneeSpec(REDUCED, KneeDimensions(tibial_spine_radius=radius))
-        mesh, info = assemble(spec)
-        run = KneeRun.start(Knee._from_parts("reduced", mesh, info, spec), KneeRunOptions(), held_rotations=(0, 1, 2))
+        knee = _reduced(tibial_spine_radius=radius)
+        spec = knee.spec
+        run = KneeRun.start(knee, KneeRunOptions(), held_rotations=(0, 1, 2))
         run.reach_released("prestrain", run.loads(axial_N=20.0), increments=4)
         target = run.loads(axial_N=500.0)
         run.reach_released("500 N", target, increments=2)
@@ -999,12 +999,6 @@ def test_a_study_start_of_another_study_or_missing_level_is_a_clear_error(reduce
     assert not (tmp_path / "summary.json").exists()
 
 
-def _reduced_with(**dimensions: float) -> Knee:
-    spec = KneeSpec(REDUCED, KneeDimensions(**dimensions))
-    mesh, info = assemble(spec)
-    return Knee._from_parts("reduced", mesh, info, spec)
-
-
 def test_a_start_of_a_knee_of_other_dimensions_is_refused_by_name(reduced_compression, tmp_path):
     """A level starts only from a state of a knee of the same dimensions, all of them compared:
     the study's record names only those that differ from the defaults of the day, so a changed
@@ -1019,11 +1013,11 @@ def test_a_start_of_a_knee_of_other_dimensions_is_refused_by_name(reduced_compre
     quiet = lambda *a: None  # noqa: E731
     with pytest.raises(ValueError, match=r"compression_00020.0.state.npz: a state of a knee of other dimensions: "
                                          r"medial_slope_deg 8.0 \(here 5.0\)$"):  # fmt: skip
-        run_compression(_reduced_with(medial_slope_deg=5.0), tmp_path, max_force_N=250.0, levels=1, progress=quiet,
+        run_compression(_reduced(medial_slope_deg=5.0), tmp_path, max_force_N=250.0, levels=1, progress=quiet,
                         maps_at=(), start_from=out)  # fmt: skip
     assert not (tmp_path / "summary.json").exists()
 
-    knee, other = _reduced(), _reduced_with(medial_slope_deg=5.0)
+    knee, other = _reduced(), _reduced(medial_slope_deg=5.0)
     meta, path = summary["meta"], level_state_file(out, "compression", 20.0)
     arrays, info = read_checkpoint(path)
     assert info["dimensions"] == knee.spec.dimensions.to_dict()
