@@ -102,20 +102,24 @@ def test_knee_is_deterministic_and_follows_its_dimensions():
 def test_a_descending_trochlea_follows_its_smoothstep_and_hands_the_patella_to_the_condyles(simplified):
     """``trochlea_distal_drop`` (6 mm from 20 deg by default): the trochlea's ridges lie at its
     radius plus the cartilage less D (3x^2 - 2x^3) of the angle below ``trochlea_drop_from_deg``,
-    D at its distal end; the knee then has patella-condyle and meniscus-trochlea pairs, and the
+    D at its distal end, and less the end's roll R y^2 below ``trochlea_end_roll_from_deg``
+    (3 mm from -12 deg); the knee then has patella-condyle and meniscus-trochlea pairs, and the
     patella and condyles, and the menisci and trochlea, leave the unpaired surfaces. A trochlea
-    on a circular arc (no drop) has neither; a drop that starts below the distal end is refused."""
+    on a circular arc (no drop, no roll) has neither; a drop or roll that starts below the distal
+    end is refused."""
     d = simplified.spec.dimensions
     assert (d.trochlea_distal_drop, d.trochlea_drop_from_deg) == (6.0, 20.0)
+    assert (d.trochlea_end_roll_depth, d.trochlea_end_roll_from_deg) == (3.0, -12.0)
     art = np.unique(simplified.mesh.surfaces["trochlear cartilage articular"])
     x = simplified.mesh.points[art]
     ridge = np.isclose(np.abs(x[:, 2]), d.trochlea_half_width)
     theta = np.degrees(np.arctan2(x[ridge, 1], x[ridge, 0]))
     r = np.hypot(x[ridge, 0], x[ridge, 1])
     u = np.clip((20.0 - theta) / 40.0, 0.0, 1.0)
-    expected = d.trochlea_radius + d.femoral_cartilage - 6.0 * u**2 * (3 - 2 * u)
+    y = np.clip((-12.0 - theta) / 8.0, 0.0, 1.0)
+    expected = d.trochlea_radius + d.femoral_cartilage - 6.0 * u**2 * (3 - 2 * u) - 3.0 * y**2
     np.testing.assert_allclose(r, expected, atol=1e-9)
-    assert theta.min() == pytest.approx(-20.0) and r[np.argmin(theta)] == pytest.approx(expected.min())
+    assert theta.min() == pytest.approx(-20.0) and r[np.argmin(theta)] == pytest.approx(34.0 - 6.0 - 3.0)
     names = {c.name for c in simplified.contacts}
     assert {"pc_medial", "pc_lateral"} <= names
     assert all(c.slave == "patellar cartilage articular" for c in simplified.contacts if c.name.startswith("pc_"))
@@ -124,26 +128,31 @@ def test_a_descending_trochlea_follows_its_smoothstep_and_hands_the_patella_to_t
     assert "femoral cartilage medial" not in simplified.unpaired()
     assert simplified.unpaired()["trochlear cartilage"] == ("tibial cartilage medial articular",
                                                             "tibial cartilage lateral articular")  # fmt: skip
-    circular = Knee.parametric("simplified", KneeDimensions(trochlea_distal_drop=0.0))
+    circular = Knee.parametric("simplified", KneeDimensions(trochlea_distal_drop=0.0, trochlea_end_roll_depth=0.0))
     assert not any(c.name.startswith(("pc_", "tm_")) for c in circular.contacts)
     assert circular.unpaired()["femoral cartilage medial"] == ("patellar cartilage articular",)
     with pytest.raises(ValueError, match="trochlea_drop_from_deg .-30. must lie above trochlea_from_deg .-20."):
         Knee.parametric("simplified", KneeDimensions(trochlea_distal_drop=2.0, trochlea_drop_from_deg=-30.0))
+    with pytest.raises(ValueError, match="trochlea_end_roll_from_deg .-25. must lie above trochlea_from_deg .-20."):
+        Knee.parametric("simplified", KneeDimensions(trochlea_end_roll_from_deg=-25.0))
 
 
-def test_the_descended_trochlea_lies_over_the_condyles_and_steps_down_onto_them(simplified):
+def test_the_descended_trochlea_lies_over_the_condyles_then_rolls_in_under_them(simplified):
     """Where the trochlea overlaps the condyles (ML) and they lie on the same ray from the
-    flexion axis, the trochlea's articular surface is the outer one: a patella sliding down the
-    trochlea meets no condyle edge. At its distal end (-20 deg) the facets (|Z| 15-20 mm) stand
-    1.3-1.7 mm over the condyles, the step the patella takes onto them. The condyle's surface at
-    a given Z is its sagittal profile offset by the frontal drop (closed form)."""
+    flexion axis, the trochlea's articular surface is the outer one down to 2 deg below the
+    start of its end's roll (-12 deg), past the condyles' anterior ends (-6.5 to -12.4 deg): a
+    patella sliding down the trochlea meets no condyle edge. Its end then rolls into the bone,
+    so that at its distal end (-20 deg) the facets (|Z| 14-20 mm) lie 1.2-1.7 mm under the
+    condyles: the patella, borne by the condyles there, meets no ledge (without the roll they
+    stood 1.3-1.7 mm over them, and the groove's floor ended in a square edge). The condyle's
+    surface at a given Z is its sagittal profile offset by the frontal drop (closed form)."""
     from warpknee.geometry.knee.parts import condyle_profile
 
     d = simplified.spec.dimensions
     x = simplified.mesh.points[np.unique(simplified.mesh.surfaces["trochlear cartilage articular"])]
     inner = 0.5 * d.notch_width
     rf = d.condyle_frontal_radius + d.femoral_cartilage
-    gaps, steps = [], []
+    gaps, ends = [], []
     facets = x[np.abs(x[:, 2]) > inner]
     for z in np.unique(np.round(np.abs(facets[:, 2]), 6)):  # one condyle section per column
         s = z - (inner + 0.5 * d.condyle_width)  # from the condyle's mid-line
@@ -154,12 +163,16 @@ def test_the_descended_trochlea_lies_over_the_condyles_and_steps_down_onto_them(
         a = np.arctan2(p[:, 1], p[:, 0])
         below = a <= ang.max()  # not above the condyle's anterior end
         gap = np.hypot(p[below, 0], p[below, 1]) - np.interp(a[below], ang, np.hypot(front[:, 0], front[:, 1]))
-        gaps += gap.tolist()
+        gaps += gap[np.degrees(a[below]) >= d.trochlea_end_roll_from_deg - 2.0].tolist()
         if z >= 14.0:
-            steps += gap[np.degrees(a[below]) < d.trochlea_from_deg + 0.1].tolist()
-    assert len(gaps) > 20 and len(steps) >= 4
+            ends += gap[np.degrees(a[below]) < d.trochlea_from_deg + 0.1].tolist()
+    assert len(gaps) >= 10 and len(ends) >= 4
     assert min(gaps) > 0.0
-    assert 1.0 < min(steps) and max(steps) < 2.0, steps
+    assert -2.0 < min(ends) and max(ends) < -1.0, ends
+    square = Knee.parametric("simplified", KneeDimensions(trochlea_end_roll_depth=0.0))
+    end = square.mesh.points[np.unique(square.mesh.surfaces["trochlear cartilage articular"])]
+    end = end[np.degrees(np.arctan2(end[:, 1], end[:, 0])) < d.trochlea_from_deg + 0.1]
+    assert np.hypot(end[:, 0], end[:, 1]).min() == pytest.approx(34.0 - 6.0 - 4.0, abs=0.01)  # the groove floor
 
 
 def test_patellar_contact_adds_the_trochlea_and_condyle_pairs_node_by_node():

@@ -111,15 +111,31 @@ def trochlea(d: KneeDimensions, h: float, fractions) -> Block:
 def trochlea_drop(d: KneeDimensions, angle_deg: np.ndarray) -> np.ndarray:
     """How far (mm) the trochlea lies inside its arc at polar angles ``angle_deg``: 0 from
     ``trochlea_drop_from_deg`` up, easing (3x^2 - 2x^3, tangent at both ends) to
-    ``trochlea_distal_drop`` at the distal end ``trochlea_from_deg``."""
-    if d.trochlea_distal_drop == 0.0:
-        return np.zeros_like(np.asarray(angle_deg, dtype=float))
-    span = d.trochlea_drop_from_deg - d.trochlea_from_deg
+    ``trochlea_distal_drop`` at the distal end ``trochlea_from_deg``; plus the end's roll into
+    the bone, ``trochlea_end_roll_depth`` y^2 with y rising from 0 at
+    ``trochlea_end_roll_from_deg`` to 1 at the distal end."""
+    angle = np.asarray(angle_deg, dtype=float)
+    drop = _ease_to_distal_end(
+        d, angle, d.trochlea_distal_drop, d.trochlea_drop_from_deg, "trochlea_drop_from_deg", True
+    )
+    roll = _ease_to_distal_end(
+        d, angle, d.trochlea_end_roll_depth, d.trochlea_end_roll_from_deg, "trochlea_end_roll_from_deg", False
+    )
+    return drop + roll
+
+
+def _ease_to_distal_end(d: KneeDimensions, angle: np.ndarray, depth: float, start_deg: float, name: str,
+                        smooth: bool) -> np.ndarray:  # fmt: skip
+    """``depth`` (mm) times an easing from 0 at ``start_deg`` to 1 at ``trochlea_from_deg``:
+    3x^2 - 2x^3 (``smooth``) or x^2."""
+    if depth == 0.0:
+        return np.zeros_like(angle)
+    span = start_deg - d.trochlea_from_deg
     if span <= 0.0:
-        raise ValueError(f"knee dimensions: trochlea_drop_from_deg ({d.trochlea_drop_from_deg:g}) must lie above "
+        raise ValueError(f"knee dimensions: {name} ({start_deg:g}) must lie above "
                          f"trochlea_from_deg ({d.trochlea_from_deg:g})")  # fmt: skip
-    x = np.clip((d.trochlea_drop_from_deg - np.asarray(angle_deg, dtype=float)) / span, 0.0, 1.0)
-    return d.trochlea_distal_drop * x * x * (3.0 - 2.0 * x)
+    x = np.clip((start_deg - angle) / span, 0.0, 1.0)
+    return depth * x * x * (3.0 - 2.0 * x) if smooth else depth * x * x
 
 
 def groove(d: KneeDimensions, s: np.ndarray) -> np.ndarray:
