@@ -1012,6 +1012,37 @@ def test_a_study_start_of_another_study_or_missing_level_is_a_clear_error(reduce
     assert not (tmp_path / "summary.json").exists()
 
 
+def test_a_start_of_a_knee_of_other_dimensions_is_taken_when_asked_and_reaches_this_knees_equilibrium(
+        reduced_compression, tmp_path):  # fmt: skip
+    """With ``other_dimensions`` the states of the 8 deg knee start the 5 deg knee's levels:
+    the study keeps which dimensions differed, and each level, solved from there, is this
+    knee's equilibrium: balanced and tightened, with contact forces near those of the same
+    study solved from nothing, and far from the 8 deg knee's. Near, not equal: from the two
+    starts the tibia settles 0.4 deg of internal rotation apart (4.47 and 4.86 deg at the
+    prestrain, 7.9 and 8.3 deg at 250 N), each balanced to 1e-9 of the load, and the forces
+    differ by up to 1.3 N (3.4 % of the prestrain's lateral 37 N). The free axial rotation is that soft on the reduced knee's 3 mm
+    facets; the released stance instant (test_driver) shows the same kind of spread."""
+    from warpknee.studies.compression import run_compression
+
+    out, _ = reduced_compression
+    quiet = lambda *a: None  # noqa: E731
+    s = run_compression(_reduced(medial_slope_deg=5.0), tmp_path / "carried", max_force_N=250.0, levels=1,
+                        progress=quiet, maps_at=(), start_from=out, other_dimensions=True)  # fmt: skip
+    own = run_compression(_reduced(medial_slope_deg=5.0), tmp_path / "own", max_force_N=250.0, levels=1,
+                          progress=quiet, maps_at=())  # fmt: skip
+    assert s["meta"]["completed"] and s["meta"]["start_from_other_dimensions"] == "medial_slope_deg 8.0 (here 5.0)"
+    assert "start_from_other_dimensions" not in own["meta"]
+    _, eight = reduced_compression
+    for level, ref, start in zip(s["levels"], own["levels"], eight["levels"], strict=True):
+        assert level["tightened"] and level["tibia_balance"]["relative"] < 1e-6
+        assert level["newton_iterations"] > 0  # the 8 deg state is no equilibrium of this knee
+        for pair, force in _level_forces(ref).items():
+            assert _level_forces(level)[pair] == pytest.approx(force, rel=0.05), pair
+        turn = level["tibia"]["rotation_deg"]["internal"]
+        assert abs(turn - ref["tibia"]["rotation_deg"]["internal"]) < 0.5
+        assert abs(turn - start["tibia"]["rotation_deg"]["internal"]) > 1.0
+
+
 def test_a_start_of_a_knee_of_other_dimensions_is_refused_by_name(reduced_compression, tmp_path):
     """A level starts only from a state of a knee of the same dimensions, all of them compared:
     the study's record names only those that differ from the defaults of the day, so a changed

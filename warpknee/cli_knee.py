@@ -106,6 +106,11 @@ def add_commands(sub) -> None:
                    help="which levels start from --start-from's states: all (the default), or first (the prestrain "
                         "or 0 deg; the others along this knee's own path, which on the refined compression took no "
                         "longer than the carried-over starts, most of which failed)")  # fmt: skip
+    s.add_argument("--other-dimensions", action="store_true",
+                   help="let --start-from's states be of a knee of other dimensions (another --dimension, or a "
+                        "built-in knee of an earlier version): they are only where each level's solves start, "
+                        "and the dimensions that differ are kept in summary.json "
+                        "(meta.start_from_other_dimensions)")  # fmt: skip
     s.add_argument("--json", action="store_true", help="print summary.json")
     s.add_argument("--verbose", action="store_true", help="a line for every FE solve (long runs: the refined knee)")
     s.set_defaults(func=_study)
@@ -306,10 +311,12 @@ def _study(args: argparse.Namespace) -> int:
     knee = _knee(args.model, args.dimension)
     if args.name == "flexion":
         summary = run_flexion(knee, out, args.max_angle, args.step, opts, resume=args.resume,
-                              verbose=args.verbose, start_from=args.start_from, carry=args.carry)  # fmt: skip
+                              verbose=args.verbose, start_from=args.start_from, carry=args.carry,
+                              other_dimensions=args.other_dimensions)  # fmt: skip
     else:
         summary = run_compression(knee, out, args.max_force, args.levels, opts, resume=args.resume,
-                                  verbose=args.verbose, start_from=args.start_from, carry=args.carry)  # fmt: skip
+                                  verbose=args.verbose, start_from=args.start_from, carry=args.carry,
+                              other_dimensions=args.other_dimensions)  # fmt: skip
     if args.json:
         print(json.dumps(summary, indent=2))
     print(f"wrote {out / 'summary.json'}, {out / 'levels.csv'} and figures in {out / 'figures'}")

@@ -21,7 +21,8 @@ from .tables import write_levels_csv
 def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, levels: int = 8,
                     options: KneeRunOptions | None = None, progress=print, maps_at=(1000.0,),
                     increment_N: float = 100.0, resume: bool = False, verbose: bool = False,
-                    start_from: str | Path | None = None, carry: str = "all") -> dict:  # fmt: skip
+                    start_from: str | Path | None = None, carry: str = "all",
+                    other_dimensions: bool = False) -> dict:  # fmt: skip
     """Solve the prestrain step, then each load level; write summary.json after every level
     (nothing computed is lost if a later one fails), then the CSV table and the figures. A level
     that does not converge ends the study with ``meta.message`` set (with the trend of the
@@ -30,7 +31,8 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
     progress line for every FE solve too. ``start_from``: the output folder of this study on another
     mesh of the knee (the simplified one for the refined), whose state at each level that level
     starts from (``levels.sweep``); ``carry``: "all" its levels, or only the "first" (the prestrain;
-    the others along this knee's own path)."""
+    the others along this knee's own path); ``other_dimensions``: let those states be of a knee of
+    other dimensions, as starts (``levels.sweep``)."""
     out = Path(out)
     options = options or KneeRunOptions()
     t0 = time.perf_counter()
@@ -60,7 +62,8 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
         return progress_line(f"{level['axial_force_N']:7.0f} N", level, menisci)
 
     figures = sweep(run, plan, summary, "axial_force_N", "N", out, progress, t0, describe, maps_at, resume=resume,
-                    start_from=None if start_from is None else Path(start_from), carry=carry)  # fmt: skip
+                    start_from=None if start_from is None else Path(start_from), carry=carry,
+                    other_dimensions=other_dimensions)  # fmt: skip
     if not summary["levels"]:
         write_json_atomic(out / "summary.json", summary)
         return summary

@@ -22,7 +22,8 @@ from .tables import write_levels_csv
 def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_deg: float = 15.0,
                 options: KneeRunOptions | None = None, progress=print, rotation_step_deg: float = 1.0,
                 maps_at: tuple[float, ...] = (0.0, 45.0, 90.0), resume: bool = False,
-                verbose: bool = False, start_from: str | Path | None = None, carry: str = "all") -> dict:  # fmt: skip
+                verbose: bool = False, start_from: str | Path | None = None, carry: str = "all",
+                other_dimensions: bool = False) -> dict:  # fmt: skip
     """Prestrain at full extension, then flex in levels of ``step_deg`` (degrees) up to
     ``max_angle_deg``, each reached in increments of at most ``rotation_step_deg`` (larger ones
     let the femur slide over the menisci and cut back). summary.json is written after every
@@ -31,7 +32,8 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
     checkpoint an interrupted run of the same study left in ``out`` (``levels.sweep``). ``verbose``: a
     progress line for every FE solve too. ``start_from``: the output folder of this study on another
     mesh of the knee, whose state at each angle that level starts from (``levels.sweep``); ``carry``:
-    "all" its angles, or only the "first" (0 degrees; the others along this knee's own path)."""
+    "all" its angles, or only the "first" (0 degrees; the others along this knee's own path);
+    ``other_dimensions``: let those states be of a knee of other dimensions, as starts."""
     if not 0.0 < step_deg <= max_angle_deg:
         raise ValueError(f"flexion study: step_deg must lie in (0, max_angle_deg], got {step_deg} and {max_angle_deg}")
     out = Path(out)
@@ -74,7 +76,7 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
 
     start = None if start_from is None else Path(start_from)
     figures = sweep(run, plan, summary, "flexion_deg", "deg", out, progress, t0, describe, maps_at, flexion_moment,
-                    resume=resume, start_from=start, carry=carry)  # fmt: skip
+                    resume=resume, start_from=start, carry=carry, other_dimensions=other_dimensions)  # fmt: skip
     if not summary["meta"]["completed"] and knee.spec is not None:
         note = trochlea_note(summary["levels"], knee.spec.dimensions.trochlea_from_deg)
         if note:

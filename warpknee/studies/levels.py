@@ -67,7 +67,8 @@ def elapsed_s(summary: dict, t0: float) -> float:
 def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: str, out: Path,
           progress, t0: float, describe: Callable[[dict], str], maps_at: tuple[float, ...] = (),
           extra: Callable[[dict], None] | None = None, resume: bool = False,
-          start_from: Path | None = None, carry: str = "all") -> dict[str, str]:  # fmt: skip
+          start_from: Path | None = None, carry: str = "all",
+          other_dimensions: bool = False) -> dict[str, str]:  # fmt: skip
     """Solve the levels in order into ``summary["levels"]`` (``x_key``: the value's key, in
     ``unit``). ``describe`` gives the progress line of a level's record, ``extra`` adds
     study-specific fields to it. Sets ``meta.completed``, or ``meta.message`` with the trend of
@@ -75,8 +76,10 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
     same study in ``out`` is continued after its last level. ``start_from``: the folder of the
     same study on another mesh, whose level states each level starts from (all checked before
     anything is solved: a missing one or one of another study is a clear error); ``carry``:
-    which levels start from there, "all" or "first" (``CARRY``). Returns the pressure maps
-    drawn."""
+    which levels start from there, "all" or "first" (``CARRY``); ``other_dimensions``: those
+    states may be of a knee of other dimensions (kept as ``meta.start_from_other_dimensions``:
+    they are starts only, each level is solved to this knee's equilibrium). Returns the pressure
+    maps drawn."""
     if carry not in CARRY:
         raise ValueError(f"carry {carry!r}: expected one of {', '.join(CARRY)}")
     if carry != "all" and start_from is None:
@@ -91,7 +94,11 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
             summary["meta"]["carry"] = carry
         for lv in levels if carry == "all" else levels[:1]:
             path = level_state_file(start_from, study, lv.value)
-            starts[lv.value] = WarmStart.read(path, summary["meta"], lv.value, "level", LEVEL_MATCHING, run.knee)
+            starts[lv.value] = WarmStart.read(path, summary["meta"], lv.value, "level", LEVEL_MATCHING, run.knee,
+                                              other_dimensions)  # fmt: skip
+        differ = starts[levels[0].value].dimension_differences(run.knee) if other_dimensions else ""
+        if differ:
+            summary["meta"]["start_from_other_dimensions"] = differ.strip().removeprefix(": ")
     identity = _identity(run, levels, summary)
     start = 0
     if checkpoint.exists():

@@ -113,12 +113,13 @@ class WarmStart:
 
     @classmethod
     def read(cls, path: str | Path, meta: dict, at: float, at_key: str = "stance_pct",
-             matching: tuple[str, ...] = MATCHING, knee=None) -> WarmStart:  # fmt: skip
+             matching: tuple[str, ...] = MATCHING, knee=None, other_dimensions: bool = False) -> WarmStart:  # fmt: skip
         """The state at ``path``; an error names the file and what differs where it was solved
         for another computation than ``meta`` says (its ``matching`` keys: for an instant the
         cohort, mode, tolerance and angle options), or at another instant or level (``at``, kept
         as ``at_key``: ``stance_pct`` or ``level``), or on a knee of other dimensions than
-        ``knee`` (``check_knee``)."""
+        ``knee`` (``check_knee``), unless ``other_dimensions`` lets it start a knee of other
+        dimensions (it is only where the solves start: they go on to this knee's equilibrium)."""
         path = Path(path)
         if not path.exists():
             what = "instant" if at_key == "stance_pct" else "level"
@@ -132,7 +133,7 @@ class WarmStart:
         if differ:
             raise ValueError(f"{path}: a state of another computation: {', '.join(differ)}")
         start = cls(path, arrays, info)
-        if knee is not None:
+        if knee is not None and not other_dimensions:
             start.check_knee(knee)
         return start
 
@@ -142,22 +143,29 @@ class WarmStart:
         states kept their dimensions is checked by its fingerprint, recomputed from ``knee``'s
         dimensions at the state's resolution. A knee read from a mesh file (no dimensions) is
         checked by its parts and bodies when the state is carried over (``state_on``)."""
+        differ = self.dimension_differences(knee)
+        if differ:
+            raise ValueError(f"{self.path}: a state of a knee of other dimensions{differ}")
+
+    def dimension_differences(self, knee) -> str:
+        """How the knee this state was solved on differs from ``knee`` ("" where it does not,
+        or where ``knee`` was read from a mesh file): ": NAME THEIRS (here MINE), ..." for each
+        dimension, or " (its fingerprint ...)" for a state that does not keep its dimensions."""
         if knee.spec is None:
-            return
+            return ""
         mine = knee.spec.dimensions.to_dict()
         theirs = self.info.get("dimensions")
         if theirs is not None:
             differ = [f"{k} {theirs.get(k)!r} (here {v!r})" for k, v in mine.items() if theirs.get(k) != v]
-            if differ:
-                raise ValueError(f"{self.path}: a state of a knee of other dimensions: {', '.join(differ)}")
-            return
+            return f": {', '.join(differ)}" if differ else ""
         known = RESOLUTIONS.get(self.model)
         if known is None:
             raise ValueError(f"{self.path}: a state of a {self.model!r} knee that does not say its dimensions")
-        if knee.fingerprint(known.to_dict()) != self.info["knee_fingerprint"]:
-            raise ValueError(f"{self.path}: a state of a knee of other dimensions (its fingerprint "
-                             f"{self.info['knee_fingerprint']}; this knee's dimensions at the {self.model} "
-                             f"resolution give {knee.fingerprint(known.to_dict())})")  # fmt: skip
+        here = knee.fingerprint(known.to_dict())
+        if here != self.info["knee_fingerprint"]:
+            return (f" (its fingerprint {self.info['knee_fingerprint']}; this knee's dimensions at the "
+                    f"{self.model} resolution give {here})")  # fmt: skip
+        return ""
 
     @classmethod
     def of_run(cls, run, muscles_N: dict[str, float], label: str) -> WarmStart:
@@ -180,7 +188,9 @@ class WarmStart:
         ``loads``, and what the transfer did (``record``): the bodies' translations and
         rotations copied, every part's nodes interpolated from the same part of the source mesh
         (slave nodes then follow their bodies), each contact pass's multipliers carried over
-        from the same pass by their slave nodes' positions."""
+        from the same pass by their slave nodes' positions. The record keeps how far outside
+        its source hexahedron a node lay at most (natural units) and how many nodes no nearby
+        source hexahedron held (``nodes_not_located``: on a knee of other dimensions)."""
         a, info = self.arrays, self.info
         mesh, rigid = run.knee.mesh, run.layout.rigid
         names = [b.name for b in rigid.bodies]
@@ -201,7 +211,7 @@ class WarmStart:
         if same_mesh:
             u[: mesh.n_nodes] = src_u[: mesh.n_nodes]
             done[:] = True
-        outside = 0.0
+        outside, not_located = 0.0, 0
         for name, elements in mesh.element_sets.items():
             if name == "all" or same_mesh:
                 continue
@@ -216,7 +226,11 @@ class WarmStart:
             at = locator.locate(mesh.points[nodes])
             u[nodes] = locator.interpolate(src_u[:n_src_mesh], at)
             done[nodes] = True
-            outside = max(outside, float(at.outside.max(initial=0.0)))
+            # a node no nearby source hexahedron holds within 3 natural units (a knee of other
+            # dimensions: a part moved) takes the value at its nearest hexahedron's centre
+            located = np.isfinite(at.outside)
+            outside = max(outside, float(at.outside[located].max(initial=0.0)))
+            not_located += int((~located).sum())
         rigid.kinematics(u)  # slave nodes and muscle points from their bodies
         multipliers = []
         passes = [tuple(p) for p in info["passes"]]
@@ -231,7 +245,7 @@ class WarmStart:
             lam = nearest_average(a[f"slave_points_{k}"], a[f"multiplier_{k}"], mesh.points[p.slave.nodes])
             multipliers.append(np.maximum(lam, 0.0))
         record = {"from": str(self.path), "model": self.model, "source_converged": self.info.get("converged"),
-                  "largest_outside_natural": outside}  # fmt: skip
+                  "largest_outside_natural": outside, "nodes_not_located": not_located}  # fmt: skip
         return {"u": u, "loads": loads.copy(), "multipliers": multipliers}, record
 
     def change_on(self, run, since: WarmStart, loads) -> tuple[dict, dict]:
