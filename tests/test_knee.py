@@ -175,6 +175,31 @@ def test_the_descended_trochlea_lies_over_the_condyles_then_rolls_in_under_them(
     assert np.hypot(end[:, 0], end[:, 1]).min() == pytest.approx(34.0 - 6.0 - 4.0, abs=0.01)  # the groove floor
 
 
+def test_pressure_maps_draw_the_plateau_in_the_tibias_frame():
+    """``in_tibia_frame`` takes the tibia's rigid motion back: after a rigid motion of the tibia
+    (90 deg of flexion, 5 deg of internal rotation and a translation), set on its tied nodes by
+    the rigid-body kinematics, those nodes come back to their reference positions, so a flexed
+    plateau is drawn from above, not edge-on; the femur's nodes, which did not move, do not."""
+    from warpknee.studies.figures import in_tibia_frame
+    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+
+    run = KneeRun.start(_reduced(), KneeRunOptions())
+    rigid = run.layout.rigid
+    names = [b.name for b in rigid.bodies]
+    tibia, femur = names.index("tibia"), names.index("femur")
+    u = np.zeros_like(run.solver.u)
+    u[rigid.t_node(tibia)] = [3.0, -2.0, 1.5]
+    u[rigid.r_node(tibia)] = np.radians([90.0, 5.0, -2.0])
+    rigid.kinematics(u)
+    run.solver.u = u
+    n = run.knee.mesh.n_nodes  # (rows past the mesh's are the bodies' points)
+    tied = rigid.slaves[(rigid.slave_body == tibia) & (rigid.slaves < n)]
+    assert np.abs(u[tied]).max() > 10.0  # they did move
+    np.testing.assert_allclose(in_tibia_frame(run, tied), run.knee.mesh.points[tied], atol=1e-9)
+    still = rigid.slaves[(rigid.slave_body == femur) & (rigid.slaves < n)]
+    assert np.abs(in_tibia_frame(run, still) - run.knee.mesh.points[still]).max() > 10.0
+
+
 def test_patellar_contact_adds_the_trochlea_and_condyle_pairs_node_by_node():
     """The patellofemoral record sums, node by node on the patella, the forces of ``pf`` and
     the ``pc_`` pairs (pairs without the patella left out): force the resultant's length, area the nodes
@@ -1020,8 +1045,9 @@ def test_a_start_of_a_knee_of_other_dimensions_is_taken_when_asked_and_reaches_t
     study solved from nothing, and far from the 8 deg knee's. Near, not equal: from the two
     starts the tibia settles 0.4 deg of internal rotation apart (4.47 and 4.86 deg at the
     prestrain, 7.9 and 8.3 deg at 250 N), each balanced to 1e-9 of the load, and the forces
-    differ by up to 1.3 N (3.4 % of the prestrain's lateral 37 N). The free axial rotation is that soft on the reduced knee's 3 mm
-    facets; the released stance instant (test_driver) shows the same kind of spread."""
+    differ by up to 1.3 N (3.4 % of the prestrain's lateral 37 N). The free axial rotation is
+    that soft on the reduced knee's 3 mm facets; the released stance instant (test_driver)
+    shows the same kind of spread."""
     from warpknee.studies.compression import run_compression
 
     out, _ = reduced_compression

@@ -12,9 +12,22 @@ import numpy as np  # noqa: E402
 from matplotlib.tri import Triangulation  # noqa: E402
 
 
+def in_tibia_frame(run, nodes: np.ndarray) -> np.ndarray:
+    """The deformed positions (mm) of mesh ``nodes`` with the tibia's rigid motion taken back:
+    R^T (x - c - t) + c for the tibia's rotation R, translation t and reference point c, so
+    that nodes moving with the tibia come back to where they were."""
+    rigid, u = run.layout.rigid, run.solver.u
+    b = [body.name for body in rigid.bodies].index("tibia")
+    rot = rigid.bodies[b].rotation_axes.rotation(u[rigid.r_node(b)], degrees=False)
+    move, centre = u[rigid.t_node(b)], rigid.centres[b]
+    return centre + (run.knee.mesh.points[nodes] + u[nodes] - centre - move) @ rot  # row-wise R^T
+
+
 def plateau_pressure_map(run, path: str | Path, title: str) -> Path:
     """Both tibial plateaus seen from above (X anterior up, Z lateral right), contact pressure
-    (MPa) from femur and menisci together, on the plateau's own triangles."""
+    (MPa) from femur and menisci together, on the plateau's own triangles. The deformed plateau
+    is drawn in the tibia's frame (its rigid motion taken back), so that a flexed knee's plateau
+    is seen from above too, not edge-on in the femur's frame."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     mesh = run.knee.mesh
@@ -26,7 +39,7 @@ def plateau_pressure_map(run, path: str | Path, title: str) -> Path:
         quads = mesh.surfaces[f"tibial cartilage {side} articular"]
         local = np.searchsorted(nodes, quads)
         tri = np.concatenate([local[:, [0, 1, 2]], local[:, [0, 2, 3]]])
-        x = mesh.points[nodes] + run.solver.u[nodes]
+        x = in_tibia_frame(run, nodes)
         data.append((x, tri, pressure))
         vmax = max(vmax, float(pressure.max()))
     for x, tri, pressure in data:
