@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .figures import in_tibia_frame
+
 
 def available() -> bool:
     """Whether pyvista is installed."""
@@ -22,15 +24,16 @@ def _surface(mesh, run, name: str):
     quads = mesh.surfaces[name]
     nodes = np.unique(quads)
     local = np.searchsorted(nodes, quads)
-    x = mesh.points[nodes] + run.solver.u[nodes]
+    x = in_tibia_frame(run, nodes)  # seen from above at any flexion
     faces = np.hstack([np.full((len(local), 1), 4), local]).ravel()
     return pv.PolyData(x, faces), nodes
 
 
 def plateau_pressure_render(run, path: str | Path, title: str, window: tuple[int, int] = (900, 620)) -> Path:
-    """Both tibial plateaus in their deformed shape seen from above (anterior up, lateral to the
-    right for a right knee), coloured by contact pressure (MPa) from femur and menisci together,
-    with the menisci drawn translucent over them."""
+    """Both tibial plateaus in their deformed shape, in the tibia's frame (its rigid motion taken
+    back), seen from above (anterior up, lateral to the right for a right knee), coloured by
+    contact pressure (MPa) from femur and menisci together, with the menisci drawn translucent
+    over them."""
     import pyvista as pv
 
     path = Path(path)
