@@ -1045,12 +1045,12 @@ def test_a_start_of_a_knee_of_other_dimensions_is_taken_when_asked_and_reaches_t
     study solved from nothing, and far from the 8 deg knee's. Near, not equal: from the two
     starts the tibia settles 0.4 deg of internal rotation apart (4.47 and 4.86 deg at the
     prestrain, 7.9 and 8.3 deg at 250 N), each balanced to 1e-9 of the load, and the forces
-    differ by up to 1.3 N (3.4 % of the prestrain's lateral 37 N). The free axial rotation is
-    that soft on the reduced knee's 3 mm facets; the released stance instant (test_driver)
-    shows the same kind of spread."""
+    differ by up to 1.3 N (3.4 % of the prestrain's lateral 37 N). Why the reduced knee's
+    frictionless axial rotation holds equilibria that close together is not yet known; the
+    released stance instant (test_driver) shows the same kind of spread."""
     from warpknee.studies.compression import run_compression
 
-    out, _ = reduced_compression
+    out, eight = reduced_compression
     quiet = lambda *a: None  # noqa: E731
     s = run_compression(_reduced(medial_slope_deg=5.0), tmp_path / "carried", max_force_N=250.0, levels=1,
                         progress=quiet, maps_at=(), start_from=out, other_dimensions=True)  # fmt: skip
@@ -1058,7 +1058,6 @@ def test_a_start_of_a_knee_of_other_dimensions_is_taken_when_asked_and_reaches_t
                           progress=quiet, maps_at=())  # fmt: skip
     assert s["meta"]["completed"] and s["meta"]["start_from_other_dimensions"] == "medial_slope_deg 8.0 (here 5.0)"
     assert "start_from_other_dimensions" not in own["meta"]
-    _, eight = reduced_compression
     for level, ref, start in zip(s["levels"], own["levels"], eight["levels"], strict=True):
         assert level["tightened"] and level["tibia_balance"]["relative"] < 1e-6
         assert level["newton_iterations"] > 0  # the 8 deg state is no equilibrium of this knee

@@ -316,7 +316,7 @@ def _study(args: argparse.Namespace) -> int:
     else:
         summary = run_compression(knee, out, args.max_force, args.levels, opts, resume=args.resume,
                                   verbose=args.verbose, start_from=args.start_from, carry=args.carry,
-                              other_dimensions=args.other_dimensions)  # fmt: skip
+                                  other_dimensions=args.other_dimensions)  # fmt: skip
     if args.json:
         print(json.dumps(summary, indent=2))
     print(f"wrote {out / 'summary.json'}, {out / 'levels.csv'} and figures in {out / 'figures'}")

@@ -98,7 +98,7 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
                                               other_dimensions)  # fmt: skip
         differ = starts[levels[0].value].dimension_differences(run.knee) if other_dimensions else ""
         if differ:
-            summary["meta"]["start_from_other_dimensions"] = differ.strip().removeprefix(": ")
+            summary["meta"]["start_from_other_dimensions"] = differ
     identity = _identity(run, levels, summary)
     start = 0
     if checkpoint.exists():

@@ -144,27 +144,28 @@ class WarmStart:
         dimensions at the state's resolution. A knee read from a mesh file (no dimensions) is
         checked by its parts and bodies when the state is carried over (``state_on``)."""
         differ = self.dimension_differences(knee)
+        if differ and self.info.get("dimensions") is not None:
+            raise ValueError(f"{self.path}: a state of a knee of other dimensions: {differ}")
         if differ:
-            raise ValueError(f"{self.path}: a state of a knee of other dimensions{differ}")
+            raise ValueError(f"{self.path}: a state of a knee of other dimensions ({differ})")
 
     def dimension_differences(self, knee) -> str:
         """How the knee this state was solved on differs from ``knee`` ("" where it does not,
-        or where ``knee`` was read from a mesh file): ": NAME THEIRS (here MINE), ..." for each
-        dimension, or " (its fingerprint ...)" for a state that does not keep its dimensions."""
+        or where ``knee`` was read from a mesh file): "NAME THEIRS (here MINE), ..." for each
+        dimension, or, for a state that does not keep its dimensions, how the fingerprints differ."""
         if knee.spec is None:
             return ""
         mine = knee.spec.dimensions.to_dict()
         theirs = self.info.get("dimensions")
         if theirs is not None:
-            differ = [f"{k} {theirs.get(k)!r} (here {v!r})" for k, v in mine.items() if theirs.get(k) != v]
-            return f": {', '.join(differ)}" if differ else ""
+            return ", ".join(f"{k} {theirs.get(k)!r} (here {v!r})" for k, v in mine.items() if theirs.get(k) != v)
         known = RESOLUTIONS.get(self.model)
         if known is None:
             raise ValueError(f"{self.path}: a state of a {self.model!r} knee that does not say its dimensions")
         here = knee.fingerprint(known.to_dict())
         if here != self.info["knee_fingerprint"]:
-            return (f" (its fingerprint {self.info['knee_fingerprint']}; this knee's dimensions at the "
-                    f"{self.model} resolution give {here})")  # fmt: skip
+            return (f"its fingerprint {self.info['knee_fingerprint']}; this knee's dimensions at the "
+                    f"{self.model} resolution give {here}")  # fmt: skip
         return ""
 
     @classmethod

@@ -42,9 +42,9 @@ class KneeDimensions:
     trochlea_drop_from_deg: float = 20.0
     # its distal end then rolls into the bone (x^2 in the angle, tangent where it starts) by
     # trochlea_end_roll_depth mm from trochlea_end_roll_from_deg, as the groove runs into the
-    # intercondylar notch: the condyles take the patella over where they come closest to the
-    # trochlea (-11 to -12.4 deg at the facets), and no square ledge is left for the patella's ridge to press
-    # on (a ledge 1.3 to 4.2 mm over the condyles inverted the refined trochlea's distal
+    # intercondylar notch: the condyles take the patella over just below their anterior ends
+    # (-11 to -12.4 deg at the facets), and no square ledge is left for the patella's ridge to
+    # press on (a ledge 1.3 to 4.2 mm over the condyles inverted the refined trochlea's distal
     # elements beyond 77 deg of flexion); 0: no roll
     trochlea_end_roll_depth: float = 3.0
     trochlea_end_roll_from_deg: float = -12.0
