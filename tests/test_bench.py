@@ -54,9 +54,10 @@ def test_ordering_bench_reads_a_study_checkpoint(tmp_path, capsys):
 
     from warpknee.bench.ordering import run_ordering_bench
     from warpknee.fe.linear import pardiso
-    from warpknee.knee import Knee
-    from warpknee.report.checkpoint import write_checkpoint
-    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+    from warpknee.knee.model import Knee
+    from warpknee.knee.options import KneeRunOptions
+    from warpknee.knee.run import KneeRun
+    from warpknee.store.checkpoint import write_checkpoint
 
     run = KneeRun.start(Knee.parametric("simplified"), KneeRunOptions())
     run.solver.loads = run.loads(axial_N=100.0)

@@ -4,7 +4,7 @@ error."""
 import numpy as np
 import pytest
 
-from warpknee.report.checkpoint import read_checkpoint, write_checkpoint
+from warpknee.store.checkpoint import read_checkpoint, write_checkpoint
 
 
 def test_arrays_and_record_round_trip(tmp_path):
@@ -35,7 +35,7 @@ def test_a_file_that_is_not_a_checkpoint_is_named(tmp_path):
 
 def test_identity_differences_name_each_key_with_both_values():
     """Nested records are compared key by key; a key on one side only is "not set" on the other."""
-    from warpknee.report.checkpoint import identity_differences
+    from warpknee.store.checkpoint import identity_differences
 
     saved = {"meta": {"study": "compression", "carry": "first"}, "levels": [20.0, 250.0], "dofs": 9}
     now = {"meta": {"study": "compression"}, "levels": [20.0, 500.0], "dofs": 9}

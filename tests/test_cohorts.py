@@ -5,7 +5,7 @@ import pytest
 
 from warpknee.gait.cohort import BUILTIN, COLUMNS, CohortError, load_cohort
 from warpknee.gait.wrench import distal_wrench
-from warpknee.msk.jcs import KNEE_RIGHT
+from warpknee.model.jcs import KNEE_RIGHT
 
 
 @pytest.mark.parametrize("name", BUILTIN)

@@ -7,7 +7,7 @@ import meshio
 import numpy as np
 import pytest
 
-from warpknee.cli import main
+from warpknee.cli.main import main
 from warpknee.deck.build import load_deck
 from warpknee.deck.errors import DeckError
 from warpknee.deck.run import run_deck
@@ -205,7 +205,7 @@ at = [11.0, -18.0, 8.0]
   force = [30.0, 100.0, -20.0]
 """
     )
-    from warpknee.msk.jcs import KNEE_RIGHT
+    from warpknee.model.jcs import KNEE_RIGHT
 
     result = run_deck(deck, tmp_path / "o")
     bone = result["rigid"]["bone"]

@@ -11,20 +11,16 @@ import numpy as np
 import pytest
 from test_knee import _reduced
 
-from warpknee.driver import (
-    DriverOptions,
-    InstantDriver,
-    IterationRecord,
-    _Iteration,
-    checkpoint_passive_path,
-    next_relaxation,
-)
 from warpknee.gait.cohort import load_cohort
 from warpknee.geometry.knee.assemble import assemble
 from warpknee.geometry.knee.dimensions import KneeSpec
-from warpknee.knee import Knee
+from warpknee.instant.driver import InstantDriver, _Iteration, next_relaxation
+from warpknee.instant.options import DriverOptions
+from warpknee.instant.passive_path import checkpoint_passive_path
+from warpknee.instant.result import IterationRecord
+from warpknee.knee.model import Knee
+from warpknee.knee.transfer import state_file
 from warpknee.studies.stance import checkpoint_file, instant_file, run_stance
-from warpknee.studies.warm_start import state_file
 
 
 class Interrupted(Exception):
@@ -205,7 +201,7 @@ def test_unknown_instant_is_a_clear_error(knee, tmp_path):
 
 @pytest.mark.parametrize("command", [["stance"], ["muscles"], ["solve"], ["bench"], ["mesh", "inspect"], ["study"]])
 def test_every_command_prints_its_help(command, capsys):
-    from warpknee.cli import main
+    from warpknee.cli.main import main
 
     with pytest.raises(SystemExit) as exit_:
         main(command + ["--help"])
@@ -218,7 +214,7 @@ def test_an_unreachable_knee_demand_steps_to_the_closest_one(knee):
     to the closest demand they reach on that equation, and says by how much it fell short;
     the other equations are still met. Arms here are made up: the hamstrings adduct the knee
     by 1 mm, so none can supply 5 N m of adduction."""
-    from warpknee.knee_muscles import QUADRICEPS
+    from warpknee.knee.muscles import QUADRICEPS
     from warpknee.msk.optimize import InfeasibleDemandError
 
     d = InstantDriver(knee, load_cohort("normal"), 50.0, DriverOptions(mode="local"))
@@ -369,9 +365,9 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
     """``warpknee stance --mean-dilatation 0`` runs the knee with fully integrated hexahedra,
     ``--dimension`` builds it with that dimension changed; a share outside [0, 1] is a usage
     error that names it."""
-    import warpknee.cli_knee as cli_knee
+    import warpknee.cli.knee_commands as cli_knee
     import warpknee.studies.stance as stance
-    from warpknee.cli import main
+    from warpknee.cli.main import main
 
     seen = {}
 
@@ -401,7 +397,7 @@ def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
     main(["stance", "--instants", "100", "--out", str(tmp_path), "--adduction", "free", "--internal-rotation", "free"])
     assert seen["options"].adduction == "free" and seen["options"].internal_rotation == "free"
     # the parser's choices are the driver's (kept apart so that parsing does not import the FE stack)
-    from warpknee.driver import ANGLE_CHOICES
+    from warpknee.instant.options import ANGLE_CHOICES
 
     assert cli_knee.ANGLE_CHOICES == ANGLE_CHOICES
     from warpknee.fe.linear.direct import PRECISIONS
@@ -561,7 +557,7 @@ def test_a_resumed_instant_keeps_its_passive_path(knee, tmp_path, monkeypatch):
     with the passive path its checkpoint holds: the path is not solved again, and the record
     keeps it. The study's next instant starts its path from the first one's prestrained state.
     (The path is scripted here: its solve is the other test's.)"""
-    import warpknee.driver as driver_module
+    import warpknee.instant.driver as driver_module
 
     solved, starts = [], []
 
@@ -599,7 +595,7 @@ def test_free_rotations_are_balanced_by_the_knee(knee, monkeypatch):
     other two itself. An independent solve that prescribes all three rotations at the angles
     the knee took, under the same muscle forces and distal wrench, needs next to no moment about
     them and the same flexion moment."""
-    import warpknee.driver as driver_module
+    import warpknee.instant.driver as driver_module
 
     labels = []
     solve_muscles = driver_module.solve_muscles
@@ -710,8 +706,8 @@ def test_a_carried_over_state_is_balanced_by_its_imbalance_and_sheds_it(study, k
     under them the state is in equilibrium at those nodes (the bodies' rows untouched, their
     imbalance the traverse springs'), and a step from them to the instant's loads ramps: the
     traverse goes on from them where its first pass, posed at the instant's loads, fails."""
+    from warpknee.knee.transfer import WarmStart
     from warpknee.studies.stance import _meta
-    from warpknee.studies.warm_start import WarmStart
 
     out, _, _ = study
     fine = _finer(knee)
@@ -738,7 +734,7 @@ def test_a_carried_over_state_is_balanced_by_its_imbalance_and_sheds_it(study, k
 
     # a traverse whose first pass fails goes on from those loads, ramped, the springs as they were
     from warpknee.fe.newton import ConvergenceError
-    from warpknee.studies.knee_state import KneeRun
+    from warpknee.knee.run import KneeRun
 
     calls = []
     solve = KneeRun.solve
@@ -783,7 +779,9 @@ def test_only_a_held_knee_rotation_out_of_reach_is_released():
     """``rotation_to_release`` names the knee rotation whose equation stopped the instant out of
     the muscles' reach, only where the options hold it and release such rotations; the released
     options leave it free and keep the rest."""
-    from warpknee.driver import InstantResult, released_options, rotation_to_release, solve_releasing
+    from warpknee.instant.options import released_options
+    from warpknee.instant.release import rotation_to_release, solve_releasing
+    from warpknee.instant.result import InstantResult
 
     def stopped(equation: str, converged: bool = False) -> InstantResult:
         return InstantResult(25.0, "normal", "global", "reduced", converged, "", [], {}, {}, {}, [], 0.0,
@@ -897,8 +895,9 @@ def test_solve_instant_releases_a_rotation_out_of_reach_as_the_study_does(knee, 
     and returns the last attempt with the stopped one's record and seconds counted in it. A
     double stands for the driver (each attempt's result is scripted); the FE side is tested
     on the study above."""
-    import warpknee.driver as driver_module
-    from warpknee.driver import InstantResult, solve_instant
+    import warpknee.instant.driver as driver_module
+    from warpknee.instant.driver import solve_instant
+    from warpknee.instant.result import InstantResult
 
     attempts = []
 
@@ -932,8 +931,9 @@ def test_a_released_instant_whose_start_fails_is_solved_again_from_the_reference
     stopped state's muscle forces turned the released knee 35 deg), the released instant is
     solved again from the reference state; the failed attempt is kept as ``restarted``, its
     seconds counted. A double stands for the driver."""
-    import warpknee.driver as driver_module
-    from warpknee.driver import InstantResult, solve_instant
+    import warpknee.instant.driver as driver_module
+    from warpknee.instant.driver import solve_instant
+    from warpknee.instant.result import InstantResult
 
     attempts = []
     outcomes = [("InfeasibleDemandError: knee internal", "knee internal"), ("ConvergenceError: no equilibrium", ""),

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from warpknee.msk.jcs import HIP_RIGHT, KNEE_RIGHT
+from warpknee.model.jcs import HIP_RIGHT, KNEE_RIGHT
 
 
 def _random_angles(rng, n):

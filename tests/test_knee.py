@@ -8,8 +8,8 @@ import pytest
 
 from warpknee.geometry.knee.assemble import assemble
 from warpknee.geometry.knee.dimensions import RESOLUTIONS, KneeDimensions, KneeSpec, Resolution
-from warpknee.geometry.knee.files import inspect
-from warpknee.knee import CARTILAGE_PARTS, MENISCI, Knee
+from warpknee.knee.inspect import inspect
+from warpknee.knee.model import CARTILAGE_PARTS, MENISCI, Knee
 
 REDUCED = Resolution("reduced", 3.0, (0.0, 0.5, 1.0), 2, 2, False, False)
 
@@ -180,8 +180,9 @@ def test_pressure_maps_draw_the_plateau_in_the_tibias_frame():
     (90 deg of flexion, 5 deg of internal rotation and a translation), set on its tied nodes by
     the rigid-body kinematics, those nodes come back to their reference positions, so a flexed
     plateau is drawn from above, not edge-on; the femur's nodes, which did not move, do not."""
-    from warpknee.studies.figures import in_tibia_frame
-    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+    from warpknee.knee.options import KneeRunOptions
+    from warpknee.knee.run import KneeRun
+    from warpknee.report.frames import in_tibia_frame
 
     run = KneeRun.start(_reduced(), KneeRunOptions())
     rigid = run.layout.rigid
@@ -206,7 +207,7 @@ def test_patellar_contact_adds_the_trochlea_and_condyle_pairs_node_by_node():
     bearing load, peak the largest nodal pressure, mean force over area."""
     from types import SimpleNamespace
 
-    from warpknee.studies.knee_state import KneeRun
+    from warpknee.knee.run import KneeRun
 
     patella = SimpleNamespace(name="patellar cartilage articular", node_area=np.array([1.0, 2.0, 4.0]))
     other = SimpleNamespace(name="femoral cartilage medial articular", node_area=np.ones(3))
@@ -291,7 +292,8 @@ def test_the_knee_runs_with_any_hexahedron_blend():
     integration (0). Full integration locks a little at the cartilage's and menisci's
     nu = 0.45, so after the prestrain step the tibia has moved up by less (0.61 against
     0.64 mm on this reduced knee), but by less than 10 % less; the default lies between."""
-    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+    from warpknee.knee.options import KneeRunOptions
+    from warpknee.knee.run import KneeRun
 
     assert KneeRunOptions().mean_dilatation == 0.9
     knee = _reduced()
@@ -311,7 +313,8 @@ def test_the_traverse_reaches_the_equilibrium_load_control_reaches():
     springs end released. Every traverse solve is stabilised and keeps the contact multipliers
     as they are (no augmented-Lagrangian round), except a last one at the state reached, which
     closes the gaps where they exceed the tolerance."""
-    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+    from warpknee.knee.options import KneeRunOptions
+    from warpknee.knee.run import KneeRun
 
     knee = _reduced()
     ends = []
@@ -342,7 +345,8 @@ def test_close_gaps_augments_a_state_solved_with_its_multipliers_held():
     traverse's passes are) penetrates beyond the gap tolerance; ``close_gaps`` solves it again
     with the rounds on, which brings the penetration within it, and a state within it is left
     alone (no solve)."""
-    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+    from warpknee.knee.options import KneeRunOptions
+    from warpknee.knee.run import KneeRun
 
     run = KneeRun.start(_reduced(), KneeRunOptions())
     run.solve("prestrain", run.loads(axial_N=20.0), 4)
@@ -364,7 +368,7 @@ def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
     tibia is in equilibrium (residual, and the forces on it summing to zero), the stabilising
     spring carries next to nothing, both compartments stay loaded, and the tables and figures
     are written."""
-    from warpknee.studies import render
+    from warpknee.report import render
     from warpknee.studies.flexion import run_flexion
 
     knee = _reduced()
@@ -429,7 +433,8 @@ def test_patella_pose_matches_a_rigid_fit_of_its_nodes():
     of its tied nodes, for a pose set through its Cardan angles: the fitted rotation is a
     flexion about the femur's -Z of the reported angle, spin and tilt agree, and the reported
     trochlear angle is the polar angle of its moved reference point."""
-    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+    from warpknee.knee.options import KneeRunOptions
+    from warpknee.knee.run import KneeRun
 
     run = KneeRun.start(_reduced(), KneeRunOptions())
     lay, u = run.layout, run.solver.u
@@ -461,7 +466,8 @@ def test_patella_pose_matches_a_rigid_fit_of_its_nodes():
 def test_rotation_stiffness_matches_a_re_solve():
     """The tibia's free-rotation compliance from the linearised knee predicts the rotations a
     small extra JCS moment produces when the knee is solved again (reduced knee, 100 N axial)."""
-    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+    from warpknee.knee.options import KneeRunOptions
+    from warpknee.knee.run import KneeRun
 
     run = KneeRun.start(_reduced(), KneeRunOptions())
     run.solve("load", run.loads(axial_N=100.0), increments=4)
@@ -486,7 +492,8 @@ def test_springs_without_stiffness_stay_finite_when_stiffened_and_restored():
     has no stiffness. Stiffening the springs for a traverse and giving them back their nominal
     stiffness must leave every anchor finite and that spring carrying nothing, while a spring
     that does act keeps its load."""
-    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+    from warpknee.knee.options import KneeRunOptions
+    from warpknee.knee.run import KneeRun
 
     run = KneeRun.start(_reduced(), KneeRunOptions(), held_rotations=(0, 1, 2))
     prob = run.layout.problem
@@ -511,7 +518,8 @@ def test_a_restored_snapshot_evaluates_with_its_own_springs():
     """``KneeRun.restore`` puts back the springs before it evaluates the state: a snapshot taken
     after the springs were re-anchored and softened (a settle pass) and restored into a run whose
     springs are nominal gives the residual of the run it was taken from, bit for bit."""
-    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+    from warpknee.knee.options import KneeRunOptions
+    from warpknee.knee.run import KneeRun
 
     knee = _reduced()
     run = KneeRun.start(knee, KneeRunOptions())
@@ -599,8 +607,8 @@ def test_a_study_stopped_at_a_level_keeps_its_checkpoint_and_resumes_there(reduc
     says why) and keeps the checkpoint of the levels before it, so that ``resume`` solves that
     level again from there, here to the uninterrupted run's levels."""
     from warpknee.fe.newton import ConvergenceError
+    from warpknee.knee.run import KneeRun
     from warpknee.studies.compression import run_compression
-    from warpknee.studies.knee_state import KneeRun
     from warpknee.studies.levels import CHECKPOINT
 
     _, ref = reduced_compression  # the same study, uninterrupted
@@ -650,7 +658,7 @@ def test_signed_distance_to_a_box_matches_the_closed_form():
 def test_stability_note_names_where_the_stiffness_fell():
     """The sentence a stopped study adds: from the stiffest level to the last one, a warning
     when the stiffness fell below a quarter, and no false 'went from' when the last is stiffest."""
-    from warpknee.studies.knee_state import stability_note
+    from warpknee.studies.records import stability_note
 
     def levels(ks):
         return [{"x": 10.0 * i, "rotation_stiffness": {"smallest_Nm_per_deg": k}} for i, k in enumerate(ks)]
@@ -665,8 +673,8 @@ def test_stability_note_names_where_the_stiffness_fell():
 def test_cli_dimension_overrides_build_that_knee_and_reject_bad_ones(capsys):
     """``--dimension NAME=VALUE`` builds the knee with that dimension changed, records what
     differs from the default, and a bad name or value is refused naming it."""
-    from warpknee.cli import main
-    from warpknee.cli_knee import _knee
+    from warpknee.cli.knee_commands import _knee
+    from warpknee.cli.main import main
 
     knee = _knee("simplified", [("trochlea_from_deg", -40.0), ("clearance", 0.1)])
     assert knee.changed_dimensions() == {"trochlea_from_deg": -40.0, "clearance": 0.1}
@@ -680,8 +688,8 @@ def test_cli_dimension_overrides_build_that_knee_and_reject_bad_ones(capsys):
     assert trochlea_angles(knee).min() == pytest.approx(-40.0, abs=0.5)
     assert trochlea_angles(Knee.parametric("simplified")).min() == pytest.approx(-20.0, abs=0.5)
     # a stance study records them, so that --resume keeps only instants of the same knee
-    from warpknee.driver import DriverOptions
     from warpknee.gait.cohort import load_cohort
+    from warpknee.instant.options import DriverOptions
     from warpknee.studies.stance import _meta
 
     assert _meta(knee, load_cohort("normal"), DriverOptions())["dimensions"] == knee.changed_dimensions()
@@ -710,7 +718,7 @@ def test_inspect_state_reports_a_part_pushed_into_another(tmp_path, capsys, simp
 
     import meshio
 
-    from warpknee.cli import main
+    from warpknee.cli.main import main
 
     m = simplified.mesh
     u = np.zeros_like(m.points)
@@ -787,7 +795,7 @@ def test_tibial_spines_sit_in_the_notch_under_the_condyles(simplified):
         assert np.interp(-flexion, polar, radius) > d.tibial_spine_depth + 1.0
     assert Knee.parametric("simplified", KneeDimensions(tibial_spine_radius=0.0)).stops == []
     with pytest.raises(ValueError, match="notch"):
-        from warpknee.knee import tibial_spines
+        from warpknee.knee.model import tibial_spines
 
         tibial_spines(KneeDimensions(tibial_spine_radius=6.0, tibial_spine_clearance=4.0))
 
@@ -797,9 +805,10 @@ def test_tibial_spines_hold_the_tibia_across_the_knee():
     with the spines it moves no further than their clearance plus the stop law's penetration
     under the whole shear (the medial spine takes most of it, its push the law's at its gap);
     without them only the ligaments' tilt holds it, several millimetres further."""
-    from warpknee.knee import TIBIAL_SPINE_STIFFNESS_N_PER_MM as K
-    from warpknee.knee import TIBIAL_SPINE_TRANSITION_MM as D_T
-    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+    from warpknee.knee.model import TIBIAL_SPINE_STIFFNESS_N_PER_MM as K
+    from warpknee.knee.model import TIBIAL_SPINE_TRANSITION_MM as D_T
+    from warpknee.knee.options import KneeRunOptions
+    from warpknee.knee.run import KneeRun
 
     shear = 150.0
     moved = {}
@@ -853,8 +862,8 @@ def test_a_study_started_from_its_own_level_states_is_already_at_equilibrium(red
     """Every converged level keeps its state (``levels/compression_VALUE.state.npz``). A study
     started from them on the same mesh (``start_from``) starts each level at its equilibrium:
     no Newton iteration beyond tightening, and the levels are the study's."""
+    from warpknee.knee.transfer import level_state_file
     from warpknee.studies.compression import run_compression
-    from warpknee.studies.warm_start import level_state_file
 
     out, ref = reduced_compression
     for value in (20.0, 250.0):
@@ -878,8 +887,8 @@ def _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch, f
     as the traverse logs one. Returns the summary and the traverses asked for, as (start,
     level, give_up_first)."""
     from warpknee.fe.newton import ConvergenceError
+    from warpknee.knee.run import KneeRun
     from warpknee.studies.compression import run_compression
-    from warpknee.studies.knee_state import KneeRun
 
     out, _ = reduced_compression
     traverse, asked = KneeRun.traverse, []
@@ -931,7 +940,7 @@ def test_carrying_the_first_level_only_solves_the_others_along_the_own_path(redu
     along this mesh's own path (no warm start logged for them, no failed start recorded), to
     the levels of the study solved along its own path; the choice is in the summary and an
     unknown one is refused before anything is solved."""
-    from warpknee.cli_knee import CARRY as CLI_CARRY
+    from warpknee.cli.knee_commands import CARRY as CLI_CARRY
     from warpknee.studies.compression import run_compression
     from warpknee.studies.levels import CARRY
 
@@ -962,8 +971,9 @@ def test_a_change_start_adds_the_start_s_step_to_this_mesh_s_level_before(reduce
     """``WarmStart.change_on``: this mesh's state plus the start's change since its level
     before. On the start's own mesh, from the start's level before, that is the start's level
     itself: every displacement to round-off, and the contact multipliers alike."""
-    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
-    from warpknee.studies.warm_start import LEVEL_MATCHING, WarmStart, level_state_file
+    from warpknee.knee.options import KneeRunOptions
+    from warpknee.knee.run import KneeRun
+    from warpknee.knee.transfer import LEVEL_MATCHING, WarmStart, level_state_file
 
     out, ref = reduced_compression
     before, after = (WarmStart.read(level_state_file(out, "compression", v), ref["meta"], v, "level", LEVEL_MATCHING)
@@ -1023,8 +1033,8 @@ def test_after_a_level_whose_carried_over_start_failed_the_change_is_tried_first
 def test_a_study_start_of_another_study_or_missing_level_is_a_clear_error(reduced_compression, tmp_path):
     """Before anything is solved: a level the start lacks, or a start solved under another
     quadriceps tone, is refused with the file and what differs."""
+    from warpknee.knee.options import KneeRunOptions
     from warpknee.studies.compression import run_compression
-    from warpknee.studies.knee_state import KneeRunOptions
 
     out, _ = reduced_compression
     quiet = lambda *a: None  # noqa: E731
@@ -1074,9 +1084,9 @@ def test_a_start_of_a_knee_of_other_dimensions_is_refused_by_name(reduced_compre
     default would otherwise pass for the same knee. The error names each dimension that differs;
     a state that does not keep its dimensions (written before states did) is checked by its
     fingerprint, recomputed from this knee's dimensions at the state's named resolution."""
-    from warpknee.report.checkpoint import read_checkpoint, write_checkpoint
+    from warpknee.knee.transfer import LEVEL_MATCHING, WarmStart, level_state_file
+    from warpknee.store.checkpoint import read_checkpoint, write_checkpoint
     from warpknee.studies.compression import run_compression
-    from warpknee.studies.warm_start import LEVEL_MATCHING, WarmStart, level_state_file
 
     out, summary = reduced_compression
     quiet = lambda *a: None  # noqa: E731

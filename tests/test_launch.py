@@ -83,7 +83,8 @@ def test_fibril_networks_evaluate_bit_for_bit_the_same_on_any_number_of_threads(
 def test_the_knee_evaluates_bit_for_bit_the_same_on_any_number_of_threads(monkeypatch):
     """The reduced knee in contact: hexahedra, mortar segments and their finite-difference
     tangent, assembly gathers."""
-    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+    from warpknee.knee.options import KneeRunOptions
+    from warpknee.knee.run import KneeRun
 
     run = KneeRun.start(_reduced(), KneeRunOptions())
     run.solve("load", run.loads(axial_N=100.0), increments=1)

@@ -11,8 +11,8 @@ from warpknee.geometry.generators import box_mesh
 from warpknee.geometry.mesh import HexMesh
 from warpknee.model import NeoHookean
 from warpknee.model.bodies import RigidBody
+from warpknee.model.jcs import KNEE_RIGHT
 from warpknee.model.ligaments import BodyPoint, LigamentBundle
-from warpknee.msk.jcs import KNEE_RIGHT
 
 EMPTY = HexMesh(np.zeros((0, 3)), np.zeros((0, 8), dtype=np.int32))
 

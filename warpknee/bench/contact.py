@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from warpknee.bench.timing import best_of, machine, print_table, save
 from warpknee.fe.builder import build_problem
 from warpknee.fe.contact import ContactOptions
 from warpknee.fe.device import init_warp, resolve_device
@@ -15,8 +16,6 @@ from warpknee.fe.newton import NewtonOptions, NewtonSolver
 from warpknee.geometry.generators import box_mesh
 from warpknee.geometry.mesh import HexMesh
 from warpknee.model import NeoHookean
-
-from .timing import best_of, machine, print_table, save
 
 
 def _two_blocks(n: int):

@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from warpknee.bench.timing import best_of, machine, print_table, save
 from warpknee.fe.builder import build_problem
 from warpknee.fe.device import init_warp, resolve_device
 from warpknee.fe.fibrils import HexFibrilSet, MembraneSet
@@ -16,8 +17,6 @@ from warpknee.geometry.generators import box_mesh
 from warpknee.geometry.networks import cartilage_network, slab_layers
 from warpknee.model import Ogden
 from warpknee.model.fibrils import HexFibrils, Membranes
-
-from .timing import best_of, machine, print_table, save
 
 
 def _throughput(n: int, device: str, repeat: int = 3) -> list[list[str]]:

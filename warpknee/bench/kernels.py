@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from warpknee.bench.timing import best_of, machine, print_table, save
 from warpknee.fe.device import init_warp, resolve_device
 from warpknee.fe.launch import cpu_threads, using_threads
 from warpknee.fe.problem import StaticProblem
 from warpknee.fe.solid import HexSolid, element_parameters
 from warpknee.geometry.generators import box_mesh
 from warpknee.model import NeoHookean, Ogden
-
-from .timing import best_of, machine, print_table, save
 
 MATERIAL = dict(E=12.0, nu=0.45)
 

@@ -22,11 +22,10 @@ import time
 import numpy as np
 import warp as wp
 
+from warpknee.bench.timing import machine, print_table, save
 from warpknee.fe.device import init_warp, resolve_device
 from warpknee.fe.linear import pardiso
 from warpknee.fe.linear.direct import DirectSolver
-
-from .timing import machine, print_table, save
 
 # (label, DirectSolver options); PARDISO's second label refactorises with its analysis kept,
 # as Newton does while the pattern stays
@@ -44,9 +43,10 @@ def knee_tangent(model: str, device: str = "cpu", state: str | None = None):
     """The knee's first prestrain tangent, or with ``state`` its tangent at the state of a
     passive study's checkpoint (Dirichlet rows applied), and the right-hand side (the
     residual's negative; at a converged state, unit loads on the free dofs)."""
-    from warpknee.knee import Knee
-    from warpknee.report.checkpoint import read_checkpoint
-    from warpknee.studies.knee_state import KneeRun, KneeRunOptions
+    from warpknee.knee.model import Knee
+    from warpknee.knee.options import KneeRunOptions
+    from warpknee.knee.run import KneeRun
+    from warpknee.store.checkpoint import read_checkpoint
 
     run = KneeRun.start(Knee.parametric(model), KneeRunOptions(device=device))
     prob = run.layout.problem

@@ -12,14 +12,13 @@ import time
 import numpy as np
 import warp as wp
 
+from warpknee.bench.timing import machine, print_table, save
 from warpknee.fe.device import init_warp, resolve_device
 from warpknee.fe.linear import make_linear_solver
 from warpknee.fe.problem import StaticProblem
 from warpknee.fe.solid import HexSolid, element_parameters
 from warpknee.geometry.generators import box_mesh
 from warpknee.model import Ogden
-
-from .timing import machine, print_table, save
 
 
 def _problem(n_dofs: int, device: str):

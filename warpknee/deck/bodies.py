@@ -6,13 +6,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from warpknee.deck.errors import DeckError
+from warpknee.deck.reader import Table
 from warpknee.geometry.mesh import HexMesh
 from warpknee.model.bodies import CARDAN, RigidBody
+from warpknee.model.jcs import HIP_RIGHT, KNEE_RIGHT
 from warpknee.model.ligaments import BodyPoint, LigamentBundle
-from warpknee.msk.jcs import HIP_RIGHT, KNEE_RIGHT
-
-from .errors import DeckError
-from .reader import Table
 
 ROTATION_AXES = {"cardan": CARDAN, "knee-right": KNEE_RIGHT, "hip-right": HIP_RIGHT}
 TRANSLATIONS = {"x": 0, "y": 1, "z": 2}

@@ -8,17 +8,16 @@ from pathlib import Path
 import numpy as np
 import tomllib
 
+from warpknee.deck.bodies import BodySpec, BodyTarget, PointForce, parse_bodies, parse_body_targets, parse_point_forces
+from warpknee.deck.contact import ContactPairSpec, parse_contact
+from warpknee.deck.errors import DeckError
+from warpknee.deck.fibrils import FibrilSpec, parse_fibrils
+from warpknee.deck.reader import Table
 from warpknee.geometry.generators import box_mesh
 from warpknee.geometry.mesh import HexMesh
 from warpknee.geometry.meshio_io import read_hex_mesh
 from warpknee.geometry.selectors import inside_box, nodes_on_plane
 from warpknee.model.materials import Material, NeoHookean, Ogden
-
-from .bodies import BodySpec, BodyTarget, PointForce, parse_bodies, parse_body_targets, parse_point_forces
-from .contact import ContactPairSpec, parse_contact
-from .errors import DeckError
-from .fibrils import FibrilSpec, parse_fibrils
-from .reader import Table
 
 AXES = {"x": 0, "y": 1, "z": 2}
 

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from warpknee.deck.errors import DeckError
+from warpknee.deck.reader import Table
 from warpknee.fe.contact import FORMULATIONS
 from warpknee.geometry.mesh import HexMesh
-
-from .errors import DeckError
-from .reader import Table
 
 
 @dataclass

@@ -6,12 +6,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from warpknee.deck.errors import DeckError
+from warpknee.deck.reader import Table
 from warpknee.geometry.mesh import HEX_FACES, HexMesh
 from warpknee.geometry.networks import cartilage_network, circumferential_field, meniscus_network, slab_layers
 from warpknee.model.fibrils import TYPE_I, TYPE_II, FibrilLaw, HexFibrils, Membranes
-
-from .errors import DeckError
-from .reader import Table
 
 LAWS = {"type-I": TYPE_I, "type-II": TYPE_II}
 

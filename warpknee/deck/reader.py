@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from .errors import DeckError
+from warpknee.deck.errors import DeckError
 
 _MISSING = object()
 

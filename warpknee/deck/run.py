@@ -8,18 +8,16 @@ from pathlib import Path
 import numpy as np
 
 import warpknee
+from warpknee.deck.build import Deck, StepSpec, load_deck
 from warpknee.fe.builder import ProblemLayout, build_problem
 from warpknee.fe.contact import ContactOptions
 from warpknee.fe.device import resolve_device
+from warpknee.fe.fields import part_statistics, write_fields
 from warpknee.fe.linear import make_linear_solver
 from warpknee.fe.newton import NewtonOptions, NewtonSolver, StepStats
 from warpknee.fe.problem import LoadState
 from warpknee.fe.solid import ElementFields
-from warpknee.geometry.meshio_io import write_hex_fields
-from warpknee.report.atomic import write_atomic, write_json_atomic
-from warpknee.report.fields import part_statistics, von_mises
-
-from .build import Deck, StepSpec, load_deck
+from warpknee.store.atomic import write_json_atomic
 
 
 def build_deck_problem(deck: Deck) -> tuple[ProblemLayout, dict[str, slice]]:
@@ -214,29 +212,6 @@ def _fibril_report(prob) -> dict:
         if hasattr(fam, "report") and fam is not prob.springs:
             out.update(fam.report())
     return out
-
-
-def write_fields(path: Path, solver: NewtonSolver, f: ElementFields) -> None:
-    prob = solver.problem
-    m = prob.solid.mesh.n_elements
-    n = prob.solid.mesh.n_nodes
-    point = {"displacement": solver.u[:n]}
-    if solver.last is not None:
-        point["reaction"] = np.where(prob.prescribed, solver.last.residual, 0.0)[:n]
-    if prob.contact is not None:
-        pressure = np.zeros(n)
-        for pair in prob.contact.pairs:
-            for nodes, pr in pair.nodal_pressure().values():
-                inside = nodes < n
-                pressure[nodes[inside]] = np.maximum(pressure[nodes[inside]], pr[inside])
-        point["contact_pressure"] = pressure
-    cell = {
-        "cauchy_stress": f.cauchy.reshape(m, 9),
-        "log_strain": f.log_strain.reshape(m, 9),
-        "J": f.jacobian,
-        "von_mises": von_mises(f.cauchy),
-    }
-    write_atomic(path, lambda tmp: write_hex_fields(tmp, prob.solid.mesh, point, cell), suffix=".vtu")
 
 
 def run_deck(path: str | Path, out: str | Path, device: str | None = None) -> dict:

@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from warpknee.fe.launch import launch_items, per_item, per_item_offsets
+from warpknee.fe.matrix import BlockMatrix
+from warpknee.fe.sparsity import BlockPattern, Contributions, block_gather_map, node_gather_map
 from warpknee.kernels import sparse as ks
-
-from .launch import launch_items, per_item, per_item_offsets
-from .matrix import BlockMatrix
-from .sparsity import BlockPattern, Contributions, block_gather_map, node_gather_map
 
 
 class GatherAssembler:

@@ -6,20 +6,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from warpknee.fe.contact import ContactOptions, ContactPair, ContactSet, ContactSurface
+from warpknee.fe.fibrils import HexFibrilSet, MembraneSet
+from warpknee.fe.problem import StaticProblem
+from warpknee.fe.rigid import RigidCoupling
+from warpknee.fe.solid import HexSolid, element_parameters
+from warpknee.fe.springs import SpringSet
+from warpknee.fe.stops import StopSet
 from warpknee.geometry.mesh import HexMesh
 from warpknee.model.bodies import RigidBody
 from warpknee.model.fibrils import HexFibrils, Membranes
 from warpknee.model.ligaments import BodyPoint, LigamentBundle
 from warpknee.model.materials import Material
 from warpknee.model.stops import PlaneStop
-
-from .contact import ContactOptions, ContactPair, ContactSet, ContactSurface
-from .fibrils import HexFibrilSet, MembraneSet
-from .problem import StaticProblem
-from .rigid import RigidCoupling
-from .solid import HexSolid, element_parameters
-from .springs import SpringSet
-from .stops import StopSet
 
 AXES = {"x": 0, "y": 1, "z": 2}
 

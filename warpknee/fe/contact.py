@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .contact_passes import ContactPass, MortarPass, node_points
-from .contact_surface import ContactSurface, SurfaceError, check_surface
+from warpknee.fe.contact_passes import ContactPass, MortarPass, node_points
+from warpknee.fe.contact_surface import ContactSurface, SurfaceError, check_surface
 
 __all__ = ["ContactOptions", "ContactPair", "ContactSet", "ContactSurface", "SurfaceError", "check_surface"]
 

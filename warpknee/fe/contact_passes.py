@@ -28,11 +28,10 @@ import numpy as np
 import scipy.sparse as sp
 import warp as wp
 
+from warpknee.fe.contact_surface import ContactSurface
+from warpknee.fe.launch import launch_items, per_item
 from warpknee.kernels import contact as kc
 from warpknee.kernels import mortar as km
-
-from .contact_surface import ContactSurface
-from .launch import launch_items, per_item
 
 
 def node_points(slave: ContactSurface):

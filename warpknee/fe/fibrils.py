@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from warpknee.fe.launch import launch_items, per_item
+from warpknee.fe.solid import reference_gradients
 from warpknee.kernels import fibrils as kf
 from warpknee.model.fibrils import HexFibrils, Membranes
-
-from .launch import launch_items, per_item
-from .solid import reference_gradients
 
 
 class _Family:

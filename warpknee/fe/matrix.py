@@ -6,9 +6,8 @@ import numpy as np
 import scipy.sparse as sp
 import warp as wp
 
+from warpknee.fe.sparsity import BlockPattern
 from warpknee.kernels import sparse as ks
-
-from .sparsity import BlockPattern
 
 
 def flat(a: wp.array) -> wp.array:

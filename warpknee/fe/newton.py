@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from .linear.base import LinearSolver
-from .problem import Evaluation, LoadState, StaticProblem
-from .solid import InvertedElementError
+from warpknee.fe.linear.base import LinearSolver
+from warpknee.fe.problem import Evaluation, LoadState, StaticProblem
+from warpknee.fe.solid import InvertedElementError
 
 
 class ConvergenceError(RuntimeError):

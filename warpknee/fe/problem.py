@@ -9,15 +9,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
+from warpknee.fe.assembly import GatherAssembler
+from warpknee.fe.matrix import BlockMatrix
+from warpknee.fe.rigid import RigidCoupling
+from warpknee.fe.solid import HexSolid, rigid_body_modes
+from warpknee.fe.sparsity import expand_contributions, pattern_from_keys, pattern_keys, union_sorted
+from warpknee.fe.springs import SpringSet
 from warpknee.kernels import sparse as ks
 from warpknee.kernels import surface as ksurf
-
-from .assembly import GatherAssembler
-from .matrix import BlockMatrix
-from .rigid import RigidCoupling
-from .solid import HexSolid, rigid_body_modes
-from .sparsity import expand_contributions, pattern_from_keys, pattern_keys, union_sorted
-from .springs import SpringSet
 
 
 @dataclass

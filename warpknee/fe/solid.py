@@ -7,12 +7,11 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from warpknee.fe.launch import launch_items, per_item
 from warpknee.geometry.mesh import HexMesh
 from warpknee.kernels import hex8
 from warpknee.kernels.materials import MODEL_NEO_HOOKEAN, MODEL_OGDEN
 from warpknee.model.materials import Material, NeoHookean, Ogden
-
-from .launch import launch_items, per_item
 
 
 class InvertedElementError(RuntimeError):

@@ -12,10 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from warpknee.msk.jcs import KNEE_RIGHT
+from warpknee.gait.cohort import Instant
+from warpknee.model.jcs import KNEE_RIGHT
 from warpknee.msk.skeleton import FOOT_WEIGHT_N, SHANK_WEIGHT_N
-
-from .cohort import Instant
 
 
 @dataclass(frozen=True)

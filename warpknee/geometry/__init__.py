@@ -1,5 +1,5 @@
 """Meshes, their sets and surfaces, generators and file I/O."""
 
-from .mesh import HexMesh
+from warpknee.geometry.mesh import HexMesh
 
 __all__ = ["HexMesh"]

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import HexMesh
-from .raycast import signed_distances
+from warpknee.geometry.mesh import HexMesh
+from warpknee.geometry.raycast import signed_distances
 
 
 def unpaired_clearance(mesh: HexMesh, x: np.ndarray, unpaired: dict[str, tuple[str, ...]],

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import HexMesh
+from warpknee.geometry.mesh import HexMesh
 
 
 def box_mesh(

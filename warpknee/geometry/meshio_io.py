@@ -7,7 +7,7 @@ from pathlib import Path
 import meshio
 import numpy as np
 
-from .mesh import HexMesh
+from warpknee.geometry.mesh import HexMesh
 
 
 def read_hex_mesh(path: str | Path) -> tuple[HexMesh, meshio.Mesh]:

@@ -23,9 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from warpknee.geometry.mesh import HEX_FACES, HexMesh
 from warpknee.model.fibrils import TYPE_I, TYPE_II, FibrilLaw, HexFibrils, Membranes
-
-from .mesh import HEX_FACES, HexMesh
 
 ZONE_FRACTIONS = (0.15, 0.225)  # superficial, transitional; the deep zone takes the rest
 CARTILAGE_PHI = (0.15, 0.18, 0.21)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import HexMesh
+from warpknee.geometry.mesh import HexMesh
 
 # each VTK hexahedron corner and its three neighbours, in right-handed order
 _CORNERS = np.array(

@@ -1,5 +1,5 @@
 """Model description as dataclasses: what is simulated, with no numerics."""
 
-from .materials import Material, NeoHookean, Ogden
+from warpknee.model.materials import Material, NeoHookean, Ogden
 
 __all__ = ["Material", "NeoHookean", "Ogden"]

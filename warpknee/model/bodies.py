@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from warpknee.msk.jcs import JointCoordinateSystem
+from warpknee.model.jcs import JointCoordinateSystem
 
 CARDAN = JointCoordinateSystem("cardan Z-X-Y", (1.0, 1.0, 1.0), ("rz", "rx", "ry"))
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .ligaments import BodyPoint
+from warpknee.model.ligaments import BodyPoint
 
 
 @dataclass(frozen=True)

@@ -16,9 +16,9 @@ from typing import Protocol
 
 import numpy as np
 
-from .jcs import HIP_RIGHT, KNEE_RIGHT
-from .muscles import PathPoint, muscle_paths
-from .skeleton import KNEE_IN_FEMUR, Pose, Skeleton, active_points
+from warpknee.model.jcs import HIP_RIGHT, KNEE_RIGHT
+from warpknee.msk.muscles import PathPoint, muscle_paths
+from warpknee.msk.skeleton import KNEE_IN_FEMUR, Pose, Skeleton, active_points
 
 BODY_ORDER = {"pelvis": 0, "femur_r": 1, "tibia_r": 2, "calcn_r": 3}
 JOINT_SPLIT = {"hip": 1, "knee": 2, "ankle": 3}  # the joint between body orders k - 1 and k

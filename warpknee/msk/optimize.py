@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linprog, minimize
 
-from .lever_arms import KneeLeverArms, RigidKnee, ankle_lever_arms, hip_lever_arms
-from .muscles import MAX_STRESS_MPA, muscle_table
-from .skeleton import Pose, Skeleton
+from warpknee.msk.lever_arms import KneeLeverArms, RigidKnee, ankle_lever_arms, hip_lever_arms
+from warpknee.msk.muscles import MAX_STRESS_MPA, muscle_table
+from warpknee.msk.skeleton import Pose, Skeleton
 
 KNEE_COMPONENTS = ("flexion", "adduction", "internal")
 HIP_COMPONENTS = ("flexion", "adduction", "internal")

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .jcs import HIP_RIGHT, KNEE_RIGHT
-from .muscles import PathPoint
+from warpknee.model.jcs import HIP_RIGHT, KNEE_RIGHT
+from warpknee.msk.muscles import PathPoint
 
 SCALE = 0.9
 HIP_IN_PELVIS = np.array([-0.0707, -0.0661, 0.0835])

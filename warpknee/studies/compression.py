@@ -9,13 +9,14 @@ from pathlib import Path
 
 import numpy as np
 
-from warpknee.knee import Knee
-from warpknee.report.atomic import write_json_atomic
-
-from .figures import curves, plateau_pressure_map
-from .knee_state import KneeRun, KneeRunOptions, live_progress, verbose_progress
-from .levels import Level, elapsed_s, progress_line, sweep
-from .tables import write_levels_csv
+from warpknee.knee.model import Knee
+from warpknee.knee.options import KneeRunOptions
+from warpknee.knee.run import KneeRun
+from warpknee.report.figures import curves, plateau_pressure_map
+from warpknee.report.progress import live_progress, verbose_progress
+from warpknee.report.tables import write_levels_csv
+from warpknee.store.atomic import write_json_atomic
+from warpknee.studies.levels import Level, elapsed_s, progress_line, sweep
 
 
 def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, levels: int = 8,

@@ -10,13 +10,14 @@ import math
 import time
 from pathlib import Path
 
-from warpknee.knee import Knee
-from warpknee.report.atomic import write_json_atomic
-
-from .figures import curves
-from .knee_state import KneeRun, KneeRunOptions, live_progress, verbose_progress
-from .levels import Level, elapsed_s, progress_line, sweep
-from .tables import write_levels_csv
+from warpknee.knee.model import Knee
+from warpknee.knee.options import KneeRunOptions
+from warpknee.knee.run import KneeRun
+from warpknee.report.figures import curves
+from warpknee.report.progress import live_progress, verbose_progress
+from warpknee.report.tables import write_levels_csv
+from warpknee.store.atomic import write_json_atomic
+from warpknee.studies.levels import Level, elapsed_s, progress_line, sweep
 
 
 def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_deg: float = 15.0,

@@ -29,12 +29,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from warpknee.fe.newton import STEP_FAILURES
-from warpknee.report.atomic import write_json_atomic
-from warpknee.report.checkpoint import identity_differences, read_checkpoint, write_checkpoint
-
-from .figures import pressure_maps
-from .knee_state import KneeRun, level_record, stability_note
-from .warm_start import LEVEL_MATCHING, WarmStart, level_state_file, write_level_state
+from warpknee.knee.run import KneeRun
+from warpknee.knee.transfer import LEVEL_MATCHING, WarmStart, level_state_file, write_level_state
+from warpknee.report.figures import pressure_maps
+from warpknee.store.atomic import write_json_atomic
+from warpknee.store.checkpoint import identity_differences, read_checkpoint, write_checkpoint
+from warpknee.studies.records import level_record, stability_note
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """``warpknee stance``: muscle forces and the knee's response at instants of stance (METHOD 7).
 
-Each instant is solved from the reference state by the driver (``warpknee.driver``), in turn or,
+Each instant is solved from the reference state by the driver (``warpknee.instant.driver``), in turn or,
 with ``jobs``, several at once in worker processes (the instants are independent). After each
 one its summary goes to ``instants/stance_PPP.json`` and its fields to ``fields/stance_PPP.vtu``,
 and ``summary.json`` is rewritten, all atomically: an interrupted study keeps every finished
@@ -25,26 +25,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import warpknee
-from warpknee.driver import (
-    ROTATION_WORDS,
-    DriverOptions,
-    InstantDriver,
-    IterationRecord,
-    checkpoint_passive_path,
-    free_angles,
-    passive_angles,
-    passive_path_prestrain,
-    prestrain_options,
-    solve_releasing,
-)
 from warpknee.fe.launch import available_cores
 from warpknee.gait.cohort import Cohort, load_cohort
-from warpknee.knee import Knee
-from warpknee.report.atomic import write_json_atomic
-from warpknee.studies.knee_state import live_progress, verbose_progress
-from warpknee.studies.warm_start import WarmStart, state_file, write_final_state
-
-from .stance_report import stance_figures, stance_tables
+from warpknee.instant.driver import InstantDriver
+from warpknee.instant.options import DriverOptions, free_angles, passive_angles, prestrain_options
+from warpknee.instant.passive_path import checkpoint_passive_path, passive_path_prestrain
+from warpknee.instant.release import ROTATION_WORDS, solve_releasing
+from warpknee.instant.result import IterationRecord
+from warpknee.knee.model import Knee
+from warpknee.knee.transfer import WarmStart, state_file, write_final_state
+from warpknee.report.progress import live_progress, verbose_progress
+from warpknee.report.stance import stance_figures, stance_tables
+from warpknee.store.atomic import write_json_atomic
 
 SIX_INSTANTS = (0.0, 5.0, 25.0, 50.0, 75.0, 100.0)
 
@@ -226,7 +218,7 @@ class _InstantJob:
                                                 lambda line: progress(f"  {p:5.1f} %: {line}"))  # fmt: skip
         record = result.summary()
         if driver.run.solver.last is not None:
-            from warpknee.deck.run import write_fields
+            from warpknee.fe.fields import write_fields
 
             # the final state, for the same instant on another mesh to start from
             write_final_state(state_file(out, p), driver.run, record["muscles"], self.meta, p, record["converged"])
@@ -238,8 +230,8 @@ class _InstantJob:
             write_fields(path, driver.run.solver, prob.solid.fields(prob.u))
             record["fields"] = str(path)
         if self.figures and driver.run.solver.last is not None:
-            from .figures import plateau_pressure_map
-            from .stance_report import cartilage_strain_map
+            from warpknee.report.figures import plateau_pressure_map
+            from warpknee.report.stance import cartilage_strain_map
 
             fig = out / "figures"
             record["figures"] = {

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ..matrix import BlockMatrix
+from warpknee.fe.matrix import BlockMatrix
 
 
 @dataclass
@@ -34,15 +34,3 @@ class LinearSolver:
     def solve(self, b: wp.array, x: wp.array) -> LinearStats:
         raise NotImplementedError
 
-
-def make_linear_solver(name: str, **options) -> LinearSolver:
-    """Factory: 'pcg' (with preconditioner='block-jacobi' | 'amg') or 'direct'."""
-    from .direct import DirectSolver
-    from .pcg import PCGSolver
-
-    name = name.lower()
-    if name == "pcg":
-        return PCGSolver(**options)
-    if name == "direct":
-        return DirectSolver(**options)
-    raise ValueError(f"unknown linear solver {name!r} (expected 'pcg' or 'direct')")

@@ -8,9 +8,9 @@ import numpy as np
 import scipy.sparse.linalg as spla
 import warp as wp
 
-from ..matrix import BlockMatrix
-from . import pardiso
-from .base import LinearSolver, LinearStats
+from warpknee.fe.linear import pardiso
+from warpknee.fe.linear.base import LinearSolver, LinearStats
+from warpknee.fe.matrix import BlockMatrix
 
 BACKENDS = ("auto", "pardiso", "superlu")
 PRECISIONS = ("mixed", "double")
@@ -149,7 +149,7 @@ class DirectSolver(LinearSolver):
         if not nested:
             self._perm = None
             return
-        from .ordering import metis_available, nested_dissection
+        from warpknee.fe.linear.ordering import metis_available, nested_dissection
 
         self._perm = nested_dissection(self._a) if metis_available() else None
 

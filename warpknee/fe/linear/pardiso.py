@@ -27,9 +27,8 @@ import numpy as np
 import scipy.sparse as sp
 import warp as wp
 
+from warpknee.fe.launch import launch_items, per_item
 from warpknee.kernels import sparse as ks
-
-from ..launch import launch_items, per_item
 
 _lib = None  # the loaded mkl_rt, or False once looking for it failed
 

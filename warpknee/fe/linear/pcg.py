@@ -18,12 +18,11 @@ import numpy as np
 import scipy.sparse as sp
 import warp as wp
 
+from warpknee.fe.linear.base import LinearSolver, LinearStats
+from warpknee.fe.matrix import BlockMatrix, flat
 from warpknee.kernels import blas
 from warpknee.kernels import block_sparse as kbs
 from warpknee.kernels import sparse as ks
-
-from ..matrix import BlockMatrix, flat
-from .base import LinearSolver, LinearStats
 
 
 class Dot:

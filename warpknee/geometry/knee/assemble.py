@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 
+from warpknee.geometry.knee.blocks import Block
+from warpknee.geometry.knee.dimensions import KneeSpec
+from warpknee.geometry.knee.parts import femoral_condyle, meniscus, patella_cartilage, tibial_plateau, trochlea
 from warpknee.geometry.mesh import HexMesh
-
-from .blocks import Block
-from .dimensions import KneeSpec
-from .parts import femoral_condyle, meniscus, patella_cartilage, tibial_plateau, trochlea
 
 PARTS = (
     "femoral cartilage medial",

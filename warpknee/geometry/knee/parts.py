@@ -13,10 +13,9 @@ import math
 
 import numpy as np
 
+from warpknee.geometry.knee.blocks import Block, extruded_layer, outward_quads, swept_block
+from warpknee.geometry.knee.dimensions import KneeDimensions
 from warpknee.geometry.raycast import ray_distances
-
-from .blocks import Block, extruded_layer, outward_quads, swept_block
-from .dimensions import KneeDimensions
 
 
 def _normals(a: np.ndarray, outward: np.ndarray) -> np.ndarray:

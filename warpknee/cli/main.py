@@ -66,7 +66,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _muscles(args: argparse.Namespace) -> int:
     from warpknee.gait import load_cohort
-    from warpknee.msk.report import cohort_muscle_forces, format_table
+    from warpknee.gait.muscle_forces import cohort_muscle_forces, format_table
 
     cohort = load_cohort(args.cohort)
     instants = [float(v) for v in args.instants.split(",")] if args.instants else None
@@ -119,7 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="contact: without and with augmentation, or just one (to run them side by side)")  # fmt: skip
     b.add_argument("--out", default=None, help="also write the table as JSON here")
     b.set_defaults(func=_bench)
-    from warpknee.cli_knee import add_commands
+    from warpknee.cli.knee_commands import add_commands
 
     add_commands(sub)
     return p

@@ -7,10 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from warpknee.gait.cohort import Cohort
-
-from .lever_arms import RigidKnee
-from .muscles import muscle_table
-from .optimize import OptimizationOptions, build_moment_problem, solve_cvxpy, solve_slsqp
+from warpknee.msk.lever_arms import RigidKnee
+from warpknee.msk.muscles import muscle_table
+from warpknee.msk.optimize import OptimizationOptions, build_moment_problem, solve_cvxpy, solve_slsqp
 
 
 @dataclass

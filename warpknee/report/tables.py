@@ -6,7 +6,7 @@ import csv
 import io
 from pathlib import Path
 
-from warpknee.report.atomic import write_atomic
+from warpknee.store.atomic import write_atomic
 
 
 def write_levels_csv(path: str | Path, levels: list[dict], x_key: str) -> None:

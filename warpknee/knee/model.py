@@ -21,10 +21,10 @@ from warpknee.geometry.networks import Layered, cartilage_network, meniscus_netw
 from warpknee.model import NeoHookean
 from warpknee.model.bodies import CARDAN, RigidBody
 from warpknee.model.fibrils import HexFibrils, Membranes
+from warpknee.model.jcs import KNEE_RIGHT
 from warpknee.model.ligaments import BodyPoint, LigamentBundle
 from warpknee.model.materials import Material, Ogden
 from warpknee.model.stops import PlaneStop
-from warpknee.msk.jcs import KNEE_RIGHT
 
 CARTILAGE_PARTS = ("femoral cartilage medial", "femoral cartilage lateral", "trochlear cartilage",
                    "tibial cartilage medial", "tibial cartilage lateral", "patellar cartilage")  # fmt: skip

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_atomic
+from warpknee.store.atomic import write_atomic
 
 _INFO = "__info__"
 

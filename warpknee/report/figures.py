@@ -6,21 +6,14 @@ from pathlib import Path
 
 import matplotlib
 
+from warpknee.report.frames import in_tibia_frame
+
 matplotlib.use("Agg")
+
+
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.tri import Triangulation  # noqa: E402
-
-
-def in_tibia_frame(run, nodes: np.ndarray) -> np.ndarray:
-    """The deformed positions (mm) of mesh ``nodes`` with the tibia's rigid motion taken back:
-    R^T (x - c - t) + c for the tibia's rotation R, translation t and reference point c, so
-    that nodes moving with the tibia come back to where they were."""
-    rigid, u = run.layout.rigid, run.solver.u
-    b = [body.name for body in rigid.bodies].index("tibia")
-    rot = rigid.bodies[b].rotation_axes.rotation(u[rigid.r_node(b)], degrees=False)
-    move, centre = u[rigid.t_node(b)], rigid.centres[b]
-    return centre + (run.knee.mesh.points[nodes] + u[nodes] - centre - move) @ rot  # row-wise R^T
 
 
 def plateau_pressure_map(run, path: str | Path, title: str) -> Path:
@@ -85,7 +78,7 @@ def curves(levels: list[dict], x_key: str, x_label: str, path: str | Path, title
 def pressure_maps(run, folder: str | Path, tag: str, title: str) -> dict[str, str]:
     """The plateau pressure map (matplotlib, ``plateau_pressure_<tag>.png``) and, with pyvista
     installed, its 3-D rendering (``plateau_pressure_<tag>_3d.png``); figure name -> path."""
-    from . import render
+    from warpknee.report import render  # pyvista is optional and slow to import
 
     folder = Path(folder)
     out = {f"pressure_map_{tag}": str(plateau_pressure_map(run, folder / f"plateau_pressure_{tag}.png", title))}

@@ -29,7 +29,7 @@ import numpy as np
 
 from warpknee.geometry.knee.dimensions import RESOLUTIONS
 from warpknee.geometry.transfer import HexLocator, nearest_average
-from warpknee.report.checkpoint import read_checkpoint, write_checkpoint
+from warpknee.store.checkpoint import read_checkpoint, write_checkpoint
 
 # what an instant's start must share with the instant it starts (the meta of the stance study)
 MATCHING = ("cohort", "mode", "tolerance_Nm", "adduction", "internal_rotation")

@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+
+from warpknee.fe.newton import NewtonSolver
+from warpknee.fe.solid import ElementFields
+from warpknee.geometry.meshio_io import write_hex_fields
+from warpknee.store.atomic import write_atomic
 
 
 def von_mises(sig: np.ndarray) -> np.ndarray:
@@ -29,3 +36,26 @@ def part_statistics(
         "pressure_MPa": {"mean": float(w @ p), "min": float(p.min()), "max": float(p.max())},
         "max_principal_log_strain_pct": {"mean": float(w @ eps_max), "max": float(eps_max.max())},
     }
+
+
+def write_fields(path: Path, solver: NewtonSolver, f: ElementFields) -> None:
+    prob = solver.problem
+    m = prob.solid.mesh.n_elements
+    n = prob.solid.mesh.n_nodes
+    point = {"displacement": solver.u[:n]}
+    if solver.last is not None:
+        point["reaction"] = np.where(prob.prescribed, solver.last.residual, 0.0)[:n]
+    if prob.contact is not None:
+        pressure = np.zeros(n)
+        for pair in prob.contact.pairs:
+            for nodes, pr in pair.nodal_pressure().values():
+                inside = nodes < n
+                pressure[nodes[inside]] = np.maximum(pressure[nodes[inside]], pr[inside])
+        point["contact_pressure"] = pressure
+    cell = {
+        "cauchy_stress": f.cauchy.reshape(m, 9),
+        "log_strain": f.log_strain.reshape(m, 9),
+        "J": f.jacobian,
+        "von_mises": von_mises(f.cauchy),
+    }
+    write_atomic(path, lambda tmp: write_hex_fields(tmp, prob.solid.mesh, point, cell), suffix=".vtu")

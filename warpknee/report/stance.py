@@ -12,8 +12,7 @@ import numpy as np  # noqa: E402
 from matplotlib.tri import Triangulation  # noqa: E402
 
 from warpknee.msk.muscles import muscle_table  # noqa: E402
-
-from .tables import write_csv_atomic  # noqa: E402
+from warpknee.report.tables import write_csv_atomic
 
 CONTACT_KEYS = ("tf_medial", "tf_lateral", "pf")
 

@@ -12,214 +12,35 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from warpknee.fe.newton import ConvergenceError
 from warpknee.gait.cohort import Cohort, load_cohort
 from warpknee.gait.wrench import DistalWrench, distal_wrench
-from warpknee.knee import Knee
-from warpknee.knee_muscles import QUADRICEPS, FEKneeLeverArms, KneeMuscle, knee_muscles
+from warpknee.instant.options import (
+    COMPONENTS,
+    INSTANT_ANGLE_FIELDS,
+    DriverOptions,
+    free_angles,
+    held_rotations,
+    passive_angles,
+)
+from warpknee.instant.passive_path import passive_path_deg
+from warpknee.instant.release import solve_releasing
+from warpknee.instant.result import InstantResult, IterationRecord, instant_state
+from warpknee.knee.model import Knee
+from warpknee.knee.muscles import QUADRICEPS, FEKneeLeverArms, KneeMuscle, knee_muscles
+from warpknee.knee.run import KneeRun
+from warpknee.knee.transfer import WarmStart, matching_meta
 from warpknee.msk.muscles import muscle_table
 from warpknee.msk.optimize import (
     InfeasibleDemandError,
-    OptimizationOptions,
     build_moment_problem,
     solve_muscles,
 )
-from warpknee.studies.knee_state import KneeRun, KneeRunOptions, arrays_state, state_arrays
-from warpknee.studies.results import instant_state
-from warpknee.studies.warm_start import WarmStart, matching_meta
-
-COMPONENTS = ("flexion", "adduction", "internal")
-
-
-@dataclass
-class DriverOptions:
-    """Settings of the iteration; ``run`` holds the FE solver's."""
-
-    mode: str = "global"
-    tolerance_Nm: float = 0.1  # on every unbalanced JCS moment
-    max_iterations: int = 20
-    rotation_step_deg: float = 1.0  # largest rotation per FE increment: larger ones slide and cut back
-    force_step_N: float = 250.0  # largest change of any applied force per FE increment
-    optimizer: str = "slsqp"  # or "cvxpy"; where SLSQP does not converge, cvxpy solves the step
-    # share of the optimiser's change in muscle forces applied per iteration. It starts at
-    # ``relaxation`` and halves (down to ``min_relaxation``) whenever the largest unbalanced
-    # moment grows: the knee's passive moments respond to the muscle forces, and at loaded
-    # instants the undamped iteration overshoots and oscillates
-    relaxation: float = 1.0
-    min_relaxation: float = 0.25
-    # and doubles again (up to ``relaxation``) after this many iterations in a row that lowered
-    # it (0: never, the default). A share left at its floor makes the iteration crawl (each
-    # iteration then removes only that share of what is left: the measured trial's 75 % went
-    # 0.99, 0.79, 0.61, 0.46, ... down to 0.115 N m at the 20-iteration limit), but with
-    # recovery after 2 the same instant went back to oscillating (0.31, 0.62, 0.50, 0.21, 0.37
-    # N m) and its steps to cutbacks and traverses, so recovery stays an option
-    relaxation_recovery: int = 0
-    # and, after an iteration that lowered the unbalanced moments without turning them (their
-    # vectors within ``steady_cosine`` of parallel), the share that would have removed them at
-    # that rate: a step with share w that leaves the ratio r of the moments says the knee
-    # answers with a gain of (1 - r) / w, so w / (1 - r) removes the rest (up to
-    # ``relaxation``). The measured trial's 75 % crawled at r = 0.8 with w at its floor of 0.25
-    # (0.99, 0.79, 0.61, ... 0.115 N m), its moments keeping their direction to a cosine of
-    # 0.999; 0 or less: off
-    steady_cosine: float = 0.95
-    # the iteration's knee moment arms: every muscle's from the linearised FE knee (its
-    # geometric arm plus the contacts' and ligaments' response); False: geometric arms for the
-    # tibial muscles, as METHOD 5 has them (the reported muscle moments always use those)
-    effective_lever_arms: bool = True
-    # a muscle step that load control cannot finish keeps the equilibrium it reached, with that
-    # share of the step's change in forces, if it got at least this far (the next iteration
-    # goes on from there); below it, or for the other steps, the step is traversed
-    least_step_share: float = 0.25
-    # a step to the closest reachable demand is taken while the iteration still makes progress:
-    # the instant stops with the InfeasibleDemandError once this many iterations in a row have
-    # not brought the largest unbalanced moment below out_of_reach_progress times its smallest
-    # value so far. The shortfall moves between the knee's equations as its state changes
-    # (toe-off: adduction, then internal rotation), so comparing one step's shortfall with the
-    # last one's stops live iterations; an iteration that creeps towards its closest reach
-    # (toe-off: 0.936, 0.935 N m) makes no progress
-    out_of_reach_patience: int = 2
-    out_of_reach_progress: float = 0.9
-    rotate_first: bool = False  # rotate the unloaded joint, then prestrain (the order is immaterial at equilibrium)
-    # the knee adduction prescribed: "prescribed", the gait data's; "passive", this knee's own
-    # at the instant's flexion and internal rotation (``passive_path_deg``). Gait data's
-    # adduction is the subject's knee's, or another model's estimate of it (the cohorts'
-    # COMAK angles): prescribed on this knee, a misfit of a few degrees lifts a compartment
-    # off, and at 25 % of stance 2.2 deg of it put the knee out of the muscles' reach;
-    # "free", not prescribed at all: the tibia's adduction is left free through the instant,
-    # the knee's contacts and ligaments balance the adduction moment, the muscle problem drops
-    # that knee equation, and the angle is a result
-    adduction: str = "prescribed"
-    # the knee internal rotation, likewise: "passive" takes this knee's own at the instant's
-    # flexion (and adduction, where that is prescribed). At toe-off (38 deg of flexion) the
-    # cohort's 3 deg lies about 7 deg external of this knee's path, and internal rotation
-    # was out of the muscles' reach by 1.7 N m; "free" as for the adduction
-    internal_rotation: str = "prescribed"
-    # what a stance study does with an instant that stops because a prescribed knee rotation's
-    # moment is out of the muscles' reach (the InfeasibleDemandError on the knee adduction or
-    # internal rotation equation): "release", solve it on from its last state with that
-    # rotation free, the knee balancing its moment (``released_options``; the record says so);
-    # "stop", keep the stopped instant. The cohorts' angles are the subject's knee's, or
-    # another model's estimate of it: on this knee they can lie off its passive path by more
-    # than the muscles can pull back (normal cohort, 25 % and 100 % of stance: 4.5 and 1.3 N m
-    # short at internal rotation), where the instant has no solution with the angle held
-    out_of_reach: str = "release"
-    # a warm start's carried-over state leaves the tissues out of equilibrium on this mesh (the
-    # simplified knee's strains in the refined knee's materials: 7 to 10 kN on the tibia at 25
-    # and 75 % of stance). Its first solve is posed at the instant's loads at once; where that
-    # fails, the imbalance is added to the loads and shed over this many increments, which can
-    # cut back (0: never). Shed from the start, the refined 75 % instant in local mode was
-    # still in that solve after 22 minutes alone on the 2 cores; posed at once it took 20
-    # Newton iterations (869 s, sharing the cores three ways)
-    warm_release_increments: int = 4
-    run: KneeRunOptions = field(default_factory=KneeRunOptions)
-    optimization: OptimizationOptions = field(default_factory=OptimizationOptions)
-
-
-@dataclass
-class IterationRecord:
-    iteration: int
-    unbalanced_Nm: list[float]
-    muscle_groups_N: dict[str, float]
-    newton_iterations: int
-    seconds: float
-    note: str = ""  # how the muscle step that led here was taken, if not plainly
-
-    @property
-    def max_unbalanced_Nm(self) -> float:
-        return float(np.max(np.abs(self.unbalanced_Nm)))
-
-
-@dataclass
-class InstantResult:
-    """What one instant produced; ``summary()`` is the JSON form (DESIGN.md schema)."""
-
-    stance_pct: float
-    cohort: str
-    mode: str
-    model: str
-    converged: bool
-    message: str
-    history: list[IterationRecord]
-    muscles_N: dict[str, float]
-    state: dict  # contact, ligaments, tibia, patella, peaks, passive moments (studies.results)
-    wrench: dict
-    steps: list[dict]
-    wall_time_s: float
-    knee_angles_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the JCS angles prescribed
-    passive_path: dict = field(default_factory=dict)  # where the adduction came from the knee's own path
-    out_of_reach: str = ""  # the equation whose InfeasibleDemandError stopped the instant, if one did
-    # the attempts before this one that stopped out of reach, each rotation then released
-    # (``stopped_attempt``); their seconds count in ``wall_time_s``
-    released: list[dict] = field(default_factory=list)
-
-    @property
-    def iterations(self) -> int:
-        return len(self.history)
-
-    @property
-    def max_unbalanced_Nm(self) -> float:
-        return self.history[-1].max_unbalanced_Nm if self.history else math.inf
-
-    def summary(self) -> dict:
-        s = self.state
-        last = self.history[-1] if self.history else None
-        return {
-            "stance_pct": self.stance_pct,
-            "converged": self.converged,
-            "message": self.message,
-            "iterations": self.iterations,
-            "max_unbalanced_Nm": self.max_unbalanced_Nm if self.history else None,
-            "unbalanced_Nm": dict(zip(COMPONENTS, last.unbalanced_Nm, strict=True)) if last else None,
-            "muscles": self.muscles_N,
-            "ligaments": s.get("ligaments", {}),
-            "tibial_spines": s.get("tibial_spines", {}),
-            "contact": s.get("contact", {}),
-            "passive_moment_Nm": s.get("passive_moment_Nm", {}),
-            "tibia_translation_mm": s.get("tibia_translation_mm", []),
-            "patella": s.get("patella", {}),
-            "unpaired_clearance": s.get("unpaired_clearance", {}),
-            "peaks": s.get("peaks", {}),
-            "stabilization": s.get("stabilization", {}),
-            "distal_wrench": self.wrench,
-            "knee_angles_deg": dict(zip(COMPONENTS, self.knee_angles_deg, strict=True)),
-            **({"passive_path": self.passive_path} if self.passive_path else {}),
-            **({"out_of_reach": self.out_of_reach} if self.out_of_reach else {}),
-            **({"released": self.released} if self.released else {}),
-            "history": [{"iteration": h.iteration, "max_unbalanced_Nm": h.max_unbalanced_Nm,
-                         "unbalanced_Nm": h.unbalanced_Nm, "muscle_groups_N": h.muscle_groups_N,
-                         "newton_iterations": h.newton_iterations, "seconds": h.seconds,
-                         **({"note": h.note} if h.note else {})} for h in self.history],
-            "steps": self.steps,
-            "wall_time_s": self.wall_time_s,
-            # of which the linear solver's factorisations (or preconditioners), all steps
-            "factor_seconds": sum(st.get("factor_seconds", 0.0) for st in self.steps)
-            + sum(r["factor_seconds"] for r in self.released),
-        }  # fmt: skip
-
-    def stopped_attempt(self, rotation: str) -> dict:
-        """What this attempt, stopped out of reach, leaves in the record of the instant that
-        goes on with ``rotation`` ("adduction", "internal") released: the angle it held (deg),
-        why it stopped, its muscle iterations' largest unbalanced moments (N m) and last muscle
-        groups (N), Newton iterations and seconds (of which factorising)."""
-        factor = sum(st.get("factor_seconds", 0.0) for st in self.steps) + sum(
-            r["factor_seconds"] for r in self.released
-        )
-        return {"rotation": rotation, "held_deg": self.knee_angles_deg[COMPONENTS.index(rotation)],
-                "equation": self.out_of_reach, "message": self.message, "iterations": self.iterations,
-                "max_unbalanced_Nm": [h.max_unbalanced_Nm for h in self.history],
-                "muscle_groups_N": self.history[-1].muscle_groups_N if self.history else {},
-                "newton_iterations": sum(st.get("newton_iterations", 0) for st in self.steps),
-                "wall_time_s": self.wall_time_s, "factor_seconds": factor}  # fmt: skip
-
-    def after(self, stopped: list[dict]) -> InstantResult:
-        """This result as the attempt after the ``stopped`` ones (``stopped_attempt``): their
-        records kept, their seconds counted in its wall time."""
-        wall = self.wall_time_s + sum(r["wall_time_s"] for r in stopped)
-        return replace(self, released=list(stopped), wall_time_s=wall)
+from warpknee.store.state import arrays_state, state_arrays
 
 
 class InstantDriver:
@@ -256,11 +77,11 @@ class InstantDriver:
                 knee, instant, options, free + free_angles(options), watch, start=passive_start
             )
             for name in free:
-                self.passive_path[f"gait_{name}_deg"] = getattr(instant, _INSTANT_ANGLE[name])
+                self.passive_path[f"gait_{name}_deg"] = getattr(instant, INSTANT_ANGLE_FIELDS[name])
                 self.passive_path[f"{name}_deg"] = angles[name]
             self.passive_path.update(newton_iterations=newton, seconds=time.perf_counter() - t0)
         if free:
-            instant = replace(instant, **{_INSTANT_ANGLE[name]: angles[name] for name in free})
+            instant = replace(instant, **{INSTANT_ANGLE_FIELDS[name]: angles[name] for name in free})
         self.instant = instant
         self.pose = self.instant.pose
         self.wrench: DistalWrench = distal_wrench(self.instant, cohort.body_weight_N)
@@ -452,7 +273,7 @@ class InstantDriver:
         """Write the iteration's state to ``path`` (a checkpoint), if one is asked for."""
         if path is None:
             return
-        from warpknee.report.checkpoint import write_checkpoint
+        from warpknee.store.checkpoint import write_checkpoint
 
         arrays = self.run.snapshot()
         if self.prestrained is not None:
@@ -468,7 +289,7 @@ class InstantDriver:
         of another knee, instant or options is an error that names the file and what differs."""
         from pathlib import Path
 
-        from warpknee.report.checkpoint import identity_differences, read_checkpoint
+        from warpknee.store.checkpoint import identity_differences, read_checkpoint
 
         if path is None or not Path(path).exists():
             return None
@@ -658,161 +479,6 @@ class InstantDriver:
         return [prestrain, rotate, distal_loads]
 
 
-# the instant's field of each knee angle the driver may take from the knee's passive path
-_INSTANT_ANGLE = {"adduction": "knee_adduction_deg", "internal": "knee_internal_deg"}
-
-
-ANGLE_CHOICES = ("prescribed", "passive", "free")  # DriverOptions.adduction, .internal_rotation
-
-
-def _angles_taken(options: DriverOptions, how_taken: str) -> tuple[str, ...]:
-    """The knee angles ("adduction", "internal") whose option in ``options`` is ``how_taken``."""
-    names = []
-    for name, option in (("adduction", "adduction"), ("internal", "internal_rotation")):
-        how = getattr(options, option)
-        if how not in ANGLE_CHOICES:
-            raise ValueError(f"driver: {option} must be one of {', '.join(ANGLE_CHOICES)}, got {how!r}")
-        if how == how_taken:
-            names.append(name)
-    return tuple(names)
-
-
-def passive_angles(options: DriverOptions) -> tuple[str, ...]:
-    """The knee angles ("adduction", "internal") ``options`` take from the knee's passive path."""
-    return _angles_taken(options, "passive")
-
-
-def free_angles(options: DriverOptions) -> tuple[str, ...]:
-    """The knee angles ("adduction", "internal") ``options`` leave free through the instant."""
-    return _angles_taken(options, "free")
-
-
-def held_rotations(options: DriverOptions) -> tuple[int, ...]:
-    """The tibia's JCS rotations (columns of COMPONENTS) an instant holds: the flexion always,
-    the others unless ``options`` leave them free."""
-    free = free_angles(options)
-    return tuple(i for i, name in enumerate(COMPONENTS) if name not in free)
-
-
-OUT_OF_REACH_CHOICES = ("release", "stop")  # DriverOptions.out_of_reach
-# the knee equation of each rotation an instant may release, and the option that holds it
-_RELEASABLE = {"knee adduction": ("adduction", "adduction"), "knee internal": ("internal", "internal_rotation")}
-
-
-def rotation_to_release(result: InstantResult, options: DriverOptions, released: tuple[str, ...] = ()) -> str | None:
-    """The knee rotation ("adduction", "internal") whose moment stopped ``result`` out of the
-    muscles' reach, where ``options`` hold it (prescribed, or at the passive path's angle) and
-    release such rotations; None otherwise. After a rotation was released (``released``, by
-    earlier attempts of the instant), the knee's flexion out of reach releases the rotation
-    still held: the knee took its own angle for the released one, and the muscles cannot meet
-    the flexion moment with the held one's moment met as well (on the knee with the 150 mm
-    medial plateau, toe-off: 6.1 N m short in flexion once the internal rotation was free)."""
-    if result.converged or options.out_of_reach != "release":
-        return None
-    if result.out_of_reach == "knee flexion" and released:
-        held = [name for name, option in _RELEASABLE.values() if getattr(options, option) != "free"]
-        return held[0] if len(held) == 1 else None
-    if result.out_of_reach not in _RELEASABLE:
-        return None
-    name, option = _RELEASABLE[result.out_of_reach]
-    return name if getattr(options, option) != "free" else None
-
-
-def restart_from_reference(result: InstantResult) -> bool:
-    """Whether an attempt started from a stopped attempt's state (a released rotation) failed
-    in a way a start from the reference state may not: its FE solve found no equilibrium."""
-    return not result.converged and result.message.startswith(("ConvergenceError", "RuntimeError"))
-
-
-def released_options(options: DriverOptions, rotation: str) -> DriverOptions:
-    """``options`` with the knee ``rotation`` ("adduction", "internal") left free."""
-    option = {name: opt for name, opt in _RELEASABLE.values()}[rotation]
-    return replace(options, **{option: "free"})
-
-
-def prestrain_options(options: DriverOptions) -> DriverOptions:
-    """Options for solving a study's shared prestrain: the passive path's angles are not needed
-    for it (it is solved at the reference pose), but the rotations held must be the instants'."""
-    return replace(
-        options,
-        adduction="prescribed" if options.adduction == "passive" else options.adduction,
-        internal_rotation="prescribed" if options.internal_rotation == "passive" else options.internal_rotation,
-    )
-
-
-def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[str, ...] = ("adduction",),
-                     watch: Callable[[KneeRun], None] | None = None,
-                     start: dict | None = None) -> tuple[dict[str, float], int, dict]:  # fmt: skip
-    """The knee's own angles (deg) named in ``free`` ("adduction", "internal") at ``instant``'s
-    flexion and its other angle, the Newton iterations it took and the path's prestrained
-    state: those rotations and the tibia's translations free, the joint loaded only by the
-    ligament prestrain, the axial preload and the quadriceps tone (the passive flexion study's
-    loads), the stabilising springs released. The prestrain is solved with the held angles at
-    zero, so its state is the same for every instant of a knee, its run options and ``free``:
-    ``start`` adopts one solved before instead (on the refined knee it takes 11 minutes)."""
-    o = options
-    held = {0: instant.knee_flexion_deg}  # JCS column (COMPONENTS): angle (deg)
-    for name, field_name in _INSTANT_ANGLE.items():
-        if name not in free:
-            held[COMPONENTS.index(name)] = getattr(instant, field_name)
-    run = _prestrained_path(knee, o, free, watch, start)
-    prestrained = run.snapshot()
-    target = run.loads(axial_N=o.run.preload_N)
-    r = run.layout.rotation_node("tibia")
-    for i, deg in held.items():
-        target.displacement[r, i] = math.radians(deg)
-    largest = max(abs(d) for d in held.values())
-    run.reach_released("passive path: rotate", target, increments=max(1, math.ceil(largest / o.rotation_step_deg)))
-    newton = sum(e.get("newton_iterations", 0) for e in run.log)
-    return {n: float(np.degrees(run.solver.u[r, COMPONENTS.index(n)])) for n in free}, newton, prestrained
-
-
-def passive_path_prestrain(knee: Knee, options: DriverOptions, free: tuple[str, ...],
-                           watch: Callable[[KneeRun], None] | None = None) -> dict:  # fmt: skip
-    """The passive path's prestrained state (``passive_path_deg``'s third result) solved alone,
-    for a study's instants to start their paths from: the same for all of them."""
-    return _prestrained_path(knee, options, free, watch).snapshot()
-
-
-def _prestrained_path(knee: Knee, options: DriverOptions, free: tuple[str, ...],
-                      watch: Callable[[KneeRun], None] | None = None,
-                      start: dict | None = None) -> KneeRun:  # fmt: skip
-    """The passive path's FE knee (flexion held, and the angles not in ``free``), prestrained
-    with its held angles at zero under the preload and quadriceps tone, or put in ``start`` (a
-    ``KneeRun.snapshot``: with its stabilising springs' anchors, so that the rotation that
-    follows starts as it does in place)."""
-    bad = set(free) - set(_INSTANT_ANGLE)
-    if bad or not free:
-        raise ValueError(f"driver: the passive path frees adduction and/or internal rotation, got {free!r}")
-    held = (0, *(COMPONENTS.index(name) for name in _INSTANT_ANGLE if name not in free))
-    run = KneeRun.start(knee, options.run, held_rotations=tuple(sorted(held)))
-    if watch is not None:
-        watch(run)
-    if start is not None:
-        run.restore(start)
-        run.log.append({"step": "passive path: prestrain", "reused": True, "newton_iterations": 0, "seconds": 0.0})
-    else:
-        run.reach_released("passive path: prestrain", run.loads(axial_N=options.run.preload_N), increments=4)
-    return run
-
-
-def checkpoint_passive_path(path, options: DriverOptions) -> dict | None:
-    """The passive path an instant's checkpoint at ``path`` was solved on (``InstantDriver``'s
-    ``passive_path``), or None where there is no checkpoint, it has none, or it took other
-    angles from the knee than ``options`` do (resuming it then fails on its identity)."""
-    from pathlib import Path
-
-    from warpknee.report.checkpoint import read_checkpoint
-
-    if path is None or not Path(path).exists():
-        return None
-    _, info = read_checkpoint(path)
-    identity = info.get("identity", {})
-    if (identity.get("adduction"), identity.get("internal_rotation")) != (options.adduction, options.internal_rotation):
-        return None
-    return info.get("passive_path") or None
-
-
 @dataclass
 class _Iteration:
     """Where the muscle iteration stands: what a checkpoint carries besides the FE state."""
@@ -896,49 +562,3 @@ def solve_instant(knee: Knee, cohort: str | Cohort = "normal", stance: float = 2
 
     result, _, _ = solve_releasing(attempt, options, warm)
     return result
-
-
-ROTATION_WORDS = {"adduction": "adduction", "internal": "internal rotation"}
-
-
-def solve_releasing(attempt: Callable, options: DriverOptions, start: WarmStart | None = None,
-                    notify: Callable[[str], None] | None = None) -> tuple[InstantResult, object, object]:  # fmt: skip
-    """An instant solved in attempts: ``attempt(options, warm, released, restarted)`` makes and
-    solves one (an ``InstantDriver`` and its ``InstantResult``) from ``warm`` (None or
-    ``start``: the instant's own start), ``released`` naming the rotations freed so far and
-    ``restarted`` whether it is solved again from ``start``. Where an attempt stops with a held
-    rotation out of the muscles' reach (``rotation_to_release``), the next goes on from its
-    state with that rotation free; where that start finds no equilibrium, the released
-    instant is solved again from ``start``, once. ``notify`` gets a line for each. Returns the
-    last attempt's result with the stopped ones kept (``InstantResult.after``), the first
-    attempt's driver and the last's."""
-    if options.out_of_reach not in OUT_OF_REACH_CHOICES:  # before hours of work, not after
-        raise ValueError(f"driver: out_of_reach must be one of {', '.join(OUT_OF_REACH_CHOICES)}, "
-                         f"got {options.out_of_reach!r}")  # fmt: skip
-    say = notify or (lambda _: None)
-    stopped: list[dict] = []
-    warm, first = start, None
-    while True:
-        freed = tuple(r["rotation"] for r in stopped if not r.get("restarted"))
-        driver, result = attempt(options, warm, freed, bool(stopped) and stopped[-1].get("restarted", False))
-        first = first or driver
-        rotation = rotation_to_release(result, options, freed)
-        if rotation is None and warm is not start and restart_from_reference(result):
-            # the stopped state (its muscle forces stepped to the closest reach) led the released
-            # knee nowhere (toe-off: 35 deg of internal rotation, then no equilibrium)
-            last = stopped[-1]
-            stopped.append(
-                {**result.stopped_attempt(last["rotation"]), "held_deg": last["held_deg"], "restarted": True}
-            )
-            say(f"from the stopped state: {result.message}; solving it again from the reference state")
-            warm = start
-            continue
-        if rotation is None:
-            return result.after(stopped), first, driver
-        # the angle held has no solution within the muscles' reach: go on from this state with
-        # it free (the stopped attempt's record is kept in the instant's)
-        stopped.append(result.stopped_attempt(rotation))
-        say(f"{ROTATION_WORDS[rotation]} released ({result.out_of_reach} out of the muscles' reach at the "
-            f"cohort's {stopped[-1]['held_deg']:.2f} deg); going on with it free")  # fmt: skip
-        options = released_options(options, rotation)
-        warm = WarmStart.of_run(driver.run, result.muscles_N, f"its state with the {rotation} held")

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .figures import in_tibia_frame
+from warpknee.report.frames import in_tibia_frame
 
 
 def available() -> bool:

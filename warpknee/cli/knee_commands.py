@@ -9,7 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 
 MODELS = ("simplified", "refined")
-# how the knee's adduction and internal rotation are taken (warpknee.driver.ANGLE_CHOICES; kept
+# how the knee's adduction and internal rotation are taken (warpknee.instant.options.ANGLE_CHOICES; kept
 # here so that the parser does not import the FE stack)
 ANGLE_CHOICES = ("prescribed", "passive", "free")
 PRECISIONS = ("mixed", "double")  # warpknee.fe.linear.direct.PRECISIONS
@@ -117,9 +117,9 @@ def add_commands(sub) -> None:
 
 
 def _stance(args: argparse.Namespace) -> int:
-    from warpknee.driver import DriverOptions
     from warpknee.fe.device import init_warp, resolve_device
-    from warpknee.studies.knee_state import KneeRunOptions
+    from warpknee.instant.options import DriverOptions
+    from warpknee.knee.options import KneeRunOptions
     from warpknee.studies.stance import run_stance
 
     init_warp()
@@ -216,13 +216,13 @@ def _dimension(text: str) -> tuple[str, float]:
 def _knee(model: str, dimensions: list[tuple[str, float]] | None = None):
     """The built-in knee at a resolution, with ``dimensions`` (name, value) changed."""
     from warpknee.geometry.knee.dimensions import KneeDimensions
-    from warpknee.knee import Knee
+    from warpknee.knee.model import Knee
 
     return Knee.parametric(model, replace(KneeDimensions(), **dict(dimensions or [])))
 
 
 def _generate(args: argparse.Namespace) -> int:
-    from warpknee.geometry.knee.files import write_mesh
+    from warpknee.knee.inspect import write_mesh
 
     if args.dimension and Path(args.out) == Path("meshes"):
         # meshes/ holds the built-in knee's meshes, which the tests compare with the generator
@@ -236,7 +236,7 @@ def _generate(args: argparse.Namespace) -> int:
 
 def _inspect(args: argparse.Namespace) -> int:
     from warpknee.fe.device import init_warp
-    from warpknee.geometry.knee.files import inspect
+    from warpknee.knee.inspect import inspect
 
     init_warp()
     knee = _knee(args.model, args.dimension)
@@ -290,7 +290,7 @@ def _state_clearance(knee, path: Path) -> dict:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from warpknee.geometry.knee.files import write_mesh
+    from warpknee.knee.inspect import write_mesh
 
     print(write_mesh(_knee(args.model, args.dimension), args.path))
     return 0
@@ -298,9 +298,9 @@ def _export(args: argparse.Namespace) -> int:
 
 def _study(args: argparse.Namespace) -> int:
     from warpknee.fe.device import init_warp, resolve_device
+    from warpknee.knee.options import KneeRunOptions
     from warpknee.studies.compression import run_compression
     from warpknee.studies.flexion import run_flexion
-    from warpknee.studies.knee_state import KneeRunOptions
 
     init_warp()
     out = Path(args.out or f"runs/{args.name}-{args.model}")

@@ -17,7 +17,7 @@ def to_meshio(knee) -> meshio.Mesh:
     cell_sets = {name.replace(" ", "_"): [np.asarray(ids)] for name, ids in m.element_sets.items() if name != "all"}
     point_sets = {name.replace(" ", "_"): np.asarray(ids) for name, ids in m.node_sets.items() if name != "all"}
     part = np.full(m.n_elements, -1, dtype=np.int32)
-    from warpknee.knee import CARTILAGE_PARTS, MENISCI
+    from warpknee.knee.model import CARTILAGE_PARTS, MENISCI
 
     for i, name in enumerate(CARTILAGE_PARTS + MENISCI):
         part[m.element_sets[name]] = i
@@ -59,7 +59,7 @@ def inspect(knee, device: str = "cpu") -> dict:
 
     from warpknee.fe.contact_passes import MortarPass
     from warpknee.fe.contact_surface import ContactSurface
-    from warpknee.knee import CARTILAGE_PARTS, MENISCI
+    from warpknee.knee.model import CARTILAGE_PARTS, MENISCI
 
     m = knee.mesh
     sj = scaled_jacobians(m)
