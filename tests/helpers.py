@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import warp as wp
 from warpknee.kernels import hex8
@@ -10,7 +12,12 @@ from warpknee.fe.linear import make_linear_solver
 from warpknee.fe.newton import NewtonOptions, NewtonSolver
 from warpknee.fe.problem import StaticProblem
 from warpknee.fe.solid import HexSolid, element_parameters, reference_gradients
+from warpknee.geometry.knee.assemble import assemble
+from warpknee.geometry.knee.dimensions import RESOLUTIONS, KneeDimensions, KneeSpec
 from warpknee.geometry.mesh import HexMesh
+from warpknee.knee.model import Knee
+
+ROOT = Path(__file__).resolve().parents[1]  # the project's checkout
 
 
 def make_solver(mesh: HexMesh, material, fixed, device="cpu", mean_dilatation=True, linear="direct",
@@ -45,3 +52,10 @@ def element_local(x_ref, u, model, params, mean_dilatation, device="cpu"):
 UNIT_CUBE = np.array(
     [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=float
 )
+
+
+def reduced_knee(**dimensions: float) -> Knee:
+    """The tests' reduced knee (3 mm elements), with ``dimensions`` (mm, degrees) changed from the defaults."""
+    spec = KneeSpec(RESOLUTIONS["reduced"], KneeDimensions(**dimensions))
+    mesh, info = assemble(spec)
+    return Knee._from_parts("reduced", mesh, info, spec)

@@ -25,7 +25,8 @@ def option_fields(cls: type) -> list[dataclasses.Field]:
 
 def read_options(cls: type, table: Table, base: Any = None) -> Any:
     """``base`` (default: ``cls()``) with the fields ``table`` sets; every key must be a field of
-    ``cls`` and of its type (numbers finite, strings one of the field's ``choices``)."""
+    ``cls`` and of its type (numbers finite and within the field's ``range``, strings one of its
+    ``choices``)."""
     base = cls() if base is None else base
     hints = typing.get_type_hints(cls)
     known = {f.name: f for f in option_fields(cls)}
@@ -35,6 +36,10 @@ def read_options(cls: type, table: Table, base: Any = None) -> Any:
             raise table.error(name, f"unknown key; the keys of [{table.path}] are {', '.join(known)}")
         f = known[name]
         values[name] = _typed(table, name, value, hints[name], f.metadata.get("choices"))
+        if "range" in f.metadata:
+            low, high = f.metadata["range"]
+            if not low <= values[name] <= high:
+                raise table.error(name, f"expected a number in [{low:g}, {high:g}]")
     return dataclasses.replace(base, **values)
 
 

@@ -58,9 +58,7 @@ class NewtonOptions:
     # an increment that has made no progress for ``stall_iterations`` iterations (none of them
     # brought the residual below ``stall_ratio`` times the smallest before them) fails at once
     # and is cut back, instead of running on to ``max_iterations``: a stalled increment
-    # discards its state anyway. On the knee's loaded stance instants the failed increments
-    # sat on a flat residual for 20 or more iterations, each with a Krylov correction of up
-    # to 8 evaluations, half the Newton iterations of the distal-load step; 0: off
+    # discards its state anyway; 0: off
     stall_iterations: int = 0
     stall_ratio: float = 0.9
     # the increments before a step's last converge to this tolerance instead of ``rtol`` (None:

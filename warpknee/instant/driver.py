@@ -33,7 +33,7 @@ from warpknee.instant.result import InstantResult, IterationRecord, instant_stat
 from warpknee.knee.model import Knee
 from warpknee.knee.muscles import QUADRICEPS, FEKneeLeverArms, KneeMuscle, knee_muscles
 from warpknee.knee.run import KneeRun
-from warpknee.knee.transfer import WarmStart, matching_meta
+from warpknee.knee.transfer import StartState, matching_meta
 from warpknee.msk.muscles import muscle_table
 from warpknee.msk.optimize import (
     InfeasibleDemandError,
@@ -42,18 +42,28 @@ from warpknee.msk.optimize import (
 )
 from warpknee.store.state import arrays_state, state_arrays
 
+# a muscle step that load control cannot finish keeps the equilibrium it reached if it got this
+# share of the way (the next iteration goes on from there); below it the step is traversed
+LEAST_STEP_SHARE = 0.25
+# a step to the closest reachable demand counts as progress while it brings the largest
+# unbalanced moment below this share of its smallest value so far
+OUT_OF_REACH_PROGRESS = 0.9
+# a start from another mesh's state leaves the tissues out of equilibrium there: where its first
+# solve, posed at once, fails, the imbalance is added to the loads and shed over this many increments
+START_IMBALANCE_INCREMENTS = 4
+
 
 class InstantDriver:
     """One instant's FE knee, its loads and the muscle iteration."""
 
     def __init__(self, knee: Knee, cohort: Cohort, stance_pct: float, options: DriverOptions,
-                 watch: Callable[[KneeRun], None] | None = None, passive_path: dict | None = None,
+                 on_run: Callable[[KneeRun], None] | None = None, passive_path: dict | None = None,
                  passive_start: dict | None = None) -> None:  # fmt: skip
-        """``watch`` is called with every KneeRun the instant solves, as it is made (the passive
+        """``on_run`` is called with every KneeRun the instant solves, as it is made (the passive
         path's, then the instant's own): to attach progress reports. ``passive_path``: the
         record of a passive path solved before for this instant (``checkpoint_passive_path``),
-        whose angles are taken instead of solving it again (on the refined knee it takes an
-        hour). ``passive_start``: the passive path's prestrained state from another instant of
+        whose angles are taken instead of solving it again (on the refined knee it is
+        costly). ``passive_start``: the passive path's prestrained state from another instant of
         the same knee and options (its ``passive_prestrained``), adopted instead of solving it."""
         self.knee, self.cohort, self.options = knee, cohort, options
         instant = cohort.instant(stance_pct)
@@ -74,7 +84,7 @@ class InstantDriver:
             t0 = time.perf_counter()
             # the path frees the free angles too: they are not held at the cohort's
             angles, newton, self.passive_prestrained = passive_path_deg(
-                knee, instant, options, free + free_angles(options), watch, start=passive_start
+                knee, instant, options, free + free_angles(options), on_run, start=passive_start
             )
             for name in free:
                 self.passive_path[f"gait_{name}_deg"] = getattr(instant, INSTANT_ANGLE_FIELDS[name])
@@ -87,15 +97,15 @@ class InstantDriver:
         self.wrench: DistalWrench = distal_wrench(self.instant, cohort.body_weight_N)
         self.muscles: list[KneeMuscle] = knee_muscles(knee, self.pose)
         self.run = KneeRun.start(knee, options.run, held_rotations=self.held, points=[m.point for m in self.muscles])
-        if watch is not None:
-            watch(self.run)
+        if on_run is not None:
+            on_run(self.run)
         lay = self.run.layout
         self._point_node = {m.name: lay.point_nodes[m.point] for m in self.muscles}
         self._t_tibia, self._r_tibia = lay.translation_node("tibia"), lay.rotation_node("tibia")
         self.angles_rad = np.radians(np.array(self.pose.knee, dtype=float))
         self.forces_N = {m.name: 0.0 for m in self.muscles}
         self.optimizer_fallbacks = 0  # muscle problems SLSQP left to cvxpy/Clarabel
-        self.warm: WarmStart | None = None  # where ``solve`` started from, if not the reference state
+        self.start_state: StartState | None = None  # where ``solve`` started from, if not the reference state
 
     # -- loads ---------------------------------------------------------------------------------
     def loads(self, angles_rad: np.ndarray, distal: float, forces: dict[str, float], preload: float = 0.0):
@@ -117,9 +127,8 @@ class InstantDriver:
         """Reach ``target`` in increments of at most ``force_step_N`` and ``rotation_step_deg``.
         Where load control cannot, the free bodies creep on with re-anchored springs, and the
         springs are then released (``KneeRun.reach_released``), so the tibia and patella are
-        held by the knee alone when the moments are read. A 2 N/mm spring left stretched by
-        the tibia's 5 mm of travel carries 10 N; at 25 % stance it moved the first unbalanced
-        moment by 0.8 N m. Where load control fails past ``least_share`` of the way, that
+        held by the knee alone when the moments are read (a weak spring left stretched by the
+        tibia's travel carries enough to move the unbalanced moments). Where load control fails past ``least_share`` of the way, that
         equilibrium is kept; with ``traverse_first`` the bodies creep from the start
         (``KneeRun.reach_released``, with ``balanced`` its fallback). Returns the solves made and
         the share of the step reached."""
@@ -266,8 +275,8 @@ class InstantDriver:
                 "stance_pct": self.instant.stance_pct, "mode": o.mode, "tolerance_Nm": o.tolerance_Nm,
                 "adduction": o.adduction, "internal_rotation": o.internal_rotation,
                 "dofs": int(self.run.solver.u.size),
-                **({"warm_start": f"{self.warm.model} {self.warm.info['knee_fingerprint']}"}
-                   if self.warm is not None else {})}  # fmt: skip
+                **({"start_state": f"{self.start_state.model} {self.start_state.info['knee_fingerprint']}"}
+                   if self.start_state is not None else {})}  # fmt: skip
 
     def _save(self, path, it: _Iteration, elapsed_s: float) -> None:
         """Write the iteration's state to ``path`` (a checkpoint), if one is asked for."""
@@ -294,7 +303,7 @@ class InstantDriver:
         if path is None or not Path(path).exists():
             return None
         arrays, info = read_checkpoint(path)
-        # both ways: a checkpoint of a warm-started instant is not the plain instant's
+        # both ways: a checkpoint of a start-stateed instant is not the plain instant's
         differ = identity_differences(info["identity"], self._identity())
         if differ:
             raise ValueError(f"{path}: a checkpoint of another computation ({'; '.join(differ)}); "
@@ -311,21 +320,21 @@ class InstantDriver:
             it.note = f"{it.note}; {part}" if it.note else part
         return it, float(info["elapsed_s"])
 
-    def solve(self, progress=None, start: dict | None = None, checkpoint=None,
-              warm: WarmStart | None = None) -> InstantResult:  # fmt: skip
-        """The instant's iteration; ``start``: a prestrained state (``state()`` of another
+    def solve(self, on_iteration: Callable[[IterationRecord], None] | None = None, start: dict | None = None,
+              checkpoint=None, start_state: StartState | None = None) -> InstantResult:  # fmt: skip
+        """The instant's iteration; ``on_iteration`` is called with each iteration's record; ``start``: a prestrained state (``state()`` of another
         instant's driver after its prestrain) to begin from instead of solving it again.
         ``checkpoint``: a file (``.npz``) to which the state is written after the prestrain,
         the rotation, the distal loads and every muscle step; if it exists, the instant goes on
-        from the state it holds, and the result is the uninterrupted one. ``warm``: the final
-        state of this instant solved on another mesh of the knee (``studies.warm_start``): the
+        from the state it holds, and the result is the uninterrupted one. ``start_state``: the final
+        state of this instant solved on another mesh of the knee (``knee.transfer``): the
         prestrain, rotation and distal loads are replaced by one solve from that state, under
         the loads of its muscle forces, and the muscle iteration goes on from there."""
         o = self.options
         self.prestrained = None
-        self.warm = warm
+        self.start_state = start_state
         t0 = time.perf_counter()
-        say = progress or (lambda *_: None)
+        on_iteration = on_iteration or (lambda *_: None)
         zero = np.zeros(3)
         converged, message, out_of_reach = False, "", ""
         it = _Iteration(history=[], all_forces={}, relaxation=o.relaxation)
@@ -334,7 +343,7 @@ class InstantDriver:
             if resumed is not None:
                 it, elapsed = resumed
                 t0 -= elapsed
-            phases = self._loading_phases(start) if warm is None else [self._warm_phase(warm)]
+            phases = self._loading_phases(start) if start_state is None else [self._warm_phase(start_state)]
             for k, phase in enumerate(phases):
                 if k < it.loaded:
                     continue
@@ -352,7 +361,7 @@ class InstantDriver:
                 history.append(IterationRecord(k, mu.tolist(), _groups(it.all_forces), newton,
                                                time.perf_counter() - t0, it.note))  # fmt: skip
                 note = ""
-                say(history[-1])
+                on_iteration(history[-1])
                 if np.max(np.abs(mu)) < o.tolerance_Nm:
                     converged, message = True, f"converged in {k} muscle iterations"
                     break
@@ -368,7 +377,7 @@ class InstantDriver:
                 if short is not None:
                     # the linearised demand is out of reach: step to the closest the muscles
                     # come; the iteration converges only where the knee then balances
-                    if _iterations_without_progress(history, o.out_of_reach_progress) >= o.out_of_reach_patience:
+                    if _iterations_without_progress(history, OUT_OF_REACH_PROGRESS) >= o.out_of_reach_patience:
                         raise short
                     part = f"out of reach, stepped to the closest demand: {short}"
                     note = f"{note}; {part}" if note else part
@@ -382,7 +391,7 @@ class InstantDriver:
                 new = {m.name: step.get(m.name, 0.0) for m in self.muscles}
                 change = max(abs(new[n] - self.forces_N[n]) for n in new)
                 _, share = self._solve(f"muscles {k + 1}", self.loads(self.angles_rad, 1.0, new), change,
-                                       least_share=o.least_step_share)  # fmt: skip
+                                       least_share=LEAST_STEP_SHARE)  # fmt: skip
                 if share < 1.0:
                     # loads are linear in the forces: the equilibrium reached holds this blend
                     step = {n: all_forces.get(n, 0.0) + share * (step[n] - all_forces.get(n, 0.0)) for n in names}
@@ -410,34 +419,29 @@ class InstantDriver:
                              history, muscles, state, wrench, list(self.run.log), wall, tuple(angles),
                              self.passive_path, out_of_reach)  # fmt: skip
 
-    def _warm_phase(self, warm: WarmStart) -> Callable[[], dict[str, float]]:
-        """The loading phase of an instant started from ``warm``: its state carried onto this
-        knee (``WarmStart.state_on``), and the loads of its muscle forces solved from it, the
+    def _warm_phase(self, start_state: StartState) -> Callable[[], dict[str, float]]:
+        """The loading phase of an instant started from ``start_state``: its state carried onto
+        this knee (``StartState.state_on``), and the loads of its muscle forces solved from it, the
         bodies creeping from there to this knee's equilibrium on re-anchored springs
         (``_solve`` with ``traverse_first``): the first pass lets the deformation settle onto
         this mesh with the bodies held near their carried-over pose; where it fails, the
-        tissues' imbalance is shed over ``warm_release_increments`` increments
-        (``KneeRun.balancing_loads``). Started with the weak springs alone, Newton sat on the
-        tibia's rotation on the refined knee (30 iterations, 872 and 1,009 s, at 75 % and 25 %
-        of stance from the simplified knee's states) before the traverse took over. Returns
-        every muscle's force."""
+        tissues' imbalance is shed over ``START_IMBALANCE_INCREMENTS`` increments
+        (``KneeRun.balancing_loads``). With the weak springs alone Newton sits on the tibia's soft
+        rotation for all its iterations, hence the traverse. Returns every muscle's force."""
 
         def phase() -> dict[str, float]:
-            forces = warm.muscles_N
+            forces = start_state.muscles_N
             self.forces_N = {m.name: float(forces.get(m.name, 0.0)) for m in self.muscles}
             target = self.loads(self.angles_rad, 1.0, self.forces_N)
-            balanced = warm.carry_onto(self.run, target, "warm start", self.options.warm_release_increments)
-            self._solve("warm start", target, 0.0, traverse_first=True, balanced=balanced)
+            balanced = start_state.impose_on(self.run, target, "start state", START_IMBALANCE_INCREMENTS)
+            self._solve("start state", target, 0.0, traverse_first=True, balanced=balanced)
             return {k: float(v) for k, v in forces.items()}
 
         return phase
 
     def prestrain_state(self) -> dict | None:
         """Solve the ligament prestrain alone (METHOD 6 step 1) and return the state, for
-        instants of the same knee to start from (``solve(start=...)``); None where the options
-        rotate first (each instant then prestrains at its own pose)."""
-        if self.options.rotate_first:
-            return None
+        instants of the same knee to start from (``solve(start=...)``)."""
         self._loading_phases(None)[0]()
         return self.prestrained
 
@@ -448,17 +452,6 @@ class InstantDriver:
         zero = np.zeros(3)
         preload = o.run.preload_N
         deg = float(np.degrees(np.abs(self.angles_rad[list(self.held)])).max())
-
-        def rotate_unloaded() -> None:
-            # the joint unloaded, the tibia follows its prescribed angles freely; then the
-            # ligament prestrain and the preload close the joint at the instant's pose
-            rot = self.loads(self.angles_rad, 0.0, {}, 0.0)
-            rot.force[:] = 0.0
-            rot.prestrain = 0.0
-            self._solve("rotate", rot, 0.0, deg)
-
-        def prestrain_rotated() -> None:
-            self._solve("prestrain", self.loads(self.angles_rad, 0.0, {}, preload), 0.0, at_least=4)
 
         def prestrain() -> None:
             if start is not None:
@@ -474,8 +467,6 @@ class InstantDriver:
             f = float(np.linalg.norm(self.wrench.force_N))
             self._solve("distal loads", self.loads(self.angles_rad, 1.0, {}), f + preload)
 
-        if o.rotate_first:
-            return [rotate_unloaded, prestrain_rotated, distal_loads]
         return [prestrain, rotate, distal_loads]
 
 
@@ -545,20 +536,21 @@ def _groups(forces: dict[str, float]) -> dict[str, float]:
 
 
 def solve_instant(knee: Knee, cohort: str | Cohort = "normal", stance: float = 25.0, mode: str = "global",
-                  options: DriverOptions | None = None, progress=None, start_from=None) -> InstantResult:  # fmt: skip
+                  options: DriverOptions | None = None, on_iteration=None, start_from=None) -> InstantResult:  # fmt: skip
     """Muscle forces and the knee's passive response at one instant (METHOD section 6).
+    ``on_iteration``: called with each muscle iteration's ``IterationRecord``.
     ``start_from``: a final state a stance run kept of this instant on another mesh of the knee
-    (``instants/stance_PPP.state.npz``, ``studies.warm_start``), to start from. A held rotation
+    (``instants/stance_PPP.state.npz``, ``knee.transfer``), to start from. A held rotation
     out of the muscles' reach is released as ``options.out_of_reach`` says (``solve_releasing``)."""
     cohort = load_cohort(cohort) if not isinstance(cohort, Cohort) else cohort
     options = replace(options or DriverOptions(), mode=mode)
-    warm = None
+    start_state = None
     if start_from is not None:
-        warm = WarmStart.read(start_from, matching_meta(cohort.name, options), float(stance), knee=knee)
+        start_state = StartState.read(start_from, matching_meta(cohort.name, options), float(stance), knee=knee)
 
-    def attempt(o: DriverOptions, start: WarmStart | None, *_) -> tuple[InstantDriver, InstantResult]:
+    def attempt(o: DriverOptions, start: StartState | None, *_) -> tuple[InstantDriver, InstantResult]:
         driver = InstantDriver(knee, cohort, float(stance), o)
-        return driver, driver.solve(progress, warm=start)
+        return driver, driver.solve(on_iteration, start_state=start)
 
-    result, _, _ = solve_releasing(attempt, options, warm)
+    result, _, _ = solve_releasing(attempt, options, start_state)
     return result

@@ -13,7 +13,7 @@ from warpknee.knee.run import KneeRun
 
 
 def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[str, ...] = ("adduction",),
-                     watch: Callable[[KneeRun], None] | None = None,
+                     on_run: Callable[[KneeRun], None] | None = None,
                      start: dict | None = None) -> tuple[dict[str, float], int, dict]:  # fmt: skip
     """The knee's own angles (deg) named in ``free`` ("adduction", "internal") at ``instant``'s
     flexion and its other angle, the Newton iterations it took and the path's prestrained
@@ -27,7 +27,7 @@ def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[st
     for name, field_name in INSTANT_ANGLE_FIELDS.items():
         if name not in free:
             held[COMPONENTS.index(name)] = getattr(instant, field_name)
-    run = _prestrained_path(knee, o, free, watch, start)
+    run = _prestrained_path(knee, o, free, on_run, start)
     prestrained = run.snapshot()
     target = run.loads(axial_N=o.run.preload_N)
     r = run.layout.rotation_node("tibia")
@@ -40,14 +40,14 @@ def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[st
 
 
 def passive_path_prestrain(knee: Knee, options: DriverOptions, free: tuple[str, ...],
-                           watch: Callable[[KneeRun], None] | None = None) -> dict:  # fmt: skip
+                           on_run: Callable[[KneeRun], None] | None = None) -> dict:  # fmt: skip
     """The passive path's prestrained state (``passive_path_deg``'s third result) solved alone,
     for a study's instants to start their paths from: the same for all of them."""
-    return _prestrained_path(knee, options, free, watch).snapshot()
+    return _prestrained_path(knee, options, free, on_run).snapshot()
 
 
 def _prestrained_path(knee: Knee, options: DriverOptions, free: tuple[str, ...],
-                      watch: Callable[[KneeRun], None] | None = None,
+                      on_run: Callable[[KneeRun], None] | None = None,
                       start: dict | None = None) -> KneeRun:  # fmt: skip
     """The passive path's FE knee (flexion held, and the angles not in ``free``), prestrained
     with its held angles at zero under the preload and quadriceps tone, or put in ``start`` (a
@@ -58,8 +58,8 @@ def _prestrained_path(knee: Knee, options: DriverOptions, free: tuple[str, ...],
         raise ValueError(f"driver: the passive path frees adduction and/or internal rotation, got {free!r}")
     held = (0, *(COMPONENTS.index(name) for name in INSTANT_ANGLE_FIELDS if name not in free))
     run = KneeRun.start(knee, options.run, held_rotations=tuple(sorted(held)))
-    if watch is not None:
-        watch(run)
+    if on_run is not None:
+        on_run(run)
     if start is not None:
         run.restore(start)
         run.log.append({"step": "passive path: prestrain", "reused": True, "newton_iterations": 0, "seconds": 0.0})

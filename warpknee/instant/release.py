@@ -6,7 +6,7 @@ from collections.abc import Callable
 
 from warpknee.instant.options import OUT_OF_REACH_CHOICES, RELEASABLE, DriverOptions, released_options
 from warpknee.instant.result import InstantResult
-from warpknee.knee.transfer import WarmStart
+from warpknee.knee.transfer import StartState
 
 
 def rotation_to_release(result: InstantResult, options: DriverOptions, released: tuple[str, ...] = ()) -> str | None:
@@ -37,10 +37,10 @@ def restart_from_reference(result: InstantResult) -> bool:
 ROTATION_WORDS = {"adduction": "adduction", "internal": "internal rotation"}
 
 
-def solve_releasing(attempt: Callable, options: DriverOptions, start: WarmStart | None = None,
-                    notify: Callable[[str], None] | None = None) -> tuple[InstantResult, object, object]:  # fmt: skip
-    """An instant solved in attempts: ``attempt(options, warm, released, restarted)`` makes and
-    solves one (an ``InstantDriver`` and its ``InstantResult``) from ``warm`` (None or
+def solve_releasing(attempt: Callable, options: DriverOptions, start: StartState | None = None,
+                    progress: Callable[[str], None] | None = None) -> tuple[InstantResult, object, object]:  # fmt: skip
+    """An instant solved in attempts: ``attempt(options, start_state, released, restarted)`` makes and
+    solves one (an ``InstantDriver`` and its ``InstantResult``) from ``start_state`` (None or
     ``start``: the instant's own start), ``released`` naming the rotations freed so far and
     ``restarted`` whether it is solved again from ``start``. Where an attempt stops with a held
     rotation out of the muscles' reach (``rotation_to_release``), the next goes on from its
@@ -51,30 +51,30 @@ def solve_releasing(attempt: Callable, options: DriverOptions, start: WarmStart 
     if options.out_of_reach not in OUT_OF_REACH_CHOICES:  # before hours of work, not after
         raise ValueError(f"driver: out_of_reach must be one of {', '.join(OUT_OF_REACH_CHOICES)}, "
                          f"got {options.out_of_reach!r}")  # fmt: skip
-    say = notify or (lambda _: None)
+    progress = progress or (lambda _: None)
     stopped: list[dict] = []
-    warm, first = start, None
+    start_state, first = start, None
     while True:
         freed = tuple(r["rotation"] for r in stopped if not r.get("restarted"))
-        driver, result = attempt(options, warm, freed, bool(stopped) and stopped[-1].get("restarted", False))
+        driver, result = attempt(options, start_state, freed, bool(stopped) and stopped[-1].get("restarted", False))
         first = first or driver
         rotation = rotation_to_release(result, options, freed)
-        if rotation is None and warm is not start and restart_from_reference(result):
-            # the stopped state (its muscle forces stepped to the closest reach) led the released
-            # knee nowhere (toe-off: 35 deg of internal rotation, then no equilibrium)
+        if rotation is None and start_state is not start and restart_from_reference(result):
+            # the stopped state (its muscle forces stepped to the closest reach) can lead the
+            # released knee far from any equilibrium; the reference state is a better start
             last = stopped[-1]
             stopped.append(
                 {**result.stopped_attempt(last["rotation"]), "held_deg": last["held_deg"], "restarted": True}
             )
-            say(f"from the stopped state: {result.message}; solving it again from the reference state")
-            warm = start
+            progress(f"from the stopped state: {result.message}; solving it again from the reference state")
+            start_state = start
             continue
         if rotation is None:
             return result.after(stopped), first, driver
         # the angle held has no solution within the muscles' reach: go on from this state with
         # it free (the stopped attempt's record is kept in the instant's)
         stopped.append(result.stopped_attempt(rotation))
-        say(f"{ROTATION_WORDS[rotation]} released ({result.out_of_reach} out of the muscles' reach at the "
+        progress(f"{ROTATION_WORDS[rotation]} released ({result.out_of_reach} out of the muscles' reach at the "
             f"cohort's {stopped[-1]['held_deg']:.2f} deg); going on with it free")  # fmt: skip
         options = released_options(options, rotation)
-        warm = WarmStart.of_run(driver.run, result.muscles_N, f"its state with the {rotation} held")
+        start_state = StartState.of_run(driver.run, result.muscles_N, f"its state with the {rotation} held")

@@ -1,4 +1,5 @@
-"""Continuation of a knee solve (METHOD 6): load control, kept shares, traverses with re-anchored springs, settling and tightening."""
+"""How a knee solve reaches a load it cannot take in one load-controlled step (METHOD section 6):
+kept shares, traverses with re-anchored springs, settling and tightening. Forces N, moments N mm."""
 
 from __future__ import annotations
 
@@ -8,20 +9,35 @@ import numpy as np
 
 from warpknee.fe.newton import STEP_FAILURES, ConvergenceError
 
+# the stabilising springs count as released once they carry less than these (N, N mm): a
+# hundredth of a ligament's prestrain force, far below what moves a result
+SETTLE_FORCE_N = 0.2
+SETTLE_MOMENT_NMM = 20.0
+SETTLE_PASSES = 3  # re-anchor and solve again at most this often before a traverse takes over
+# tightening a settled level near a limit point can push the bodies onto the springs again;
+# release and tighten again this many rounds at most
+RELEASE_ROUNDS = 3
+# a traverse's springs at its start (N/mm, N mm/rad): stiff enough to hold the joint through a
+# snap-through, soft enough to let it creep on; it gives up after TRAVERSE_PASSES re-anchorings
+TRAVERSE_STIFFNESS = (50.0, 5.0e4)
+TRAVERSE_PASSES = 60
+TRAVERSE_AFTER_CUTBACKS = 3  # cutbacks of load control before a level is traversed instead
+# the passive studies tighten each level to these (relative, and N): cheap from a converged
+# state, and what the tibia's equilibrium to 1e-6 of the load needs
+FINAL_RTOL = 1e-6
+FINAL_ATOL = 1e-6
+
 
 class Continuation:
-    """How a knee solve reaches a load it cannot take in one load-controlled step: kept shares, traverses with re-anchored springs, settling and tightening; methods of ``KneeRun``."""
+    """The continuation strategies of ``KneeRun``, which mixes them in."""
 
     def solve_level(self, name: str, target, increments: int = 1, least_share: float = 1.0) -> tuple[int, float]:
         """Solve one level of a passive study; if load control fails (a limit point), traverse
         it with re-anchored springs (``traverse``). Where load control fails after converging
         at least ``least_share`` of the way (a load factor), that equilibrium is kept instead
         of traversing. Returns the solves logged and the share of the level reached."""
-        o, newton = self.options, self.solver.options
-        if o.traverse_passes <= 0 and least_share >= 1.0:
-            self.solve(name, target, increments)
-            return 1, 1.0
-        cutbacks, newton.max_cutbacks = newton.max_cutbacks, min(newton.max_cutbacks, o.traverse_after_cutbacks)
+        newton = self.solver.options
+        cutbacks, newton.max_cutbacks = newton.max_cutbacks, min(newton.max_cutbacks, TRAVERSE_AFTER_CUTBACKS)
         try:
             self.solve(name, target, increments)
             return 1, 1.0
@@ -31,8 +47,6 @@ class Continuation:
                 self.log[-1]["reached"] = self.solver.reached
                 self._tell(f"{failure}; the equilibrium at {self.solver.reached:.0%} of the way is kept")
                 return 1, self.solver.reached
-            if o.traverse_passes <= 0:
-                raise
         finally:
             newton.max_cutbacks = cutbacks
         self._tell(f"{failure}; traversing it with re-anchored springs")
@@ -61,7 +75,7 @@ class Continuation:
         if share < 1.0:
             target = self.solver.loads.copy()
         passes = self.settle(name, target)
-        if not self.springs_released() and self.options.traverse_passes > 0:
+        if not self.springs_released():
             solves += self.traverse(name, target, 1, "settling left the springs loaded")
             passes += self.settle(name, target)
         return solves, passes, share
@@ -74,7 +88,7 @@ class Continuation:
         limit point of the joint, the equilibrium at the study tolerance can lie far from the
         exact one: a residual r leaves a body r/k from it, and the stiffness k falls towards zero
         there. Tightening then moves the bodies on, onto the springs again; they are released
-        again and the level tightened again, up to ``release_rounds`` rounds. Returns the solves
+        again and the level tightened again, up to ``RELEASE_ROUNDS`` rounds. Returns the solves
         logged (tightening included), the settle passes and whether the last tightening reached
         the final tolerance."""
         solves, passes, _ = self.reach_released(name, target, increments, traverse_first=traverse_first,
@@ -85,7 +99,7 @@ class Continuation:
             # to where the residual leaves them r/k away, and the tightening move them on
             with self._final_tolerance():
                 passes += self.settle(name, target)
-        while not self.springs_released() and rounds < self.options.release_rounds:
+        while not self.springs_released() and rounds < RELEASE_ROUNDS:
             more, more_passes, _ = self.reach_released(name, target)
             solves, passes = solves + more, passes + more_passes
             tight, rounds = self.tighten(name, target), rounds + 1
@@ -93,10 +107,10 @@ class Continuation:
 
     @contextmanager
     def _final_tolerance(self):
-        """Newton at the options' ``final_rtol`` and ``final_atol`` inside the block."""
+        """Newton at ``FINAL_RTOL`` and ``FINAL_ATOL`` inside the block."""
         newton = self.solver.options
         saved = newton.rtol, newton.atol
-        newton.rtol, newton.atol = self.options.final_rtol, self.options.final_atol
+        newton.rtol, newton.atol = FINAL_RTOL, FINAL_ATOL
         try:
             yield
         finally:
@@ -105,7 +119,7 @@ class Continuation:
     def traverse(self, name: str, target, increments: int, failure: str = "", balanced: tuple | None = None,
                  give_up_first: bool = False) -> int:  # fmt: skip
         """Reach ``target`` from the last equilibrium through a snap-through, quasi-statically.
-        The springs of the free bodies are anchored at the state with ``traverse_stiffness``, so
+        The springs of the free bodies are anchored at the state with ``TRAVERSE_STIFFNESS``, so
         the stiffened problem has a nearby equilibrium; after each solve they are re-anchored and
         the bodies creep on towards where the knee alone is in equilibrium, which they have
         reached when the springs carry under the settle thresholds. A solve that fails (the
@@ -114,35 +128,34 @@ class Continuation:
         halves them (it crept too slowly). The energy the springs held before each re-anchoring,
         which the traverse takes out of the system, is logged as ``dissipated_Nmm``. The springs
         then get their nominal stiffness back, still carrying the small loads left. Raises
-        ConvergenceError after ``traverse_passes`` passes or at 1000 times the start stiffness.
+        ConvergenceError after ``TRAVERSE_PASSES`` passes or at 1000 times the start stiffness.
         ``balanced``: (loads, increments), loads under which the starting state is balanced
         (``balancing_loads``): where the first pass fails, the passes go on from them instead,
         ramped to ``target`` over that many increments, the springs as they were; a pass posed
         at ``target`` at once has nothing to ramp and could only be retried whole. With
         ``give_up_first``, a failed first pass raises at once instead (the caller has another way
         to the target). Returns the solves logged (``stabilised`` set on each)."""
-        o, prob = self.options, self.layout.problem
+        prob = self.layout.problem
         nominal = prob.spring_stiffness()
         n = len(prob.body_springs)
         # only springs that act are used (a held angle has none): a spring on a prescribed dof
         # would add to the reactions the driver reads
-        start = np.where(nominal > 0, np.maximum(nominal, np.repeat(o.traverse_stiffness, n)), 0.0)
+        start = np.where(nominal > 0, np.maximum(nominal, np.repeat(TRAVERSE_STIFFNESS, n)), 0.0)
         floor = 0.1 * np.max(nominal / np.where(start > 0, start, np.inf))
 
         def unbalanced() -> float:
             """The springs' largest load as a multiple of the settle thresholds."""
-            return max(max(np.linalg.norm(f) / o.settle_force_N, np.linalg.norm(m) / o.settle_moment_Nmm)
+            return max(max(np.linalg.norm(f) / SETTLE_FORCE_N, np.linalg.norm(m) / SETTLE_MOMENT_NMM)
                        for f, m in prob.spring_loads(self.solver.u).values())  # fmt: skip
 
         scale, solves, reached, last = 1.0, 0, False, np.inf
         newton = self.solver.options
         # the passes are a path: their contact multipliers stay as they are, and the gaps are
-        # closed once, at the state the traverse reaches (``close_gaps``). On the refined knee
-        # at 75 % stance a pass spent 2 to 5 Newton iterations and then 300 s or more in an
-        # augmentation round, pass after pass
+        # closed once, at the state the traverse reaches (``close_gaps``): augmenting every pass
+        # costs far more than the pass itself
         augment, newton.augment = newton.augment, False
         try:
-            for _ in range(o.traverse_passes):
+            for _ in range(TRAVERSE_PASSES):
                 dissipated = prob.spring_energy(self.solver.u)
                 prob.set_springs(scale * start, self.solver.u)
                 prob.anchor_springs(self.solver.u)
@@ -172,7 +185,7 @@ class Continuation:
                     scale = max(0.5 * scale, floor)
                 last = now
             else:
-                raise ConvergenceError(f"the springs still carry load after {o.traverse_passes} re-anchoring passes")
+                raise ConvergenceError(f"the springs still carry load after {TRAVERSE_PASSES} re-anchoring passes")
         except STEP_FAILURES as exc:
             raise ConvergenceError(f"{failure}; then traversed with re-anchored springs: {exc}") from None
         finally:
@@ -196,19 +209,19 @@ class Continuation:
     def settle(self, name: str, target) -> int:
         """Release the stabilising springs from a converged level: re-anchor them at the state,
         soften them tenfold and solve ``target`` again, until the loads they carry fall below the
-        options' thresholds (or after ``settle_passes`` passes). A body that only the springs
+        thresholds ``SETTLE_FORCE_N`` and ``SETTLE_MOMENT_NMM`` (or after ``SETTLE_PASSES`` passes). A body that only the springs
         held along some direction (a patella sliding down its trochlea) then moves on to where
         the knee itself holds it. The springs get their stiffness back for the next step, still
         carrying the small loads of the last pass, which are reported. A pass that fails leaves the
         state of the one before; it fails at its first failed increment, since its loads are the
         state's own (``NewtonSolver.run_step`` cuts back nothing then), and the level goes on with
         ``traverse``. Returns the solves made (each logged)."""
-        o, prob = self.options, self.layout.problem
+        prob = self.layout.problem
         stiffness = prob.spring_stiffness()
         small = self.springs_released
         passes = 0
         try:
-            while passes < o.settle_passes and not small():
+            while passes < SETTLE_PASSES and not small():
                 before = prob.spring_state()
                 prob.anchor_springs(self.solver.u)
                 prob.scale_springs(0.1)
@@ -244,13 +257,12 @@ class Continuation:
     def springs_released(self) -> bool:
         """Whether the stabilising springs carry under the settle thresholds: the knee alone
         holds the bodies."""
-        o = self.options
-        return all(np.linalg.norm(f) <= o.settle_force_N and np.linalg.norm(m) <= o.settle_moment_Nmm
+        return all(np.linalg.norm(f) <= SETTLE_FORCE_N and np.linalg.norm(m) <= SETTLE_MOMENT_NMM
                    for f, m in self.layout.problem.spring_loads(self.solver.u).values())  # fmt: skip
 
     def tighten(self, name: str, target) -> bool:
-        """Solve ``target`` again from the converged state to the options' ``final_rtol`` and
-        ``final_atol``. If Newton stalls before, the state converged to the study tolerance is
+        """Solve ``target`` again from the converged state to ``FINAL_RTOL`` and
+        ``FINAL_ATOL``. If Newton stalls before, the state converged to the study tolerance is
         kept. Returns whether the tighter tolerance was reached (the solve is logged either way)."""
         # the loads do not change: NewtonSolver.run_step cuts nothing back, which would only
         # repeat the stall

@@ -73,9 +73,8 @@ def inspect(knee, device: str = "cpu") -> dict:
             h = layer_thicknesses(m, *layers)
             total = h.sum(axis=0)
             entry["thickness_mm"] = {"mean": float(total.mean()), "min": float(total.min()), "max": float(total.max())}
-            # the thinnest element layer shows a part squeezed to a sheet: the refined medial
-            # meniscus under the femur's anterior condyle, 0.3 mm in five layers, is where
-            # Newton stalled in the compression past 1,900 N (docs/knee.md)
+            # the thinnest element layer shows a part squeezed to a sheet, where elements
+            # invert and Newton stalls under load
             entry["thinnest_layer_mm"] = float(h.min())
             entry["layer_fractions"] = [float(v) for v in (h / total).mean(axis=1)]
         parts[name] = entry

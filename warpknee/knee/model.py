@@ -151,7 +151,7 @@ class Knee:
             # a trochlea that runs down onto the condyles hands the patella over to them in
             # deep flexion (the patella then bears on the condyles' anterior surfaces), and
             # where it overlaps the condyles it comes within the menisci's reach: with the
-            # tibia far forward (compression past 1,500 N) their anterior horns meet it
+            # tibia far forward their anterior horns meet it
             for side in ("medial", "lateral"):
                 contacts.append(ContactSpec(f"pc_{side}", "patellar cartilage articular",
                                             f"femoral cartilage {side} articular", e_cart))  # fmt: skip

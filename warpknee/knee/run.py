@@ -30,7 +30,7 @@ class KneeRun(Continuation, KneeMeasures):
     log: list[dict] = field(default_factory=list)
     held_rotations: tuple[int, ...] = (0,)
     # told, in words, when a solve takes another way (load control failed: kept or traversed)
-    notify: Callable[[str], None] | None = None
+    progress: Callable[[str], None] | None = None
     # told of every FE solve as it is logged (its log entry): long runs' progress
     on_solve: Callable[[dict], None] | None = None
 
@@ -45,7 +45,7 @@ class KneeRun(Continuation, KneeMeasures):
         # only the free angles of the tibia need the weak stabilising spring
         stab = {"tibia": options.stabilization if free_angles else (options.stabilization[0], 0.0),
                 "patella": options.stabilization}  # fmt: skip
-        contact = ContactOptions(gap_tolerance=options.gap_tolerance, smoothing=options.contact_smoothing,
+        contact = ContactOptions(gap_tolerance=options.gap_tolerance,
                                  merge_boundary=options.merge_boundary,
                                  overlap_tangent=options.overlap_tangent)  # fmt: skip
         layout = knee.build(options.device, body_fixed={"tibia": held}, contact=contact, points=points,
@@ -61,7 +61,7 @@ class KneeRun(Continuation, KneeMeasures):
                 krylov_vectors=options.krylov_vectors,
                 stall_iterations=options.stall_iterations,
                 augment_each_increment=options.augment_each_increment,
-                path_rtol=options.path_rtol,
+                path_rtol=options.path_rtol or None,
             ),
         )
         solver.loads.prestrain = 0.0
@@ -101,8 +101,8 @@ class KneeRun(Continuation, KneeMeasures):
             self.on_solve(self.log[-1])
 
     def _tell(self, text: str) -> None:
-        if self.notify is not None:
-            self.notify(text)
+        if self.progress is not None:
+            self.progress(text)
 
     def state(self) -> dict:
         """The solver's converged state (copies): displacements, loads and contact multipliers."""

@@ -12,7 +12,7 @@ iteration goes on from a small imbalance: at 75 % of stance 0.707 N m after 1,43
 carried-over state is also shown not to settle). The equilibrium found is the knee's own (the
 solve is the same, only its start differs); a knee with several equilibria under one load
 could be led to another one than its own path reaches, which the instant's record lets one
-check (its first step, ``warm start``, names where it started).
+check (its first step, ``start state``, names where it started).
 
 The passive studies keep the same state after every level (``level_state_file``), and
 ``warpknee study --start-from DIR`` starts each level of a refined study from the simplified
@@ -34,7 +34,7 @@ from warpknee.store.checkpoint import read_checkpoint, write_checkpoint
 # what an instant's start must share with the instant it starts (the meta of the stance study)
 MATCHING = ("cohort", "mode", "tolerance_Nm", "adduction", "internal_rotation")
 # what a passive study's level must share with the level it starts (the meta of the study);
-# the knee's dimensions are compared in full (``WarmStart.check_knee``), not the study's record
+# the knee's dimensions are compared in full (``StartState.check_knee``), not the study's record
 # of those that differ from the defaults, which means another knee once a default changes
 LEVEL_MATCHING = ("study", "preload_N", "quadriceps_tone_N", "axial_N")
 
@@ -104,7 +104,7 @@ def _state_arrays(run, info: dict) -> tuple[dict[str, np.ndarray], dict]:
 
 
 @dataclass
-class WarmStart:
+class StartState:
     """A finished instant's state (``write_final_state``), read to start an instant from."""
 
     path: Path
@@ -113,7 +113,7 @@ class WarmStart:
 
     @classmethod
     def read(cls, path: str | Path, meta: dict, at: float, at_key: str = "stance_pct",
-             matching: tuple[str, ...] = MATCHING, knee=None, other_dimensions: bool = False) -> WarmStart:  # fmt: skip
+             matching: tuple[str, ...] = MATCHING, knee=None, other_dimensions: bool = False) -> StartState:  # fmt: skip
         """The state at ``path``; an error names the file and what differs where it was solved
         for another computation than ``meta`` says (its ``matching`` keys: for an instant the
         cohort, mode, tolerance and angle options), or at another instant or level (``at``, kept
@@ -169,7 +169,7 @@ class WarmStart:
         return ""
 
     @classmethod
-    def of_run(cls, run, muscles_N: dict[str, float], label: str) -> WarmStart:
+    def of_run(cls, run, muscles_N: dict[str, float], label: str) -> StartState:
         """``run``'s current state, kept in memory as ``write_final_state`` keeps it on disk
         (``label`` names it where a ``path`` would): to go on from it with other options."""
         arrays, info = _state_arrays(run, {"muscles_N": {k: float(v) for k, v in muscles_N.items()}})
@@ -249,7 +249,7 @@ class WarmStart:
                   "largest_outside_natural": outside, "nodes_not_located": not_located}  # fmt: skip
         return {"u": u, "loads": loads.copy(), "multipliers": multipliers}, record
 
-    def change_on(self, run, since: WarmStart, loads) -> tuple[dict, dict]:
+    def change_on(self, run, since: StartState, loads) -> tuple[dict, dict]:
         """``run``'s current state plus this state's change since ``since`` (the same study's
         state at the level before), both carried onto ``run``'s mesh (``state_on``), under
         ``loads``: the finer mesh keeps its own solution of the level before, its contact where
@@ -265,8 +265,8 @@ class WarmStart:
         record["change_since"] = str(since.path)
         return {"u": u, "loads": loads.copy(), "multipliers": multipliers}, record
 
-    def carry_onto(self, run, target, step: str, release_increments: int,
-                   since: WarmStart | None = None) -> tuple | None:  # fmt: skip
+    def impose_on(self, run, target, step: str, release_increments: int,
+                   since: StartState | None = None) -> tuple | None:  # fmt: skip
         """Put this state onto ``run`` (a ``KneeRun``) under ``target`` (``state_on``; with
         ``since``, ``run``'s state plus the change from it, ``change_on``) and log the transfer
         as the solve ``step`` (no Newton iterations; its record, with the tissues' imbalance on

@@ -42,10 +42,11 @@ class OptimizationOptions:
     """Study options: per-muscle PCSA factors, ankle moment arms (m, or a muscle name to copy),
     passive forces Fp (N), and extra knee moments (N m, JCS) added to the demand."""
 
-    pcsa_scale: dict[str, float] = field(default_factory=dict)
+    pcsa_scale: dict[str, float] = field(default_factory=dict)  # muscle -> factor on its PCSA
+    # muscle -> its ankle lever arm (m), or the name of the muscle whose arm it takes
     ankle_lever_arm: dict[str, float | str] = field(default_factory=dict)
-    passive_N: dict[str, float] = field(default_factory=dict)
-    knee_extra_demand_Nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    passive_N: dict[str, float] = field(default_factory=dict)  # muscle -> passive force Fp (N), its lower bound
+    knee_extra_demand_Nm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # added to the knee's JCS moments
 
 
 @dataclass

@@ -5,10 +5,12 @@ translations free, the patella free, ligaments prestrained first."""
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from warpknee.deck.options_table import options_as_toml_values
 from warpknee.knee.model import Knee
 from warpknee.knee.options import KneeRunOptions
 from warpknee.knee.run import KneeRun
@@ -16,14 +18,24 @@ from warpknee.report.figures import curves, plateau_pressure_map
 from warpknee.report.progress import live_progress, verbose_progress
 from warpknee.report.tables import write_levels_csv
 from warpknee.store.atomic import write_json_atomic
-from warpknee.studies.levels import Level, elapsed_s, progress_line, sweep
+from warpknee.studies.levels import Level, elapsed_s, knee_run_record, progress_line, sweep
+
+
+@dataclass
+class CompressionPlan:
+    """The load levels of ``warpknee study compression`` (``[compression]`` of a configuration)."""
+
+    max_force_N: float = 2000.0  # the largest axial load
+    levels: int = 8  # load levels, evenly spaced up to max_force_N
+    increment_N: float = 100.0  # largest load increment within a level: a joint closing under a large jump overshoots
+    maps_at: tuple[float, ...] = (1000.0,)  # loads (N) whose plateau pressure maps are drawn
 
 
 def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, levels: int = 8,
                     options: KneeRunOptions | None = None, progress=print, maps_at=(1000.0,),
                     increment_N: float = 100.0, resume: bool = False, verbose: bool = False,
-                    start_from: str | Path | None = None, carry: str = "all",
-                    other_dimensions: bool = False) -> dict:  # fmt: skip
+                    start_from: str | Path | None = None, start_from_levels: str = "all",
+                    other_dimensions: bool = False, config_source: str | None = None) -> dict:  # fmt: skip
     """Solve the prestrain step, then each load level; write summary.json after every level
     (nothing computed is lost if a later one fails), then the CSV table and the figures. A level
     that does not converge ends the study with ``meta.message`` set (with the trend of the
@@ -31,9 +43,10 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
     checkpoint an interrupted run of the same study left in ``out`` (``levels.sweep``). ``verbose``: a
     progress line for every FE solve too. ``start_from``: the output folder of this study on another
     mesh of the knee (the simplified one for the refined), whose state at each level that level
-    starts from (``levels.sweep``); ``carry``: "all" its levels, or only the "first" (the prestrain;
+    starts from (``levels.sweep``); ``start_from_levels``: "all" its levels, or only the "first" (the prestrain;
     the others along this knee's own path); ``other_dimensions``: let those states be of a knee of
-    other dimensions, as starts (``levels.sweep``)."""
+    other dimensions, as starts (``levels.sweep``). ``config_source``: the configuration file the
+    options came from, recorded with them in ``meta.configuration``."""
     out = Path(out)
     options = options or KneeRunOptions()
     t0 = time.perf_counter()
@@ -48,6 +61,8 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
                         "completed": False, "message": ""},
                "levels": []}  # fmt: skip
     summary["meta"]["knee_fingerprint"] = knee.fingerprint()
+    summary["meta"]["configuration"] = {"source": config_source, "compression": options_as_toml_values(CompressionPlan(max_force_N, levels, increment_N, tuple(maps_at))),
+                                        **knee_run_record(options, knee)}  # fmt: skip
     if knee.changed_dimensions():
         summary["meta"]["dimensions"] = knee.changed_dimensions()
     progress(f"compression: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
@@ -63,7 +78,7 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
         return progress_line(f"{level['axial_force_N']:7.0f} N", level, menisci)
 
     figures = sweep(run, plan, summary, "axial_force_N", "N", out, progress, t0, describe, maps_at, resume=resume,
-                    start_from=None if start_from is None else Path(start_from), carry=carry,
+                    start_from=None if start_from is None else Path(start_from), start_from_levels=start_from_levels,
                     other_dimensions=other_dimensions)  # fmt: skip
     if not summary["levels"]:
         write_json_atomic(out / "summary.json", summary)

@@ -5,9 +5,10 @@
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from warpknee.deck.errors import DeckError
 from warpknee.deck.options_table import field_comments, options_as_toml_values, read_options, toml_key, toml_value

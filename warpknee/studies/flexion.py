@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
+from warpknee.deck.options_table import options_as_toml_values
 from warpknee.knee.model import Knee
 from warpknee.knee.options import KneeRunOptions
 from warpknee.knee.run import KneeRun
@@ -17,14 +19,24 @@ from warpknee.report.figures import curves
 from warpknee.report.progress import live_progress, verbose_progress
 from warpknee.report.tables import write_levels_csv
 from warpknee.store.atomic import write_json_atomic
-from warpknee.studies.levels import Level, elapsed_s, progress_line, sweep
+from warpknee.studies.levels import Level, elapsed_s, knee_run_record, progress_line, sweep
+
+
+@dataclass
+class FlexionPlan:
+    """The flexion levels of ``warpknee study flexion`` (``[flexion]`` of a configuration)."""
+
+    max_angle_deg: float = 90.0  # the deepest flexion
+    step_deg: float = 15.0  # between reported angles
+    rotation_step_deg: float = 1.0  # largest rotation per increment: larger ones let the femur slide over the menisci
+    maps_at: tuple[float, ...] = (0.0, 45.0, 90.0)  # angles (deg) whose plateau pressure maps are drawn
 
 
 def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_deg: float = 15.0,
                 options: KneeRunOptions | None = None, progress=print, rotation_step_deg: float = 1.0,
                 maps_at: tuple[float, ...] = (0.0, 45.0, 90.0), resume: bool = False,
-                verbose: bool = False, start_from: str | Path | None = None, carry: str = "all",
-                other_dimensions: bool = False) -> dict:  # fmt: skip
+                verbose: bool = False, start_from: str | Path | None = None, start_from_levels: str = "all",
+                other_dimensions: bool = False, config_source: str | None = None) -> dict:  # fmt: skip
     """Prestrain at full extension, then flex in levels of ``step_deg`` (degrees) up to
     ``max_angle_deg``, each reached in increments of at most ``rotation_step_deg`` (larger ones
     let the femur slide over the menisci and cut back). summary.json is written after every
@@ -32,9 +44,11 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
     ``meta.completed`` false, keeping the levels before it. ``resume``: go on from the
     checkpoint an interrupted run of the same study left in ``out`` (``levels.sweep``). ``verbose``: a
     progress line for every FE solve too. ``start_from``: the output folder of this study on another
-    mesh of the knee, whose state at each angle that level starts from (``levels.sweep``); ``carry``:
+    mesh of the knee, whose state at each angle that level starts from (``levels.sweep``); ``start_from_levels``:
     "all" its angles, or only the "first" (0 degrees; the others along this knee's own path);
-    ``other_dimensions``: let those states be of a knee of other dimensions, as starts."""
+    ``other_dimensions``: let those states be of a knee of other dimensions, as starts.
+    ``config_source``: the configuration file the options came from, recorded with them in
+    ``meta.configuration``."""
     if not 0.0 < step_deg <= max_angle_deg:
         raise ValueError(f"flexion study: step_deg must lie in (0, max_angle_deg], got {step_deg} and {max_angle_deg}")
     out = Path(out)
@@ -52,6 +66,8 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
                         "completed": False, "message": ""},
                "levels": []}  # fmt: skip
     summary["meta"]["knee_fingerprint"] = knee.fingerprint()
+    summary["meta"]["configuration"] = {"source": config_source, "flexion": options_as_toml_values(FlexionPlan(max_angle_deg, step_deg, rotation_step_deg, tuple(maps_at))),
+                                        **knee_run_record(options, knee)}  # fmt: skip
     if knee.changed_dimensions():
         summary["meta"]["dimensions"] = knee.changed_dimensions()
     progress(f"flexion: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
@@ -77,7 +93,7 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
 
     start = None if start_from is None else Path(start_from)
     figures = sweep(run, plan, summary, "flexion_deg", "deg", out, progress, t0, describe, maps_at, flexion_moment,
-                    resume=resume, start_from=start, carry=carry, other_dimensions=other_dimensions)  # fmt: skip
+                    resume=resume, start_from=start, start_from_levels=start_from_levels, other_dimensions=other_dimensions)  # fmt: skip
     if not summary["meta"]["completed"] and knee.spec is not None:
         note = trochlea_note(summary["levels"], knee.spec.dimensions.trochlea_from_deg)
         if note:

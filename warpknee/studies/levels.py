@@ -4,11 +4,11 @@ springs, tighten the level to the final tolerance (releasing the springs again i
 them), record it, report it, draw its pressure maps and write summary.json, stopping at the
 first level that does not converge. After every level the solver's state goes to a checkpoint,
 ``levels.partial.npz`` in the output folder, from which ``resume`` goes on (a refined-knee
-study can take longer than one sitting); it is removed when the sweep completes, and kept when
+study can take hours); it is removed when the sweep completes, and kept when
 it stops at a level that does not converge, so that ``resume`` tries that level again.
 
 Every converged level also keeps its state (``levels/<study>_<value>.state.npz``,
-``studies.warm_start``). A sweep given ``start_from``, the folder of the same study on another
+``knee.transfer``). A sweep given ``start_from``, the folder of the same study on another
 mesh of the knee, starts each level from that study's state at the level instead of from its
 own last level: the refined knee's prestrain along its own path took 60 to 75 Newton
 iterations and 3,259 to 4,949 s, and its levels up to 1,393 s each (docs/knee.md), where a
@@ -16,7 +16,7 @@ state carried over from the simplified knee needs only the nearby equilibrium of
 The levels are then independent solves, each an equilibrium of the knee alone under its load;
 in a knee with several equilibria under one load (past a snap through internal rotation) a
 carried-over level could settle on another one than its own path reaches, which its record
-(``started_from``) lets one check. With ``carry`` "first" only the first level (the
+(``start_from``) lets one check. With ``carry`` "first" only the first level (the
 prestrain, or 0 degrees of flexion) starts from there and the others go along this mesh's own
 path: on the refined compression the own path's levels cost no more than the carried-over
 starts, which failed at 5 of its 8 loaded levels (docs/knee.md)."""
@@ -28,9 +28,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from warpknee.deck.options_table import options_as_toml_values
 from warpknee.fe.newton import STEP_FAILURES
+from warpknee.knee.model import Knee
+from warpknee.knee.options import KneeRunOptions
 from warpknee.knee.run import KneeRun
-from warpknee.knee.transfer import LEVEL_MATCHING, WarmStart, level_state_file, write_level_state
+from warpknee.knee.transfer import LEVEL_MATCHING, StartState, level_state_file, write_level_state
 from warpknee.report.figures import pressure_maps
 from warpknee.store.atomic import write_json_atomic
 from warpknee.store.checkpoint import identity_differences, read_checkpoint, write_checkpoint
@@ -55,19 +58,27 @@ class Level:
 CHECKPOINT = "levels.partial.npz"
 
 # which levels of a sweep given ``start_from`` start from its states: every one, or the first only
-CARRY: tuple[str, ...] = ("all", "first")
+START_FROM_LEVELS: tuple[str, ...] = ("all", "first")
+
+
+def knee_run_record(options: KneeRunOptions, knee: Knee) -> dict:
+    """The ``knee_run`` and ``dimensions`` sections of a passive study's configuration record."""
+    record = {"knee_run": options_as_toml_values(options)}
+    if knee.spec is not None:
+        record["dimensions"] = options_as_toml_values(knee.spec.dimensions)
+    return record
 
 
 def elapsed_s(summary: dict, t0: float) -> float:
-    """Wall time of a study (s): this sitting's since ``t0`` plus the earlier sittings' of a
+    """Wall time of a study (s): this run's since ``t0`` plus the earlier runs' of a
     resumed one."""
-    return time.perf_counter() - t0 + summary["meta"].get("earlier_sittings_s", 0.0)
+    return time.perf_counter() - t0 + summary["meta"].get("earlier_runs_s", 0.0)
 
 
 def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: str, out: Path,
           progress, t0: float, describe: Callable[[dict], str], maps_at: tuple[float, ...] = (),
           extra: Callable[[dict], None] | None = None, resume: bool = False,
-          start_from: Path | None = None, carry: str = "all",
+          start_from: Path | None = None, start_from_levels: str = "all",
           other_dimensions: bool = False) -> dict[str, str]:  # fmt: skip
     """Solve the levels in order into ``summary["levels"]`` (``x_key``: the value's key, in
     ``unit``). ``describe`` gives the progress line of a level's record, ``extra`` adds
@@ -80,21 +91,21 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
     states may be of a knee of other dimensions (kept as ``meta.start_from_other_dimensions``:
     they are starts only, each level is solved to this knee's equilibrium). Returns the pressure
     maps drawn."""
-    if carry not in CARRY:
-        raise ValueError(f"carry {carry!r}: expected one of {', '.join(CARRY)}")
-    if carry != "all" and start_from is None:
-        raise ValueError(f"carry {carry!r} says which levels start from start_from's states, and none is given")
+    if start_from_levels not in START_FROM_LEVELS:
+        raise ValueError(f"start_from_levels {start_from_levels!r}: expected one of {', '.join(START_FROM_LEVELS)}")
+    if start_from_levels != "all" and start_from is None:
+        raise ValueError(f"start_from_levels {start_from_levels!r} says which levels start from start_from's states, and none is given")
     figures: dict[str, str] = {}
     checkpoint = out / CHECKPOINT
     study = summary["meta"]["study"]
-    starts: dict[float, WarmStart] = {}
+    starts: dict[float, StartState] = {}
     if start_from is not None:
         summary["meta"]["start_from"] = str(start_from)
-        if carry != "all":
-            summary["meta"]["carry"] = carry
-        for lv in levels if carry == "all" else levels[:1]:
+        if start_from_levels != "all":
+            summary["meta"]["start_from_levels"] = start_from_levels
+        for lv in levels if start_from_levels == "all" else levels[:1]:
             path = level_state_file(start_from, study, lv.value)
-            starts[lv.value] = WarmStart.read(path, summary["meta"], lv.value, "level", LEVEL_MATCHING, run.knee,
+            starts[lv.value] = StartState.read(path, summary["meta"], lv.value, "level", LEVEL_MATCHING, run.knee,
                                               other_dimensions)  # fmt: skip
         differ = starts[levels[0].value].dimension_differences(run.knee) if other_dimensions else ""
         if differ:
@@ -115,7 +126,7 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
             run.log[:] = info["log"]
             summary["levels"][:] = info["levels"]
             figures.update(info["figures"])
-            summary["meta"]["earlier_sittings_s"] = info["elapsed_s"] - (time.perf_counter() - t0)
+            summary["meta"]["earlier_runs_s"] = info["elapsed_s"] - (time.perf_counter() - t0)
             start = len(summary["levels"])
             progress(f"  going on from {checkpoint} after {start} of {len(levels)} levels")
         else:
@@ -128,16 +139,16 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
                 # once the meshes have parted (the level before's carried-over state failed), the
                 # change from this mesh's own level before is the nearer start
                 last = summary["levels"][-1] if summary["levels"] else {}
-                change_first = "start_failed" in last or "started_from_change_since" in last
+                change_first = "start_failed" in last or "start_from_change_since" in last
                 solves, passes, tight, carried = _reach_from(run, starts[lv.value], lv, since, change_first)
             else:
                 solves, passes, tight = run.reach_tightened(lv.name, lv.target, increments=lv.increments)
             level = {x_key: float(lv.value), **level_record(run, lv.axial_N, solves + passes, passes),
                      "tightened": tight}  # fmt: skip
             if carried is not None:
-                level["started_from"] = str(starts[lv.value].path)
+                level["start_from"] = str(starts[lv.value].path)
                 if carried == "change":  # this mesh's level before plus the start's change since its own
-                    level["started_from_change_since"] = str(since.path)
+                    level["start_from_change_since"] = str(since.path)
             elif lv.value in starts:  # its starts found no equilibrium nearby: solved from the level before
                 level["start_failed"] = str(starts[lv.value].path)
             if extra is not None:
@@ -170,27 +181,23 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
 
 
 # the ways a level of a sweep given ``start_from`` is started, tried in turn: "carried", the
-# start's state carried over (``WarmStart.state_on``); "change", this mesh's level before plus
-# the start's change since its level before (``WarmStart.change_on``; from the second level)
+# start's state carried over (``StartState.state_on``); "change", this mesh's level before plus
+# the start's change since its level before (``StartState.change_on``; from the second level)
 START_WAYS: tuple[str, ...] = ("carried", "change")
 
 
-def _reach_from(run: KneeRun, warm: WarmStart, lv: Level, since: WarmStart | None = None,
+def _reach_from(run: KneeRun, start_state: StartState, lv: Level, since: StartState | None = None,
                 change_first: bool = False) -> tuple[int, int, bool, str | None]:  # fmt: skip
-    """Solve level ``lv`` from ``warm``'s state on ``run``'s knee, each of ``START_WAYS`` in
-    turn: carried over (``WarmStart.state_on``), or, with ``since`` (the start's level before)
+    """Solve level ``lv`` from ``start_state``'s state on ``run``'s knee, each of ``START_WAYS`` in
+    turn: carried over (``StartState.state_on``), or, with ``since`` (the start's level before)
     and this mesh at its own solution of that level, that solution plus the start's change
-    (``WarmStart.change_on``). From the start the bodies creep to this mesh's equilibrium on
+    (``StartState.change_on``). From the start the bodies creep to this mesh's equilibrium on
     re-anchored springs (``KneeRun.traverse``), then the springs are released and the level
     tightened (``KneeRun.reach_tightened``). Where a start's first traverse pass fails, the
     state before it is put back and the next way tried; after the last, the level is solved
     along the study's own path from the level before (for the first level, the reference
-    state). On the refined knee the carried-over state failed at 6 of the compression's first
-    9 levels and at 75° and 90° of flexion: at 250 N the first pass stalled at the tibia's
-    rotation after 366 s (and shedding the carried-over tissues' imbalance over increments was
-    still in its first solve 20 minutes later, where a level along the own path takes 6 to 100
-    minutes); at 75° and 90° the interpolated displacements inverted a meniscus element at
-    once, where the femur rolls onto the horn. Returns the solves logged for the level (the
+    state): a carried-over state can stall at the tibia's soft rotation or invert an element
+    where the meshes differ most, and the own path always remains. Returns the solves logged for the level (the
     carried-over states' entries and failed starts' included), the settle passes, whether the
     level was tightened and the way it was started (None: along the own path).
     ``change_first``: the change is tried before the carried-over state."""
@@ -200,7 +207,7 @@ def _reach_from(run: KneeRun, warm: WarmStart, lv: Level, since: WarmStart | Non
         ways.sort(key=lambda way: way != "change")
     for way in ways:
         base = since if way == "change" else None
-        warm.carry_onto(run, lv.target, f"{lv.name} (warm start{', its change' if base else ''})", 0, since=base)
+        start_state.impose_on(run, lv.target, f"{lv.name} (start state{', its change' if base else ''})", 0, since=base)
         try:
             _, passes, tight = run.reach_tightened(lv.name, lv.target, 1, traverse_first=True, give_up_first=True)
             return len(run.log) - logged - passes, passes, tight, way
@@ -221,7 +228,8 @@ def _identity(run: KneeRun, levels: list[Level], summary: dict) -> dict:
     """What a study's checkpoint must match to be continued: the study, the knee (by its
     fingerprint; ``dimensions`` only records what differs from the defaults of the day) and the
     levels (solver options may differ)."""
-    skip = ("completed", "message", "wall_time_s", "earlier_sittings_s", "resumed_with_other_options", "dimensions")
+    skip = ("completed", "message", "wall_time_s", "earlier_runs_s", "resumed_with_other_options", "dimensions",
+            "configuration")
     meta = {k: v for k, v in summary["meta"].items() if k not in skip}
     return {"meta": meta, "levels": [float(lv.value) for lv in levels], "dofs": int(run.solver.u.size)}
 
@@ -233,7 +241,7 @@ def progress_line(head: str, level: dict, detail: str) -> str:
     c = level["contact"]
     n = level.get("stabilised_solves", 0)
     # a level started from another mesh's state creeps from there on the same springs
-    how = "from the carried-over state" if "started_from" in level else "through a limit point"
+    how = "from the carried-over state" if "start_from" in level else "through a limit point"
     traverse = f" ({how}: {n} stabilised solves)" if n else ""
     if "start_failed" in level:
         traverse += " (its carried-over start found no equilibrium nearby: solved from the level before)"

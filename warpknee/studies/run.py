@@ -2,36 +2,47 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict, fields
 from pathlib import Path
 
-STUDIES = ("stance", "compression")
+from warpknee.knee.model import Knee
+from warpknee.studies.compression import run_compression
+from warpknee.studies.configuration import load_configuration
+from warpknee.studies.flexion import run_flexion
+from warpknee.studies.stance import run_stance
+
+STUDIES = ("stance", "compression", "flexion")
 
 
-def run_study(name: str, model: str = "simplified", out: str | Path | None = None, **options) -> dict:
-    """Run a study on the built-in knee ``model`` and return its summary.
+def run_study(name: str, model: str = "simplified", out: str | Path | None = None, config: str | Path | None = None,
+              **options) -> dict:  # fmt: skip
+    """Run a study on the built-in knee ``model`` and return its summary (also in
+    ``out/summary.json``). ``config``: a configuration file (docs/configuration.md) whose sections
+    set the run's options. Keywords, over the file's values:
 
-    stance: cohort ("normal"), mode ("global"), instants (the six), device ("cpu"), resume,
-    jobs (1: instants in turn; more: at once in worker processes, see ``run_stance``).
-    compression: max_force_N (2000), levels (8), device ("cpu").
+    - stance: cohort ("normal"), instants (the six), mode and device (the configuration's), and
+      ``run_stance``'s resume, jobs, figures, verbose, start_from, progress;
+    - compression: max_force_N, levels (and the other ``CompressionPlan`` fields), device, and
+      ``run_compression``'s resume, verbose, start_from, progress;
+    - flexion: max_angle_deg, step_deg (and the other ``FlexionPlan`` fields), device, as compression.
     """
-    from warpknee.knee.model import Knee
-
     if name not in STUDIES:
         raise ValueError(f"unknown study {name!r}: expected one of {', '.join(STUDIES)}")
-    knee = Knee.parametric(model)
-    device = options.pop("device", "cpu")
+    configuration = load_configuration(name, config)
+    if "device" in options:
+        configuration = configuration.with_values("knee_run", device=options.pop("device"))
+    knee = Knee.parametric(model, configuration["dimensions"])
+    source = configuration.source
     if name == "stance":
-        from warpknee.instant.options import DriverOptions
-        from warpknee.knee.options import KneeRunOptions
-        from warpknee.studies.stance import run_stance
-
-        mode = options.pop("mode", "global")
-        opts = DriverOptions(mode=mode, run=KneeRunOptions(device=device))
+        if "mode" in options:
+            configuration = configuration.with_values("instant", mode=options.pop("mode"))
+        opts = configuration.driver_options()
         cohort = options.pop("cohort", "normal")
-        return run_stance(knee, cohort, options.pop("instants", None), out or f"runs/stance-{cohort}-{mode}-{model}",
-                          opts, **options)  # fmt: skip
-    from warpknee.knee.options import KneeRunOptions
-    from warpknee.studies.compression import run_compression
-
-    return run_compression(knee, out or f"runs/compression-{model}", options.pop("max_force_N", 2000.0),
-                           options.pop("levels", 8), KneeRunOptions(device=device), **options)  # fmt: skip
+        out = out or f"runs/stance-{Path(str(cohort)).stem}-{opts.mode}-{model}"
+        return run_stance(knee, cohort, options.pop("instants", None), out, opts, config_source=source, **options)
+    plan_fields = {f.name for f in fields(configuration[name])}
+    plan = {k: options.pop(k) for k in list(options) if k in plan_fields}
+    configuration = configuration.with_values(name, **plan)
+    runner = run_compression if name == "compression" else run_flexion
+    return runner(knee, out or f"runs/{name}-{model}", **asdict(configuration[name]), options=configuration["knee_run"],
+                  config_source=source, **options)  # fmt: skip

@@ -6,7 +6,7 @@ one its summary goes to ``instants/stance_PPP.json`` and its fields to ``fields/
 and ``summary.json`` is rewritten, all atomically: an interrupted study keeps every finished
 instant, and ``resume=True`` continues without recomputing them. While an instant runs, its
 state after every muscle step is in ``instants/stance_PPP.partial.npz``: a resumed study goes
-on from there (a refined-knee instant can take longer than one sitting). A finished instant keeps
+on from there (a refined-knee instant can take hours). A finished instant keeps
 its final state in ``instants/stance_PPP.state.npz``, from which the same instant on another mesh
 of the knee can start (``start_from``). Tables and figures are drawn from the summaries at the end.
 """
@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import warpknee
+from warpknee.deck.options_table import options_as_toml_values
 from warpknee.fe.launch import available_cores
 from warpknee.gait.cohort import Cohort, load_cohort
 from warpknee.instant.driver import InstantDriver
@@ -33,7 +34,7 @@ from warpknee.instant.passive_path import checkpoint_passive_path, passive_path_
 from warpknee.instant.release import ROTATION_WORDS, solve_releasing
 from warpknee.instant.result import IterationRecord
 from warpknee.knee.model import Knee
-from warpknee.knee.transfer import WarmStart, state_file, write_final_state
+from warpknee.knee.transfer import StartState, state_file, write_final_state
 from warpknee.report.progress import live_progress, verbose_progress
 from warpknee.report.stance import stance_figures, stance_tables
 from warpknee.store.atomic import write_json_atomic
@@ -62,10 +63,19 @@ def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
             **({"dimensions": knee.changed_dimensions()} if knee.changed_dimensions() else {})}  # fmt: skip
 
 
+def configuration_record(options: DriverOptions, knee: Knee) -> dict:
+    """The configuration a stance run solves with, by section (``warpknee config show stance``)."""
+    record = {"instant": options_as_toml_values(options), "knee_run": options_as_toml_values(options.run),
+              "optimization": options_as_toml_values(options.optimization)}  # fmt: skip
+    if knee.spec is not None:
+        record["dimensions"] = options_as_toml_values(knee.spec.dimensions)
+    return record
+
+
 def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: str | Path = "runs/stance",
                options: DriverOptions | None = None, resume: bool = False, progress: Callable[[str], None] = print,
                figures: bool = True, verbose: bool = False, jobs: int | str = 1,
-               start_from: str | Path | None = None) -> dict:  # fmt: skip
+               start_from: str | Path | None = None, config_source: str | None = None) -> dict:  # fmt: skip
     """Solve the instants (stance %); returns the summary (also in ``out/summary.json``).
     ``verbose``: a progress line for every FE solve too (its Newton iterations and seconds).
     ``jobs``: instants solved at once, each in its own process, after one shared prestrain
@@ -75,7 +85,8 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
     ``start_from``: the
     output folder of a stance run of the same cohort and options on another mesh of this knee
     (the simplified one, for a refined study): each instant starts from the final state that
-    run kept of it (``studies.warm_start``) instead of from the reference state."""
+    run kept of it (``knee.transfer``) instead of from the reference state. ``config_source``: the
+    configuration file the options came from, recorded with them in ``meta.configuration``."""
     if jobs != "auto" and (not isinstance(jobs, int) or jobs < 1):
         raise ValueError(f"stance: jobs must be a whole number of at least 1 or 'auto', got {jobs!r}")
     out, began = Path(out), time.perf_counter()
@@ -85,10 +96,11 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
     for p in wanted:
         cohort.instant(p)  # a clear error now rather than after hours of work
     meta = _meta(knee, cohort, options)
+    meta["configuration"] = {"source": config_source, **configuration_record(options, knee)}
     if start_from is not None:
         start_from = Path(start_from)
         for p in wanted:  # every start read now: a clear error before hours of work
-            WarmStart.read(state_file(start_from, p), meta, p, knee=knee)
+            StartState.read(state_file(start_from, p), meta, p, knee=knee)
         meta["start_from"] = str(start_from)
     done: dict[float, dict] = {}
     if resume:
@@ -154,7 +166,7 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
             prestrained, passive = prestrained or state, passive or passive_state
             finished(p, record)
     write_summary()
-    summary["meta"]["elapsed_s"] = time.perf_counter() - began  # this sitting, on the clock
+    summary["meta"]["elapsed_s"] = time.perf_counter() - began  # this run's, on the clock
     summary["tables"] = stance_tables(out, summary["instants"])
     if figures:
         summary["figures"] = stance_figures(out, summary["instants"], meta)
@@ -184,14 +196,14 @@ class _InstantJob:
         two prestrained states."""
         out, start = self.out, time.perf_counter()
 
-        def say(h: IterationRecord) -> None:
+        def on_iteration(h: IterationRecord) -> None:
             progress(f"  {p:5.1f} % iteration {h.iteration:2d}: largest unbalanced moment "
                      f"{h.max_unbalanced_Nm:8.3f} N m  ({time.perf_counter() - start:6.1f} s)")  # fmt: skip
             if h.note:
                 progress(f"  {p:5.1f} %   {h.note}")
 
-        def watch(run) -> None:
-            run.notify = lambda text: progress(f"  {p:5.1f} %   {text}")
+        def on_run(run) -> None:
+            run.progress = lambda text: progress(f"  {p:5.1f} %   {text}")
             if self.verbose:
                 verbose_progress(run, progress, f"{p:5.1f} %")
             live_progress(run, progress)
@@ -199,22 +211,22 @@ class _InstantJob:
         if not self.resume:
             for f in _checkpoints(out, p):
                 f.unlink()
-        start_warm = None
+        start_state = None
         if self.start_from is not None:
-            start_warm = WarmStart.read(state_file(self.start_from, p), self.meta, p, knee=self.knee)
-            progress(f"  {p:5.1f} %: starting from {start_warm.path} ({start_warm.model} knee)")
+            start_state = StartState.read(state_file(self.start_from, p), self.meta, p, knee=self.knee)
+            progress(f"  {p:5.1f} %: starting from {start_state.path} ({start_state.model} knee)")
 
-        def attempt(options, warm, released, restarted):
+        def attempt(options, start_state, released, restarted):
             partial = checkpoint_file(out, p, released, restarted)
             # a resumed instant keeps the passive path its checkpoint was solved on
-            driver = InstantDriver(self.knee, self.cohort, p, options, watch=watch,
+            driver = InstantDriver(self.knee, self.cohort, p, options, on_run=on_run,
                                    passive_path=checkpoint_passive_path(partial, options),
                                    passive_start=None if released or restarted else passive_start)  # fmt: skip
             if partial.exists():
                 progress(f"  {p:5.1f} %: going on from {partial}")
-            return driver, driver.solve(say, start=None if warm else prestrained, checkpoint=partial, warm=warm)
+            return driver, driver.solve(on_iteration, start=None if start_state else prestrained, checkpoint=partial, start_state=start_state)
 
-        result, first, driver = solve_releasing(attempt, self.options, start_warm,
+        result, first, driver = solve_releasing(attempt, self.options, start_state,
                                                 lambda line: progress(f"  {p:5.1f} %: {line}"))  # fmt: skip
         record = result.summary()
         if driver.run.solver.last is not None:
@@ -252,7 +264,7 @@ def _checkpoints(out: Path, pct: float) -> list[Path]:
 
 
 # -- instants in worker processes ------------------------------------------------------------
-# one process's memory: measured 5.1-6.6 GB resident for the refined knee (59,320 hexahedra)
+# one process's memory: a base and a share per hexahedron (about 7 GB for the refined knee)
 PROCESS_BASE_BYTES = 0.5e9
 PROCESS_BYTES_PER_ELEMENT = 1.1e5
 
@@ -318,7 +330,7 @@ def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress:
     others: their records are kept, and the first error is raised once all have ended."""
     workers = min(jobs, len(todo))
     prestrained = passive = None
-    # warm-started instants need no shared prestrain (each starts from its own state); nor do
+    # start-stateed instants need no shared prestrain (each starts from its own state); nor do
     # resumed ones that all have checkpoints
     if job.start_from is None and (not job.resume or not all(checkpoint_file(job.out, p).exists() for p in todo)):
         t0 = time.perf_counter()
@@ -330,8 +342,8 @@ def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress:
         del first  # its FE problem is not needed while the workers run
         o = job.options
         if passive_angles(o):  # the passive paths' own prestrain, with their angles free
-            watch = (lambda run: verbose_progress(run, progress, "shared")) if job.verbose else None
-            passive = passive_path_prestrain(job.knee, o, passive_angles(o) + free_angles(o), watch)
+            on_run = (lambda run: verbose_progress(run, progress, "shared")) if job.verbose else None
+            passive = passive_path_prestrain(job.knee, o, passive_angles(o) + free_angles(o), on_run)
         if prestrained is not None:
             meta["shared_prestrain_s"] = time.perf_counter() - t0
             progress(f"  prestrained once for all instants ({meta['shared_prestrain_s']:.1f} s); "

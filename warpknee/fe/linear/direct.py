@@ -17,68 +17,40 @@ PRECISIONS = ("mixed", "double")
 
 
 class DirectSolver(LinearSolver):
-    """LU (or LDL^T) factorisation with a fill-reducing ordering.
+    """LU (or LDL^T) factorisation with a fill-reducing ordering; docs/numerics.md has the
+    measurements behind each choice.
 
     ``backend``: "pardiso" (MKL's multithreaded supernodal solver, ``pardiso.py``: a symmetric
     tangent as symmetric indefinite from its upper triangle, any other as non-symmetric, on a
     pattern kept while it can be, ``pardiso.StablePattern``), "superlu" (scipy's, below), or
-    "auto" (the default): PARDISO from ``pardiso_dofs`` unknowns on where MKL is installed (the
-    ``mkl`` wheel, a dependency on Linux and Windows x86_64), SuperLU below. Measured (``warpknee
-    bench ordering``, 2 cores): PARDISO factorises the refined knee's first tangent (213,012
-    dofs) 7 times faster than SuperLU; on the simplified knee (30,147) a stance instant took as
-    long with either (74 s; SuperLU 26 s in 114 factorisations, PARDISO 29 s): the loaded
-    tangents are not symmetric (the mortar terms of the overlaps' motion), and the contact
-    cells that carry load change most iterations, so PARDISO's analysis (0.08 s against 0.05 s
-    for its numeric factorisation) ran 66 times. A matrix that is not symmetric to
-    ``symmetric_tolerance`` of its largest entry goes to PARDISO's non-symmetric type. Either
-    backend's answer is checked, and a failure or a residual above ``check_residual`` falls
-    back to SuperLU with partial pivoting. On the refined knee's non-symmetric tangent at
-    1,250 N of compression (``warpknee bench ordering --model refined --state``, one thread, two
-    studies beside it) the LU on the kept pattern fills 161.7 million entries in 15.0 s with
-    its analysis kept. Factorising the symmetric part instead (LDL^T, 84.6 million entries) and
-    solving by GMRES preconditioned with it was tried: the factorisation took as long (14.3 s)
-    and GMRES then needed more than 40 iterations for a unit load on the free dofs, so
-    non-symmetric tangents stay with the LU.
+    "auto" (the default): PARDISO from ``pardiso_dofs`` unknowns on where MKL is installed,
+    SuperLU below, where PARDISO's analysis costs more than it saves. A matrix that is not
+    symmetric to ``symmetric_tolerance`` of its largest entry goes to PARDISO's non-symmetric
+    type. Either backend's answer is checked, and a failure or a residual above
+    ``check_residual`` falls back to SuperLU with partial pivoting.
 
-    ``precision`` (PARDISO): "mixed" (the default) factorises in single precision and refines
-    each answer in double precision against the matrix itself, x += F^-1 (b - A x), until the
-    residual is below ``refine_tolerance`` of the right-hand side's; "double" factorises in
-    double precision. On the refined knee's loaded tangent at 75 % stance (222,114 dofs, LU of
-    173.5 million entries, one thread, two refined runs beside it) the single-precision factor
-    took 7.3 to 7.7 s against 14.5 s, and the residual went 5.0e-6, 2.2e-8, 5.0e-10, 1.0e-11
-    over the first four solves, each 0.2 s. Solving one load step from that state (its loads
-    times 1.02: 3 Newton iterations and a failed augmentation round of 9), the iterates had the
-    same residuals and the final states differed by 2.4e-10 mm; factorising took 118.6 against
-    231.2 s and the step 332 against 443 s. A matrix whose refinement stalls (a residual that
-    does not halve in a step) is factorised again in double precision, which is then used,
-    and so are the solver's later factorisations.
-    The simplified knee's tangents go to SuperLU, always in double precision.
+    ``precision`` (PARDISO): "mixed" (the default) factorises in single precision, about half
+    the time of double, and refines each answer in double precision against the matrix itself,
+    x += F^-1 (b - A x), until the residual is below ``refine_tolerance`` of the right-hand
+    side's; "double" factorises in double precision. A matrix whose refinement stalls (a
+    residual that does not halve in a step) is factorised again in double precision, which is
+    then used for the solver's later factorisations too. SuperLU is always double.
 
-    SuperLU:
-
-    The tangents this project assembles are symmetric (the rigid bodies are eliminated by
+    SuperLU: the tangents this project assembles are symmetric (the rigid bodies eliminated by
     master-slave, the moment terms symmetrised), so by default SuperLU runs in its symmetric
-    mode: a symmetric ordering (below), and threshold pivoting that keeps the diagonal pivot
-    unless it is below ``diag_pivot_thresh`` times the largest in its column. Partial pivoting
-    (threshold 1) throws away the symmetric ordering's benefit: on the simplified knee's
-    tangent (30,147 dofs) it fills L + U with 25.7 million entries and takes 5.9 s, COLAMD
-    with partial pivoting 18.8 million and 2.6 s, the symmetric mode 5.1 million and 0.32 s
-    (scipy 1.17, one core). The mode only chooses the ordering and prefers diagonal pivots, so
-    a non-symmetric tangent (follower pressures, fixed body moments) is factorised exactly as
-    well. If the symmetric-mode factorisation fails (an exactly zero pivot)
-    or its answer's residual exceeds ``check_residual``, the matrix is factorised again with
-    COLAMD and partial pivoting.
-
-    The block pattern holds slots that are zero now (contact cells that may open later, the
-    Dirichlet rows): they are dropped before factorising, since SuperLU would fill them in.
+    mode: a symmetric ordering and threshold pivoting that keeps the diagonal pivot unless it
+    is below ``diag_pivot_thresh`` times the largest in its column (partial pivoting would
+    throw the symmetric ordering's fill savings away). A non-symmetric tangent is factorised
+    exactly as well. If the symmetric-mode factorisation fails (an exactly zero pivot) or its
+    answer's residual exceeds ``check_residual``, the matrix is factorised again with COLAMD
+    and partial pivoting. Slots of the block pattern that are zero now (contact cells that may
+    open later, Dirichlet rows) are dropped before factorising, since SuperLU would fill them.
 
     ``ordering``: "nested-dissection" (METIS on the graph of the 3x3 blocks, ``ordering.py``;
     SuperLU's minimum degree on A^T + A where pymetis is not installed), one of SuperLU's own
     (``permc_spec``: "MMD_AT_PLUS_A", "COLAMD", ...), or "auto" (the default): nested
-    dissection from ``nested_dissection_dofs`` unknowns on, minimum degree below. Measured
-    (``warpknee bench ordering``): on the refined knee's tangent (213,012 dofs) nested
-    dissection factorises 2.9 times faster, on the simplified knee's (30,147) minimum degree is
-    1.3 times faster. The nested dissection is computed for each factorisation, from the
+    dissection from ``nested_dissection_dofs`` unknowns on (less fill on large 3-D meshes),
+    minimum degree below. The nested dissection is computed for each factorisation, from the
     matrix's nonzero blocks (``_order``).
     """
 
@@ -128,9 +100,8 @@ class DirectSolver(LinearSolver):
     def setup(self, matrix: BlockMatrix, near_null=None, reuse: bool = False) -> None:
         self.backend = self.backend_for(matrix.shape[0])
         if self.backend == "pardiso":
-            # its pattern is read from the blocks (pardiso.StablePattern): on the refined knee a
-            # CSC copy, a scalar symmetry gather and a reordering gather took 3 s of loaded CPU
-            # per factorisation, against 7 to 15 s for the factorisation
+            # its pattern is read from the blocks (pardiso.StablePattern): a scalar CSC copy
+            # costs a large share of a factorisation on the refined knee
             self._a = matrix.to_scipy_bsr()
         else:
             self._a = matrix.to_scipy_csc()
@@ -140,9 +111,8 @@ class DirectSolver(LinearSolver):
     def _order(self) -> None:
         """The nested-dissection permutation of the matrix to factorise, from its nonzero
         blocks. The block pattern's slots that are zero now (contact cells that are open)
-        would join the bones' cartilage layers across the joint and spoil the separators: with
-        them, the refined knee's first tangent filled 182 million entries, without them 133
-        million. Ordering costs 1.5 s there, against 23 s for the factorisation."""
+        would join the bones' cartilage layers across the joint and spoil the separators (a
+        third more fill on the refined knee). Ordering costs a small share of a factorisation."""
         nested = self.ordering == "nested-dissection" or (
             self.ordering == "auto" and self._a.shape[0] >= self.nested_dissection_dofs
         )

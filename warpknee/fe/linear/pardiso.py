@@ -121,8 +121,7 @@ class Pardiso:
         ip[7] = 2  # up to two iterative refinement steps (used where pivots were perturbed)
         ip[9] = 8 if mtype == SYMMETRIC_INDEFINITE else 13  # perturb pivots below 1e-8 (1e-13) of the norm
         # no scaling and no weighted matching (MKL's defaults for the non-symmetric type): on the
-        # refined knee's non-symmetric tangent the matching doubled the analysis (4.0-4.8 s
-        # against 2.2-2.5 s) and left a larger residual (4.8e-9 against 1.8e-10)
+        # knee's tangents the matching doubles the analysis and leaves a larger residual
         ip[10] = 0
         ip[12] = 0
         ip[17] = -1  # report the factor's nonzeros

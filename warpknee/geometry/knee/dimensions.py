@@ -56,10 +56,8 @@ class KneeDimensions:
     plateau_gap: float = 5.0
     medial_slope_deg: float = 8.0
     lateral_slope_deg: float = 10.0
-    # the medial plateau is concave, 1.33 mm deep over its 40 mm (a sagittal radius of 150 mm,
-    # inside the 1.2 to 2.2 mm measured); at 80 mm (2.5 mm deep) the femur's anterior condyle
-    # comes so close to the plateau's periphery that the medial meniscus there is a 0.3 mm
-    # sheet, and the refined knee's compression cannot pass 1,906 N (docs/knee.md)
+    # the medial plateau is concave, 1.33 mm deep over its 40 mm (inside the 1.2 to 2.2 mm
+    # measured); a deeper one leaves the medial meniscus a sheet under the anterior condyle
     medial_sagittal_radius: float = 150.0
     medial_frontal_radius: float = 150.0  # concave
     lateral_sagittal_radius: float = 23.0  # convex
@@ -90,8 +88,8 @@ class KneeDimensions:
     # tibial spines (the intercondylar eminence): a tubercle at each plateau's inner edge, a
     # rigid sphere on the tibia that the intercondylar notch's wall on its side (the
     # condyle's inner face, Z = +-notch_width / 2) keeps from passing under the condyle. They
-    # hold the tibia across: without them only the ligaments' tilt does, and at 25 % of
-    # stance the tibia slid 13 mm medially, the medial condyle onto the meniscal horns.
+    # hold the tibia across: without them only the ligaments' tilt does, and under the
+    # stance loads the tibia slides medially until the condyle rides on the meniscal horns.
     # Their centres lie tibial_spine_depth below the flexion axis (inside the condyles' bone,
     # posterior radius 17 mm, so a notch wall bounds them at every flexion angle) and
     # tibial_spine_clearance from their walls at the reference pose; radius 0: no spines
@@ -131,6 +129,8 @@ RESOLUTIONS = {
     "simplified": Resolution("simplified", 1.8, (0.0, 0.5, 1.0), 2, 3, False, False),
     # six layers with zone boundaries at 15 % and 37.5 % of the thickness
     "refined": Resolution("refined", 1.0, (0.0, 0.075, 0.15, 0.2625, 0.375, 0.6875, 1.0), 5, 8, True, True),
+    # 3 mm elements, a minute an instant: for examples, tests and checking a pipeline, not for results
+    "reduced": Resolution("reduced", 3.0, (0.0, 0.5, 1.0), 2, 2, False, False),
 }
 
 

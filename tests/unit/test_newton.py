@@ -307,7 +307,7 @@ def test_a_step_with_nothing_to_ramp_fails_without_repeating_itself():
 
 
 def test_a_loose_path_tolerance_ends_the_step_at_the_same_equilibrium_in_fewer_iterations():
-    """``path_rtol``: the increments before a step's last stop at the looser tolerance (their
+    """``path_rtol``: the increments before a step's last end at the looser tolerance (their
     residuals above ``rtol``, below ``path_rtol``), the last one converges to ``rtol``, and the
     hyperelastic block ends where the step converged throughout ends, in fewer iterations."""
     mesh, top, fixed = _block()

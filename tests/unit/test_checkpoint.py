@@ -37,10 +37,10 @@ def test_identity_differences_name_each_key_with_both_values():
     """Nested records are compared key by key; a key on one side only is "not set" on the other."""
     from warpknee.store.checkpoint import identity_differences
 
-    saved = {"meta": {"study": "compression", "carry": "first"}, "levels": [20.0, 250.0], "dofs": 9}
+    saved = {"meta": {"study": "compression", "start_from_levels": "first"}, "levels": [20.0, 250.0], "dofs": 9}
     now = {"meta": {"study": "compression"}, "levels": [20.0, 500.0], "dofs": 9}
     assert identity_differences(saved, now) == [
         "levels: [20.0, 250.0] in the checkpoint, [20.0, 500.0] now",
-        "meta.carry: 'first' in the checkpoint, not set now",
+        "meta.start_from_levels: 'first' in the checkpoint, not set now",
     ]
     assert identity_differences(now, now) == []

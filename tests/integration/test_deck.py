@@ -7,12 +7,12 @@ import meshio
 import numpy as np
 import pytest
 
-from warpknee.cli.main import main
+from warpknee.cli import main
 from warpknee.deck.build import load_deck
 from warpknee.deck.errors import DeckError
 from warpknee.deck.run import run_deck
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "examples" / "decks" / "block_compression.toml"
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 # bottom up; a tuple is one floor whose layers may import each other (without a circle)
 LAYERS = [

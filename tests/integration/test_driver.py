@@ -9,15 +9,16 @@ from importlib import resources
 
 import numpy as np
 import pytest
-from test_knee import _reduced
+from helpers import reduced_knee
 
 from warpknee.gait.cohort import load_cohort
 from warpknee.geometry.knee.assemble import assemble
-from warpknee.geometry.knee.dimensions import KneeSpec
+from warpknee.geometry.knee.dimensions import KneeDimensions, KneeSpec
 from warpknee.instant.driver import InstantDriver, _Iteration, next_relaxation
 from warpknee.instant.options import DriverOptions
 from warpknee.instant.passive_path import checkpoint_passive_path
 from warpknee.instant.result import IterationRecord
+from warpknee.knee.continuation import SETTLE_FORCE_N, SETTLE_MOMENT_NMM
 from warpknee.knee.model import Knee
 from warpknee.knee.transfer import state_file
 from warpknee.studies.stance import checkpoint_file, instant_file, run_stance
@@ -29,7 +30,7 @@ class Interrupted(Exception):
 
 @pytest.fixture(scope="module")
 def knee():
-    return _reduced()
+    return reduced_knee()
 
 
 @pytest.fixture(scope="module")
@@ -97,10 +98,9 @@ def test_driver_final_state_is_in_equilibrium(knee):
     assert np.linalg.norm(ev.residual[d.run.layout.translation_node("tibia")]) < 1e-3 * loads
     assert np.allclose(res.history[-1].unbalanced_Nm, d.unbalanced_Nm())
     # the knee alone holds the tibia and patella: the stabilising springs carry (almost) nothing
-    opts = d.options.run
     for body, load in d.run.stabilization().items():
-        assert np.linalg.norm(load["force_N"]) <= opts.settle_force_N, body
-        assert np.linalg.norm(load["moment_Nmm"]) <= opts.settle_moment_Nmm, body
+        assert np.linalg.norm(load["force_N"]) <= SETTLE_FORCE_N, body
+        assert np.linalg.norm(load["moment_Nmm"]) <= SETTLE_MOMENT_NMM, body
     # the iteration's arm of a tibial muscle predicts what a little more of its force does to
     # the unbalanced moments when the knee is solved again (an independent re-solve)
     arms = d.iteration_lever_arms_m()
@@ -163,6 +163,7 @@ def test_interrupted_study_resumes_to_the_same_results(study, knee, tmp_path):
     assert again["instants"][0] == resumed["instants"][0]
 
 
+@pytest.mark.slow  # over half a minute on 2 cores: run with -m slow
 def test_instants_in_worker_processes_reach_the_states_of_the_study_in_turn(study, knee, tmp_path):
     """``jobs=2``: the prestrain solved once here, two instants in two spawned processes. Each
     instant's state after its distal loads gives the unbalanced moments the study in turn
@@ -199,9 +200,10 @@ def test_unknown_instant_is_a_clear_error(knee, tmp_path):
         run_stance(knee, "normal", [33.0], tmp_path, progress=lambda _: None)
 
 
-@pytest.mark.parametrize("command", [["stance"], ["muscles"], ["solve"], ["bench"], ["mesh", "inspect"], ["study"]])
+@pytest.mark.parametrize("command", [["stance"], ["muscles"], ["solve"], ["bench"], ["mesh", "inspect"], ["study"],
+                                     ["study", "compression"], ["study", "flexion"], ["config", "show"]])  # fmt: skip
 def test_every_command_prints_its_help(command, capsys):
-    from warpknee.cli.main import main
+    from warpknee.cli import main
 
     with pytest.raises(SystemExit) as exit_:
         main(command + ["--help"])
@@ -361,55 +363,62 @@ def test_an_instant_interrupted_while_loading_goes_on_from_its_last_phase(knee, 
     assert "other options" in res.history[0].note
 
 
-def test_stance_command_passes_the_element_blend(monkeypatch, tmp_path, capsys):
-    """``warpknee stance --mean-dilatation 0`` runs the knee with fully integrated hexahedra,
-    ``--dimension`` builds it with that dimension changed; a share outside [0, 1] is a usage
-    error that names it."""
-    import warpknee.cli.knee_commands as cli_knee
+def test_stance_command_takes_its_configuration_from_the_file_and_the_flags(monkeypatch, tmp_path, capsys):
+    """``warpknee stance``: the configuration's defaults, then ``--config FILE.toml``, then
+    ``--set`` and the flags, reach the run's options (the element blend, the knee's angles, the
+    solver's precision); ``--dimension`` builds the knee with that dimension changed; a value out
+    of range or of a choice not offered is an error that names the file, the key and the value."""
+    import warpknee.cli.stance as cli_stance
     import warpknee.studies.stance as stance
-    from warpknee.cli.main import main
+    from warpknee.cli import main
 
     seen = {}
 
     def fake_run(knee, cohort, instants, out, options, **kw):
         seen["options"], seen["jobs"], seen["start_from"] = options, kw["jobs"], kw["start_from"]
+        seen["config_source"] = kw["config_source"]
         return {"instants": []}
 
-    def fake_knee(model, dimensions=None):
-        seen["knee"] = (model, dimensions)
+    def fake_knee(model, dimensions):
+        default = KneeDimensions().to_dict()
+        seen["knee"] = (model, {k: v for k, v in dimensions.to_dict().items() if v != default[k]})
         return model
 
     monkeypatch.setattr(stance, "run_stance", fake_run)
-    monkeypatch.setattr(cli_knee, "_knee", fake_knee)
-    assert main(["stance", "--instants", "25", "--mean-dilatation", "0", "--out", str(tmp_path)]) == 0
-    assert seen["options"].run.mean_dilatation == 0.0
-    assert seen["knee"] == ("simplified", [])
-    main(["stance", "--instants", "25", "--out", str(tmp_path), "--dimension", "medial_slope_deg=5"])
-    assert seen["knee"] == ("simplified", [("medial_slope_deg", 5.0)])
-    main(["stance", "--instants", "25", "--out", str(tmp_path)])
-    assert seen["options"].run.mean_dilatation == 0.9 and seen["jobs"] == "auto"
-    main(["stance", "--instants", "0,5", "--out", str(tmp_path), "--jobs", "2"])
-    assert seen["jobs"] == 2 and seen["options"].adduction == "prescribed"
-    main(["stance", "--instants", "25", "--out", str(tmp_path), "--adduction", "passive"])
-    assert seen["options"].adduction == "passive" and seen["options"].internal_rotation == "prescribed"
-    main(["stance", "--instants", "25", "--out", str(tmp_path), "--internal-rotation", "passive"])
-    assert seen["options"].internal_rotation == "passive"
-    main(["stance", "--instants", "100", "--out", str(tmp_path), "--adduction", "free", "--internal-rotation", "free"])
-    assert seen["options"].adduction == "free" and seen["options"].internal_rotation == "free"
-    # the parser's choices are the driver's (kept apart so that parsing does not import the FE stack)
-    from warpknee.instant.options import ANGLE_CHOICES
-
-    assert cli_knee.ANGLE_CHOICES == ANGLE_CHOICES
-    from warpknee.fe.linear.direct import PRECISIONS
-
-    assert cli_knee.PRECISIONS == PRECISIONS and seen["options"].run.direct_precision == "mixed"
-    main(["stance", "--instants", "0", "--out", str(tmp_path), "--precision", "double"])
-    assert seen["options"].run.direct_precision == "double" and seen["start_from"] is None
+    monkeypatch.setattr(cli_stance, "knee", fake_knee)
+    out = ["--instants", "25", "--out", str(tmp_path)]
+    assert main(["stance", *out]) == 0
+    o = seen["options"]
+    assert (o.run.mean_dilatation, o.adduction, o.internal_rotation, o.mode) == (0.9, "prescribed", "prescribed", "global")
+    assert seen["jobs"] == "auto" and seen["knee"] == ("simplified", {}) and seen["config_source"] is None
+    config = tmp_path / "numerics.toml"
+    config.write_text('[knee_run]\nmean_dilatation = 0\ndirect_precision = "double"\n[instant]\nadduction = "passive"\n'
+                      'mode = "local"\n[dimensions]\nmedial_slope_deg = 6.0\n')  # fmt: skip
+    assert main(["stance", *out, "--config", str(config)]) == 0
+    o = seen["options"]
+    assert (o.run.mean_dilatation, o.run.direct_precision, o.adduction, o.mode) == (0.0, "double", "passive", "local")
+    assert seen["knee"] == ("simplified", {"medial_slope_deg": 6.0}) and seen["config_source"] == str(config)
+    # the flags and --set over the file
+    main(["stance", *out, "--config", str(config), "--mode", "global", "--set", "instant.internal_rotation=free",
+          "--set", "knee_run.mean_dilatation=0.5", "--dimension", "medial_slope_deg=5", "--jobs", "2"])  # fmt: skip
+    o = seen["options"]
+    assert (o.mode, o.internal_rotation, o.adduction, o.run.mean_dilatation) == ("global", "free", "passive", 0.5)
+    assert seen["knee"] == ("simplified", {"medial_slope_deg": 5.0}) and seen["jobs"] == 2
     main(["stance", "--model", "refined", "--instants", "75", "--out", str(tmp_path), "--start-from", "runs/s"])
-    assert seen["start_from"] == "runs/s" and seen["knee"] == ("refined", [])
-    with pytest.raises(SystemExit):
-        main(["stance", "--mean-dilatation", "1.5"])
-    assert "expected a number in [0, 1], got 1.5" in capsys.readouterr().err
+    assert seen["start_from"] == "runs/s" and seen["knee"] == ("refined", {})
+    for bad, words in (("knee_run.mean_dilatation=1.5", "--set: knee_run.mean_dilatation = 1.5: expected a number in [0, 1]"),
+                       ("instant.adduction=sideways", "instant.adduction = 'sideways': expected one of 'prescribed'"),
+                       ("instant.typo=1", "instant.typo = 1: unknown key"),
+                       ("knee.rtol=1", "warpknee stance has no section 'knee'"),
+                       ("rtol=1", "expected SECTION.KEY=VALUE")):  # fmt: skip
+        try:
+            assert main(["stance", *out, "--set", bad]) == 2
+        except SystemExit:
+            pass
+        assert words in capsys.readouterr().err, bad
+    config.write_text("[knee_run]\nrtol = 'tight'\n")
+    assert main(["stance", *out, "--config", str(config)]) == 2
+    assert f"{config}: knee_run.rtol = 'tight': expected a finite number" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["stance", "--jobs", "0"])
     assert "expected at least 1 process, got 0" in capsys.readouterr().err
@@ -495,6 +504,7 @@ def test_relaxation_matches_the_knee_gain_along_a_steady_direction():
     assert iterations_to_converge(replace(o, steady_cosine=0.0)) == 11
 
 
+@pytest.mark.slow  # over half a minute on 2 cores: run with -m slow
 def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee, tmp_path):
     """``adduction="passive"`` prescribes the knee's own adduction at the instant's flexion and
     internal rotation, found with the adduction free; with ``internal_rotation="passive"`` too,
@@ -509,7 +519,7 @@ def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee, tmp_
     watched = {}
     for case, options in cases.items():
         watched[case] = []
-        driver = InstantDriver(knee, cohort, 25.0, options, watch=watched[case].append)
+        driver = InstantDriver(knee, cohort, 25.0, options, on_run=watched[case].append)
         assert watched[case][-1] is driver.run
         prestrain, rotate, _ = driver._loading_phases(None)
         prestrain()
@@ -533,11 +543,11 @@ def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee, tmp_
     assert checkpoint_passive_path(saved, cases["adduction"]) is None  # other angles: refused on resume
     assert checkpoint_passive_path(tmp_path / "none.npz", cases["both"]) is None
     again = []
-    resumed = InstantDriver(knee, cohort, 25.0, cases["both"], watch=again.append, passive_path=path)
+    resumed = InstantDriver(knee, cohort, 25.0, cases["both"], on_run=again.append, passive_path=path)
     assert resumed.pose.knee == driver.pose.knee and len(again) == 1 and resumed.passive_path == path
     # another instant's passive path starts from this one's prestrained state, to the same angles
     watched["adopted"] = []
-    adopted = InstantDriver(knee, cohort, 25.0, cases["both"], watch=watched["adopted"].append,
+    adopted = InstantDriver(knee, cohort, 25.0, cases["both"], on_run=watched["adopted"].append,
                             passive_start=driver.passive_prestrained)  # fmt: skip
     log = watched["adopted"][0].log
     assert log[0]["step"] == "passive path: prestrain" and log[0]["reused"]
@@ -552,6 +562,7 @@ def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee, tmp_
         InstantDriver(knee, cohort, 25.0, DriverOptions(internal_rotation="loose"))
 
 
+@pytest.mark.slow  # over half a minute on 2 cores: run with -m slow
 def test_a_resumed_instant_keeps_its_passive_path(knee, tmp_path, monkeypatch):
     """With ``adduction="passive"``, an instant interrupted after its loading phases goes on
     with the passive path its checkpoint holds: the path is not solved again, and the record
@@ -561,7 +572,7 @@ def test_a_resumed_instant_keeps_its_passive_path(knee, tmp_path, monkeypatch):
 
     solved, starts = [], []
 
-    def scripted_path(knee_, instant, options, free, watch=None, start=None):
+    def scripted_path(knee_, instant, options, free, on_run=None, start=None):
         solved.append(instant.stance_pct)
         starts.append(start)
         return {"adduction": 0.4}, 7, {"prestrained at": instant.stance_pct}
@@ -588,6 +599,7 @@ def test_a_resumed_instant_keeps_its_passive_path(knee, tmp_path, monkeypatch):
     assert solved == [0.0, 0.0, 5.0] and starts[-2:] == [None, {"prestrained at": 0.0}]
 
 
+@pytest.mark.slow  # over half a minute on 2 cores: run with -m slow
 def test_free_rotations_are_balanced_by_the_knee(knee, monkeypatch):
     """``adduction="free"`` and ``internal_rotation="free"`` leave the tibia's adduction and
     internal rotation free through the instant: the muscle problem then has the flexion equation
@@ -641,7 +653,7 @@ def test_an_instant_started_from_its_own_final_state_is_already_balanced(study, 
     assert summary["meta"]["start_from"] == str(out)
     assert any("starting from" in ln and "stance_000.0.state.npz" in ln for ln in lines), lines
     assert inst["converged"] and inst["iterations"] == 1
-    assert inst["steps"][0]["step"] == "warm start" and inst["steps"][0]["largest_outside_natural"] < 1e-9
+    assert inst["steps"][0]["step"] == "start state" and inst["steps"][0]["largest_outside_natural"] < 1e-9
     assert inst["steps"][0]["source_converged"] is True
     assert not any(s["step"].startswith(("prestrain", "rotate", "distal")) for s in inst["steps"])
     np.testing.assert_allclose(inst["history"][0]["unbalanced_Nm"], ref["history"][-1]["unbalanced_Nm"], atol=2e-3)
@@ -706,16 +718,16 @@ def test_a_carried_over_state_is_balanced_by_its_imbalance_and_sheds_it(study, k
     under them the state is in equilibrium at those nodes (the bodies' rows untouched, their
     imbalance the traverse springs'), and a step from them to the instant's loads ramps: the
     traverse goes on from them where its first pass, posed at the instant's loads, fails."""
-    from warpknee.knee.transfer import WarmStart
+    from warpknee.knee.transfer import StartState
     from warpknee.studies.stance import _meta
 
     out, _, _ = study
     fine = _finer(knee)
     options = DriverOptions(mode="global")
     driver = InstantDriver(fine, load_cohort("normal"), 0.0, options)
-    warm = WarmStart.read(state_file(out, 0.0), _meta(fine, load_cohort("normal"), options), 0.0)
-    target = driver.loads(driver.angles_rad, 1.0, warm.muscles_N)
-    state, _ = warm.state_on(driver.run, target)
+    start_state = StartState.read(state_file(out, 0.0), _meta(fine, load_cohort("normal"), options), 0.0)
+    target = driver.loads(driver.angles_rad, 1.0, start_state.muscles_N)
+    state, _ = start_state.state_on(driver.run, target)
     run = driver.run
     run.set_state(state)
     prob, base = run.layout.problem, run.layout.rigid.t_base
@@ -747,7 +759,7 @@ def test_a_carried_over_state_is_balanced_by_its_imbalance_and_sheds_it(study, k
         return solve(self, name, loads, increments)
 
     monkeypatch.setattr(KneeRun, "solve", failing_first)
-    run.traverse("warm start", target, 1, "carried over", balanced=(start, 3))
+    run.traverse("start state", target, 1, "carried over", balanced=(start, 3))
     assert calls[0][1].same_as(target) and calls[0][2] == 1
     assert calls[1][1].same_as(start) and calls[1][2] == 3
     np.testing.assert_array_equal(calls[1][3], calls[0][3])
@@ -765,14 +777,14 @@ def test_a_warm_started_finer_mesh_reaches_the_equilibrium_of_its_own_path(study
     fine = _finer(knee)
     own = run_stance(fine, "normal", [0.0], tmp_path / "own", DriverOptions(mode="global"),
                      progress=lambda _: None, figures=False)["instants"][0]  # fmt: skip
-    warm = run_stance(fine, "normal", [0.0], tmp_path / "warm", DriverOptions(mode="global"),
+    start_state = run_stance(fine, "normal", [0.0], tmp_path / "warm", DriverOptions(mode="global"),
                       progress=lambda _: None, figures=False, start_from=out)["instants"][0]  # fmt: skip
-    assert own["converged"] and warm["converged"]
+    assert own["converged"] and start_state["converged"]
     for pair in ("tf_medial", "tf_lateral"):
-        assert warm["contact"][pair]["force_N"] == pytest.approx(own["contact"][pair]["force_N"], rel=0.02), pair
-    np.testing.assert_allclose(warm["tibia_translation_mm"], own["tibia_translation_mm"], atol=0.05)
+        assert start_state["contact"][pair]["force_N"] == pytest.approx(own["contact"][pair]["force_N"], rel=0.02), pair
+    np.testing.assert_allclose(start_state["tibia_translation_mm"], own["tibia_translation_mm"], atol=0.05)
     for name, force in own["ligaments"].items():
-        assert warm["ligaments"][name] == pytest.approx(force, rel=0.05, abs=2.0), name
+        assert start_state["ligaments"][name] == pytest.approx(force, rel=0.05, abs=2.0), name
 
 
 def test_only_a_held_knee_rotation_out_of_reach_is_released():
@@ -816,6 +828,7 @@ def test_only_a_held_knee_rotation_out_of_reach_is_released():
     assert (free.internal_rotation, free.adduction, free.mode) == ("free", "passive", "local")
 
 
+@pytest.mark.slow  # over half a minute on 2 cores: run with -m slow
 def test_an_instant_out_of_reach_goes_on_with_that_rotation_free(knee, tmp_path, monkeypatch):
     """An instant stopped because its held internal rotation's moment is out of the muscles'
     reach goes on from its last state with the internal rotation free (``out_of_reach="release"``,
@@ -862,8 +875,8 @@ def test_an_instant_out_of_reach_goes_on_with_that_rotation_free(knee, tmp_path,
     assert released["held_deg"] == -2.0 and released["iterations"] == 1
     assert released["message"].startswith("InfeasibleDemandError: knee internal")
     # the second attempt started from the first's state on this very mesh: copied, not solved again
-    warm = [s for s in rec["steps"] if s["step"] == "warm start"]
-    assert warm and warm[0]["largest_outside_natural"] == 0.0
+    start_state = [s for s in rec["steps"] if s["step"] == "start state"]
+    assert start_state and start_state[0]["largest_outside_natural"] == 0.0
     assert not any(s["step"].startswith("prestrain") for s in rec["steps"])
     assert rec["knee_angles_deg"]["adduction"] == 0.5  # still held
     assert abs(rec["knee_angles_deg"]["internal"] + 2.0) > 0.5  # the knee's own
@@ -905,8 +918,8 @@ def test_solve_instant_releases_a_rotation_out_of_reach_as_the_study_does(knee, 
         def __init__(self, knee, cohort, pct, options):
             self.options, self.run = options, f"run {len(attempts)}"
 
-        def solve(self, progress=None, warm=None):
-            attempts.append((self.options.internal_rotation, warm))
+        def solve(self, progress=None, start_state=None):
+            attempts.append((self.options.internal_rotation, start_state))
             stopped = len(attempts) == 1
             history = [IterationRecord(0, [0.0, 0.0, 5.0], {"quadriceps": 9.0}, 7, 1.0)]
             steps = [{"step": "muscles 1", "newton_iterations": 7, "factor_seconds": 0.5}]
@@ -917,7 +930,7 @@ def test_solve_instant_releases_a_rotation_out_of_reach_as_the_study_does(knee, 
     monkeypatch.setattr(driver_module, "InstantDriver", Scripted)
     kept = []
     keep = classmethod(lambda cls, run, forces, label: kept.append(run) or run)
-    monkeypatch.setattr(driver_module.WarmStart, "of_run", keep)
+    monkeypatch.setattr(driver_module.StartState, "of_run", keep)
     res = solve_instant(knee, "normal", 25.0, "global")
     assert [a[0] for a in attempts] == ["prescribed", "free"]
     assert attempts[1][1] == "run 0" and kept == ["run 0"]  # the second from the first's state
@@ -943,16 +956,16 @@ def test_a_released_instant_whose_start_fails_is_solved_again_from_the_reference
         def __init__(self, knee, cohort, pct, options):
             self.options, self.run = options, f"run {len(attempts)}"
 
-        def solve(self, progress=None, warm=None):
+        def solve(self, progress=None, start_state=None):
             message, equation = outcomes[len(attempts)]
-            attempts.append((self.options.internal_rotation, warm))
+            attempts.append((self.options.internal_rotation, start_state))
             history = [IterationRecord(0, [0.0, 0.0, 5.0], {"quadriceps": 9.0}, 7, 1.0)]
             return InstantResult(100.0, "normal", "global", "reduced", message.startswith("converged"), message,
                                  history, {"VL": 9.0}, {}, {}, [], 10.0, (38.0, 3.5, 3.0),
                                  out_of_reach=equation)  # fmt: skip
 
     monkeypatch.setattr(driver_module, "InstantDriver", Scripted)
-    monkeypatch.setattr(driver_module.WarmStart, "of_run", classmethod(lambda cls, run, forces, label: run))
+    monkeypatch.setattr(driver_module.StartState, "of_run", classmethod(lambda cls, run, forces, label: run))
     res = solve_instant(knee, "normal", 100.0, "global")
     assert attempts == [("prescribed", None), ("free", "run 0"), ("free", None)]
     assert res.converged and [r.get("restarted", False) for r in res.released] == [False, True]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_knee import _reduced
+from helpers import reduced_knee
 
 from warpknee.deck.fibrils import faces_in_node_set
 from warpknee.fe import launch
@@ -86,7 +86,7 @@ def test_the_knee_evaluates_bit_for_bit_the_same_on_any_number_of_threads(monkey
     from warpknee.knee.options import KneeRunOptions
     from warpknee.knee.run import KneeRun
 
-    run = KneeRun.start(_reduced(), KneeRunOptions())
+    run = KneeRun.start(reduced_knee(), KneeRunOptions())
     run.solve("load", run.loads(axial_N=100.0), increments=1)
     prob = run.layout.problem
     _same_on_one_and_three_threads(monkeypatch, prob, run.solver.u.copy(), run.solver.loads,

@@ -5,20 +5,16 @@ import json
 
 import numpy as np
 import pytest
+from helpers import ROOT, reduced_knee
 
 from warpknee.geometry.knee.assemble import assemble
-from warpknee.geometry.knee.dimensions import RESOLUTIONS, KneeDimensions, KneeSpec, Resolution
+from warpknee.geometry.knee.dimensions import RESOLUTIONS, KneeDimensions, KneeSpec
 from warpknee.knee.inspect import inspect
 from warpknee.knee.model import CARTILAGE_PARTS, MENISCI, Knee
 
-REDUCED = Resolution("reduced", 3.0, (0.0, 0.5, 1.0), 2, 2, False, False)
+REDUCED = RESOLUTIONS["reduced"]  # the tests' knee: 3 mm elements
 
 
-def _reduced(**dimensions: float) -> Knee:
-    """The tests' reduced knee, with ``dimensions`` (mm, degrees) changed from the defaults."""
-    spec = KneeSpec(REDUCED, KneeDimensions(**dimensions))
-    mesh, info = assemble(spec)
-    return Knee._from_parts("reduced", mesh, info, spec)
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +87,7 @@ def test_refined_knee_geometry():
 
 
 def test_knee_is_deterministic_and_follows_its_dimensions():
-    a, b = _reduced(), _reduced()
+    a, b = reduced_knee(), reduced_knee()
     assert np.array_equal(a.mesh.points, b.mesh.points) and np.array_equal(a.mesh.hexes, b.mesh.hexes)
     wide = KneeSpec(REDUCED, KneeDimensions(condyle_width=28.0))
     mesh, _ = assemble(wide)
@@ -184,7 +180,7 @@ def test_pressure_maps_draw_the_plateau_in_the_tibias_frame():
     from warpknee.knee.run import KneeRun
     from warpknee.report.frames import in_tibia_frame
 
-    run = KneeRun.start(_reduced(), KneeRunOptions())
+    run = KneeRun.start(reduced_knee(), KneeRunOptions())
     rigid = run.layout.rigid
     names = [b.name for b in rigid.bodies]
     tibia, femur = names.index("tibia"), names.index("femur")
@@ -260,7 +256,7 @@ def test_reduced_compression_to_1000_N_obeys_the_statics_of_the_tibia(tmp_path):
     free-rotation stiffness) and both compartments carry load."""
     from warpknee.studies.compression import run_compression
 
-    knee = _reduced()
+    knee = reduced_knee()
     s = run_compression(knee, tmp_path, max_force_N=1000.0, levels=4, progress=lambda *a: None,
                         maps_at=(1000.0,))  # fmt: skip
     assert s["meta"]["completed"], s["meta"]["message"]
@@ -296,7 +292,7 @@ def test_the_knee_runs_with_any_hexahedron_blend():
     from warpknee.knee.run import KneeRun
 
     assert KneeRunOptions().mean_dilatation == 0.9
-    knee = _reduced()
+    knee = reduced_knee()
     lift = []
     for share in (1.0, 0.9, 0.0):
         run = KneeRun.start(knee, KneeRunOptions(mean_dilatation=share))
@@ -306,6 +302,7 @@ def test_the_knee_runs_with_any_hexahedron_blend():
     assert 0.9 * lift[0] < lift[2] < lift[1] < lift[0]
 
 
+@pytest.mark.slow  # over half a minute on 2 cores: run with -m slow
 def test_the_traverse_reaches_the_equilibrium_load_control_reaches():
     """``KneeRun.traverse`` (re-anchored springs over pseudo-time, for levels load control cannot
     reach) ends where load control and the springs' release end: the reduced knee at 300 N
@@ -316,7 +313,7 @@ def test_the_traverse_reaches_the_equilibrium_load_control_reaches():
     from warpknee.knee.options import KneeRunOptions
     from warpknee.knee.run import KneeRun
 
-    knee = _reduced()
+    knee = reduced_knee()
     ends = []
     for traverse in (False, True):
         run = KneeRun.start(knee, KneeRunOptions())
@@ -348,7 +345,7 @@ def test_close_gaps_augments_a_state_solved_with_its_multipliers_held():
     from warpknee.knee.options import KneeRunOptions
     from warpknee.knee.run import KneeRun
 
-    run = KneeRun.start(_reduced(), KneeRunOptions())
+    run = KneeRun.start(reduced_knee(), KneeRunOptions())
     run.solve("prestrain", run.loads(axial_N=20.0), 4)
     target = run.loads(axial_N=300.0)
     run.solver.options.augment = False
@@ -371,7 +368,7 @@ def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
     from warpknee.report import render
     from warpknee.studies.flexion import run_flexion
 
-    knee = _reduced()
+    knee = reduced_knee()
     s = run_flexion(knee, tmp_path, max_angle_deg=10.0, step_deg=10.0, progress=lambda *a: None,
                     rotation_step_deg=2.0, maps_at=(10.0,))  # fmt: skip
     assert s["meta"]["completed"], s["meta"]["message"]
@@ -436,7 +433,7 @@ def test_patella_pose_matches_a_rigid_fit_of_its_nodes():
     from warpknee.knee.options import KneeRunOptions
     from warpknee.knee.run import KneeRun
 
-    run = KneeRun.start(_reduced(), KneeRunOptions())
+    run = KneeRun.start(reduced_knee(), KneeRunOptions())
     lay, u = run.layout, run.solver.u
     rigid = lay.rigid
     b = lay.body_index("patella")
@@ -469,7 +466,7 @@ def test_rotation_stiffness_matches_a_re_solve():
     from warpknee.knee.options import KneeRunOptions
     from warpknee.knee.run import KneeRun
 
-    run = KneeRun.start(_reduced(), KneeRunOptions())
+    run = KneeRun.start(reduced_knee(), KneeRunOptions())
     run.solve("load", run.loads(axial_N=100.0), increments=4)
     rs = run.rotation_stiffness()
     assert rs["angles"] == ["adduction", "internal"]
@@ -495,7 +492,7 @@ def test_springs_without_stiffness_stay_finite_when_stiffened_and_restored():
     from warpknee.knee.options import KneeRunOptions
     from warpknee.knee.run import KneeRun
 
-    run = KneeRun.start(_reduced(), KneeRunOptions(), held_rotations=(0, 1, 2))
+    run = KneeRun.start(reduced_knee(), KneeRunOptions(), held_rotations=(0, 1, 2))
     prob = run.layout.problem
     nominal = prob.spring_stiffness()
     assert np.any(nominal == 0) and np.any(nominal > 0)
@@ -521,7 +518,7 @@ def test_a_restored_snapshot_evaluates_with_its_own_springs():
     from warpknee.knee.options import KneeRunOptions
     from warpknee.knee.run import KneeRun
 
-    knee = _reduced()
+    knee = reduced_knee()
     run = KneeRun.start(knee, KneeRunOptions())
     run.solve("load", run.loads(axial_N=100.0), increments=2)
     prob = run.layout.problem
@@ -543,11 +540,10 @@ def test_committed_meshes_match_the_generator(simplified):
     """meshes/simplified.vtu is what ``Knee.parametric("simplified")`` builds (regenerate with
     ``warpknee mesh generate all --out meshes`` after changing the geometry)."""
     import json
-    from pathlib import Path
 
     import meshio
 
-    root = Path(__file__).resolve().parents[1] / "meshes"
+    root = ROOT / "meshes"
     m = meshio.read(root / "simplified.vtu")
     assert np.allclose(m.points, simplified.mesh.points, atol=1e-9)
     assert np.array_equal(m.cells_dict["hexahedron"], simplified.mesh.hexes)
@@ -564,7 +560,7 @@ def test_an_interrupted_passive_study_resumes_to_the_same_levels(reduced_compres
     from warpknee.studies.compression import run_compression
     from warpknee.studies.levels import CHECKPOINT
 
-    knee = _reduced()
+    knee = reduced_knee()
     quiet = lambda *a: None  # noqa: E731
     _, ref = reduced_compression  # the same study, uninterrupted
 
@@ -583,7 +579,7 @@ def test_an_interrupted_passive_study_resumes_to_the_same_levels(reduced_compres
                                          r"the checkpoint, 500.0 now\)"):  # fmt: skip
         run_compression(knee, out, max_force_N=500.0, levels=1, progress=quiet, maps_at=(), resume=True)
     # another knee with the same mesh and dofs (flatter plateaus): refused by its fingerprint
-    flatter = _reduced(medial_slope_deg=7.0)
+    flatter = reduced_knee(medial_slope_deg=7.0)
     assert flatter.mesh.n_nodes == knee.mesh.n_nodes and flatter.fingerprint() != knee.fingerprint()
     with pytest.raises(ValueError, match="a checkpoint of another study .meta.knee_fingerprint: '"):
         run_compression(flatter, out, max_force_N=250.0, levels=1, progress=quiet, maps_at=(), resume=True)
@@ -621,13 +617,13 @@ def test_a_study_stopped_at_a_level_keeps_its_checkpoint_and_resumes_there(reduc
 
     monkeypatch.setattr(KneeRun, "reach_tightened", fail_at_250)
     out, lines = tmp_path / "stopped", []
-    stopped = run_compression(_reduced(), out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=())
+    stopped = run_compression(reduced_knee(), out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=())
     assert not stopped["meta"]["completed"] and "the test's 250 N level" in stopped["meta"]["message"]
     assert len(stopped["levels"]) == 1 and (out / CHECKPOINT).exists()
     assert any(f"{out / CHECKPOINT} kept" in ln for ln in lines), lines
     monkeypatch.setattr(KneeRun, "reach_tightened", real)
     lines = []
-    again = run_compression(_reduced(), out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(),
+    again = run_compression(reduced_knee(), out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(),
                             resume=True)  # fmt: skip
     assert any("going on from" in ln and "after 1 of 2 levels" in ln for ln in lines), lines
     assert again["meta"]["completed"] and not (out / CHECKPOINT).exists()
@@ -673,8 +669,8 @@ def test_stability_note_names_where_the_stiffness_fell():
 def test_cli_dimension_overrides_build_that_knee_and_reject_bad_ones(capsys):
     """``--dimension NAME=VALUE`` builds the knee with that dimension changed, records what
     differs from the default, and a bad name or value is refused naming it."""
-    from warpknee.cli.knee_commands import _knee
-    from warpknee.cli.main import main
+    from warpknee.cli import main
+    from warpknee.cli.common import knee_with_changes as _knee
 
     knee = _knee("simplified", [("trochlea_from_deg", -40.0), ("clearance", 0.1)])
     assert knee.changed_dimensions() == {"trochlea_from_deg": -40.0, "clearance": 0.1}
@@ -718,7 +714,7 @@ def test_inspect_state_reports_a_part_pushed_into_another(tmp_path, capsys, simp
 
     import meshio
 
-    from warpknee.cli.main import main
+    from warpknee.cli import main
 
     m = simplified.mesh
     u = np.zeros_like(m.points)
@@ -800,6 +796,7 @@ def test_tibial_spines_sit_in_the_notch_under_the_condyles(simplified):
         tibial_spines(KneeDimensions(tibial_spine_radius=6.0, tibial_spine_clearance=4.0))
 
 
+@pytest.mark.slow  # over half a minute on 2 cores: run with -m slow
 def test_tibial_spines_hold_the_tibia_across_the_knee():
     """The reduced knee at 500 N axial, rotations held, then 150 N of medial shear on the tibia:
     with the spines it moves no further than their clearance plus the stop law's penetration
@@ -813,7 +810,7 @@ def test_tibial_spines_hold_the_tibia_across_the_knee():
     shear = 150.0
     moved = {}
     for radius in (2.5, 0.0):
-        knee = _reduced(tibial_spine_radius=radius)
+        knee = reduced_knee(tibial_spine_radius=radius)
         spec = knee.spec
         run = KneeRun.start(knee, KneeRunOptions(), held_rotations=(0, 1, 2))
         run.reach_released("prestrain", run.loads(axial_N=20.0), increments=4)
@@ -850,7 +847,7 @@ def reduced_compression(tmp_path_factory):
     from warpknee.studies.compression import run_compression
 
     out = tmp_path_factory.mktemp("compression")
-    summary = run_compression(_reduced(), out, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=())
+    summary = run_compression(reduced_knee(), out, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=())
     return out, summary
 
 
@@ -869,16 +866,16 @@ def test_a_study_started_from_its_own_level_states_is_already_at_equilibrium(red
     for value in (20.0, 250.0):
         assert level_state_file(out, "compression", value).exists()
     lines: list[str] = []
-    again = run_compression(_reduced(), tmp_path, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(),
+    again = run_compression(reduced_knee(), tmp_path, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(),
                             start_from=out, verbose=True)  # fmt: skip
     assert again["meta"]["completed"] and again["meta"]["start_from"] == str(out)
     for level, done in zip(again["levels"], ref["levels"], strict=True):
-        assert level["started_from"].endswith(f"compression_{done['axial_force_N']:07.1f}.state.npz")
+        assert level["start_from"].endswith(f"compression_{done['axial_force_N']:07.1f}.state.npz")
         assert level["newton_iterations"] <= 2, level["newton_iterations"]
         assert level["tightened"] and level["tibia_balance"]["relative"] < 1e-6
         for pair, force in _level_forces(done).items():
             assert _level_forces(level)[pair] == pytest.approx(force, rel=1e-4, abs=1e-3), pair
-    assert any("warm start" in ln for ln in lines), lines  # verbose: the carried-over state is a logged step
+    assert any("start state" in ln for ln in lines), lines  # verbose: the carried-over state is a logged step
 
 
 def _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch, fails) -> tuple[dict, list]:
@@ -902,7 +899,7 @@ def _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch, f
         return traverse(self, name, target, increments, failure, balanced, give_up_first)
 
     monkeypatch.setattr(KneeRun, "traverse", failing)
-    s = run_compression(_reduced(), tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(),
+    s = run_compression(reduced_knee(), tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(),
                         start_from=out)  # fmt: skip
     return s, asked
 
@@ -917,17 +914,17 @@ def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(
 
     _, ref = reduced_compression
     s, asked = _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch,
-                                              lambda start: start.startswith("250 N (warm start"))  # fmt: skip
+                                              lambda start: start.startswith("250 N (start state"))  # fmt: skip
     assert s["meta"]["completed"]
     first, second = s["levels"]
-    assert "started_from" in first and "start_failed" not in first
-    assert "start_failed" in second and "started_from" not in second
+    assert "start_from" in first and "start_failed" not in first
+    assert "start_failed" in second and "start_from" not in second
     assert second["tightened"] and second["tibia_balance"]["relative"] < 1e-6
     for pair, force in _level_forces(ref["levels"][1]).items():
         assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-3), pair
     # carried over, then the change from the level before: each tried once
-    assert [a for a in asked if a[1] == "250 N"] == [("250 N (warm start)", "250 N", True),
-                                                     ("250 N (warm start, its change)", "250 N", True)]  # fmt: skip
+    assert [a for a in asked if a[1] == "250 N"] == [("250 N (start state)", "250 N", True),
+                                                     ("250 N (start state, its change)", "250 N", True)]  # fmt: skip
     # the failed pass is not counted among the level's stabilised solves (its path was put back)
     assert second["stabilised_solves"] == ref["levels"][1]["stabilised_solves"]
     assert second["stabilisation_dissipated_Nmm"] == pytest.approx(ref["levels"][1]["stabilisation_dissipated_Nmm"])
@@ -935,50 +932,50 @@ def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(
         assert "stabilised" not in progress_line("250 N", second, "the study's detail")
 
 
-def test_carrying_the_first_level_only_solves_the_others_along_the_own_path(reduced_compression, tmp_path):
-    """``carry="first"``: the prestrain starts from the other study's state, the levels after it
-    along this mesh's own path (no warm start logged for them, no failed start recorded), to
+def test_starting_the_first_level_only_from_the_other_study_solves_the_others_along_the_own_path(reduced_compression, tmp_path):
+    """``start_from_levels="first"``: the prestrain starts from the other study's state, the levels after it
+    along this mesh's own path (no start state logged for them, no failed start recorded), to
     the levels of the study solved along its own path; the choice is in the summary and an
     unknown one is refused before anything is solved."""
-    from warpknee.cli.knee_commands import CARRY as CLI_CARRY
+    from warpknee.cli.study import START_FROM_LEVELS as CLI_START_FROM_LEVELS
     from warpknee.studies.compression import run_compression
-    from warpknee.studies.levels import CARRY
+    from warpknee.studies.levels import START_FROM_LEVELS
 
     out, ref = reduced_compression
-    assert CLI_CARRY == CARRY
+    assert CLI_START_FROM_LEVELS == START_FROM_LEVELS
     lines: list[str] = []
-    s = run_compression(_reduced(), tmp_path / "first", max_force_N=250.0, levels=1, progress=lines.append,
-                        maps_at=(), start_from=out, carry="first", verbose=True)  # fmt: skip
-    assert s["meta"]["completed"] and s["meta"]["carry"] == "first"
+    s = run_compression(reduced_knee(), tmp_path / "first", max_force_N=250.0, levels=1, progress=lines.append,
+                        maps_at=(), start_from=out, start_from_levels="first", verbose=True)  # fmt: skip
+    assert s["meta"]["completed"] and s["meta"]["start_from_levels"] == "first"
     first, second = s["levels"]
-    assert first["started_from"].endswith("compression_00020.0.state.npz")
-    assert "started_from" not in second and "start_failed" not in second
-    assert not any(ln.lstrip().startswith("solve 250 N (warm start") for ln in lines), lines
+    assert first["start_from"].endswith("compression_00020.0.state.npz")
+    assert "start_from" not in second and "start_failed" not in second
+    assert not any(ln.lstrip().startswith("solve 250 N (start state") for ln in lines), lines
     # verbose: the level's increments before its last have a line each (3 of at most 100 N)
     assert any(ln.lstrip().startswith("increment of 250 N at load factor 0.3333: Newton") for ln in lines), lines
     assert second["tightened"] and second["tibia_balance"]["relative"] < 1e-6
     for pair, force in _level_forces(ref["levels"][1]).items():
         assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-3), pair
-    with pytest.raises(ValueError, match="carry 'second'"):
-        run_compression(_reduced(), tmp_path / "bad", max_force_N=250.0, levels=1, progress=lines.append,
-                        maps_at=(), start_from=out, carry="second")  # fmt: skip
-    with pytest.raises(ValueError, match="carry 'first' says which levels start from start_from's states, and none"):
-        run_compression(_reduced(), tmp_path / "bad", max_force_N=250.0, levels=1, progress=lines.append,
-                        maps_at=(), carry="first")  # fmt: skip
+    with pytest.raises(ValueError, match="start_from_levels 'second'"):
+        run_compression(reduced_knee(), tmp_path / "bad", max_force_N=250.0, levels=1, progress=lines.append,
+                        maps_at=(), start_from=out, start_from_levels="second")  # fmt: skip
+    with pytest.raises(ValueError, match="start_from_levels 'first' says which levels start from start_from's states, and none"):
+        run_compression(reduced_knee(), tmp_path / "bad", max_force_N=250.0, levels=1, progress=lines.append,
+                        maps_at=(), start_from_levels="first")  # fmt: skip
 
 
 def test_a_change_start_adds_the_start_s_step_to_this_mesh_s_level_before(reduced_compression):
-    """``WarmStart.change_on``: this mesh's state plus the start's change since its level
+    """``StartState.change_on``: this mesh's state plus the start's change since its level
     before. On the start's own mesh, from the start's level before, that is the start's level
     itself: every displacement to round-off, and the contact multipliers alike."""
     from warpknee.knee.options import KneeRunOptions
     from warpknee.knee.run import KneeRun
-    from warpknee.knee.transfer import LEVEL_MATCHING, WarmStart, level_state_file
+    from warpknee.knee.transfer import LEVEL_MATCHING, StartState, level_state_file
 
     out, ref = reduced_compression
-    before, after = (WarmStart.read(level_state_file(out, "compression", v), ref["meta"], v, "level", LEVEL_MATCHING)
+    before, after = (StartState.read(level_state_file(out, "compression", v), ref["meta"], v, "level", LEVEL_MATCHING)
                      for v in (20.0, 250.0))  # fmt: skip
-    run = KneeRun.start(_reduced(), KneeRunOptions())
+    run = KneeRun.start(reduced_knee(), KneeRunOptions())
     loads = run.loads(axial_N=250.0)
     run.set_state(before.state_on(run, loads)[0])
     state, record = after.change_on(run, before, loads)
@@ -994,19 +991,19 @@ def test_a_change_start_adds_the_start_s_step_to_this_mesh_s_level_before(reduce
 def test_a_level_whose_carried_over_start_fails_starts_from_the_level_before_plus_the_change(
         reduced_compression, tmp_path, monkeypatch):  # fmt: skip
     """Where the carried-over state's first pass fails, the level starts next from this mesh's
-    level before plus the start's change since its own level before (``WarmStart.change_on``),
-    and its record says so (``started_from_change_since``); the failed pass is not one of its
+    level before plus the start's change since its own level before (``StartState.change_on``),
+    and its record says so (``start_from_change_since``); the failed pass is not one of its
     stabilised solves, and the level is the study's."""
     _, ref = reduced_compression
     s, asked = _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch,
-                                              lambda start: start == "250 N (warm start)")  # fmt: skip
+                                              lambda start: start == "250 N (start state)")  # fmt: skip
     starts = [a[0] for a in asked]
     assert s["meta"]["completed"]
     first, second = s["levels"]
-    assert "started_from_change_since" not in first  # the first level has no level before
-    assert second["started_from_change_since"].endswith("compression_00020.0.state.npz")
-    assert "start_failed" not in second and second["started_from"]
-    assert "250 N (warm start, its change)" in starts
+    assert "start_from_change_since" not in first  # the first level has no level before
+    assert second["start_from_change_since"].endswith("compression_00020.0.state.npz")
+    assert "start_failed" not in second and second["start_from"]
+    assert "250 N (start state, its change)" in starts
     assert second["stabilised_solves"] >= 1 and second["newton_iterations"] <= 4  # the change's traverse only
     assert second["tightened"] and second["tibia_balance"]["relative"] < 1e-6
     for pair, force in _level_forces(ref["levels"][1]).items():
@@ -1020,12 +1017,12 @@ def test_after_a_level_whose_carried_over_start_failed_the_change_is_tried_first
     before plus the start's change, without trying the carried-over state first."""
     _, ref = reduced_compression
     s, asked = _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch,
-                                              lambda start: start == "prestrain (warm start)")  # fmt: skip
+                                              lambda start: start == "prestrain (start state)")  # fmt: skip
     starts = [a[0] for a in asked]
     first, second = s["levels"]
     assert "start_failed" in first
-    assert second["started_from_change_since"] and "250 N (warm start)" not in starts
-    assert starts.count("250 N (warm start, its change)") == 1
+    assert second["start_from_change_since"] and "250 N (start state)" not in starts
+    assert starts.count("250 N (start state, its change)") == 1
     for pair, force in _level_forces(ref["levels"][1]).items():
         assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-4, abs=1e-3), pair
 
@@ -1039,14 +1036,15 @@ def test_a_study_start_of_another_study_or_missing_level_is_a_clear_error(reduce
     out, _ = reduced_compression
     quiet = lambda *a: None  # noqa: E731
     with pytest.raises(FileNotFoundError, match=r"compression_00500.0.state.npz: no final state to start from"):
-        run_compression(_reduced(), tmp_path, max_force_N=500.0, levels=2, progress=quiet, maps_at=(), start_from=out)
+        run_compression(reduced_knee(), tmp_path, max_force_N=500.0, levels=2, progress=quiet, maps_at=(), start_from=out)
     with pytest.raises(ValueError, match=r"compression_00020.0.state.npz: a state of another computation: "
                                          r"quadriceps_tone_N 20.0 \(here 30.0\)"):  # fmt: skip
-        run_compression(_reduced(), tmp_path, max_force_N=250.0, levels=1, progress=quiet, maps_at=(),
+        run_compression(reduced_knee(), tmp_path, max_force_N=250.0, levels=1, progress=quiet, maps_at=(),
                         options=KneeRunOptions(quadriceps_tone_N=30.0), start_from=out)  # fmt: skip
     assert not (tmp_path / "summary.json").exists()
 
 
+@pytest.mark.slow  # over half a minute on 2 cores: run with -m slow
 def test_a_start_of_a_knee_of_other_dimensions_is_taken_when_asked_and_reaches_this_knees_equilibrium(
         reduced_compression, tmp_path):  # fmt: skip
     """With ``other_dimensions`` the states of the 8 deg knee start the 5 deg knee's levels:
@@ -1062,9 +1060,9 @@ def test_a_start_of_a_knee_of_other_dimensions_is_taken_when_asked_and_reaches_t
 
     out, eight = reduced_compression
     quiet = lambda *a: None  # noqa: E731
-    s = run_compression(_reduced(medial_slope_deg=5.0), tmp_path / "carried", max_force_N=250.0, levels=1,
+    s = run_compression(reduced_knee(medial_slope_deg=5.0), tmp_path / "carried", max_force_N=250.0, levels=1,
                         progress=quiet, maps_at=(), start_from=out, other_dimensions=True)  # fmt: skip
-    own = run_compression(_reduced(medial_slope_deg=5.0), tmp_path / "own", max_force_N=250.0, levels=1,
+    own = run_compression(reduced_knee(medial_slope_deg=5.0), tmp_path / "own", max_force_N=250.0, levels=1,
                           progress=quiet, maps_at=())  # fmt: skip
     assert s["meta"]["completed"] and s["meta"]["start_from_other_dimensions"] == "medial_slope_deg 8.0 (here 5.0)"
     assert "start_from_other_dimensions" not in own["meta"]
@@ -1084,7 +1082,7 @@ def test_a_start_of_a_knee_of_other_dimensions_is_refused_by_name(reduced_compre
     default would otherwise pass for the same knee. The error names each dimension that differs;
     a state that does not keep its dimensions (written before states did) is checked by its
     fingerprint, recomputed from this knee's dimensions at the state's named resolution."""
-    from warpknee.knee.transfer import LEVEL_MATCHING, WarmStart, level_state_file
+    from warpknee.knee.transfer import LEVEL_MATCHING, StartState, level_state_file
     from warpknee.store.checkpoint import read_checkpoint, write_checkpoint
     from warpknee.studies.compression import run_compression
 
@@ -1092,11 +1090,11 @@ def test_a_start_of_a_knee_of_other_dimensions_is_refused_by_name(reduced_compre
     quiet = lambda *a: None  # noqa: E731
     with pytest.raises(ValueError, match=r"compression_00020.0.state.npz: a state of a knee of other dimensions: "
                                          r"medial_slope_deg 8.0 \(here 5.0\)$"):  # fmt: skip
-        run_compression(_reduced(medial_slope_deg=5.0), tmp_path, max_force_N=250.0, levels=1, progress=quiet,
+        run_compression(reduced_knee(medial_slope_deg=5.0), tmp_path, max_force_N=250.0, levels=1, progress=quiet,
                         maps_at=(), start_from=out)  # fmt: skip
     assert not (tmp_path / "summary.json").exists()
 
-    knee, other = _reduced(), _reduced(medial_slope_deg=5.0)
+    knee, other = reduced_knee(), reduced_knee(medial_slope_deg=5.0)
     meta, path = summary["meta"], level_state_file(out, "compression", 20.0)
     arrays, info = read_checkpoint(path)
     assert info["dimensions"] == knee.spec.dimensions.to_dict()
@@ -1105,15 +1103,17 @@ def test_a_start_of_a_knee_of_other_dimensions_is_refused_by_name(reduced_compre
     simplified = RESOLUTIONS["simplified"].to_dict()
     old = tmp_path / "old.state.npz"
     write_checkpoint(old, arrays, {**legacy, "model": "simplified", "knee_fingerprint": knee.fingerprint(simplified)})
-    assert WarmStart.read(old, meta, 20.0, "level", LEVEL_MATCHING, knee).model == "simplified"
+    assert StartState.read(old, meta, 20.0, "level", LEVEL_MATCHING, knee).model == "simplified"
     with pytest.raises(ValueError, match=rf"old.state.npz: a state of a knee of other dimensions \(its fingerprint "
                                          rf"{knee.fingerprint(simplified)}; this knee's dimensions at the simplified "
                                          rf"resolution give {other.fingerprint(simplified)}\)"):  # fmt: skip
-        WarmStart.read(old, meta, 20.0, "level", LEVEL_MATCHING, other)
+        StartState.read(old, meta, 20.0, "level", LEVEL_MATCHING, other)
     assert knee.fingerprint(simplified) != knee.fingerprint() == info["knee_fingerprint"]
-    write_checkpoint(old, arrays, legacy)  # a test knee's resolution has no name to look it up by
-    with pytest.raises(ValueError, match=r"a state of a 'reduced' knee that does not say its dimensions"):
-        WarmStart.read(old, meta, 20.0, "level", LEVEL_MATCHING, knee)
+    write_checkpoint(old, arrays, legacy)  # the reduced resolution is looked up by its name
+    assert StartState.read(old, meta, 20.0, "level", LEVEL_MATCHING, knee).model == "reduced"
+    write_checkpoint(old, arrays, {**legacy, "model": "custom"})  # a resolution with no name to look it up by
+    with pytest.raises(ValueError, match=r"a state of a 'custom' knee that does not say its dimensions"):
+        StartState.read(old, meta, 20.0, "level", LEVEL_MATCHING, knee)
 
 
 @pytest.mark.slow  # 30 s; the transfer across meshes runs in CI with the stance instant's (test_driver)
@@ -1127,12 +1127,12 @@ def test_a_finer_knee_started_from_the_coarse_study_converges_near_it(reduced_co
 
     out, ref = reduced_compression
     fine = _reduced_finer()
-    assert fine.mesh.n_elements > 1.4 * _reduced().mesh.n_elements
+    assert fine.mesh.n_elements > 1.4 * reduced_knee().mesh.n_elements
     s = run_compression(fine, tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(),
                         start_from=out)  # fmt: skip
     assert s["meta"]["completed"], s["meta"]["message"]
     for level, done in zip(s["levels"], ref["levels"], strict=True):
         assert level["tightened"] and level["tibia_balance"]["relative"] < 1e-6
-        assert level["started_from"]
+        assert level["start_from"]
         for pair, force in _level_forces(done).items():
             assert _level_forces(level)[pair] == pytest.approx(force, rel=0.08), (level["axial_force_N"], pair)

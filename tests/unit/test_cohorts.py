@@ -61,7 +61,7 @@ def test_bad_cohort_files_are_rejected(tmp_path, edit, message):
 def test_columns_documented():
     from pathlib import Path
 
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "cohorts.md").read_text()
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "cohorts.md").read_text()
     assert all(c in doc for c in COLUMNS)
 
 

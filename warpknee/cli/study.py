@@ -1,0 +1,89 @@
+"""``warpknee study NAME``: the knee alone, level by level (one subparser per study)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from warpknee.cli.common import (
+    add_config_options,
+    add_dimension_option,
+    add_model_option,
+    configuration,
+    dimensions_of,
+    knee,
+)
+
+START_FROM_LEVELS = ("all", "first")  # warpknee.studies.levels.START_FROM_LEVELS, without the FE stack
+
+
+def add_parser(sub) -> None:
+    s = sub.add_parser("study", help="knee studies without muscles: compression, flexion")
+    studies = s.add_subparsers(dest="study", required=True, metavar="STUDY")
+    c = studies.add_parser("compression", help="the knee at full extension under axial load, level by level",
+                           description="The knee alone at full extension under 0 to --max-force N of axial "
+                                       "compression (docs/knee.md).")  # fmt: skip
+    c.add_argument("--max-force", type=float, default=None, help="N (default 2000, or compression.max_force_N)")
+    c.add_argument("--levels", type=int, default=None, help="load levels (default 8, or compression.levels)")
+    _common(c, "compression")
+    c.set_defaults(func=run)
+    f = studies.add_parser("flexion", help="passive flexion from 0 to --max-angle degrees",
+                           description="The knee alone flexed passively (docs/knee.md).")  # fmt: skip
+    f.add_argument("--max-angle", type=float, default=None, help="degrees (default 90, or flexion.max_angle_deg)")
+    f.add_argument("--step", type=float, default=None,
+                   help="degrees between reported angles (default 15, or flexion.step_deg)")  # fmt: skip
+    _common(f, "flexion")
+    f.set_defaults(func=run)
+
+
+def _common(p: argparse.ArgumentParser, name: str) -> None:
+    add_model_option(p)
+    p.add_argument("--device", default=None, help="Warp device, cpu or cuda:0 (default: knee_run.device, cpu)")
+    add_config_options(p, name)
+    add_dimension_option(p)
+    p.add_argument("--out", default=None, help=f"output folder (default: runs/{name}-<model>)")
+    p.add_argument("--resume", action="store_true", help="go on from the last level an interrupted run finished")
+    p.add_argument("--start-from", default=None, metavar="DIR",
+                   help="start each level from the state the same study on another mesh (its --out DIR) kept "
+                        "there: run the simplified study first, then the refined one from it")  # fmt: skip
+    p.add_argument("--start-from-levels", choices=START_FROM_LEVELS, default="all",
+                   help="which levels start from --start-from's states: all (the default), or first (the "
+                        "prestrain or 0 deg; the others along this knee's own path)")  # fmt: skip
+    p.add_argument("--other-dimensions", action="store_true",
+                   help="let --start-from's states be of a knee of other dimensions: they are only where each "
+                        "level's solves start, and the dimensions that differ are kept in summary.json")  # fmt: skip
+    p.add_argument("--verbose", action="store_true", help="a line for every FE solve (long runs: the refined knee)")
+    p.add_argument("--json", action="store_true", help="print summary.json")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from warpknee.fe.device import init_warp, resolve_device
+    from warpknee.studies.compression import run_compression
+    from warpknee.studies.flexion import run_flexion
+
+    init_warp()
+    name = args.study
+    config = configuration(name, args)
+    if name == "compression":
+        plan = {"max_force_N": args.max_force, "levels": args.levels}
+    else:
+        plan = {"max_angle_deg": args.max_angle, "step_deg": args.step}
+    config = config.with_values(name, **{k: v for k, v in plan.items() if v is not None})
+    if args.device is not None:
+        config = config.with_values("knee_run", device=args.device)
+    config = config.with_values("knee_run", device=resolve_device(config["knee_run"].device))
+    out = Path(args.out or f"runs/{name}-{args.model}")
+    the_knee = knee(args.model, dimensions_of(config, args))
+    runner = run_compression if name == "compression" else run_flexion
+    summary = runner(the_knee, out, **asdict(config[name]), options=config["knee_run"], resume=args.resume,
+                     verbose=args.verbose, start_from=args.start_from, start_from_levels=args.start_from_levels,
+                     other_dimensions=args.other_dimensions, config_source=config.source)  # fmt: skip
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    print(f"wrote {out / 'summary.json'}, {out / 'levels.csv'} and figures in {out / 'figures'}")
+    if not summary["meta"]["completed"]:
+        print(f"stopped early: {summary['meta']['message']}")
+    return 0 if summary["meta"]["completed"] else 1
