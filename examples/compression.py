@@ -13,13 +13,22 @@ import warpknee as wk
 
 
 def main(model: str = "simplified", max_force_N: float = 1000.0, levels: int = 4, out: str | None = None) -> dict:
-    summary = wk.run_study("compression", model=model, out=out or f"runs/example-compression-{model}",
-                           max_force_N=max_force_N, levels=levels, maps_at=(), progress=lambda line: None)  # fmt: skip
+    summary = wk.run_study(
+        "compression",
+        model=model,
+        out=out or f"runs/example-compression-{model}",
+        max_force_N=max_force_N,
+        levels=levels,
+        maps_at=(),
+        progress=lambda line: None,
+    )
     for level in summary["levels"]:
         c = level["contact"]
-        print(f"{level['axial_force_N']:7.0f} N: medial {c['tf_medial']['force_N']:6.1f} N, lateral "
-              f"{c['tf_lateral']['force_N']:6.1f} N, menisci {100 * c['menisci_share']:4.1f} %, peaks "
-              f"{c['tf_medial']['peak_MPa']:.1f} / {c['tf_lateral']['peak_MPa']:.1f} MPa")  # fmt: skip
+        print(
+            f"{level['axial_force_N']:7.0f} N: medial {c['tf_medial']['force_N']:6.1f} N, lateral "
+            f"{c['tf_lateral']['force_N']:6.1f} N, menisci {100 * c['menisci_share']:4.1f} %, peaks "
+            f"{c['tf_medial']['peak_MPa']:.1f} / {c['tf_lateral']['peak_MPa']:.1f} MPa"
+        )
     return summary
 
 

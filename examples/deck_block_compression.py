@@ -1,8 +1,10 @@
-"""Unconfined compression of a cartilage-like block between frictionless plates, then a follower pressure on one side.
+"""Unconfined compression of a cartilage-like block between frictionless plates, then a follower
+pressure on one side.
 
-    python examples/deck_block_compression.py      # the same as: warpknee solve examples/decks/block_compression.toml --out runs/deck-block_compression
+    python examples/deck_block_compression.py
+    warpknee solve examples/decks/block_compression.toml --out runs/deck-block_compression
 
-The deck is examples/decks/block_compression.toml (docs/decks.md documents every key); the run writes
+Either runs the deck examples/decks/block_compression.toml (docs/decks.md documents every key) and writes
 result.json and fields.vtu (open it in ParaView) to runs/deck-block_compression/.
 """
 

@@ -1,8 +1,10 @@
-"""A cartilage slab with the depth-dependent fibril network, bonded to bone, under a pressure patch.
+"""A cartilage slab with the depth-dependent fibril network, bonded to bone, under a pressure
+patch.
 
-    python examples/deck_cartilage_slab_network.py      # the same as: warpknee solve examples/decks/cartilage_slab_network.toml --out runs/deck-cartilage_slab_network
+    python examples/deck_cartilage_slab_network.py
+    warpknee solve examples/decks/cartilage_slab_network.toml --out runs/deck-cartilage_slab_network
 
-The deck is examples/decks/cartilage_slab_network.toml (docs/decks.md documents every key); the run writes
+Either runs the deck examples/decks/cartilage_slab_network.toml (docs/decks.md documents every key) and writes
 result.json and fields.vtu (open it in ParaView) to runs/deck-cartilage_slab_network/.
 """
 

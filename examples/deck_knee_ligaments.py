@@ -1,8 +1,10 @@
-"""The knee's main ligament bundles holding the tibia under a 150 N distraction, at full extension and at 30 degrees.
+"""The knee's main ligament bundles holding the tibia under a 150 N distraction, at full extension
+and at 30 degrees.
 
-    python examples/deck_knee_ligaments.py      # the same as: warpknee solve examples/decks/knee_ligaments.toml --out runs/deck-knee_ligaments
+    python examples/deck_knee_ligaments.py
+    warpknee solve examples/decks/knee_ligaments.toml --out runs/deck-knee_ligaments
 
-The deck is examples/decks/knee_ligaments.toml (docs/decks.md documents every key); the run writes
+Either runs the deck examples/decks/knee_ligaments.toml (docs/decks.md documents every key) and writes
 result.json and fields.vtu (open it in ParaView) to runs/deck-knee_ligaments/.
 """
 

@@ -13,13 +13,24 @@ import argparse
 import warpknee as wk
 
 
-def main(model: str = "simplified", max_angle_deg: float = 90.0, step_deg: float = 15.0, out: str | None = None) -> dict:
-    summary = wk.run_study("flexion", model=model, out=out or f"runs/example-flexion-{model}",
-                           max_angle_deg=max_angle_deg, step_deg=step_deg, maps_at=(), progress=lambda line: None)  # fmt: skip
+def main(
+    model: str = "simplified", max_angle_deg: float = 90.0, step_deg: float = 15.0, out: str | None = None
+) -> dict:
+    summary = wk.run_study(
+        "flexion",
+        model=model,
+        out=out or f"runs/example-flexion-{model}",
+        max_angle_deg=max_angle_deg,
+        step_deg=step_deg,
+        maps_at=(),
+        progress=lambda line: None,
+    )
     for level in summary["levels"]:
-        print(f"{level['flexion_deg']:5.1f} deg: tibia internal {level['tibia']['rotation_deg']['internal']:6.2f} deg, "
-              f"patellofemoral {level['contact']['pf']['force_N']:6.1f} N, flexion moment "
-              f"{level['flexion_moment_Nm']:6.2f} N m")  # fmt: skip
+        print(
+            f"{level['flexion_deg']:5.1f} deg: tibia internal {level['tibia']['rotation_deg']['internal']:6.2f} deg, "
+            f"patellofemoral {level['contact']['pf']['force_N']:6.1f} N, flexion moment "
+            f"{level['flexion_moment_Nm']:6.2f} N m"
+        )
     return summary
 
 

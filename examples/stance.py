@@ -13,13 +13,22 @@ import warpknee as wk
 
 
 def main(model: str = "simplified", instants: tuple[float, ...] = (0.0, 50.0), out: str | None = None) -> dict:
-    summary = wk.run_study("stance", model=model, out=out or f"runs/example-stance-{model}", instants=list(instants),
-                           mode="global", jobs=1, progress=lambda line: None)  # fmt: skip
+    summary = wk.run_study(
+        "stance",
+        model=model,
+        out=out or f"runs/example-stance-{model}",
+        instants=list(instants),
+        mode="global",
+        jobs=1,
+        progress=lambda line: None,
+    )
     for instant in summary["instants"]:
         quadriceps = sum(instant["muscles"].get(m, 0.0) for m in ("RF", "VIM", "VL", "VMO"))
         medial, lateral = (instant["contact"][f"tf_{side}"]["force_N"] for side in ("medial", "lateral"))
-        print(f"{instant['stance_pct']:5.1f} % of stance: converged {instant['converged']}, quadriceps "
-              f"{quadriceps:6.1f} N, tibiofemoral medial {medial:6.1f} N, lateral {lateral:6.1f} N")  # fmt: skip
+        print(
+            f"{instant['stance_pct']:5.1f} % of stance: converged {instant['converged']}, quadriceps "
+            f"{quadriceps:6.1f} N, tibiofemoral medial {medial:6.1f} N, lateral {lateral:6.1f} N"
+        )
     return summary
 
 

@@ -163,8 +163,9 @@ vec4d = wp.types.vector(length=4, dtype=wp.float64)
 
 
 @wp.func
-def _triangle(quads: wp.array2d(dtype=wp.int32), t: int, x_ref: wp.array(dtype=wp.vec3d),
-              disp: wp.array(dtype=wp.vec3d)):  # fmt: skip
+def _triangle(
+    quads: wp.array2d(dtype=wp.int32), t: int, x_ref: wp.array(dtype=wp.vec3d), disp: wp.array(dtype=wp.vec3d)
+):
     """Vertices of triangle t = 4 f + k of the centre split: quad f's nodes k, k + 1, its centre."""
     f = t // 4
     k = t % 4
@@ -305,8 +306,9 @@ def weighted_sums(
 
 
 @wp.kernel(enable_backward=False)
-def edge_hits(mesh: wp.uint64, tri: wp.array2d(dtype=wp.int32), pts: wp.array(dtype=wp.vec3),
-               hits: wp.array(dtype=wp.int32)):  # fmt: skip
+def edge_hits(
+    mesh: wp.uint64, tri: wp.array2d(dtype=wp.int32), pts: wp.array(dtype=wp.vec3), hits: wp.array(dtype=wp.int32)
+):
     """hits[t] = 1 where an edge of triangle t crosses a triangle it does not share a vertex
     with (a self-intersecting surface)."""
     t, k = wp.tid()

@@ -131,8 +131,7 @@ def _centre(quads: wp.array2d(dtype=wp.int32), f: int, x: wp.array(dtype=wp.vec3
 
 
 @wp.func
-def _facing(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d, pa: wp.vec3d, pb: wp.vec3d, pc: wp.vec3d,
-            min_cos: wp.float64):  # fmt: skip
+def _facing(a: wp.vec3d, b: wp.vec3d, c: wp.vec3d, pa: wp.vec3d, pb: wp.vec3d, pc: wp.vec3d, min_cos: wp.float64):
     """Whether the two triangles face each other (outward normals within acos(min_cos) of opposite)."""
     ns = wp.normalize(wp.cross(b - a, c - a))
     nm = wp.normalize(wp.cross(pb - pa, pc - pa))
@@ -164,8 +163,11 @@ def count_segments(
     r = wp.float64(reach)
     lo = lo - wp.vec3d(r, r, r)
     hi = hi + wp.vec3d(r, r, r)
-    q = wp.mesh_query_aabb(mesh, wp.vec3(wp.float32(lo[0]), wp.float32(lo[1]), wp.float32(lo[2])),
-                           wp.vec3(wp.float32(hi[0]), wp.float32(hi[1]), wp.float32(hi[2])))  # fmt: skip
+    q = wp.mesh_query_aabb(
+        mesh,
+        wp.vec3(wp.float32(lo[0]), wp.float32(lo[1]), wp.float32(lo[2])),
+        wp.vec3(wp.float32(hi[0]), wp.float32(hi[1]), wp.float32(hi[2])),
+    )
     # the slave triangle's frame once; per candidate the cheap rejections first (projected
     # bounding boxes apart, then not facing), the clipping only for the few that remain (most
     # of a padded box's candidates miss the triangle: this halved the search's time)
@@ -441,8 +443,16 @@ def _split_triangle(x: mat83d, base: int, k: int):
 
 
 @wp.func
-def segment_forces(x: mat83d, lam: vec4d, ks: int, km: int, ref_area: wp.float64, penalty: wp.float64,
-                   width: wp.float64, weight: wp.float64):  # fmt: skip
+def segment_forces(
+    x: mat83d,
+    lam: vec4d,
+    ks: int,
+    km: int,
+    ref_area: wp.float64,
+    penalty: wp.float64,
+    width: wp.float64,
+    weight: wp.float64,
+):
     """The forces of one segment (rows: its cell's 8 nodes, as ``mortar_segments`` writes them)
     as a function of the cell's current node positions x (rows 0-3 the slave quad, 4-7 the
     master quad) and the slave nodes' multipliers: the same integration, overlap clipping

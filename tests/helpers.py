@@ -20,8 +20,9 @@ from warpknee.knee.model import Knee
 ROOT = Path(__file__).resolve().parents[1]  # the project's checkout
 
 
-def make_solver(mesh: HexMesh, material, fixed, device="cpu", mean_dilatation=True, linear="direct",
-                faces=None, **linear_options) -> NewtonSolver:  # fmt: skip
+def make_solver(
+    mesh: HexMesh, material, fixed, device="cpu", mean_dilatation=True, linear="direct", faces=None, **linear_options
+) -> NewtonSolver:
     model, params = element_parameters(mesh.n_elements, [(material, mesh.element_sets["all"])])
     solid = HexSolid(mesh, model, params, device, mean_dilatation=mean_dilatation)
     problem = StaticProblem(solid, fixed, faces)
@@ -39,12 +40,22 @@ def element_local(x_ref, u, model, params, mean_dilatation, device="cpu"):
     wp.launch(
         hex8.hex_local,
         dim=1,
-        inputs=[conn, grad0, w0, wp.array(u, dtype=wp.vec3d, device=device),
-                wp.array([model], dtype=wp.int32, device=device),
-                wp.array(np.asarray(params, dtype=float).reshape(1, 3), dtype=wp.float64, device=device),
-                float(mean_dilatation), 1, fe, ke, en, jm],
+        inputs=[
+            conn,
+            grad0,
+            w0,
+            wp.array(u, dtype=wp.vec3d, device=device),
+            wp.array([model], dtype=wp.int32, device=device),
+            wp.array(np.asarray(params, dtype=float).reshape(1, 3), dtype=wp.float64, device=device),
+            float(mean_dilatation),
+            1,
+            fe,
+            ke,
+            en,
+            jm,
+        ],
         device=device,
-    )  # fmt: skip
+    )
     k = ke.numpy()[0].reshape(8, 8, 3, 3).transpose(0, 2, 1, 3).reshape(24, 24)
     return fe.numpy()[0].reshape(24), k, float(en.numpy()[0])
 

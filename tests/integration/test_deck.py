@@ -115,13 +115,19 @@ GOOD_HEAD = "[mesh]\ngenerator = 'box'\nsize = [1, 1, 1]\ndivisions = [1, 1, 1]\
         ("[materials.m]\nmodel='neo-hookean'\nE=-3.0\nnu=0.3\n[[steps]]\n", "materials.m.E", "-3.0"),
         ("[materials.m]\nmodel='neo-hookean'\nE=3.0\nnu=0.5\n[[steps]]\n", "materials.m", "nu"),
         ("[materials.m]\nmodel='rubber'\nE=3.0\nnu=0.3\n[[steps]]\n", "materials.m.model", "rubber"),
-        ("[materials.m]\nmodel='neo-hookean'\nE=3.0\nnu=0.3\n[[boundary]]\nnodes='lid'\nfix=['z']\n[[steps]]\n",
-         "boundary[0].nodes", "lid"),
+        (
+            "[materials.m]\nmodel='neo-hookean'\nE=3.0\nnu=0.3\n[[boundary]]\nnodes='lid'\nfix=['z']\n[[steps]]\n",
+            "boundary[0].nodes",
+            "lid",
+        ),
         ("[materials.m]\nmodel='neo-hookean'\nE=3.0\nnu=0.3\n[[steps]]\nincrements=0\n", "steps[0].increments", "0"),
-        ("[materials.m]\nmodel='neo-hookean'\nE=3.0\nnu=0.3\n[solver]\nlinear='magic'\n[[steps]]\n",
-         "solver.linear", "magic"),
+        (
+            "[materials.m]\nmodel='neo-hookean'\nE=3.0\nnu=0.3\n[solver]\nlinear='magic'\n[[steps]]\n",
+            "solver.linear",
+            "magic",
+        ),
     ],
-)  # fmt: skip
+)
 def test_bad_values_are_named(tmp_path, body, key, value):
     deck = tmp_path / "bad.toml"
     deck.write_text(GOOD_HEAD + body)
@@ -222,11 +228,14 @@ at = [11.0, -18.0, 8.0]
         ("[bodies.b]\nreference_point = [0, 0, 0]\nfix = ['w']\n", "bodies.b.fix", "['w']"),
         ("[bodies.b]\nreference_point = [0, 0, 0]\nrotation_axes = 'euler'\n", "bodies.b.rotation_axes", "euler"),
         ("[bodies.b]\nreference_point = [0, 0, 0]\n[points.p]\nbody = 'c'\nat = [0, 0, 0]\n", "points.p.body", "'c'"),
-        ("[bodies.b]\nreference_point = [0, 0, 0]\n[bodies.c]\nreference_point = [0, 0, 0]\n[ligaments.l]\n"
-         "stiffness = -1.0\nfrom = { body = 'b', at = [0, 0, 0] }\nto = { body = 'c', at = [0, 1, 0] }\n",
-         "ligaments.l.stiffness", "-1.0"),
+        (
+            "[bodies.b]\nreference_point = [0, 0, 0]\n[bodies.c]\nreference_point = [0, 0, 0]\n[ligaments.l]\n"
+            "stiffness = -1.0\nfrom = { body = 'b', at = [0, 0, 0] }\nto = { body = 'c', at = [0, 1, 0] }\n",
+            "ligaments.l.stiffness",
+            "-1.0",
+        ),
     ],
-)  # fmt: skip
+)
 def test_bad_body_tables_are_named(tmp_path, body, key, value):
     deck = tmp_path / "bad.toml"
     deck.write_text(body + "[[steps]]\n")
@@ -268,8 +277,10 @@ def test_contact_deck(tmp_path):
 
 def test_contact_deck_rejects_unknown_surface(tmp_path):
     deck = tmp_path / "bad.toml"
-    deck.write_text(GOOD_HEAD + "[materials.m]\nmodel='neo-hookean'\nE=1.0\nnu=0.3\n[contact.c]\n"
-                    "surfaces = ['top', 'bottom']\nmodulus = 1.0\n[[steps]]\n")  # fmt: skip
+    deck.write_text(
+        GOOD_HEAD + "[materials.m]\nmodel='neo-hookean'\nE=1.0\nnu=0.3\n[contact.c]\n"
+        "surfaces = ['top', 'bottom']\nmodulus = 1.0\n[[steps]]\n"
+    )
     with pytest.raises(DeckError, match="contact.c.surfaces"):
         load_deck(deck)
 

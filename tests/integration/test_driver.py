@@ -149,16 +149,26 @@ def test_interrupted_study_resumes_to_the_same_results(study, knee, tmp_path):
     assert not instant_file(tmp_path, 0.0).exists()
     assert checkpoint_file(tmp_path, 0.0).exists()
     lines: list[str] = []
-    resumed = run_stance(knee, "normal", [0.0], tmp_path, DriverOptions(mode="global"), resume=True,
-                         progress=lines.append, figures=False, verbose=True)  # fmt: skip
+    resumed = run_stance(
+        knee,
+        "normal",
+        [0.0],
+        tmp_path,
+        DriverOptions(mode="global"),
+        resume=True,
+        progress=lines.append,
+        figures=False,
+        verbose=True,
+    )
     assert any("going on from" in ln for ln in lines)
     assert any("solve muscles 2" in ln and "Newton" in ln for ln in lines), lines  # verbose: every FE solve
     assert not any("iteration  0" in ln for ln in lines) and any("iteration  1" in ln for ln in lines)
     assert not checkpoint_file(tmp_path, 0.0).exists()  # the instant is done: its record is what counts
     assert _without_times(resumed["instants"][0]) == _without_times(reference["instants"][0])
     lines: list[str] = []
-    again = run_stance(knee, "normal", [0.0], tmp_path, DriverOptions(mode="global"), resume=True,
-                       progress=lines.append, figures=False)  # fmt: skip
+    again = run_stance(
+        knee, "normal", [0.0], tmp_path, DriverOptions(mode="global"), resume=True, progress=lines.append, figures=False
+    )
     assert any("kept from" in ln for ln in lines) and not any("iteration" in ln for ln in lines)
     assert again["instants"][0] == resumed["instants"][0]
 
@@ -173,22 +183,23 @@ def test_instants_in_worker_processes_reach_the_states_of_the_study_in_turn(stud
     _, reference, _ = study
     options = DriverOptions(mode="global", max_iterations=0)  # the loading phases and the first moments
     lines: list[str] = []
-    summary = run_stance(knee, "normal", [5.0, 0.0], tmp_path, options, progress=lines.append, figures=False,
-                         jobs=2)  # fmt: skip
+    summary = run_stance(knee, "normal", [5.0, 0.0], tmp_path, options, progress=lines.append, figures=False, jobs=2)
     assert [i["stance_pct"] for i in summary["instants"]] == [5.0, 0.0]
     assert summary["meta"]["jobs"] == 2 and summary["meta"]["shared_prestrain_s"] > 0
     at_heel_strike = summary["instants"][1]["history"][0]["unbalanced_Nm"]
     # two solves of one prestrained equilibrium, each to the Newton tolerance: to 0.1 %
-    np.testing.assert_allclose(at_heel_strike, reference["instants"][0]["history"][0]["unbalanced_Nm"],
-                               rtol=1e-3, atol=1e-3)  # fmt: skip
+    np.testing.assert_allclose(
+        at_heel_strike, reference["instants"][0]["history"][0]["unbalanced_Nm"], rtol=1e-3, atol=1e-3
+    )
     assert max(abs(v) for v in summary["instants"][0]["history"][0]["unbalanced_Nm"]) > 1.0  # 5 %: loaded
     for p in ("  0.0", "  5.0"):
         assert any(ln.startswith(f"  {p} % iteration  0") for ln in lines), lines
         assert any(ln.startswith(f"  {p} %: NOT converged") for ln in lines), lines
     assert all(instant_file(tmp_path, p).exists() for p in (0.0, 5.0))
     lines = []
-    again = run_stance(knee, "normal", [5.0, 0.0], tmp_path, options, resume=True, progress=lines.append,
-                       figures=False, jobs=2)  # fmt: skip
+    again = run_stance(
+        knee, "normal", [5.0, 0.0], tmp_path, options, resume=True, progress=lines.append, figures=False, jobs=2
+    )
     assert sum("kept from" in ln for ln in lines) == 2 and not any("prestrained once" in ln for ln in lines)
     assert again["instants"] == summary["instants"]
     with pytest.raises(ValueError, match="jobs must be a whole number of at least 1"):
@@ -200,8 +211,20 @@ def test_unknown_instant_is_a_clear_error(knee, tmp_path):
         run_stance(knee, "normal", [33.0], tmp_path, progress=lambda _: None)
 
 
-@pytest.mark.parametrize("command", [["stance"], ["muscles"], ["solve"], ["bench"], ["mesh", "inspect"], ["study"],
-                                     ["study", "compression"], ["study", "flexion"], ["config", "show"]])  # fmt: skip
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["stance"],
+        ["muscles"],
+        ["solve"],
+        ["bench"],
+        ["mesh", "inspect"],
+        ["study"],
+        ["study", "compression"],
+        ["study", "flexion"],
+        ["config", "show"],
+    ],
+)
 def test_every_command_prints_its_help(command, capsys):
     from warpknee.cli import main
 
@@ -222,8 +245,12 @@ def test_an_unreachable_knee_demand_steps_to_the_closest_one(knee):
     d = InstantDriver(knee, load_cohort("normal"), 50.0, DriverOptions(mode="local"))
     hamstrings = {"BFLH", "BFSH", "SM", "ST", "SR", "GA"}
     internal = {"SM": 0.005, "ST": 0.005, "BFLH": -0.005, "BFSH": -0.005}
-    arms = {m.name: np.array([-0.04 if m.name in QUADRICEPS else 0.03, 0.001 if m.name in hamstrings else 0.0,
-                              internal.get(m.name, 0.0)]) for m in d.muscles}  # fmt: skip
+    arms = {
+        m.name: np.array(
+            [-0.04 if m.name in QUADRICEPS else 0.03, 0.001 if m.name in hamstrings else 0.0, internal.get(m.name, 0.0)]
+        )
+        for m in d.muscles
+    }
     target = np.array([-20.0, 5.0, 0.2])
     sol, short = d.optimise_closest(arms, target)
     assert isinstance(short, InfeasibleDemandError)
@@ -328,8 +355,11 @@ def test_a_checkpoint_of_another_instant_is_a_clear_error(knee, tmp_path):
     res = _scripted_driver(knee, [[1.0, 0, 0], [0.01, 0, 0]], reachable=True).solve(checkpoint=f)
     assert res.converged and f.exists()
     other = InstantDriver(knee, load_cohort("normal"), 50.0, DriverOptions(mode="local"))
-    with pytest.raises(ValueError, match=r"partial.npz: a checkpoint of another computation \(.*stance_pct: .* in the "
-                                         r"checkpoint, 50.0 now"):  # fmt: skip
+    with pytest.raises(
+        ValueError,
+        match=r"partial.npz: a checkpoint of another computation \(.*stance_pct: .* in the "
+        r"checkpoint, 50.0 now",
+    ):
         other.solve(checkpoint=f)
 
 
@@ -389,28 +419,53 @@ def test_stance_command_takes_its_configuration_from_the_file_and_the_flags(monk
     out = ["--instants", "25", "--out", str(tmp_path)]
     assert main(["stance", *out]) == 0
     o = seen["options"]
-    assert (o.run.mean_dilatation, o.adduction, o.internal_rotation, o.mode) == (0.9, "prescribed", "prescribed", "global")
+    assert (o.run.mean_dilatation, o.adduction, o.internal_rotation, o.mode) == (
+        0.9,
+        "prescribed",
+        "prescribed",
+        "global",
+    )
     assert seen["jobs"] == "auto" and seen["knee"] == ("simplified", {}) and seen["config_source"] is None
     config = tmp_path / "numerics.toml"
-    config.write_text('[knee_run]\nmean_dilatation = 0\ndirect_precision = "double"\n[instant]\nadduction = "passive"\n'
-                      'mode = "local"\n[dimensions]\nmedial_slope_deg = 6.0\n')  # fmt: skip
+    config.write_text(
+        '[knee_run]\nmean_dilatation = 0\ndirect_precision = "double"\n[instant]\nadduction = "passive"\n'
+        'mode = "local"\n[dimensions]\nmedial_slope_deg = 6.0\n'
+    )
     assert main(["stance", *out, "--config", str(config)]) == 0
     o = seen["options"]
     assert (o.run.mean_dilatation, o.run.direct_precision, o.adduction, o.mode) == (0.0, "double", "passive", "local")
     assert seen["knee"] == ("simplified", {"medial_slope_deg": 6.0}) and seen["config_source"] == str(config)
     # the flags and --set over the file
-    main(["stance", *out, "--config", str(config), "--mode", "global", "--set", "instant.internal_rotation=free",
-          "--set", "knee_run.mean_dilatation=0.5", "--dimension", "medial_slope_deg=5", "--jobs", "2"])  # fmt: skip
+    main(
+        [
+            "stance",
+            *out,
+            "--config",
+            str(config),
+            "--mode",
+            "global",
+            "--set",
+            "instant.internal_rotation=free",
+            "--set",
+            "knee_run.mean_dilatation=0.5",
+            "--dimension",
+            "medial_slope_deg=5",
+            "--jobs",
+            "2",
+        ]
+    )
     o = seen["options"]
     assert (o.mode, o.internal_rotation, o.adduction, o.run.mean_dilatation) == ("global", "free", "passive", 0.5)
     assert seen["knee"] == ("simplified", {"medial_slope_deg": 5.0}) and seen["jobs"] == 2
     main(["stance", "--model", "refined", "--instants", "75", "--out", str(tmp_path), "--start-from", "runs/s"])
     assert seen["start_from"] == "runs/s" and seen["knee"] == ("refined", {})
-    for bad, words in (("knee_run.mean_dilatation=1.5", "--set: knee_run.mean_dilatation = 1.5: expected a number in [0, 1]"),
-                       ("instant.adduction=sideways", "instant.adduction = 'sideways': expected one of 'prescribed'"),
-                       ("instant.typo=1", "instant.typo = 1: unknown key"),
-                       ("knee.rtol=1", "warpknee stance has no section 'knee'"),
-                       ("rtol=1", "expected SECTION.KEY=VALUE")):  # fmt: skip
+    for bad, words in (
+        ("knee_run.mean_dilatation=1.5", "--set: knee_run.mean_dilatation = 1.5: expected a number in [0, 1]"),
+        ("instant.adduction=sideways", "instant.adduction = 'sideways': expected one of 'prescribed'"),
+        ("instant.typo=1", "instant.typo = 1: unknown key"),
+        ("knee.rtol=1", "warpknee stance has no section 'knee'"),
+        ("rtol=1", "expected SECTION.KEY=VALUE"),
+    ):
         try:
             assert main(["stance", *out, "--set", bad]) == 2
         except SystemExit:
@@ -514,8 +569,11 @@ def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee, tmp_
     records the angles, and a bad option value is refused. ``watch`` sees every FE run."""
     cohort = load_cohort("normal")
     moments, paths = {}, {}
-    cases = {"prescribed": DriverOptions(), "adduction": DriverOptions(adduction="passive"),
-             "both": DriverOptions(adduction="passive", internal_rotation="passive")}  # fmt: skip
+    cases = {
+        "prescribed": DriverOptions(),
+        "adduction": DriverOptions(adduction="passive"),
+        "both": DriverOptions(adduction="passive", internal_rotation="passive"),
+    }
     watched = {}
     for case, options in cases.items():
         watched[case] = []
@@ -547,8 +605,9 @@ def test_passive_angles_are_where_the_knee_holds_no_moment_about_them(knee, tmp_
     assert resumed.pose.knee == driver.pose.knee and len(again) == 1 and resumed.passive_path == path
     # another instant's passive path starts from this one's prestrained state, to the same angles
     watched["adopted"] = []
-    adopted = InstantDriver(knee, cohort, 25.0, cases["both"], on_run=watched["adopted"].append,
-                            passive_start=driver.passive_prestrained)  # fmt: skip
+    adopted = InstantDriver(
+        knee, cohort, 25.0, cases["both"], on_run=watched["adopted"].append, passive_start=driver.passive_prestrained
+    )
     log = watched["adopted"][0].log
     assert log[0]["step"] == "passive path: prestrain" and log[0]["reused"]
     for name in ("adduction", "internal"):
@@ -588,8 +647,7 @@ def test_a_resumed_instant_keeps_its_passive_path(knee, tmp_path, monkeypatch):
         run_stance(knee, "normal", [0.0], tmp_path, options, progress=interrupt, figures=False)
     assert solved == [0.0] and checkpoint_file(tmp_path, 0.0).exists()
     lines: list[str] = []
-    resumed = run_stance(knee, "normal", [0.0], tmp_path, options, resume=True, progress=lines.append,
-                         figures=False)  # fmt: skip
+    resumed = run_stance(knee, "normal", [0.0], tmp_path, options, resume=True, progress=lines.append, figures=False)
     assert solved == [0.0] and any("going on from" in ln for ln in lines)
     record = resumed["instants"][0]
     assert record["passive_path"]["adduction_deg"] == 0.4 and record["passive_path"]["newton_iterations"] == 7
@@ -647,8 +705,16 @@ def test_an_instant_started_from_its_own_final_state_is_already_balanced(study, 
     out, reference, _ = study
     ref = reference["instants"][0]
     lines: list[str] = []
-    summary = run_stance(knee, "normal", [0.0], tmp_path, DriverOptions(mode="global"), progress=lines.append,
-                         figures=False, start_from=out)  # fmt: skip
+    summary = run_stance(
+        knee,
+        "normal",
+        [0.0],
+        tmp_path,
+        DriverOptions(mode="global"),
+        progress=lines.append,
+        figures=False,
+        start_from=out,
+    )
     inst = summary["instants"][0]
     assert summary["meta"]["start_from"] == str(out)
     assert any("starting from" in ln and "stance_000.0.state.npz" in ln for ln in lines), lines
@@ -670,11 +736,13 @@ def test_a_start_from_another_computation_is_a_clear_error(study, knee, tmp_path
     refused with the file and what differs."""
     out, _, _ = study
     with pytest.raises(ValueError, match=r"stance_000.0.state.npz: a state of another computation: mode 'global'"):
-        run_stance(knee, "normal", [0.0], tmp_path, DriverOptions(mode="local"), progress=lambda _: None,
-                   start_from=out)  # fmt: skip
+        run_stance(
+            knee, "normal", [0.0], tmp_path, DriverOptions(mode="local"), progress=lambda _: None, start_from=out
+        )
     with pytest.raises(FileNotFoundError, match=r"stance_005.0.state.npz: no final state to start from"):
-        run_stance(knee, "normal", [5.0], tmp_path, DriverOptions(mode="global"), progress=lambda _: None,
-                   start_from=out)  # fmt: skip
+        run_stance(
+            knee, "normal", [5.0], tmp_path, DriverOptions(mode="global"), progress=lambda _: None, start_from=out
+        )
     assert not (tmp_path / "summary.json").exists()
 
 
@@ -695,8 +763,16 @@ def test_a_finer_mesh_started_from_the_coarse_solution_converges_near_it(study, 
     ref = reference["instants"][0]
     fine = _finer(knee)
     assert fine.mesh.n_elements > 1.4 * knee.mesh.n_elements
-    summary = run_stance(fine, "normal", [0.0], tmp_path, DriverOptions(mode="global"), progress=lambda _: None,
-                         figures=False, start_from=out)  # fmt: skip
+    summary = run_stance(
+        fine,
+        "normal",
+        [0.0],
+        tmp_path,
+        DriverOptions(mode="global"),
+        progress=lambda _: None,
+        figures=False,
+        start_from=out,
+    )
     inst = summary["instants"][0]
     assert inst["converged"] and inst["iterations"] <= 2 and inst["max_unbalanced_Nm"] < 0.1
     assert inst["history"][0]["max_unbalanced_Nm"] < 0.2 * ref["history"][0]["max_unbalanced_Nm"]
@@ -775,10 +851,19 @@ def test_a_warm_started_finer_mesh_reaches_the_equilibrium_of_its_own_path(study
     to the muscle iteration's tolerance (0.1 N m on the moments)."""
     out, _, _ = study
     fine = _finer(knee)
-    own = run_stance(fine, "normal", [0.0], tmp_path / "own", DriverOptions(mode="global"),
-                     progress=lambda _: None, figures=False)["instants"][0]  # fmt: skip
-    start_state = run_stance(fine, "normal", [0.0], tmp_path / "warm", DriverOptions(mode="global"),
-                      progress=lambda _: None, figures=False, start_from=out)["instants"][0]  # fmt: skip
+    own = run_stance(
+        fine, "normal", [0.0], tmp_path / "own", DriverOptions(mode="global"), progress=lambda _: None, figures=False
+    )["instants"][0]
+    start_state = run_stance(
+        fine,
+        "normal",
+        [0.0],
+        tmp_path / "warm",
+        DriverOptions(mode="global"),
+        progress=lambda _: None,
+        figures=False,
+        start_from=out,
+    )["instants"][0]
     assert own["converged"] and start_state["converged"]
     for pair in ("tf_medial", "tf_lateral"):
         assert start_state["contact"][pair]["force_N"] == pytest.approx(own["contact"][pair]["force_N"], rel=0.02), pair
@@ -796,8 +881,9 @@ def test_only_a_held_knee_rotation_out_of_reach_is_released():
     from warpknee.instant.result import InstantResult
 
     def stopped(equation: str, converged: bool = False) -> InstantResult:
-        return InstantResult(25.0, "normal", "global", "reduced", converged, "", [], {}, {}, {}, [], 0.0,
-                             out_of_reach=equation)  # fmt: skip
+        return InstantResult(
+            25.0, "normal", "global", "reduced", converged, "", [], {}, {}, {}, [], 0.0, out_of_reach=equation
+        )
 
     held = DriverOptions()
     assert held.out_of_reach == "release"
@@ -881,8 +967,15 @@ def test_an_instant_out_of_reach_goes_on_with_that_rotation_free(knee, tmp_path,
     assert rec["knee_angles_deg"]["adduction"] == 0.5  # still held
     assert abs(rec["knee_angles_deg"]["internal"] + 2.0) > 0.5  # the knee's own
     assert not list((out / "instants").glob("*.partial.npz"))
-    free = run_stance(knee, "normal", [0.0], tmp_path / "free", replace(options, internal_rotation="free"),
-                      progress=lambda _: None, figures=False)["instants"][0]  # fmt: skip
+    free = run_stance(
+        knee,
+        "normal",
+        [0.0],
+        tmp_path / "free",
+        replace(options, internal_rotation="free"),
+        progress=lambda _: None,
+        figures=False,
+    )["instants"][0]
     assert free["converged"] and "released" not in free
     # both end within the 0.1 N m tolerance, but not at quite one state: measured 0.06 deg,
     # 0.2 N of the 10 N lateral contact and 1.2 N of muscle force apart, and neither a 0.01 N m
@@ -923,9 +1016,22 @@ def test_solve_instant_releases_a_rotation_out_of_reach_as_the_study_does(knee, 
             stopped = len(attempts) == 1
             history = [IterationRecord(0, [0.0, 0.0, 5.0], {"quadriceps": 9.0}, 7, 1.0)]
             steps = [{"step": "muscles 1", "newton_iterations": 7, "factor_seconds": 0.5}]
-            return InstantResult(25.0, "normal", "global", "reduced", not stopped, "stopped" if stopped else "ok",
-                                 history, {"VL": 9.0}, {}, {}, steps, 10.0 + 25.0 * stopped, (17.0, 1.8, 2.0),
-                                 out_of_reach="knee internal" * stopped)  # fmt: skip
+            return InstantResult(
+                25.0,
+                "normal",
+                "global",
+                "reduced",
+                not stopped,
+                "stopped" if stopped else "ok",
+                history,
+                {"VL": 9.0},
+                {},
+                {},
+                steps,
+                10.0 + 25.0 * stopped,
+                (17.0, 1.8, 2.0),
+                out_of_reach="knee internal" * stopped,
+            )
 
     monkeypatch.setattr(driver_module, "InstantDriver", Scripted)
     kept = []
@@ -949,8 +1055,11 @@ def test_a_released_instant_whose_start_fails_is_solved_again_from_the_reference
     from warpknee.instant.result import InstantResult
 
     attempts = []
-    outcomes = [("InfeasibleDemandError: knee internal", "knee internal"), ("ConvergenceError: no equilibrium", ""),
-                ("converged in 2 muscle iterations", "")]  # fmt: skip
+    outcomes = [
+        ("InfeasibleDemandError: knee internal", "knee internal"),
+        ("ConvergenceError: no equilibrium", ""),
+        ("converged in 2 muscle iterations", ""),
+    ]
 
     class Scripted:
         def __init__(self, knee, cohort, pct, options):
@@ -960,9 +1069,22 @@ def test_a_released_instant_whose_start_fails_is_solved_again_from_the_reference
             message, equation = outcomes[len(attempts)]
             attempts.append((self.options.internal_rotation, start_state))
             history = [IterationRecord(0, [0.0, 0.0, 5.0], {"quadriceps": 9.0}, 7, 1.0)]
-            return InstantResult(100.0, "normal", "global", "reduced", message.startswith("converged"), message,
-                                 history, {"VL": 9.0}, {}, {}, [], 10.0, (38.0, 3.5, 3.0),
-                                 out_of_reach=equation)  # fmt: skip
+            return InstantResult(
+                100.0,
+                "normal",
+                "global",
+                "reduced",
+                message.startswith("converged"),
+                message,
+                history,
+                {"VL": 9.0},
+                {},
+                {},
+                [],
+                10.0,
+                (38.0, 3.5, 3.0),
+                out_of_reach=equation,
+            )
 
     monkeypatch.setattr(driver_module, "InstantDriver", Scripted)
     monkeypatch.setattr(driver_module.StartState, "of_run", classmethod(lambda cls, run, forces, label: run))

@@ -80,8 +80,13 @@ def test_deck_examples_give_their_numbers(deck, number, value, tmp_path):
 
 
 def test_an_example_runs_as_a_script(tmp_path):
-    run = subprocess.run([sys.executable, str(EXAMPLES / "deck_stacked_blocks_contact.py")], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=600)  # fmt: skip
+    run = subprocess.run(
+        [sys.executable, str(EXAMPLES / "deck_stacked_blocks_contact.py")],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert run.returncode == 0, run.stderr
     assert "stacked blocks in contact: completed; contact 2.081 N" in run.stdout
     assert (tmp_path / "runs" / "deck-stacked_blocks_contact" / "result.json").exists()
@@ -91,8 +96,12 @@ def test_the_stacked_blocks_mesh_is_the_one_its_script_makes(tmp_path):
     import meshio
 
     shipped = meshio.read(EXAMPLES / "decks" / "stacked_blocks.inp")
-    run = subprocess.run([sys.executable, str(EXAMPLES / "make_stacked_blocks.py"), str(tmp_path / "blocks.inp")],
-                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    run = subprocess.run(
+        [sys.executable, str(EXAMPLES / "make_stacked_blocks.py"), str(tmp_path / "blocks.inp")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert run.returncode == 0, run.stderr
     made = meshio.read(tmp_path / "blocks.inp")
     np.testing.assert_allclose(made.points, shipped.points)

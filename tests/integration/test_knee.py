@@ -15,8 +15,6 @@ from warpknee.knee.model import CARTILAGE_PARTS, MENISCI, Knee
 REDUCED = RESOLUTIONS["reduced"]  # the tests' knee: 3 mm elements
 
 
-
-
 @pytest.fixture(scope="module")
 def simplified():
     return Knee.parametric("simplified")
@@ -122,8 +120,10 @@ def test_a_descending_trochlea_follows_its_smoothstep_and_hands_the_patella_to_t
     tm = {c.name: (c.slave, c.master) for c in simplified.contacts if c.name.startswith("tm_")}
     assert tm == {f"tm_{s}": (f"meniscus {s} superior", "trochlear cartilage articular") for s in ("medial", "lateral")}
     assert "femoral cartilage medial" not in simplified.unpaired()
-    assert simplified.unpaired()["trochlear cartilage"] == ("tibial cartilage medial articular",
-                                                            "tibial cartilage lateral articular")  # fmt: skip
+    assert simplified.unpaired()["trochlear cartilage"] == (
+        "tibial cartilage medial articular",
+        "tibial cartilage lateral articular",
+    )
     circular = Knee.parametric("simplified", KneeDimensions(trochlea_distal_drop=0.0, trochlea_end_roll_depth=0.0))
     assert not any(c.name.startswith(("pc_", "tm_")) for c in circular.contacts)
     assert circular.unpaired()["femoral cartilage medial"] == ("patellar cartilage articular",)
@@ -215,16 +215,20 @@ def test_patellar_contact_adds_the_trochlea_and_condyle_pairs_node_by_node():
         forces_on = {first.name: (nodes, f), other.name: (nodes, -f)}
         return SimpleNamespace(name=name, a=first, b=other, nodal_forces=lambda: forces_on)
 
-    pairs = [pair("pf", [[0, 0, 3], [0, 0, 0], [0, 0, 0]]), pair("pc_medial", [[0, 0, 1], [0, 4, 0], [0, 0, 0]]),
-             pair("tf_medial", [[9, 9, 9], [9, 9, 9], [9, 9, 9]], first=tibial)]  # fmt: skip
+    pairs = [
+        pair("pf", [[0, 0, 3], [0, 0, 0], [0, 0, 0]]),
+        pair("pc_medial", [[0, 0, 1], [0, 4, 0], [0, 0, 0]]),
+        pair("tf_medial", [[9, 9, 9], [9, 9, 9], [9, 9, 9]], first=tibial),
+    ]
     run = SimpleNamespace(layout=SimpleNamespace(problem=SimpleNamespace(contact=SimpleNamespace(pairs=pairs))))
     c = KneeRun.patellar_contact(run)
     assert c["force_N"] == pytest.approx(np.hypot(4.0, 4.0))
     assert c["area_mm2"] == pytest.approx(3.0)
     assert c["peak_MPa"] == pytest.approx(4.0)  # node 0: 4 N on 1 mm^2
     assert c["mean_MPa"] == pytest.approx(np.hypot(4.0, 4.0) / 3.0)
-    only_pf = KneeRun.patellar_contact(SimpleNamespace(layout=SimpleNamespace(problem=SimpleNamespace(
-        contact=SimpleNamespace(pairs=pairs[:1])))))  # fmt: skip
+    only_pf = KneeRun.patellar_contact(
+        SimpleNamespace(layout=SimpleNamespace(problem=SimpleNamespace(contact=SimpleNamespace(pairs=pairs[:1]))))
+    )
     assert only_pf["force_N"] == pytest.approx(3.0) and only_pf["area_mm2"] == pytest.approx(1.0)
 
 
@@ -235,9 +239,19 @@ def test_knee_model_parts(simplified):
     assert wk.Knee is Knee
     assert {b.name for b in k.bodies} == {"femur", "tibia", "patella"}
     assert {lig.name for lig in k.ligaments} >= {"ACL-am", "PCL-pm", "MCL-superficial", "LCL", "patellar-tendon"}
-    assert {c.name for c in k.contacts} == {"tf_medial", "tf_lateral", "fm_medial", "fm_lateral", "mt_medial",
-                                           "mt_lateral", "pf", "pc_medial", "pc_lateral", "tm_medial",
-                                           "tm_lateral"}  # fmt: skip
+    assert {c.name for c in k.contacts} == {
+        "tf_medial",
+        "tf_lateral",
+        "fm_medial",
+        "fm_lateral",
+        "mt_medial",
+        "mt_lateral",
+        "pf",
+        "pc_medial",
+        "pc_lateral",
+        "tm_medial",
+        "tm_lateral",
+    }
     for side in ("medial", "lateral"):
         cov = k.mesh.node_sets[f"tibial plateau {side} covered"]
         unc = k.mesh.node_sets[f"tibial plateau {side} uncovered"]
@@ -257,8 +271,7 @@ def test_reduced_compression_to_1000_N_obeys_the_statics_of_the_tibia(tmp_path):
     from warpknee.studies.compression import run_compression
 
     knee = reduced_knee()
-    s = run_compression(knee, tmp_path, max_force_N=1000.0, levels=4, progress=lambda *a: None,
-                        maps_at=(1000.0,))  # fmt: skip
+    s = run_compression(knee, tmp_path, max_force_N=1000.0, levels=4, progress=lambda *a: None, maps_at=(1000.0,))
     assert s["meta"]["completed"], s["meta"]["message"]
     assert [lv["axial_force_N"] for lv in s["levels"]] == [20.0, 250.0, 500.0, 750.0, 1000.0]
     for lv in s["levels"]:
@@ -369,8 +382,15 @@ def test_reduced_passive_flexion_obeys_the_statics_of_the_tibia(tmp_path):
     from warpknee.studies.flexion import run_flexion
 
     knee = reduced_knee()
-    s = run_flexion(knee, tmp_path, max_angle_deg=10.0, step_deg=10.0, progress=lambda *a: None,
-                    rotation_step_deg=2.0, maps_at=(10.0,))  # fmt: skip
+    s = run_flexion(
+        knee,
+        tmp_path,
+        max_angle_deg=10.0,
+        step_deg=10.0,
+        progress=lambda *a: None,
+        rotation_step_deg=2.0,
+        maps_at=(10.0,),
+    )
     assert s["meta"]["completed"], s["meta"]["message"]
     assert [lv["flexion_deg"] for lv in s["levels"]] == [0.0, 10.0]
     last = s["levels"][-1]
@@ -575,8 +595,11 @@ def test_an_interrupted_passive_study_resumes_to_the_same_levels(reduced_compres
     with pytest.raises(Interrupted):
         run_compression(knee, out, max_force_N=250.0, levels=1, progress=interrupt, maps_at=())
     assert (out / CHECKPOINT).exists()
-    with pytest.raises(ValueError, match=r"a checkpoint of another study \(levels: .*; meta.max_force_N: 250.0 in "
-                                         r"the checkpoint, 500.0 now\)"):  # fmt: skip
+    with pytest.raises(
+        ValueError,
+        match=r"a checkpoint of another study \(levels: .*; meta.max_force_N: 250.0 in "
+        r"the checkpoint, 500.0 now\)",
+    ):
         run_compression(knee, out, max_force_N=500.0, levels=1, progress=quiet, maps_at=(), resume=True)
     # another knee with the same mesh and dofs (flatter plateaus): refused by its fingerprint
     flatter = reduced_knee(medial_slope_deg=7.0)
@@ -584,8 +607,9 @@ def test_an_interrupted_passive_study_resumes_to_the_same_levels(reduced_compres
     with pytest.raises(ValueError, match="a checkpoint of another study .meta.knee_fingerprint: '"):
         run_compression(flatter, out, max_force_N=250.0, levels=1, progress=quiet, maps_at=(), resume=True)
     lines: list[str] = []
-    again = run_compression(knee, out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(), resume=True,
-                            verbose=True)  # fmt: skip
+    again = run_compression(
+        knee, out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(), resume=True, verbose=True
+    )
     assert any("going on from" in ln and "after 1 of 2 levels" in ln for ln in lines)
     assert any("solve" in ln and "Newton" in ln for ln in lines), lines  # verbose: a line per FE solve
     assert not (out / CHECKPOINT).exists()
@@ -597,8 +621,7 @@ def test_an_interrupted_passive_study_resumes_to_the_same_levels(reduced_compres
     assert without_times(again["levels"]) == without_times(ref["levels"])
 
 
-def test_a_study_stopped_at_a_level_keeps_its_checkpoint_and_resumes_there(reduced_compression, tmp_path,
-                                                                           monkeypatch):  # fmt: skip
+def test_a_study_stopped_at_a_level_keeps_its_checkpoint_and_resumes_there(reduced_compression, tmp_path, monkeypatch):
     """A level that does not converge stops the study (``meta.completed`` false, the message
     says why) and keeps the checkpoint of the levels before it, so that ``resume`` solves that
     level again from there, here to the uninterrupted run's levels."""
@@ -623,8 +646,9 @@ def test_a_study_stopped_at_a_level_keeps_its_checkpoint_and_resumes_there(reduc
     assert any(f"{out / CHECKPOINT} kept" in ln for ln in lines), lines
     monkeypatch.setattr(KneeRun, "reach_tightened", real)
     lines = []
-    again = run_compression(reduced_knee(), out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(),
-                            resume=True)  # fmt: skip
+    again = run_compression(
+        reduced_knee(), out, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(), resume=True
+    )
     assert any("going on from" in ln and "after 1 of 2 levels" in ln for ln in lines), lines
     assert again["meta"]["completed"] and not (out / CHECKPOINT).exists()
 
@@ -642,8 +666,9 @@ def test_signed_distance_to_a_box_matches_the_closed_form():
 
     mesh = box_mesh((2.0, 1.0, 1.0), (4, 2, 2))
     faces, _ = mesh.boundary_faces()
-    q = np.array([[0.5, 0.5, 0.5], [1.0, 0.3, 0.6], [1.9, 0.5, 0.5], [3.0, 0.5, 0.5], [3.0, 2.0, 2.0],
-                  [1.0, -0.25, 0.5]])  # fmt: skip
+    q = np.array(
+        [[0.5, 0.5, 0.5], [1.0, 0.3, 0.6], [1.9, 0.5, 0.5], [3.0, 0.5, 0.5], [3.0, 2.0, 2.0], [1.0, -0.25, 0.5]]
+    )
     lo, hi = np.zeros(3), np.array([2.0, 1.0, 1.0])
     outside = np.linalg.norm(np.maximum(np.maximum(lo - q, q - hi), 0.0), axis=1)
     inside = np.minimum(q - lo, hi - q).min(axis=1)
@@ -697,8 +722,11 @@ def test_cli_dimension_overrides_build_that_knee_and_reject_bad_ones(capsys):
     assert _knee("simplified", [("trochlea_distal_drop", 6.0)]).fingerprint() == default.fingerprint()
     assert len({knee.fingerprint(), default.fingerprint(), Knee.parametric("refined").fingerprint()}) == 3
     assert _meta(knee, load_cohort("normal"), DriverOptions())["knee_fingerprint"] == knee.fingerprint()
-    bad = (("trochlea_to=10", "unknown knee dimension 'trochlea_to'"),
-           ("clearance=thin", "expected a number, got 'thin'"), ("clearance", "expected NAME=VALUE"))  # fmt: skip
+    bad = (
+        ("trochlea_to=10", "unknown knee dimension 'trochlea_to'"),
+        ("clearance=thin", "expected a number, got 'thin'"),
+        ("clearance", "expected NAME=VALUE"),
+    )
     for arg, words in bad:
         with pytest.raises(SystemExit):
             main(["mesh", "inspect", "simplified", "--dimension", arg])
@@ -745,8 +773,10 @@ def test_inspect_state_reports_a_part_pushed_into_another(tmp_path, capsys, simp
 
     box = box_mesh((1.0, 1.0, 1.0), (2, 2, 2))
     other = tmp_path / "other.vtu"
-    meshio.write(other, meshio.Mesh(box.points, [("hexahedron", box.hexes)],
-                                    point_data={"displacement": np.zeros_like(box.points)}))  # fmt: skip
+    meshio.write(
+        other,
+        meshio.Mesh(box.points, [("hexahedron", box.hexes)], point_data={"displacement": np.zeros_like(box.points)}),
+    )
     with pytest.raises(SystemExit, match=rf"shape \(27, 3\), the simplified knee has {m.n_nodes} nodes"):
         main(["mesh", "inspect", "simplified", "--state", str(other)])
 
@@ -866,8 +896,16 @@ def test_a_study_started_from_its_own_level_states_is_already_at_equilibrium(red
     for value in (20.0, 250.0):
         assert level_state_file(out, "compression", value).exists()
     lines: list[str] = []
-    again = run_compression(reduced_knee(), tmp_path, max_force_N=250.0, levels=1, progress=lines.append, maps_at=(),
-                            start_from=out, verbose=True)  # fmt: skip
+    again = run_compression(
+        reduced_knee(),
+        tmp_path,
+        max_force_N=250.0,
+        levels=1,
+        progress=lines.append,
+        maps_at=(),
+        start_from=out,
+        verbose=True,
+    )
     assert again["meta"]["completed"] and again["meta"]["start_from"] == str(out)
     for level, done in zip(again["levels"], ref["levels"], strict=True):
         assert level["start_from"].endswith(f"compression_{done['axial_force_N']:07.1f}.state.npz")
@@ -899,13 +937,15 @@ def _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch, f
         return traverse(self, name, target, increments, failure, balanced, give_up_first)
 
     monkeypatch.setattr(KneeRun, "traverse", failing)
-    s = run_compression(reduced_knee(), tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(),
-                        start_from=out)  # fmt: skip
+    s = run_compression(
+        reduced_knee(), tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(), start_from=out
+    )
     return s, asked
 
 
-def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(reduced_compression, tmp_path,
-                                                                               monkeypatch):  # fmt: skip
+def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(
+    reduced_compression, tmp_path, monkeypatch
+):
     """Where the traverse from the carried-over state and from the change fails at its first
     pass, the level is solved along the study's own path from the level before instead (the
     state before the starts put back), to the levels of the study solved along its own path,
@@ -913,8 +953,9 @@ def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(
     from warpknee.studies.levels import progress_line
 
     _, ref = reduced_compression
-    s, asked = _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch,
-                                              lambda start: start.startswith("250 N (start state"))  # fmt: skip
+    s, asked = _compression_whose_starts_fail(
+        reduced_compression, tmp_path, monkeypatch, lambda start: start.startswith("250 N (start state")
+    )
     assert s["meta"]["completed"]
     first, second = s["levels"]
     assert "start_from" in first and "start_failed" not in first
@@ -923,8 +964,10 @@ def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(
     for pair, force in _level_forces(ref["levels"][1]).items():
         assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-3), pair
     # carried over, then the change from the level before: each tried once
-    assert [a for a in asked if a[1] == "250 N"] == [("250 N (start state)", "250 N", True),
-                                                     ("250 N (start state, its change)", "250 N", True)]  # fmt: skip
+    assert [a for a in asked if a[1] == "250 N"] == [
+        ("250 N (start state)", "250 N", True),
+        ("250 N (start state, its change)", "250 N", True),
+    ]
     # the failed pass is not counted among the level's stabilised solves (its path was put back)
     assert second["stabilised_solves"] == ref["levels"][1]["stabilised_solves"]
     assert second["stabilisation_dissipated_Nmm"] == pytest.approx(ref["levels"][1]["stabilisation_dissipated_Nmm"])
@@ -932,7 +975,9 @@ def test_a_level_whose_carried_over_start_fails_is_solved_from_the_level_before(
         assert "stabilised" not in progress_line("250 N", second, "the study's detail")
 
 
-def test_starting_the_first_level_only_from_the_other_study_solves_the_others_along_the_own_path(reduced_compression, tmp_path):
+def test_starting_the_first_level_only_from_the_other_study_solves_the_others_along_the_own_path(
+    reduced_compression, tmp_path
+):
     """``start_from_levels="first"``: the prestrain starts from the other study's state, the levels after it
     along this mesh's own path (no start state logged for them, no failed start recorded), to
     the levels of the study solved along its own path; the choice is in the summary and an
@@ -944,8 +989,17 @@ def test_starting_the_first_level_only_from_the_other_study_solves_the_others_al
     out, ref = reduced_compression
     assert CLI_START_FROM_LEVELS == START_FROM_LEVELS
     lines: list[str] = []
-    s = run_compression(reduced_knee(), tmp_path / "first", max_force_N=250.0, levels=1, progress=lines.append,
-                        maps_at=(), start_from=out, start_from_levels="first", verbose=True)  # fmt: skip
+    s = run_compression(
+        reduced_knee(),
+        tmp_path / "first",
+        max_force_N=250.0,
+        levels=1,
+        progress=lines.append,
+        maps_at=(),
+        start_from=out,
+        start_from_levels="first",
+        verbose=True,
+    )
     assert s["meta"]["completed"] and s["meta"]["start_from_levels"] == "first"
     first, second = s["levels"]
     assert first["start_from"].endswith("compression_00020.0.state.npz")
@@ -957,11 +1011,28 @@ def test_starting_the_first_level_only_from_the_other_study_solves_the_others_al
     for pair, force in _level_forces(ref["levels"][1]).items():
         assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-3), pair
     with pytest.raises(ValueError, match="start_from_levels 'second'"):
-        run_compression(reduced_knee(), tmp_path / "bad", max_force_N=250.0, levels=1, progress=lines.append,
-                        maps_at=(), start_from=out, start_from_levels="second")  # fmt: skip
-    with pytest.raises(ValueError, match="start_from_levels 'first' says which levels start from start_from's states, and none"):
-        run_compression(reduced_knee(), tmp_path / "bad", max_force_N=250.0, levels=1, progress=lines.append,
-                        maps_at=(), start_from_levels="first")  # fmt: skip
+        run_compression(
+            reduced_knee(),
+            tmp_path / "bad",
+            max_force_N=250.0,
+            levels=1,
+            progress=lines.append,
+            maps_at=(),
+            start_from=out,
+            start_from_levels="second",
+        )
+    with pytest.raises(
+        ValueError, match="start_from_levels 'first' says which levels start from start_from's states, and none"
+    ):
+        run_compression(
+            reduced_knee(),
+            tmp_path / "bad",
+            max_force_N=250.0,
+            levels=1,
+            progress=lines.append,
+            maps_at=(),
+            start_from_levels="first",
+        )
 
 
 def test_a_change_start_adds_the_start_s_step_to_this_mesh_s_level_before(reduced_compression):
@@ -973,8 +1044,10 @@ def test_a_change_start_adds_the_start_s_step_to_this_mesh_s_level_before(reduce
     from warpknee.knee.transfer import LEVEL_MATCHING, StartState, level_state_file
 
     out, ref = reduced_compression
-    before, after = (StartState.read(level_state_file(out, "compression", v), ref["meta"], v, "level", LEVEL_MATCHING)
-                     for v in (20.0, 250.0))  # fmt: skip
+    before, after = (
+        StartState.read(level_state_file(out, "compression", v), ref["meta"], v, "level", LEVEL_MATCHING)
+        for v in (20.0, 250.0)
+    )
     run = KneeRun.start(reduced_knee(), KneeRunOptions())
     loads = run.loads(axial_N=250.0)
     run.set_state(before.state_on(run, loads)[0])
@@ -989,14 +1062,16 @@ def test_a_change_start_adds_the_start_s_step_to_this_mesh_s_level_before(reduce
 
 
 def test_a_level_whose_carried_over_start_fails_starts_from_the_level_before_plus_the_change(
-        reduced_compression, tmp_path, monkeypatch):  # fmt: skip
+    reduced_compression, tmp_path, monkeypatch
+):
     """Where the carried-over state's first pass fails, the level starts next from this mesh's
     level before plus the start's change since its own level before (``StartState.change_on``),
     and its record says so (``start_from_change_since``); the failed pass is not one of its
     stabilised solves, and the level is the study's."""
     _, ref = reduced_compression
-    s, asked = _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch,
-                                              lambda start: start == "250 N (start state)")  # fmt: skip
+    s, asked = _compression_whose_starts_fail(
+        reduced_compression, tmp_path, monkeypatch, lambda start: start == "250 N (start state)"
+    )
     starts = [a[0] for a in asked]
     assert s["meta"]["completed"]
     first, second = s["levels"]
@@ -1010,14 +1085,16 @@ def test_a_level_whose_carried_over_start_fails_starts_from_the_level_before_plu
         assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-4, abs=1e-3), pair
 
 
-def test_after_a_level_whose_carried_over_start_failed_the_change_is_tried_first(reduced_compression, tmp_path,
-                                                                                   monkeypatch):  # fmt: skip
+def test_after_a_level_whose_carried_over_start_failed_the_change_is_tried_first(
+    reduced_compression, tmp_path, monkeypatch
+):
     """Once a level's carried-over state has failed (here the prestrain's, solved then along
     the own path), the meshes have parted, and the next level starts from this mesh's level
     before plus the start's change, without trying the carried-over state first."""
     _, ref = reduced_compression
-    s, asked = _compression_whose_starts_fail(reduced_compression, tmp_path, monkeypatch,
-                                              lambda start: start == "prestrain (start state)")  # fmt: skip
+    s, asked = _compression_whose_starts_fail(
+        reduced_compression, tmp_path, monkeypatch, lambda start: start == "prestrain (start state)"
+    )
     starts = [a[0] for a in asked]
     first, second = s["levels"]
     assert "start_failed" in first
@@ -1036,17 +1113,31 @@ def test_a_study_start_of_another_study_or_missing_level_is_a_clear_error(reduce
     out, _ = reduced_compression
     quiet = lambda *a: None  # noqa: E731
     with pytest.raises(FileNotFoundError, match=r"compression_00500.0.state.npz: no final state to start from"):
-        run_compression(reduced_knee(), tmp_path, max_force_N=500.0, levels=2, progress=quiet, maps_at=(), start_from=out)
-    with pytest.raises(ValueError, match=r"compression_00020.0.state.npz: a state of another computation: "
-                                         r"quadriceps_tone_N 20.0 \(here 30.0\)"):  # fmt: skip
-        run_compression(reduced_knee(), tmp_path, max_force_N=250.0, levels=1, progress=quiet, maps_at=(),
-                        options=KneeRunOptions(quadriceps_tone_N=30.0), start_from=out)  # fmt: skip
+        run_compression(
+            reduced_knee(), tmp_path, max_force_N=500.0, levels=2, progress=quiet, maps_at=(), start_from=out
+        )
+    with pytest.raises(
+        ValueError,
+        match=r"compression_00020.0.state.npz: a state of another computation: "
+        r"quadriceps_tone_N 20.0 \(here 30.0\)",
+    ):
+        run_compression(
+            reduced_knee(),
+            tmp_path,
+            max_force_N=250.0,
+            levels=1,
+            progress=quiet,
+            maps_at=(),
+            options=KneeRunOptions(quadriceps_tone_N=30.0),
+            start_from=out,
+        )
     assert not (tmp_path / "summary.json").exists()
 
 
 @pytest.mark.slow  # over half a minute on 2 cores: run with -m slow
 def test_a_start_of_a_knee_of_other_dimensions_is_taken_when_asked_and_reaches_this_knees_equilibrium(
-        reduced_compression, tmp_path):  # fmt: skip
+    reduced_compression, tmp_path
+):
     """With ``other_dimensions`` the states of the 8 deg knee start the 5 deg knee's levels:
     the study keeps which dimensions differed, and each level, solved from there, is this
     knee's equilibrium: balanced and tightened, with contact forces near those of the same
@@ -1060,10 +1151,19 @@ def test_a_start_of_a_knee_of_other_dimensions_is_taken_when_asked_and_reaches_t
 
     out, eight = reduced_compression
     quiet = lambda *a: None  # noqa: E731
-    s = run_compression(reduced_knee(medial_slope_deg=5.0), tmp_path / "carried", max_force_N=250.0, levels=1,
-                        progress=quiet, maps_at=(), start_from=out, other_dimensions=True)  # fmt: skip
-    own = run_compression(reduced_knee(medial_slope_deg=5.0), tmp_path / "own", max_force_N=250.0, levels=1,
-                          progress=quiet, maps_at=())  # fmt: skip
+    s = run_compression(
+        reduced_knee(medial_slope_deg=5.0),
+        tmp_path / "carried",
+        max_force_N=250.0,
+        levels=1,
+        progress=quiet,
+        maps_at=(),
+        start_from=out,
+        other_dimensions=True,
+    )
+    own = run_compression(
+        reduced_knee(medial_slope_deg=5.0), tmp_path / "own", max_force_N=250.0, levels=1, progress=quiet, maps_at=()
+    )
     assert s["meta"]["completed"] and s["meta"]["start_from_other_dimensions"] == "medial_slope_deg 8.0 (here 5.0)"
     assert "start_from_other_dimensions" not in own["meta"]
     for level, ref, start in zip(s["levels"], own["levels"], eight["levels"], strict=True):
@@ -1088,10 +1188,20 @@ def test_a_start_of_a_knee_of_other_dimensions_is_refused_by_name(reduced_compre
 
     out, summary = reduced_compression
     quiet = lambda *a: None  # noqa: E731
-    with pytest.raises(ValueError, match=r"compression_00020.0.state.npz: a state of a knee of other dimensions: "
-                                         r"medial_slope_deg 8.0 \(here 5.0\)$"):  # fmt: skip
-        run_compression(reduced_knee(medial_slope_deg=5.0), tmp_path, max_force_N=250.0, levels=1, progress=quiet,
-                        maps_at=(), start_from=out)  # fmt: skip
+    with pytest.raises(
+        ValueError,
+        match=r"compression_00020.0.state.npz: a state of a knee of other dimensions: "
+        r"medial_slope_deg 8.0 \(here 5.0\)$",
+    ):
+        run_compression(
+            reduced_knee(medial_slope_deg=5.0),
+            tmp_path,
+            max_force_N=250.0,
+            levels=1,
+            progress=quiet,
+            maps_at=(),
+            start_from=out,
+        )
     assert not (tmp_path / "summary.json").exists()
 
     knee, other = reduced_knee(), reduced_knee(medial_slope_deg=5.0)
@@ -1104,9 +1214,12 @@ def test_a_start_of_a_knee_of_other_dimensions_is_refused_by_name(reduced_compre
     old = tmp_path / "old.state.npz"
     write_checkpoint(old, arrays, {**legacy, "model": "simplified", "knee_fingerprint": knee.fingerprint(simplified)})
     assert StartState.read(old, meta, 20.0, "level", LEVEL_MATCHING, knee).model == "simplified"
-    with pytest.raises(ValueError, match=rf"old.state.npz: a state of a knee of other dimensions \(its fingerprint "
-                                         rf"{knee.fingerprint(simplified)}; this knee's dimensions at the simplified "
-                                         rf"resolution give {other.fingerprint(simplified)}\)"):  # fmt: skip
+    with pytest.raises(
+        ValueError,
+        match=rf"old.state.npz: a state of a knee of other dimensions \(its fingerprint "
+        rf"{knee.fingerprint(simplified)}; this knee's dimensions at the simplified "
+        rf"resolution give {other.fingerprint(simplified)}\)",
+    ):
         StartState.read(old, meta, 20.0, "level", LEVEL_MATCHING, other)
     assert knee.fingerprint(simplified) != knee.fingerprint() == info["knee_fingerprint"]
     write_checkpoint(old, arrays, legacy)  # the reduced resolution is looked up by its name
@@ -1128,8 +1241,9 @@ def test_a_finer_knee_started_from_the_coarse_study_converges_near_it(reduced_co
     out, ref = reduced_compression
     fine = _reduced_finer()
     assert fine.mesh.n_elements > 1.4 * reduced_knee().mesh.n_elements
-    s = run_compression(fine, tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(),
-                        start_from=out)  # fmt: skip
+    s = run_compression(
+        fine, tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=(), start_from=out
+    )
     assert s["meta"]["completed"], s["meta"]["message"]
     for level, done in zip(s["levels"], ref["levels"], strict=True):
         assert level["tightened"] and level["tibia_balance"]["relative"] < 1e-6

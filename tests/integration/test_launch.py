@@ -66,18 +66,27 @@ def _same_on_one_and_three_threads(monkeypatch, prob, u, loads, kernels: tuple[s
 
 def test_fibril_networks_evaluate_bit_for_bit_the_same_on_any_number_of_threads(monkeypatch):
     mesh = box_mesh((2.0, 2.0, 1.0), (4, 4, 3), distortion=0.15, seed=3)
-    fams = [HexFibrils("net", mesh.element_sets["all"], "principal", 0.18, TYPE_II),
-            HexFibrils("x", mesh.element_sets["all"], "fixed", 0.14, TYPE_I, directions=(1.0, 0.0, 0.0))]  # fmt: skip
+    fams = [
+        HexFibrils("net", mesh.element_sets["all"], "principal", 0.18, TYPE_II),
+        HexFibrils("x", mesh.element_sets["all"], "fixed", 0.14, TYPE_I, directions=(1.0, 0.0, 0.0)),
+    ]
     quads = faces_in_node_set(mesh, np.flatnonzero(np.isclose(mesh.points[:, 2], 1.0)))
     mem = Membranes("top", quads, "uniform", 0.2, TYPE_I)
     fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
     fixed[np.isclose(mesh.points[:, 2], 0.0)] = True
-    layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.45), mesh.element_sets["all"])], "cpu",
-                           fixed_mesh=fixed, fibrils=fams, membranes=[mem])  # fmt: skip
+    layout = build_problem(
+        mesh,
+        [(NeoHookean(E=10.0, nu=0.45), mesh.element_sets["all"])],
+        "cpu",
+        fixed_mesh=fixed,
+        fibrils=fams,
+        membranes=[mem],
+    )
     u = 0.05 * np.random.default_rng(1).standard_normal((mesh.n_nodes, 3))
     prob = layout.problem
-    _same_on_one_and_three_threads(monkeypatch, prob, u, prob.zero_loads(),
-                                   ("hex_local", "hex_fibrils", "quad_membranes", "gather_vectors"))  # fmt: skip
+    _same_on_one_and_three_threads(
+        monkeypatch, prob, u, prob.zero_loads(), ("hex_local", "hex_fibrils", "quad_membranes", "gather_vectors")
+    )
 
 
 def test_the_knee_evaluates_bit_for_bit_the_same_on_any_number_of_threads(monkeypatch):
@@ -89,6 +98,10 @@ def test_the_knee_evaluates_bit_for_bit_the_same_on_any_number_of_threads(monkey
     run = KneeRun.start(reduced_knee(), KneeRunOptions())
     run.solve("load", run.loads(axial_N=100.0), increments=1)
     prob = run.layout.problem
-    _same_on_one_and_three_threads(monkeypatch, prob, run.solver.u.copy(), run.solver.loads,
-                                   ("hex_local", "mortar_segments", "mortar_segment_jacobian",
-                                    "gather_blocks_transformed"))  # fmt: skip
+    _same_on_one_and_three_threads(
+        monkeypatch,
+        prob,
+        run.solver.u.copy(),
+        run.solver.loads,
+        ("hex_local", "mortar_segments", "mortar_segment_jacobian", "gather_blocks_transformed"),
+    )

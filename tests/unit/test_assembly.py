@@ -52,8 +52,15 @@ def test_union_of_sorted_keys_equals_numpys_union(n_new):
     rng = np.random.default_rng(n_new)
     fixed = np.unique(rng.integers(0, 10**9, 20_000))
     # new keys: some already present, some before the first and after the last fixed key
-    extra = np.unique(np.concatenate([rng.integers(0, 10**9, n_new), fixed[:: max(1, 20_000 // (n_new + 1))][:n_new],
-                                      [0, 10**9 + 5][: min(2, n_new)]]).astype(np.int64))  # fmt: skip
+    extra = np.unique(
+        np.concatenate(
+            [
+                rng.integers(0, 10**9, n_new),
+                fixed[:: max(1, 20_000 // (n_new + 1))][:n_new],
+                [0, 10**9 + 5][: min(2, n_new)],
+            ]
+        ).astype(np.int64)
+    )
     merged = union_sorted(fixed, extra)
     np.testing.assert_array_equal(merged, np.union1d(fixed, extra))
     np.testing.assert_array_equal(union_sorted(extra, np.zeros(0, np.int64)), extra)

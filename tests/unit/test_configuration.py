@@ -40,16 +40,18 @@ def test_each_type_is_read_and_checked():
     assert s == Sample(3, 1.0, "b", True, (3.0, 4.5), (1.0, 2.0, 3.0), {"SO": 1.2})
     assert isinstance(s.x, float) and isinstance(s.pair[0], float)
     assert _read({}) == Sample()
-    bad = [({"n": 1.5}, "sample.n = 1.5: expected a whole number"),
-           ({"n": True}, "sample.n = True: expected a whole number"),
-           ({"x": 1.5}, "sample.x = 1.5: expected a number in [0, 1]"),
-           ({"x": "half"}, "sample.x = 'half': expected a finite number"),
-           ({"x": float("nan")}, "expected a finite number"),
-           ({"word": "c"}, "sample.word = 'c': expected one of 'a', 'b'"),
-           ({"flag": 1}, "sample.flag = 1: expected true or false"),
-           ({"pair": [1.0]}, "sample.pair = [1.0]: expected a list of 2 values"),
-           ({"scales": {"SO": "big"}}, "sample.scales.SO"),
-           ({"typo": 1}, "sample.typo = 1: unknown key; the keys of [sample] are n, x, word")]  # fmt: skip
+    bad = [
+        ({"n": 1.5}, "sample.n = 1.5: expected a whole number"),
+        ({"n": True}, "sample.n = True: expected a whole number"),
+        ({"x": 1.5}, "sample.x = 1.5: expected a number in [0, 1]"),
+        ({"x": "half"}, "sample.x = 'half': expected a finite number"),
+        ({"x": float("nan")}, "expected a finite number"),
+        ({"word": "c"}, "sample.word = 'c': expected one of 'a', 'b'"),
+        ({"flag": 1}, "sample.flag = 1: expected true or false"),
+        ({"pair": [1.0]}, "sample.pair = [1.0]: expected a list of 2 values"),
+        ({"scales": {"SO": "big"}}, "sample.scales.SO"),
+        ({"typo": 1}, "sample.typo = 1: unknown key; the keys of [sample] are n, x, word"),
+    ]
     for data, words in bad:
         with pytest.raises(DeckError, match=re.escape(words)):
             _read(data)
@@ -73,9 +75,11 @@ def test_toml_values_read_back():
 @pytest.mark.parametrize("command", COMMANDS)
 def test_show_writes_a_file_that_reads_back_to_the_same_configuration(command, tmp_path):
     config = default_configuration(command)
-    changed = {"stance": ("instant", {"adduction": "passive", "tolerance_Nm": 0.05}),
-               "compression": ("compression", {"levels": 3, "maps_at": (250.0, 500.0)}),
-               "flexion": ("flexion", {"step_deg": 30.0})}[command]  # fmt: skip
+    changed = {
+        "stance": ("instant", {"adduction": "passive", "tolerance_Nm": 0.05}),
+        "compression": ("compression", {"levels": 3, "maps_at": (250.0, 500.0)}),
+        "flexion": ("flexion", {"step_deg": 30.0}),
+    }[command]
     config = config.with_values(changed[0], **changed[1]).with_values("knee_run", rtol=1e-4, stabilization=(1.0, 2.0))
     path = tmp_path / "c.toml"
     path.write_text(config.toml())

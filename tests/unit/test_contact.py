@@ -15,8 +15,16 @@ from warpknee.geometry.mesh import HexMesh
 from warpknee.model import NeoHookean
 
 
-def _stacked(lower_div, upper_div, gap=0.0, two_pass=False, augmentations=10, formulation="mortar", smoothing=0.0,
-             merge_boundary=False):  # fmt: skip
+def _stacked(
+    lower_div,
+    upper_div,
+    gap=0.0,
+    two_pass=False,
+    augmentations=10,
+    formulation="mortar",
+    smoothing=0.0,
+    merge_boundary=False,
+):
     lo = box_mesh((2.0, 2.0, 1.0), lower_div)
     up = box_mesh((2.0, 2.0, 1.0), upper_div, origin=(0.0, 0.0, 1.0 + gap))
     mesh = HexMesh(np.vstack([lo.points, up.points]), np.vstack([lo.hexes, up.hexes + lo.n_nodes]))
@@ -32,8 +40,14 @@ def _stacked(lower_div, upper_div, gap=0.0, two_pass=False, augmentations=10, fo
     fixed[top, 2] = True
     sa = ContactSurface("lower top", mesh.surface_from_nodes(top_lo), p, "cpu")
     sb = ContactSurface("upper bottom", mesh.surface_from_nodes(bot_up), p, "cpu")
-    opts = ContactOptions(modulus=10.0, two_pass=two_pass, max_augmentations=augmentations, formulation=formulation,
-                          smoothing=smoothing, merge_boundary=merge_boundary)  # fmt: skip
+    opts = ContactOptions(
+        modulus=10.0,
+        two_pass=two_pass,
+        max_augmentations=augmentations,
+        formulation=formulation,
+        smoothing=smoothing,
+        merge_boundary=merge_boundary,
+    )
     pair = ContactPair("blocks", sa, sb, opts)
     layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.3), mesh.element_sets["all"])], "cpu", fixed_mesh=fixed)
     prob = StaticProblem(layout.problem.solid, fixed, None, None, None, True, [ContactSet([pair])])
@@ -60,8 +74,9 @@ def test_contact_patch_test(lower, upper, two_pass, formulation, tolerance, smoo
     on matching ones (non-matching: 2-4 % at the nodes, see docs/contact.md). A smoothed kink
     (pressure above its band everywhere here) and boundary nodes merged into their interior
     neighbours leave the answer as it is."""
-    solver, pair, top, _ = _stacked(lower, upper, two_pass=two_pass, formulation=formulation, smoothing=smoothing,
-                                    merge_boundary=merge)  # fmt: skip
+    solver, pair, top, _ = _stacked(
+        lower, upper, two_pass=two_pass, formulation=formulation, smoothing=smoothing, merge_boundary=merge
+    )
     target = solver.problem.zero_loads()
     target.displacement[top, 2] = -0.1
     solver.run_step("press", target, increments=2)
@@ -238,8 +253,7 @@ def test_overlap_tangent_includes_the_overlaps_motion():
 
 @pytest.mark.parametrize(("formulation", "smoothing"), [("mortar", 0.0), ("node-to-surface", 0.0), ("mortar", 0.01)])
 def test_quadratic_convergence_with_settled_active_set(formulation, smoothing):
-    solver, pair, top, _ = _stacked((3, 3, 2), (4, 4, 2), augmentations=0, formulation=formulation,
-                                    smoothing=smoothing)  # fmt: skip
+    solver, pair, top, _ = _stacked((3, 3, 2), (4, 4, 2), augmentations=0, formulation=formulation, smoothing=smoothing)
     target = solver.problem.zero_loads()
     target.displacement[top, 2] = -0.1
     stats = solver.run_step("press", target, increments=2)
@@ -285,8 +299,9 @@ def test_smoothed_pressure_is_continuous_with_its_slope():
     from warpknee.kernels.contact import smoothed_pressure
 
     @wp.kernel
-    def ramp(z: wp.array(dtype=wp.float64), width: wp.float64, h: wp.array(dtype=wp.float64),
-             dh: wp.array(dtype=wp.float64)):  # fmt: skip
+    def ramp(
+        z: wp.array(dtype=wp.float64), width: wp.float64, h: wp.array(dtype=wp.float64), dh: wp.array(dtype=wp.float64)
+    ):
         i = wp.tid()
         a, b = smoothed_pressure(z[i], width)
         h[i] = a
@@ -358,9 +373,16 @@ def _sphere_on_block(mesh: HexMesh, size_z: float, radius: float, cap: float, m:
         cap_quads = cap_quads[:, ::-1]  # outward of the ball is downwards
     top = mesh.surface_from_nodes(np.flatnonzero(np.isclose(p[:, 2], size)))
     opts = ContactOptions(modulus=e_mod)
-    layout = build_problem(mesh, [(NeoHookean(E=e_mod, nu=nu), mesh.element_sets["all"])], "cpu", fixed_mesh=fixed,
-                           bodies=[ball], points=points, body_fixed={"ball": ([0, 1, 2], [0, 1, 2])},
-                           contact=[("indent", ("block top", top), ("ball", cap_quads), opts)])  # fmt: skip
+    layout = build_problem(
+        mesh,
+        [(NeoHookean(E=e_mod, nu=nu), mesh.element_sets["all"])],
+        "cpu",
+        fixed_mesh=fixed,
+        bodies=[ball],
+        points=points,
+        body_fixed={"ball": ([0, 1, 2], [0, 1, 2])},
+        contact=[("indent", ("block top", top), ("ball", cap_quads), opts)],
+    )
     pair = layout.problem.contact.pairs[0]
     solver = NewtonSolver(layout.problem, make_linear_solver("direct"), NewtonOptions(rtol=1e-9))
     return layout, pair, solver
@@ -437,9 +459,13 @@ def test_two_deformable_cylinders_give_a_symmetric_answer(two_pass, tolerance):
     up_bottom = n_lo + lo_top
     fa = mesh.surface_from_nodes(lo_top)
     fb = mesh.surface_from_nodes(up_bottom)
-    layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.3), mesh.element_sets["all"])], "cpu", fixed_mesh=fixed,
-                           contact=[("cyl", ("lower", fa), ("upper", fb),
-                                     ContactOptions(modulus=10.0, two_pass=two_pass))])  # fmt: skip
+    layout = build_problem(
+        mesh,
+        [(NeoHookean(E=10.0, nu=0.3), mesh.element_sets["all"])],
+        "cpu",
+        fixed_mesh=fixed,
+        contact=[("cyl", ("lower", fa), ("upper", fb), ContactOptions(modulus=10.0, two_pass=two_pass))],
+    )
     solver = NewtonSolver(layout.problem, make_linear_solver("direct"), NewtonOptions(rtol=1e-10))
     target = layout.problem.zero_loads()
     target.displacement[top, 2] = -0.1

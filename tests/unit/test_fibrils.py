@@ -19,8 +19,14 @@ EL, ET = 400.0, 0.03
 
 
 @wp.kernel
-def _point(fs: wp.array(dtype=wp.mat33d), kind: int, n: wp.vec3d, phi: wp.float64, out: wp.array(dtype=wp.mat33d),
-           tang: wp.array3d(dtype=wp.float64)):  # fmt: skip
+def _point(
+    fs: wp.array(dtype=wp.mat33d),
+    kind: int,
+    n: wp.vec3d,
+    phi: wp.float64,
+    out: wp.array(dtype=wp.mat33d),
+    tang: wp.array3d(dtype=wp.float64),
+):
     i = wp.tid()
     p, a, e = kf.fibril_point(kind, fs[i], n, phi, wp.float64(400.0), wp.float64(0.03))
     out[i] = p
@@ -98,10 +104,20 @@ def _local(kernel, conn, x, u, kind, direction, scale, k):
     conn_dev, x_dev = wp.array(conn, dtype=wp.int32), wp.array(x, dtype=wp.vec3d)
     # hexahedra read their reference gradients; membranes (quads) their reference points
     reference = list(reference_gradients(conn_dev, x_dev)) if kernel is kf.hex_fibrils else [x_dev]
-    inputs = [conn_dev, *reference, wp.array(u, dtype=wp.vec3d),
-              wp.array([kind], dtype=wp.int32), wp.array([direction], dtype=wp.vec3d),
-              wp.array([scale], dtype=wp.float64), wp.array([EL], dtype=wp.float64), wp.array([ET], dtype=wp.float64),
-              1, fe, ke, strain]  # fmt: skip
+    inputs = [
+        conn_dev,
+        *reference,
+        wp.array(u, dtype=wp.vec3d),
+        wp.array([kind], dtype=wp.int32),
+        wp.array([direction], dtype=wp.vec3d),
+        wp.array([scale], dtype=wp.float64),
+        wp.array([EL], dtype=wp.float64),
+        wp.array([ET], dtype=wp.float64),
+        1,
+        fe,
+        ke,
+        strain,
+    ]
     wp.launch(kernel, dim=1, inputs=inputs)
     kk = ke.numpy()[0].reshape(k, k, 3, 3).transpose(0, 2, 1, 3).reshape(3 * k, 3 * k)
     return fe.numpy()[0].reshape(3 * k), kk
@@ -164,8 +180,9 @@ def _block_solver(mesh, fibrils=None, membranes=None, confined_axes=()):
     right = np.isclose(p[:, 0], size[0])
     fixed[right, 0] = True
     mat = NeoHookean(E=10.0, nu=0.45)
-    layout = build_problem(mesh, [(mat, mesh.element_sets["all"])], "cpu", fixed_mesh=fixed, fibrils=fibrils,
-                           membranes=membranes)  # fmt: skip
+    layout = build_problem(
+        mesh, [(mat, mesh.element_sets["all"])], "cpu", fixed_mesh=fixed, fibrils=fibrils, membranes=membranes
+    )
     solver = NewtonSolver(layout.problem, make_linear_solver("direct"), NewtonOptions(rtol=1e-11))
     return solver, right, mat
 
@@ -217,14 +234,17 @@ def test_newton_stays_quadratic_as_fibrils_switch():
     """Shear plus compression: fibrils go slack and taut during the iterations."""
     mesh = box_mesh((1.0, 1.0, 1.0), (3, 3, 3), distortion=0.15, seed=2)
     p = mesh.points
-    fams = [HexFibrils("net", mesh.element_sets["all"], "principal", 0.18, TYPE_II),
-            HexFibrils("x", mesh.element_sets["all"], "fixed", 0.14, TYPE_I, directions=(1.0, 0.0, 0.0))]  # fmt: skip
+    fams = [
+        HexFibrils("net", mesh.element_sets["all"], "principal", 0.18, TYPE_II),
+        HexFibrils("x", mesh.element_sets["all"], "fixed", 0.14, TYPE_I, directions=(1.0, 0.0, 0.0)),
+    ]
     fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
     bottom, top = np.isclose(p[:, 2], 0.0), np.isclose(p[:, 2], 1.0)
     fixed[bottom] = True
     fixed[top] = True
-    layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.45), mesh.element_sets["all"])], "cpu", fixed_mesh=fixed,
-                           fibrils=fams)  # fmt: skip
+    layout = build_problem(
+        mesh, [(NeoHookean(E=10.0, nu=0.45), mesh.element_sets["all"])], "cpu", fixed_mesh=fixed, fibrils=fams
+    )
     solver = NewtonSolver(layout.problem, make_linear_solver("direct"), NewtonOptions(rtol=1e-12))
     target = layout.problem.zero_loads()
     target.displacement[top] = [0.2, 0.05, -0.1]

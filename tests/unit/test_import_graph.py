@@ -10,9 +10,19 @@ ROOT = Path(__file__).resolve().parents[2]
 
 # bottom up; a tuple is one floor whose layers may import each other (without a circle)
 LAYERS = [
-    "kernels", "store", "model", "geometry", "fe", ("deck", "gait", "msk"), "knee", "report", "instant",
-    "studies", "bench", "cli",
-]  # fmt: skip
+    "kernels",
+    "store",
+    "model",
+    "geometry",
+    "fe",
+    ("deck", "gait", "msk"),
+    "knee",
+    "report",
+    "instant",
+    "studies",
+    "bench",
+    "cli",
+]
 
 
 def _floor(layer: str) -> int:

@@ -9,8 +9,13 @@ from warpknee.model.ligaments import blankevoort_force
 
 
 @wp.kernel
-def _law(eps: wp.array(dtype=wp.float64), k: wp.float64, et: wp.float64, f: wp.array(dtype=wp.float64),
-         df: wp.array(dtype=wp.float64)):  # fmt: skip
+def _law(
+    eps: wp.array(dtype=wp.float64),
+    k: wp.float64,
+    et: wp.float64,
+    f: wp.array(dtype=wp.float64),
+    df: wp.array(dtype=wp.float64),
+):
     i = wp.tid()
     a, b = kspr.ligament_force(eps[i], k, et)
     f[i] = a

@@ -340,8 +340,9 @@ def test_stable_pattern_keeps_slots_that_close_and_open(rng):
         return pattern, solver
 
     # no slack: a slot that stayed zero goes at the next analysis
-    pattern, _ = run(0.0, [(-50.0, 0.0, 1), (0.0, 0.0, 1), (-50.0, 0.0, 1), (0.0, -30.0, 2), (0.0, 0.0, 2),
-                           (-50.0, 0.0, 3)])  # fmt: skip
+    pattern, _ = run(
+        0.0, [(-50.0, 0.0, 1), (0.0, 0.0, 1), (-50.0, 0.0, 1), (0.0, -30.0, 2), (0.0, 0.0, 2), (-50.0, 0.0, 3)]
+    )
     assert pattern._kept.sum() == np.count_nonzero(sp.triu(with_values(-50.0, 0.0)).data) + 0  # c1's slot gone
     # the default slack keeps both couplings' slots once each has been nonzero
     pattern, solver = run(0.1, [(-50.0, 0.0, 1), (0.0, -30.0, 2), (-50.0, 0.0, 2), (0.0, 0.0, 2), (-5.0, -3.0, 2)])

@@ -20,22 +20,40 @@ def _point_law(model: int, f: wp.mat33d, mu: wp.float64, k: wp.float64, alpha: w
 
 
 @wp.kernel
-def _energy(fs: wp.array(dtype=wp.mat33d), model: int, mu: wp.float64, k: wp.float64, alpha: wp.float64,
-            out: wp.array(dtype=wp.float64)):  # fmt: skip
+def _energy(
+    fs: wp.array(dtype=wp.mat33d),
+    model: int,
+    mu: wp.float64,
+    k: wp.float64,
+    alpha: wp.float64,
+    out: wp.array(dtype=wp.float64),
+):
     w, p, a = _point_law(model, fs[wp.tid()], mu, k, alpha)
     out[wp.tid()] = w
 
 
 @wp.kernel
-def _stress(fs: wp.array(dtype=wp.mat33d), model: int, mu: wp.float64, k: wp.float64, alpha: wp.float64,
-            out: wp.array(dtype=wp.mat33d)):  # fmt: skip
+def _stress(
+    fs: wp.array(dtype=wp.mat33d),
+    model: int,
+    mu: wp.float64,
+    k: wp.float64,
+    alpha: wp.float64,
+    out: wp.array(dtype=wp.mat33d),
+):
     w, p, a = _point_law(model, fs[wp.tid()], mu, k, alpha)
     out[wp.tid()] = p
 
 
 @wp.kernel(enable_backward=False)
-def _tangent(fs: wp.array(dtype=wp.mat33d), model: int, mu: wp.float64, k: wp.float64, alpha: wp.float64,
-             out: wp.array3d(dtype=wp.float64)):  # fmt: skip
+def _tangent(
+    fs: wp.array(dtype=wp.mat33d),
+    model: int,
+    mu: wp.float64,
+    k: wp.float64,
+    alpha: wp.float64,
+    out: wp.array3d(dtype=wp.float64),
+):
     i = wp.tid()
     w, p, a = _point_law(model, fs[i], mu, k, alpha)
     for r in range(9):
@@ -49,8 +67,9 @@ def _random_f(rng, n):
     return f
 
 
-@pytest.mark.parametrize("model,alpha", [(MODEL_NEO_HOOKEAN, 0.0), (MODEL_OGDEN, 2.0), (MODEL_OGDEN, 5.0),
-                                         (MODEL_OGDEN, -2.5)])  # fmt: skip
+@pytest.mark.parametrize(
+    "model,alpha", [(MODEL_NEO_HOOKEAN, 0.0), (MODEL_OGDEN, 2.0), (MODEL_OGDEN, 5.0), (MODEL_OGDEN, -2.5)]
+)
 def test_stress_and_tangent_against_autodiff(model, alpha, rng):
     n = 16
     fs = _random_f(rng, n)

@@ -21,8 +21,9 @@ def _block(distortion=0.2):
     return mesh, top, fixed
 
 
-@pytest.mark.parametrize("material", [NeoHookean(E=10.0, nu=0.49), Ogden(E=10.0, nu=0.49, alpha=6.0)],
-                         ids=["neo-hookean", "ogden-a6"])  # fmt: skip
+@pytest.mark.parametrize(
+    "material", [NeoHookean(E=10.0, nu=0.49), Ogden(E=10.0, nu=0.49, alpha=6.0)], ids=["neo-hookean", "ogden-a6"]
+)
 def test_quadratic_convergence_large_deformation(material):
     """20 % compression with 25 % shear in one increment: the error squares each iteration.
 

@@ -27,10 +27,20 @@ def _newton(layout, linear="direct"):
 def test_body_on_one_spring_matches_closed_form():
     """A body pulled along a single strand: F = k (eps - e_t / 2) in the linear range."""
     bodies = [RigidBody("ground", (0.0, 0.0, 0.0)), RigidBody("weight", (0.0, -20.0, 0.0))]
-    lig = LigamentBundle("cord", ((BodyPoint("ground", (0.0, 0.0, 0.0)), BodyPoint("weight", (0.0, -20.0, 0.0))),),
-                         stiffness=2000.0, reference_strain=0.02)  # fmt: skip
-    layout = build_problem(EMPTY, [], "cpu", bodies=bodies, ligaments=[lig],
-                           body_fixed={"ground": ([0, 1, 2], [0, 1, 2]), "weight": ([0, 2], [0, 1, 2])})  # fmt: skip
+    lig = LigamentBundle(
+        "cord",
+        ((BodyPoint("ground", (0.0, 0.0, 0.0)), BodyPoint("weight", (0.0, -20.0, 0.0))),),
+        stiffness=2000.0,
+        reference_strain=0.02,
+    )
+    layout = build_problem(
+        EMPTY,
+        [],
+        "cpu",
+        bodies=bodies,
+        ligaments=[lig],
+        body_fixed={"ground": ([0, 1, 2], [0, 1, 2]), "weight": ([0, 2], [0, 1, 2])},
+    )
     solver = _newton(layout)
     target = layout.problem.zero_loads()
     force = 300.0
@@ -59,8 +69,15 @@ def _hexapod():
 @pytest.mark.parametrize("symmetric", [False, True], ids=["full-tangent", "symmetric-part"])
 def test_free_body_on_six_springs_is_in_equilibrium(symmetric):
     bodies, ligs = _hexapod()
-    layout = build_problem(EMPTY, [], "cpu", bodies=bodies, ligaments=ligs,
-                           body_fixed={"frame": ([0, 1, 2], [0, 1, 2])}, symmetric_tangent=symmetric)  # fmt: skip
+    layout = build_problem(
+        EMPTY,
+        [],
+        "cpu",
+        bodies=bodies,
+        ligaments=ligs,
+        body_fixed={"frame": ([0, 1, 2], [0, 1, 2])},
+        symmetric_tangent=symmetric,
+    )
     prob = layout.problem
     solver = _newton(layout)
     f_ext = np.array([40.0, -250.0, 25.0])
@@ -106,8 +123,13 @@ def _tied_block(rotation_axes=None):
 def test_block_tied_to_rotating_body_stays_strain_free(axis_angles, linear):
     mesh, bottom, _ = _tied_block()
     body = RigidBody("carrier", (1.0, -0.5, 0.3), nodes=bottom, rotation_axes=KNEE_RIGHT)
-    layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.45), mesh.element_sets["all"])], "cpu",
-                           bodies=[body], body_fixed={"carrier": ([0, 1, 2], [0, 1, 2])})  # fmt: skip
+    layout = build_problem(
+        mesh,
+        [(NeoHookean(E=10.0, nu=0.45), mesh.element_sets["all"])],
+        "cpu",
+        bodies=[body],
+        body_fixed={"carrier": ([0, 1, 2], [0, 1, 2])},
+    )
     solver = _newton(layout, linear)
     target = layout.problem.zero_loads()
     target.displacement[layout.rotation_node("carrier")] = np.radians(axis_angles)
@@ -134,8 +156,14 @@ def test_reaction_moment_of_prescribed_rotation_balances_loads():
     fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
     fixed[bottom] = True
     body = RigidBody("tibia", (1.0, 1.0, 0.5), nodes=top, rotation_axes=KNEE_RIGHT)
-    layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.45), mesh.element_sets["all"])], "cpu",
-                           fixed_mesh=fixed, bodies=[body], body_fixed={"tibia": ([], [0, 1, 2])})  # fmt: skip
+    layout = build_problem(
+        mesh,
+        [(NeoHookean(E=10.0, nu=0.45), mesh.element_sets["all"])],
+        "cpu",
+        fixed_mesh=fixed,
+        bodies=[body],
+        body_fixed={"tibia": ([], [0, 1, 2])},
+    )
     prob = layout.problem
     solver = _newton(layout)
     m_ext = np.array([30.0, -20.0, 50.0])
@@ -163,8 +191,9 @@ def test_reaction_moment_of_prescribed_rotation_balances_loads():
 def test_geometric_term_matches_finite_differences(rng):
     """The rotation-rotation block of the reduced tangent: analytic vs finite differences."""
     bodies, ligs = _hexapod()
-    layout = build_problem(EMPTY, [], "cpu", bodies=bodies, ligaments=ligs,
-                           body_fixed={"frame": ([0, 1, 2], [0, 1, 2])})  # fmt: skip
+    layout = build_problem(
+        EMPTY, [], "cpu", bodies=bodies, ligaments=ligs, body_fixed={"frame": ([0, 1, 2], [0, 1, 2])}
+    )
     prob = layout.problem
     target = prob.zero_loads()
     rn, tn = layout.rotation_node("plate"), layout.translation_node("plate")
@@ -197,12 +226,21 @@ def test_newton_krylov_restores_quadratic_convergence_of_the_symmetrised_tangent
     bodies, ligs = _hexapod()
     results = {}
     for krylov in (0, 8):
-        layout = build_problem(EMPTY, [], "cpu", bodies=bodies, ligaments=ligs,
-                               body_fixed={"frame": ([0, 1, 2], [0, 1, 2])}, symmetric_tangent=True)  # fmt: skip
+        layout = build_problem(
+            EMPTY,
+            [],
+            "cpu",
+            bodies=bodies,
+            ligaments=ligs,
+            body_fixed={"frame": ([0, 1, 2], [0, 1, 2])},
+            symmetric_tangent=True,
+        )
         prob = layout.problem
-        solver = NewtonSolver(prob, make_linear_solver("direct"),
-                              NewtonOptions(rtol=1e-11, max_iterations=40, krylov_vectors=krylov,
-                                            krylov_when_ratio=0.0))  # fmt: skip
+        solver = NewtonSolver(
+            prob,
+            make_linear_solver("direct"),
+            NewtonOptions(rtol=1e-11, max_iterations=40, krylov_vectors=krylov, krylov_when_ratio=0.0),
+        )
         target = prob.zero_loads()
         target.force[layout.translation_node("plate")] = [40.0, -250.0, 25.0]
         target.force[layout.rotation_node("plate")] = [800.0, -500.0, 1200.0]

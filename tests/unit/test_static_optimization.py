@@ -45,8 +45,9 @@ def _random_problem(rng, n=12, m=4):
     arms = rng.normal(0.0, 0.04, (m, n))
     upper = 0.6 * pcsa
     f_true = rng.uniform(0.0, 0.7, n) * upper
-    return MomentProblem([f"m{i}" for i in range(n)], pcsa, np.zeros(n), upper, [f"eq{j}" for j in range(m)], arms,
-                         arms @ f_true)  # fmt: skip
+    return MomentProblem(
+        [f"m{i}" for i in range(n)], pcsa, np.zeros(n), upper, [f"eq{j}" for j in range(m)], arms, arms @ f_true
+    )
 
 
 def test_slsqp_matches_cvxpy_on_random_feasible_problems(rng):

@@ -29,9 +29,15 @@ def test_body_pressed_onto_a_stop_matches_closed_form():
     """A body on a 1 N/mm grounded spring, 0.5 mm clear of a stop, pushed onto it by 300 N:
     u (1 N/mm) + k (d - d_t / 2) = 300 N with |u| = 0.5 + d in the linear range."""
     bodies = [RigidBody("ground", (0.0, 0.0, 0.0)), RigidBody("weight", (0.0, 2.5, 0.0))]
-    layout = build_problem(EMPTY, [], "cpu", bodies=bodies, stops=[_stop()],
-                           body_fixed={"ground": ([0, 1, 2], [0, 1, 2]), "weight": ([0, 2], [0, 1, 2])},
-                           body_springs={"weight": (1.0, 0.0)})  # fmt: skip
+    layout = build_problem(
+        EMPTY,
+        [],
+        "cpu",
+        bodies=bodies,
+        stops=[_stop()],
+        body_fixed={"ground": ([0, 1, 2], [0, 1, 2]), "weight": ([0, 2], [0, 1, 2])},
+        body_springs={"weight": (1.0, 0.0)},
+    )
     solver = _solver(layout)
     target = layout.problem.zero_loads()
     target.force[layout.translation_node("weight"), 1] = -300.0
@@ -51,9 +57,15 @@ def test_body_pressed_onto_a_stop_matches_closed_form():
 def test_toe_of_the_law_and_a_clear_stop():
     """10 N: the toe, d = sqrt(2 d_t F / k) (less the spring's share); pulled away: no force."""
     bodies = [RigidBody("ground", (0.0, 0.0, 0.0)), RigidBody("weight", (0.0, 2.0, 0.0))]
-    layout = build_problem(EMPTY, [], "cpu", bodies=bodies, stops=[_stop(centre=(0.0, 2.0, 0.0))],
-                           body_fixed={"ground": ([0, 1, 2], [0, 1, 2]), "weight": ([0, 2], [0, 1, 2])},
-                           body_springs={"weight": (1.0, 0.0)})  # fmt: skip
+    layout = build_problem(
+        EMPTY,
+        [],
+        "cpu",
+        bodies=bodies,
+        stops=[_stop(centre=(0.0, 2.0, 0.0))],
+        body_fixed={"ground": ([0, 1, 2], [0, 1, 2]), "weight": ([0, 2], [0, 1, 2])},
+        body_springs={"weight": (1.0, 0.0)},
+    )
     solver = _solver(layout)
     target = layout.problem.zero_loads()
     target.force[layout.translation_node("weight"), 1] = -10.0
@@ -74,15 +86,21 @@ def test_off_centre_stop_balances_a_free_body():
     strands = []
     for i in range(6):
         a, b = np.radians(60 * i), np.radians(60 * i + (40 if i % 2 else -40))
-        strands.append((BodyPoint("frame", (40 * np.cos(a), 0.0, 40 * np.sin(a))),
-                        BodyPoint("plate", (25 * np.cos(b), -30.0, 25 * np.sin(b)))))  # fmt: skip
+        strands.append(
+            (
+                BodyPoint("frame", (40 * np.cos(a), 0.0, 40 * np.sin(a))),
+                BodyPoint("plate", (25 * np.cos(b), -30.0, 25 * np.sin(b))),
+            )
+        )
     ligs = [LigamentBundle(f"s{i}", (s,), stiffness=3000.0, reference_strain=0.04) for i, s in enumerate(strands)]
     normal = np.array([0.3, 0.0, 1.0]) / np.linalg.norm([0.3, 0.0, 1.0])
     centre = np.array([10.0, -35.0, 4.0])
-    stop = PlaneStop("wall", BodyPoint("plate", tuple(centre)), 2.0, tuple(normal), float(normal @ centre) - 2.3,
-                     K, D_T)  # fmt: skip
-    layout = build_problem(EMPTY, [], "cpu", bodies=bodies, ligaments=ligs, stops=[stop],
-                           body_fixed={"frame": ([0, 1, 2], [0, 1, 2])})  # fmt: skip
+    stop = PlaneStop(
+        "wall", BodyPoint("plate", tuple(centre)), 2.0, tuple(normal), float(normal @ centre) - 2.3, K, D_T
+    )
+    layout = build_problem(
+        EMPTY, [], "cpu", bodies=bodies, ligaments=ligs, stops=[stop], body_fixed={"frame": ([0, 1, 2], [0, 1, 2])}
+    )
     prob = layout.problem
     solver = NewtonSolver(prob, make_linear_solver("direct"), NewtonOptions(rtol=1e-11, max_iterations=60))
     f_ext, m_ext = np.array([-150.0, -250.0, -400.0]), np.array([800.0, -500.0, 1200.0])

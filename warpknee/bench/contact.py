@@ -41,8 +41,13 @@ PENALTY = 1.0
 def _run(n: int, augment: bool, device: str) -> dict:
     mesh, a, b, fixed, top = _two_blocks(n)
     opts = ContactOptions(modulus=10.0, penalty_factor=PENALTY, max_augmentations=10 if augment else 0)
-    layout = build_problem(mesh, [(NeoHookean(E=10.0, nu=0.45), mesh.element_sets["all"])], device, fixed_mesh=fixed,
-                           contact=[("blocks", ("lower", a), ("upper", b), opts)])  # fmt: skip
+    layout = build_problem(
+        mesh,
+        [(NeoHookean(E=10.0, nu=0.45), mesh.element_sets["all"])],
+        device,
+        fixed_mesh=fixed,
+        contact=[("blocks", ("lower", a), ("upper", b), opts)],
+    )
     prob = layout.problem
     solver = NewtonSolver(prob, make_linear_solver("pcg", preconditioner="amg", rtol=1e-10), NewtonOptions(rtol=1e-8))
     target = prob.zero_loads()
@@ -71,8 +76,12 @@ def _divisions(elements: int) -> int:
     return max(6, round((1.5 * elements) ** (1.0 / 3.0)))
 
 
-def run_contact_bench(device: str = "cpu", out: str | None = None, sizes: list[int] | None = None,
-                      augment: tuple[bool, ...] = (False, True)) -> dict:  # fmt: skip
+def run_contact_bench(
+    device: str = "cpu",
+    out: str | None = None,
+    sizes: list[int] | None = None,
+    augment: tuple[bool, ...] = (False, True),
+) -> dict:
     """sizes: approximate element counts (default 4,590); augment: the runs to make, without
     (False) and with (True) augmented-Lagrangian updates."""
     init_warp()
@@ -85,16 +94,28 @@ def run_contact_bench(device: str = "cpu", out: str | None = None, sizes: list[i
             layout = r.pop("layout")
             data["runs"].append(r)
             # a large size runs for a long time: each run is reported (and saved) as it finishes
-            print(f"{r['elements']:,} hexahedra, augmentation {'on' if aug else 'off'}: "
-                  f"{r['newton_iterations']} Newton, {r['linear_iterations']} PCG iterations, "
-                  f"penetration {r['max_penetration_mm']:.2e} mm, contact {100 * r['contact_share']:.0f} % "
-                  f"of an evaluation and {100 * r['contact_share_of_newton']:.1f} % of the solve, "
-                  f"{r['seconds']:.1f} s", flush=True)  # fmt: skip
+            print(
+                f"{r['elements']:,} hexahedra, augmentation {'on' if aug else 'off'}: "
+                f"{r['newton_iterations']} Newton, {r['linear_iterations']} PCG iterations, "
+                f"penetration {r['max_penetration_mm']:.2e} mm, contact {100 * r['contact_share']:.0f} % "
+                f"of an evaluation and {100 * r['contact_share_of_newton']:.1f} % of the solve, "
+                f"{r['seconds']:.1f} s",
+                flush=True,
+            )
             save(out, data)
-            rows.append([f"{r['elements']:,}", "yes" if aug else "no", str(r["newton_iterations"]),
-                         str(r["augmentations"]), str(r["linear_iterations"]), f"{r['max_penetration_mm']:.2e}",
-                         f"{100 * r['contact_share']:.0f} %", f"{100 * r['contact_share_of_newton']:.1f} %",
-                         f"{r['seconds']:.1f}"])  # fmt: skip
+            rows.append(
+                [
+                    f"{r['elements']:,}",
+                    "yes" if aug else "no",
+                    str(r["newton_iterations"]),
+                    str(r["augmentations"]),
+                    str(r["linear_iterations"]),
+                    f"{r['max_penetration_mm']:.2e}",
+                    f"{100 * r['contact_share']:.0f} %",
+                    f"{100 * r['contact_share_of_newton']:.1f} %",
+                    f"{r['seconds']:.1f}",
+                ]
+            )
     # search and integration throughput: one evaluation of all passes (refit, BVH search,
     # segment clipping and integration), at the last state of the largest problem
     cset = layout.problem.contact
@@ -105,11 +126,22 @@ def run_contact_bench(device: str = "cpu", out: str | None = None, sizes: list[i
     data["segments_per_s"] = segments / t
     print_table(
         f"Contact: two blocks, non-matching meshes, 10 % compression, PCG + AMG ({data['machine']})",
-        ["elements", "augmented", "Newton it.", "augmentations", "linear it.", "max penetration (mm)",
-         "contact share of evaluation", "contact share of Newton", "time (s)"],
+        [
+            "elements",
+            "augmented",
+            "Newton it.",
+            "augmentations",
+            "linear it.",
+            "max penetration (mm)",
+            "contact share of evaluation",
+            "contact share of Newton",
+            "time (s)",
+        ],
         rows,
-    )  # fmt: skip
-    print(f"\ncontact search + integration: {faces:,} slave faces, {segments:,} segments per evaluation: "
-          f"{data['slave_faces_per_s']:,.0f} faces/s, {data['segments_per_s']:,.0f} segments/s")  # fmt: skip
+    )
+    print(
+        f"\ncontact search + integration: {faces:,} slave faces, {segments:,} segments per evaluation: "
+        f"{data['slave_faces_per_s']:,.0f} faces/s, {data['segments_per_s']:,.0f} segments/s"
+    )
     save(out, data)
     return data

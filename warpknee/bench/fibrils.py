@@ -28,8 +28,9 @@ def _throughput(n: int, device: str, repeat: int = 3) -> list[list[str]]:
     x = wp.array(mesh.points, dtype=wp.vec3d, device=device)
     rows = []
     for kind in ("fixed", "principal"):
-        fam = HexFibrilSet([HexFibrils(kind, mesh.element_sets["all"], kind, 0.15, directions=(1.0, 0.0, 0.0))],
-                           mesh.hexes, device)  # fmt: skip
+        fam = HexFibrilSet(
+            [HexFibrils(kind, mesh.element_sets["all"], kind, 0.15, directions=(1.0, 0.0, 0.0))], mesh.hexes, device
+        )
         fam.evaluate(x, u, True)
         t = best_of(lambda f=fam: f.evaluate(x, u, True), repeat, device)
         rows.append([f"hexahedron fibrils ({kind})", f"{mesh.n_elements:,}", f"{mesh.n_elements / t:,.0f}"])
@@ -52,10 +53,18 @@ def _slab(with_network: bool, device: str, divisions=(16, 16, 8)) -> dict:
     patch_nodes = np.flatnonzero(np.isclose(p[:, 2], 2.5) & (np.abs(p[:, 0] - 5) <= 2) & (np.abs(p[:, 1] - 5) <= 2))
     faces = mesh.surface_from_nodes(patch_nodes)
     fams, mems = cartilage_network(mesh, slab_layers(mesh, (0.0, 0.0, 1.0))) if with_network else ([], [])
-    layout = build_problem(mesh, [(mat, mesh.element_sets["all"])], device, fixed_mesh=fixed, pressure_faces=faces,
-                           fibrils=fams, membranes=mems)  # fmt: skip
-    solver = NewtonSolver(layout.problem, make_linear_solver("pcg", preconditioner="amg", rtol=1e-10),
-                          NewtonOptions(rtol=1e-8))  # fmt: skip
+    layout = build_problem(
+        mesh,
+        [(mat, mesh.element_sets["all"])],
+        device,
+        fixed_mesh=fixed,
+        pressure_faces=faces,
+        fibrils=fams,
+        membranes=mems,
+    )
+    solver = NewtonSolver(
+        layout.problem, make_linear_solver("pcg", preconditioner="amg", rtol=1e-10), NewtonOptions(rtol=1e-8)
+    )
     target = layout.problem.zero_loads()
     target.pressure[:] = 2.0
     t0 = time.perf_counter()
@@ -88,8 +97,17 @@ def run_fibril_bench(device: str = "cpu", out: str | None = None, size: int = 10
     print_table(
         "Cartilage slab 10 x 10 x 2.5 mm (16 x 16 x 8), 2 MPa patch on 4 x 4 mm, 4 increments, PCG + AMG",
         ["fibrils", "Newton it.", "linear it.", "patch displacement (mm)", "stiffness (N/mm)", "time (s)"],
-        [["network" if s["network"] else "matrix only", str(s["newton_iterations"]), str(s["linear_iterations"]),
-          f"{s['patch_displacement_mm']:.4f}", f"{s['stiffness_N_per_mm']:.1f}", f"{s['seconds']:.1f}"] for s in slabs],
-    )  # fmt: skip
+        [
+            [
+                "network" if s["network"] else "matrix only",
+                str(s["newton_iterations"]),
+                str(s["linear_iterations"]),
+                f"{s['patch_displacement_mm']:.4f}",
+                f"{s['stiffness_N_per_mm']:.1f}",
+                f"{s['seconds']:.1f}",
+            ]
+            for s in slabs
+        ],
+    )
     save(out, data)
     return data

@@ -107,8 +107,14 @@ def run_kernel_bench(sizes=None, device="cpu", peer=True, out=None, repeat=3, pe
                     times[n_threads] = (t_local, best_of(gather, repeat, device))
             t_local, t_gather = times[threads]
             t1, n = sum(times[1]), mesh.n_elements
-            row[name] = {"local_s": t_local, "gather_s": t_gather, "hex_per_s": n / (t_local + t_gather),
-                         "threads": threads, "one_thread_s": t1, "hex_per_s_one_thread": n / t1}  # fmt: skip
+            row[name] = {
+                "local_s": t_local,
+                "gather_s": t_gather,
+                "hex_per_s": n / (t_local + t_gather),
+                "threads": threads,
+                "one_thread_s": t1,
+                "hex_per_s_one_thread": n / t1,
+            }
             del solid, prob
         if peer and mesh.n_elements <= peer_limit:
             try:

@@ -57,8 +57,10 @@ def knee_tangent(model: str, device: str = "cpu", state: str | None = None):
     else:
         arrays, _ = read_checkpoint(state)
         if "u" not in arrays or arrays["u"].shape != run.solver.u.shape:
-            raise ValueError(f"{state}: not a passive study's checkpoint of the {model} knee (field 'u' of shape "
-                             f"{run.solver.u.shape} expected)")  # fmt: skip
+            raise ValueError(
+                f"{state}: not a passive study's checkpoint of the {model} knee (field 'u' of shape "
+                f"{run.solver.u.shape} expected)"
+            )
         run.restore(arrays)
         target, u = run.solver.loads, run.solver.u
     ev = prob.evaluate(u, target, want_tangent=True)
@@ -69,8 +71,14 @@ def knee_tangent(model: str, device: str = "cpu", state: str | None = None):
     return prob.matrix, wp.array(rhs, dtype=wp.vec3d, device=device)
 
 
-def run_ordering_bench(model: str = "simplified", repeat: int = 2, device: str = "cpu", out=None,
-                       state: str | None = None, superlu: bool = True) -> dict:  # fmt: skip
+def run_ordering_bench(
+    model: str = "simplified",
+    repeat: int = 2,
+    device: str = "cpu",
+    out=None,
+    state: str | None = None,
+    superlu: bool = True,
+) -> dict:
     """Time each variant's factorisation and solve on the tangent (``knee_tangent``); print the
     table, save the figures to ``out`` (JSON). ``superlu`` False leaves SuperLU's rows out (on
     the refined knee's loaded tangents they take minutes)."""
@@ -79,10 +87,19 @@ def run_ordering_bench(model: str = "simplified", repeat: int = 2, device: str =
     matrix, rhs = knee_tangent(model, device, state)
     a = matrix.to_scipy_csc()
     symmetric = pardiso.StablePattern().is_symmetric(a, DirectSolver().symmetric_tolerance)
-    data = {"machine": machine(device), "model": model, "dofs": 3 * matrix.n, "state": state,
-            "symmetric": symmetric, "rows": []}  # fmt: skip
-    variants = [v for v in VARIANTS if (v[1]["backend"] == "superlu" and superlu)
-                or (v[1]["backend"] == "pardiso" and pardiso.available())]  # fmt: skip
+    data = {
+        "machine": machine(device),
+        "model": model,
+        "dofs": 3 * matrix.n,
+        "state": state,
+        "symmetric": symmetric,
+        "rows": [],
+    }
+    variants = [
+        v
+        for v in VARIANTS
+        if (v[1]["backend"] == "superlu" and superlu) or (v[1]["backend"] == "pardiso" and pardiso.available())
+    ]
     if not variants:
         raise RuntimeError("no variant to run: MKL is not installed and SuperLU was left out")
     times: dict[str, list[float]] = {label: [] for label, _ in variants}
@@ -107,16 +124,38 @@ def run_ordering_bench(model: str = "simplified", repeat: int = 2, device: str =
     total = {label: min(f + s for f, s in zip(times[label], solves[label], strict=True)) for label, _ in variants}
     base_label = "SuperLU, minimum degree" if "SuperLU, minimum degree" in total else variants[0][0]
     for label, _ in variants:
-        data["rows"].append({"variant": label, "fill": fill[label], "factor_s": times[label], "solve_s": solves[label],
-                             "relative_residual": residual[label]})  # fmt: skip
-        rows.append([label, f"{fill[label]:,}", ", ".join(f"{t:.2f}" for t in times[label]),
-                     ", ".join(f"{t:.2f}" for t in solves[label]), f"{total[label]:.2f}",
-                     f"{total[base_label] / total[label]:.2f}", f"{residual[label]:.1e}"])  # fmt: skip
+        data["rows"].append(
+            {
+                "variant": label,
+                "fill": fill[label],
+                "factor_s": times[label],
+                "solve_s": solves[label],
+                "relative_residual": residual[label],
+            }
+        )
+        rows.append(
+            [
+                label,
+                f"{fill[label]:,}",
+                ", ".join(f"{t:.2f}" for t in times[label]),
+                ", ".join(f"{t:.2f}" for t in solves[label]),
+                f"{total[label]:.2f}",
+                f"{total[base_label] / total[label]:.2f}",
+                f"{residual[label]:.1e}",
+            ]
+        )
     which = "first tangent" if state is None else f"tangent at {state}"
     kind = "symmetric" if symmetric else "not symmetric"
     title = f"Factorising the {model} knee's {which} ({data['dofs']:,} dofs, {kind}; {data['machine']})"
-    header = ["solver, ordering", "fill (factor)", "factor (s)", "solve (s)",
-              "best factor + solve (s)", f"speed-up over {base_label}", "relative residual"]  # fmt: skip
+    header = [
+        "solver, ordering",
+        "fill (factor)",
+        "factor (s)",
+        "solve (s)",
+        "best factor + solve (s)",
+        f"speed-up over {base_label}",
+        "relative residual",
+    ]
     print_table(title, header, rows)
     save(out, data)
     return data

@@ -46,8 +46,10 @@ def run_solver_bench(sizes=None, device="cpu", direct_limit=100_000, out=None, r
     for n in sizes:
         prob, rhs = _problem(n, device)
         dofs = 3 * prob.n
-        variants = [("pcg", {"preconditioner": "block-jacobi", "rtol": rtol}),
-                    ("pcg", {"preconditioner": "amg", "rtol": rtol})]  # fmt: skip
+        variants = [
+            ("pcg", {"preconditioner": "block-jacobi", "rtol": rtol}),
+            ("pcg", {"preconditioner": "amg", "rtol": rtol}),
+        ]
         if dofs <= direct_limit:
             variants.append(("direct", {}))
         x_ref = None
@@ -64,12 +66,27 @@ def run_solver_bench(sizes=None, device="cpu", direct_limit=100_000, out=None, r
             if x_ref is None:
                 x_ref = xs
             diff = float(np.linalg.norm(xs - x_ref) / np.linalg.norm(x_ref))
-            entry = {"dofs": dofs, "solver": label, "setup_s": t_setup, "solve_s": stats.seconds,
-                     "iterations": stats.iterations, "relative_residual": stats.relative_residual,
-                     "difference_to_first": diff}  # fmt: skip
+            entry = {
+                "dofs": dofs,
+                "solver": label,
+                "setup_s": t_setup,
+                "solve_s": stats.seconds,
+                "iterations": stats.iterations,
+                "relative_residual": stats.relative_residual,
+                "difference_to_first": diff,
+            }
             data["rows"].append(entry)
-            rows.append([f"{dofs:,}", label, f"{t_setup:.2f}", f"{stats.seconds:.2f}", str(stats.iterations),
-                         f"{stats.seconds / max(stats.iterations, 1) * 1e3:.2f}", f"{diff:.1e}"])  # fmt: skip
+            rows.append(
+                [
+                    f"{dofs:,}",
+                    label,
+                    f"{t_setup:.2f}",
+                    f"{stats.seconds:.2f}",
+                    str(stats.iterations),
+                    f"{stats.seconds / max(stats.iterations, 1) * 1e3:.2f}",
+                    f"{diff:.1e}",
+                ]
+            )
         if dofs > direct_limit:
             rows.append(
                 [f"{dofs:,}", "direct (SuperLU)", "not run", f"over --direct-limit {direct_limit:,}", "", "", ""]

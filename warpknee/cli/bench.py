@@ -9,8 +9,12 @@ def add_parser(sub) -> None:
     b = sub.add_parser("bench", help="benchmarks (they measure, they do not assert)")
     b.add_argument("what", choices=("kernels", "solver", "fibrils", "contact", "ordering"))
     b.add_argument("--model", choices=("simplified", "refined"), default="simplified", help="knee (ordering)")
-    b.add_argument("--sizes", type=lambda v: [int(x) for x in v.split(",")], default=None,
-                   help="comma-separated sizes (elements: kernels, contact; dofs: solver)")  # fmt: skip
+    b.add_argument(
+        "--sizes",
+        type=lambda v: [int(x) for x in v.split(",")],
+        default=None,
+        help="comma-separated sizes (elements: kernels, contact; dofs: solver)",
+    )
     b.add_argument("--device", default="cpu")
     b.add_argument(
         "--state",
@@ -25,8 +29,12 @@ def add_parser(sub) -> None:
         default=100_000,
         help="largest dof count for the direct solver (SuperLU fill grows fast in 3-D)",
     )
-    b.add_argument("--augmentation", choices=("both", "off", "on"), default="both",
-                   help="contact: without and with augmentation, or just one (to run them side by side)")  # fmt: skip
+    b.add_argument(
+        "--augmentation",
+        choices=("both", "off", "on"),
+        default="both",
+        help="contact: without and with augmentation, or just one (to run them side by side)",
+    )
     b.add_argument("--out", default=None, help="also write the table as JSON here")
     b.set_defaults(func=run)
 

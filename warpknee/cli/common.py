@@ -15,24 +15,43 @@ KNEES = (*MODELS, "reduced")  # warpknee.geometry.knee.dimensions.RESOLUTIONS
 
 
 def add_model_option(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--model", choices=KNEES, default="simplified",
-                        help="the built-in knee's resolution: simplified (the default), refined, or reduced (3 mm "
-                             "elements, to check a pipeline quickly; not for results)")  # fmt: skip
+    parser.add_argument(
+        "--model",
+        choices=KNEES,
+        default="simplified",
+        help="the built-in knee's resolution: simplified (the default), refined, or reduced (3 mm "
+        "elements, to check a pipeline quickly; not for results)",
+    )
 
 
 def add_dimension_option(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--dimension", action="append", type=dimension, default=[], metavar="NAME=VALUE",
-                        help="change one of the parametric knee's dimensions (mm or degrees; repeatable), "
-                             "e.g. --dimension medial_slope_deg=5 (names: docs/knee.md)")  # fmt: skip
+    parser.add_argument(
+        "--dimension",
+        action="append",
+        type=dimension,
+        default=[],
+        metavar="NAME=VALUE",
+        help="change one of the parametric knee's dimensions (mm or degrees; repeatable), "
+        "e.g. --dimension medial_slope_deg=5 (names: docs/knee.md)",
+    )
 
 
 def add_config_options(parser: argparse.ArgumentParser, command: str) -> None:
-    parser.add_argument("--config", default=None, metavar="FILE.toml",
-                        help=f"numerics and modelling choices (`warpknee config show {command}` lists them; "
-                             "docs/configuration.md)")  # fmt: skip
-    parser.add_argument("--set", action="append", type=setting, default=[], metavar="SECTION.KEY=VALUE",
-                        help="one setting of the configuration, over the file's (repeatable; VALUE in TOML, "
-                             "e.g. --set instant.adduction=passive or --set knee_run.path_rtol=0)")  # fmt: skip
+    parser.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE.toml",
+        help=f"numerics and modelling choices (`warpknee config show {command}` lists them; docs/configuration.md)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        type=setting,
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="one setting of the configuration, over the file's (repeatable; VALUE in TOML, "
+        "e.g. --set instant.adduction=passive or --set knee_run.path_rtol=0)",
+    )
 
 
 def dimension(text: str) -> tuple[str, float]:

@@ -12,10 +12,13 @@ CONFIGURED = ("stance", "compression", "flexion")  # warpknee.studies.configurat
 def add_parser(sub) -> None:
     c = sub.add_parser("config", help="show the configuration a command runs with")
     csub = c.add_subparsers(dest="config_command", required=True)
-    s = csub.add_parser("show", help="print COMMAND's configuration as TOML, one comment line a setting",
-                        description="Print the configuration of COMMAND (stance, or the study compression or "
-                                    "flexion): its defaults, or what --config and --set make of them. The output "
-                                    "is a file --config takes back.")  # fmt: skip
+    s = csub.add_parser(
+        "show",
+        help="print COMMAND's configuration as TOML, one comment line a setting",
+        description="Print the configuration of COMMAND (stance, or the study compression or "
+        "flexion): its defaults, or what --config and --set make of them. The output "
+        "is a file --config takes back.",
+    )
     s.add_argument("name", choices=CONFIGURED, metavar="COMMAND", help=", ".join(CONFIGURED))
     add_config_options(s, "COMMAND")
     s.add_argument("--bare", action="store_true", help="the settings only, without their comments")

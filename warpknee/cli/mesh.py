@@ -20,9 +20,13 @@ def add_parser(sub) -> None:
     i = msub.add_parser("inspect", help="counts, scaled Jacobians, watertightness, initial gaps, zones")
     i.add_argument("model", nargs="?", choices=MODELS, default="simplified")
     i.add_argument("--json", action="store_true")
-    i.add_argument("--state", default=None, metavar="FIELDS.vtu",
-                   help="also the clearance of unpaired surfaces in a solved state: a study's or instant's VTU "
-                        "fields (its 'displacement' point field)")  # fmt: skip
+    i.add_argument(
+        "--state",
+        default=None,
+        metavar="FIELDS.vtu",
+        help="also the clearance of unpaired surfaces in a solved state: a study's or instant's VTU "
+        "fields (its 'displacement' point field)",
+    )
     add_dimension_option(i)
     i.set_defaults(func=inspect)
     e = msub.add_parser("export", help="write the mesh in another format (by suffix: .inp, .msh, .vtu, ...)")
@@ -57,21 +61,27 @@ def inspect(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
-    print(f"{args.model}: {report['elements']:,} hexahedra, {report['nodes']:,} nodes; smallest scaled Jacobian "
-          f"{report['min_scaled_jacobian']:.3f} ({report['non_positive_jacobians']} non-positive)")  # fmt: skip
+    print(
+        f"{args.model}: {report['elements']:,} hexahedra, {report['nodes']:,} nodes; smallest scaled Jacobian "
+        f"{report['min_scaled_jacobian']:.3f} ({report['non_positive_jacobians']} non-positive)"
+    )
     for name, p in report["parts"].items():
         zones = " / ".join(f"{100 * f:.1f}" for f in p.get("layer_fractions", []))
         th = p.get("thickness_mm", {})
-        print(f"  {name:26s} {p['elements']:7,d} el.  min SJ {p['min_scaled_jacobian']:.3f}  open edges "
-              f"{p['open_edges']}  thickness {th.get('mean', 0):.2f} mm ({th.get('min', 0):.2f} to "
-              f"{th.get('max', 0):.2f}), thinnest layer {p.get('thinnest_layer_mm', 0):.2f} mm  "
-              f"layers % {zones}")  # fmt: skip
+        print(
+            f"  {name:26s} {p['elements']:7,d} el.  min SJ {p['min_scaled_jacobian']:.3f}  open edges "
+            f"{p['open_edges']}  thickness {th.get('mean', 0):.2f} mm ({th.get('min', 0):.2f} to "
+            f"{th.get('max', 0):.2f}), thinnest layer {p.get('thinnest_layer_mm', 0):.2f} mm  "
+            f"layers % {zones}"
+        )
     for name, c in report["contact"].items():
         if c["smallest_gap_mm"] is None:  # no node of either surface faces the other closely
             print(f"  contact {name:12s} surfaces apart (none within two element lengths)")
             continue
-        print(f"  contact {name:12s} smallest gap {c['smallest_gap_mm']:+.3f} mm, "
-              f"largest penetration {c['largest_penetration_mm']:.3f} mm")  # fmt: skip
+        print(
+            f"  contact {name:12s} smallest gap {c['smallest_gap_mm']:+.3f} mm, "
+            f"largest penetration {c['largest_penetration_mm']:.3f} mm"
+        )
     for name, d in report["unpaired_clearance"]["surfaces_mm"].items():
         print(f"  no pair: {name:58s} clearance {d:+.3f} mm")
     if args.state:
@@ -95,8 +105,9 @@ def _state_clearance(knee, path: Path) -> dict:
     if u is None:
         raise SystemExit(f"{path}: no point field 'displacement' (fields: {', '.join(fields.point_data) or 'none'})")
     if u.shape != knee.mesh.points.shape:
-        raise SystemExit(f"{path}: field 'displacement' has shape {u.shape}, the {knee.name} knee has "
-                         f"{knee.mesh.n_nodes} nodes")  # fmt: skip
+        raise SystemExit(
+            f"{path}: field 'displacement' has shape {u.shape}, the {knee.name} knee has {knee.mesh.n_nodes} nodes"
+        )
     return {"unpaired_clearance": unpaired_clearance(knee.mesh, knee.mesh.points + u, knee.unpaired())}
 
 

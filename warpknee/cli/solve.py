@@ -25,16 +25,20 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(result, indent=2))
     else:
         sol = result["solver"]
-        print(f"{result['title']}: {result['status']} in {sol['time_s']:.2f} s "
-              f"({sol['newton_iterations']} Newton, {sol['linear_iterations']} linear iterations)")  # fmt: skip
+        print(
+            f"{result['title']}: {result['status']} in {sol['time_s']:.2f} s "
+            f"({sol['newton_iterations']} Newton, {sol['linear_iterations']} linear iterations)"
+        )
         for name, r in result["reactions"].items():
             fx, fy, fz = r["force_N"]
             print(f"  reaction on {name:<12s} [{fx:10.4f} {fy:10.4f} {fz:10.4f}] N")
         for name, b in result["rigid"].items():
             fx, fy, fz = b["force_N"]
             mx, my, mz = b["moment_Nmm"]
-            print(f"  body {name:<12s} force [{fx:10.4f} {fy:10.4f} {fz:10.4f}] N, "
-                  f"moment [{mx:10.2f} {my:10.2f} {mz:10.2f}] N mm")  # fmt: skip
+            print(
+                f"  body {name:<12s} force [{fx:10.4f} {fy:10.4f} {fz:10.4f}] N, "
+                f"moment [{mx:10.2f} {my:10.2f} {mz:10.2f}] N mm"
+            )
         for name, sp in result["springs"].items():
             print(f"  ligament {name:<8s} {sp['force_N']:10.3f} N at strain {100 * sp['strain']:7.3f} %")
         written = [str(out / f) for f in ("result.json", "fields.vtu") if (out / f).exists()]

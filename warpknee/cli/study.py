@@ -21,18 +21,24 @@ START_FROM_LEVELS = ("all", "first")  # warpknee.studies.levels.START_FROM_LEVEL
 def add_parser(sub) -> None:
     s = sub.add_parser("study", help="knee studies without muscles: compression, flexion")
     studies = s.add_subparsers(dest="study", required=True, metavar="STUDY")
-    c = studies.add_parser("compression", help="the knee at full extension under axial load, level by level",
-                           description="The knee alone at full extension under 0 to --max-force N of axial "
-                                       "compression (docs/knee.md).")  # fmt: skip
+    c = studies.add_parser(
+        "compression",
+        help="the knee at full extension under axial load, level by level",
+        description="The knee alone at full extension under 0 to --max-force N of axial compression (docs/knee.md).",
+    )
     c.add_argument("--max-force", type=float, default=None, help="N (default 2000, or compression.max_force_N)")
     c.add_argument("--levels", type=int, default=None, help="load levels (default 8, or compression.levels)")
     _common(c, "compression")
     c.set_defaults(func=run)
-    f = studies.add_parser("flexion", help="passive flexion from 0 to --max-angle degrees",
-                           description="The knee alone flexed passively (docs/knee.md).")  # fmt: skip
+    f = studies.add_parser(
+        "flexion",
+        help="passive flexion from 0 to --max-angle degrees",
+        description="The knee alone flexed passively (docs/knee.md).",
+    )
     f.add_argument("--max-angle", type=float, default=None, help="degrees (default 90, or flexion.max_angle_deg)")
-    f.add_argument("--step", type=float, default=None,
-                   help="degrees between reported angles (default 15, or flexion.step_deg)")  # fmt: skip
+    f.add_argument(
+        "--step", type=float, default=None, help="degrees between reported angles (default 15, or flexion.step_deg)"
+    )
     _common(f, "flexion")
     f.set_defaults(func=run)
 
@@ -44,15 +50,26 @@ def _common(p: argparse.ArgumentParser, name: str) -> None:
     add_dimension_option(p)
     p.add_argument("--out", default=None, help=f"output folder (default: runs/{name}-<model>)")
     p.add_argument("--resume", action="store_true", help="go on from the last level an interrupted run finished")
-    p.add_argument("--start-from", default=None, metavar="DIR",
-                   help="start each level from the state the same study on another mesh (its --out DIR) kept "
-                        "there: run the simplified study first, then the refined one from it")  # fmt: skip
-    p.add_argument("--start-from-levels", choices=START_FROM_LEVELS, default="all",
-                   help="which levels start from --start-from's states: all (the default), or first (the "
-                        "prestrain or 0 deg; the others along this knee's own path)")  # fmt: skip
-    p.add_argument("--other-dimensions", action="store_true",
-                   help="let --start-from's states be of a knee of other dimensions: they are only where each "
-                        "level's solves start, and the dimensions that differ are kept in summary.json")  # fmt: skip
+    p.add_argument(
+        "--start-from",
+        default=None,
+        metavar="DIR",
+        help="start each level from the state the same study on another mesh (its --out DIR) kept "
+        "there: run the simplified study first, then the refined one from it",
+    )
+    p.add_argument(
+        "--start-from-levels",
+        choices=START_FROM_LEVELS,
+        default="all",
+        help="which levels start from --start-from's states: all (the default), or first (the "
+        "prestrain or 0 deg; the others along this knee's own path)",
+    )
+    p.add_argument(
+        "--other-dimensions",
+        action="store_true",
+        help="let --start-from's states be of a knee of other dimensions: they are only where each "
+        "level's solves start, and the dimensions that differ are kept in summary.json",
+    )
     p.add_argument("--verbose", action="store_true", help="a line for every FE solve (long runs: the refined knee)")
     p.add_argument("--json", action="store_true", help="print summary.json")
 
@@ -78,9 +95,18 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out or f"runs/{name}-{args.model}")
     the_knee = knee(args.model, dimensions_of(config, args))
     runner = run_compression if name == "compression" else run_flexion
-    summary = runner(the_knee, out, **asdict(config[name]), options=config["knee_run"], resume=args.resume,
-                     verbose=args.verbose, start_from=args.start_from, start_from_levels=args.start_from_levels,
-                     other_dimensions=args.other_dimensions, config_source=config.source)  # fmt: skip
+    summary = runner(
+        the_knee,
+        out,
+        **asdict(config[name]),
+        options=config["knee_run"],
+        resume=args.resume,
+        verbose=args.verbose,
+        start_from=args.start_from,
+        start_from_levels=args.start_from_levels,
+        other_dimensions=args.other_dimensions,
+        config_source=config.source,
+    )
     if args.json:
         print(json.dumps(summary, indent=2))
     print(f"wrote {out / 'summary.json'}, {out / 'levels.csv'} and figures in {out / 'figures'}")

@@ -53,8 +53,9 @@ def parse_fibrils(top: Table, mesh: HexMesh) -> FibrilSpec:
         kind = t.string("kind", choices=("fixed", "principal"))
         direction = t.vector("direction") if kind == "fixed" else None
         try:
-            spec.families.append(HexFibrils(name, _elements(t, mesh), kind, t.number("volume_fraction"), _law(t),
-                                            directions=direction))  # fmt: skip
+            spec.families.append(
+                HexFibrils(name, _elements(t, mesh), kind, t.number("volume_fraction"), _law(t), directions=direction)
+            )
         except ValueError as exc:
             raise DeckError(t.file, t.path, t.data, str(exc)) from None
         t.finish()
@@ -69,8 +70,9 @@ def parse_fibrils(top: Table, mesh: HexMesh) -> FibrilSpec:
         kind = t.string("kind", choices=("fixed", "uniform"))
         direction = t.vector("direction") if kind == "fixed" else None
         try:
-            spec.membranes.append(Membranes(name, quads, kind, t.number("thickness", positive=True), _law(t),
-                                            directions=direction))  # fmt: skip
+            spec.membranes.append(
+                Membranes(name, quads, kind, t.number("thickness", positive=True), _law(t), directions=direction)
+            )
         except ValueError as exc:
             raise DeckError(t.file, t.path, t.data, str(exc)) from None
         t.finish()
@@ -81,8 +83,9 @@ def parse_fibrils(top: Table, mesh: HexMesh) -> FibrilSpec:
         if kind == "cartilage":
             normal = t.vector("normal")
             try:
-                fams, mems = cartilage_network(mesh, slab_layers(mesh, normal, elems), law,
-                                               name=t.string("name", "cartilage"))  # fmt: skip
+                fams, mems = cartilage_network(
+                    mesh, slab_layers(mesh, normal, elems), law, name=t.string("name", "cartilage")
+                )
             except ValueError as exc:
                 raise DeckError(t.file, t.path, t.data, str(exc)) from None
         else:

@@ -147,8 +147,16 @@ def _fields(solver: NewtonSolver) -> ElementFields:
     return prob.solid.fields(prob.u)
 
 
-def _result(deck: Deck, layout: ProblemLayout, solver: NewtonSolver, steps: list[StepStats], status: str,
-            error: str | None, wall: float, flds: ElementFields | None = None):  # fmt: skip
+def _result(
+    deck: Deck,
+    layout: ProblemLayout,
+    solver: NewtonSolver,
+    steps: list[StepStats],
+    status: str,
+    error: str | None,
+    wall: float,
+    flds: ElementFields | None = None,
+):
     prob = solver.problem
     mesh = deck.mesh
     n_mesh = mesh.n_nodes
@@ -231,9 +239,14 @@ def run_deck(path: str | Path, out: str | Path, device: str | None = None) -> di
     solver = NewtonSolver(
         problem,
         linear,
-        NewtonOptions(rtol=s.rtol, atol=s.atol, max_iterations=s.max_iterations, line_search=s.line_search,
-                      max_cutbacks=s.max_cutbacks),
-    )  # fmt: skip
+        NewtonOptions(
+            rtol=s.rtol,
+            atol=s.atol,
+            max_iterations=s.max_iterations,
+            line_search=s.line_search,
+            max_cutbacks=s.max_cutbacks,
+        ),
+    )
     stats: list[StepStats] = []
     loads = problem.zero_loads()
     for step in deck.steps:

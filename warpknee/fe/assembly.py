@@ -52,6 +52,15 @@ class GatherAssembler:
 
     def blocks(self, local: wp.array, matrix: BlockMatrix, left_ops: wp.array, right_ops: wp.array, add: bool) -> None:
         """Reduced blocks T^T K_local T into ``matrix`` (overwrite, or add when ``add``)."""
-        inputs = [local.flatten(), per_item_offsets(self.block_offsets), self.block_slots, self.block_left,
-                  self.block_right, left_ops, right_ops, int(add), per_item(matrix.values)]  # fmt: skip
+        inputs = [
+            local.flatten(),
+            per_item_offsets(self.block_offsets),
+            self.block_slots,
+            self.block_left,
+            self.block_right,
+            left_ops,
+            right_ops,
+            int(add),
+            per_item(matrix.values),
+        ]
         launch_items(ks.gather_blocks_transformed, self.n_blocks, inputs, self.device)

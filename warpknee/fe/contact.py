@@ -55,8 +55,14 @@ class ContactPair:
     """A frictionless pair. The first surface is the slave unless it is rigid; with two passes
     both are. Mortar contact passes the patch test either way; put the finer surface first."""
 
-    def __init__(self, name: str, a: ContactSurface, b: ContactSurface, options: ContactOptions,
-                 rigid: tuple[bool, bool] = (False, False)) -> None:  # fmt: skip
+    def __init__(
+        self,
+        name: str,
+        a: ContactSurface,
+        b: ContactSurface,
+        options: ContactOptions,
+        rigid: tuple[bool, bool] = (False, False),
+    ) -> None:
         """``rigid``: whether all nodes of a, b follow rigid bodies (a rigid surface is never the
         slave)."""
         self.name, self.a, self.b, self.options = name, a, b, options
@@ -72,8 +78,16 @@ class ContactPair:
     def _pass(self, slave: ContactSurface, master: ContactSurface, weight: float):
         o = self.options
         if o.formulation == "mortar":
-            return MortarPass(slave, master, weight, o.penalty_factor, o.modulus, smoothing=o.smoothing,
-                              merge_boundary=o.merge_boundary, overlap_tangent=o.overlap_tangent)  # fmt: skip
+            return MortarPass(
+                slave,
+                master,
+                weight,
+                o.penalty_factor,
+                o.modulus,
+                smoothing=o.smoothing,
+                merge_boundary=o.merge_boundary,
+                overlap_tangent=o.overlap_tangent,
+            )
         return ContactPass(slave, master, weight, o.penalty_factor, o.modulus, node_points(slave), o.smoothing)
 
     def evaluate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool = True, search: bool = True) -> None:
@@ -110,8 +124,10 @@ class ContactPair:
     def nodal_pressure(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Per surface: (global node ids, pressure in MPa: nodal force over tributary area)."""
         surfaces = {self.a.name: self.a, self.b.name: self.b}
-        return {n: (nodes, np.linalg.norm(f, axis=1) / surfaces[n].node_area)
-                for n, (nodes, f) in self.nodal_forces().items()}  # fmt: skip
+        return {
+            n: (nodes, np.linalg.norm(f, axis=1) / surfaces[n].node_area)
+            for n, (nodes, f) in self.nodal_forces().items()
+        }
 
     def report(self, regions: dict[str, dict[str, np.ndarray]] | None = None) -> dict:
         """Force on the first surface (N), contact area (mm^2), peak and mean pressure (MPa), for
@@ -136,8 +152,10 @@ class ContactPair:
             out["regions"] = {}
             for sname, masks in regions.items():
                 pr, ar, f = per_surface[sname]
-                out["regions"][sname] = {r: _summary(pr[m], ar[m], f[m]) for r, m in
-                                         ((r, np.asarray(m, dtype=bool)) for r, m in masks.items())}  # fmt: skip
+                out["regions"][sname] = {
+                    r: _summary(pr[m], ar[m], f[m])
+                    for r, m in ((r, np.asarray(m, dtype=bool)) for r, m in masks.items())
+                }
         return out
 
 

@@ -48,8 +48,16 @@ class ContactPass:
 
     width = 8  # cell nodes: 4 of the slave row, 4 of the master quad
 
-    def __init__(self, slave: ContactSurface, master: ContactSurface, weight: float, penalty_factor: float,
-                 modulus: float, rows, smoothing: float = 0.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        slave: ContactSurface,
+        master: ContactSurface,
+        weight: float,
+        penalty_factor: float,
+        modulus: float,
+        rows,
+        smoothing: float = 0.0,
+    ) -> None:
         """rows: (row nodes (m, 4) global, row nodes local to the slave, row of each point,
         shape values (n, 4), weights (n,) mm^2), from ``node_points``."""
         d = slave.device
@@ -86,17 +94,38 @@ class ContactPass:
         self.pressure = wp.zeros(n_pts, dtype=wp.float64, device=d)
         self._nodal = wp.zeros(len(slave.nodes), dtype=wp.float64, device=d)
 
-    def evaluate(self, x_ref: wp.array, disp: wp.array, search: float, want_tangent: bool = True,
-                 search_again: bool = True) -> None:  # fmt: skip
+    def evaluate(
+        self, x_ref: wp.array, disp: wp.array, search: float, want_tangent: bool = True, search_again: bool = True
+    ) -> None:
         # one kernel searches and gives forces and blocks together: the flags change nothing
         wp.launch(
             kc.surface_points,
             dim=self.n_points,
-            inputs=[self.master.mesh.id, self.master.quads_dev, self._rows, self._local, self._face_of, self._shape,
-                    self._weight, x_ref, disp, self.multiplier, self.eps, self.band, self.weight, float(search), 0.05,
-                    self.face, self.conn, self.fe, self.ke, self.gap, self.pressure],
+            inputs=[
+                self.master.mesh.id,
+                self.master.quads_dev,
+                self._rows,
+                self._local,
+                self._face_of,
+                self._shape,
+                self._weight,
+                x_ref,
+                disp,
+                self.multiplier,
+                self.eps,
+                self.band,
+                self.weight,
+                float(search),
+                0.05,
+                self.face,
+                self.conn,
+                self.fe,
+                self.ke,
+                self.gap,
+                self.pressure,
+            ],
             device=self.slave.device,
-        )  # fmt: skip
+        )
 
     def nodal_average(self, values: wp.array) -> np.ndarray:
         """sum_q N_a w_q v_q / A_a at each slave node (the weighted gap for v = g)."""
@@ -166,9 +195,18 @@ class MortarPass:
 
     width = 8
 
-    def __init__(self, slave: ContactSurface, master: ContactSurface, weight: float, penalty_factor: float,
-                 modulus: float, min_cos: float = 0.2, smoothing: float = 0.0,
-                 merge_boundary: bool = False, overlap_tangent: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self,
+        slave: ContactSurface,
+        master: ContactSurface,
+        weight: float,
+        penalty_factor: float,
+        modulus: float,
+        min_cos: float = 0.2,
+        smoothing: float = 0.0,
+        merge_boundary: bool = False,
+        overlap_tangent: bool = False,
+    ) -> None:
         """min_cos: triangles face each other when their normals are within acos(min_cos) of opposite.
         overlap_tangent: the segments' blocks by forward differences of their forces
         (kernels.mortar.mortar_segment_jacobian), which include the overlaps' motion."""
@@ -205,8 +243,9 @@ class MortarPass:
         self.nodal = wp.zeros((m, 3), dtype=kc.vec4d, device=d)
         self.stiff = wp.zeros(m, dtype=wp.int32, device=d)
 
-    def evaluate(self, x_ref: wp.array, disp: wp.array, search: float, want_tangent: bool = True,
-                 search_again: bool = True) -> None:  # fmt: skip
+    def evaluate(
+        self, x_ref: wp.array, disp: wp.array, search: float, want_tangent: bool = True, search_again: bool = True
+    ) -> None:
         """Search and integrate the segments; their tangent blocks only if ``want_tangent`` (a
         line search or a finite-difference Jacobian product needs the forces alone). With
         ``search_again`` False the segments of the last search are integrated again."""
@@ -220,14 +259,22 @@ class MortarPass:
         n_tri = len(self._counts)
         args = [m.mesh.id, m.quads_dev, self._quads, x_ref, disp, float(search), self.min_cos, 1e-10]
         # one search with SLOTS places per slave triangle; a second, sized exactly, only if too few
-        wp.launch(km.count_segments, dim=n_tri, inputs=[*args, self._slot_offsets, self._slot_limit, self._slots,
-                                                        self._counts], device=d)  # fmt: skip
+        wp.launch(
+            km.count_segments,
+            dim=n_tri,
+            inputs=[*args, self._slot_offsets, self._slot_limit, self._slots, self._counts],
+            device=d,
+        )
         counts = self._counts.numpy()
         if counts.max(initial=0) > SLOTS:
             offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
             slots = wp.zeros((int(counts.sum()), 2), dtype=wp.int32, device=d)
-            wp.launch(km.count_segments, dim=n_tri, inputs=[*args, wp.array(offsets, dtype=wp.int32, device=d),
-                                                            self._counts, slots, self._counts], device=d)  # fmt: skip
+            wp.launch(
+                km.count_segments,
+                dim=n_tri,
+                inputs=[*args, wp.array(offsets, dtype=wp.int32, device=d), self._counts, slots, self._counts],
+                device=d,
+            )
             found = slots.numpy()
         else:
             keep = np.arange(SLOTS)[None, :] < counts[:, None]
@@ -247,19 +294,43 @@ class MortarPass:
             launch_items(
                 km.mortar_segments,
                 total,
-                [*shared, per_item(self.segments), x_ref, disp, self.multiplier, self.eps, self.band, self.weight,
-                 per_item(self.conn), per_item(self.fe), per_item(self.ke), per_item(self.nodal),
-                 per_item(self.stiff), int(want_tangent)],
+                [
+                    *shared,
+                    per_item(self.segments),
+                    x_ref,
+                    disp,
+                    self.multiplier,
+                    self.eps,
+                    self.band,
+                    self.weight,
+                    per_item(self.conn),
+                    per_item(self.fe),
+                    per_item(self.ke),
+                    per_item(self.nodal),
+                    per_item(self.stiff),
+                    int(want_tangent),
+                ],
                 d,
-            )  # fmt: skip
+            )
             if want_tangent and self.overlap_tangent:
                 launch_items(
                     km.mortar_segment_jacobian,
                     total,
-                    [*shared, per_item(self.segments), x_ref, disp, self.multiplier, self.eps, self.band,
-                     self.weight, FD_STEP_MM, per_item(self.stiff), per_item(self.ke)],
+                    [
+                        *shared,
+                        per_item(self.segments),
+                        x_ref,
+                        disp,
+                        self.multiplier,
+                        self.eps,
+                        self.band,
+                        self.weight,
+                        FD_STEP_MM,
+                        per_item(self.stiff),
+                        per_item(self.ke),
+                    ],
                     d,
-                )  # fmt: skip
+                )
 
     def cells(self, want_tangent: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Pairs of a slave quad and a master quad that carry pressure, their segments summed:

@@ -92,8 +92,12 @@ class ContactSurface:
 
     def _check_self_intersection(self) -> None:
         hits = wp.zeros(len(self.tri), dtype=wp.int32, device=self.device)
-        wp.launch(kc.edge_hits, dim=(len(self.tri), 3), inputs=[self.mesh.id, self.tri_dev, self.positions, hits],
-                  device=self.device)  # fmt: skip
+        wp.launch(
+            kc.edge_hits,
+            dim=(len(self.tri), 3),
+            inputs=[self.mesh.id, self.tri_dev, self.positions, hits],
+            device=self.device,
+        )
         bad = np.flatnonzero(hits.numpy())
         if bad.size:
             raise SurfaceError(f"surface {self.name}: self-intersecting near face {bad[0] // 4}")

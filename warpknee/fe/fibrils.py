@@ -36,12 +36,15 @@ class HexFibrilSet(_Family):
         cat = np.concatenate
         self.kind = wp.array(kind.astype(np.int32), dtype=wp.int32, device=device)
         self.direction = wp.array(cat([f.directions for f in families]), dtype=wp.vec3d, device=device)
-        self.phi = wp.array(cat([np.full(len(f.elements), f.volume_fraction) for f in families]), dtype=wp.float64,
-                            device=device)  # fmt: skip
-        self.modulus = wp.array(cat([np.full(len(f.elements), f.law.modulus) for f in families]), dtype=wp.float64,
-                                device=device)  # fmt: skip
-        self.e_t = wp.array(cat([np.full(len(f.elements), f.law.transition_strain) for f in families]),
-                            dtype=wp.float64, device=device)  # fmt: skip
+        self.phi = wp.array(
+            cat([np.full(len(f.elements), f.volume_fraction) for f in families]), dtype=wp.float64, device=device
+        )
+        self.modulus = wp.array(
+            cat([np.full(len(f.elements), f.law.modulus) for f in families]), dtype=wp.float64, device=device
+        )
+        self.e_t = wp.array(
+            cat([np.full(len(f.elements), f.law.transition_strain) for f in families]), dtype=wp.float64, device=device
+        )
         self._reference = None  # (x_ref pointer, gradients, point volumes)
 
     def evaluate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool) -> None:
@@ -53,15 +56,22 @@ class HexFibrilSet(_Family):
         launch_items(
             kf.hex_fibrils,
             len(self.conn),
-            [*map(per_item, rows), disp, *map(per_item, [self.kind, self.direction, self.phi, self.modulus, self.e_t]),
-             int(want_tangent), *map(per_item, [self.fe, self.ke, self.strain])],
+            [
+                *map(per_item, rows),
+                disp,
+                *map(per_item, [self.kind, self.direction, self.phi, self.modulus, self.e_t]),
+                int(want_tangent),
+                *map(per_item, [self.fe, self.ke, self.strain]),
+            ],
             self.device,
-        )  # fmt: skip
+        )
 
     def report(self) -> dict[str, dict]:
         e = self.strain.numpy()
-        return {f.name: {"max_fibril_strain_pct": float(100 * e[self.owner == i].max()), "elements": len(f.elements)}
-                for i, f in enumerate(self.families)}  # fmt: skip
+        return {
+            f.name: {"max_fibril_strain_pct": float(100 * e[self.owner == i].max()), "elements": len(f.elements)}
+            for i, f in enumerate(self.families)
+        }
 
 
 class MembraneSet(_Family):
@@ -76,22 +86,31 @@ class MembraneSet(_Family):
         self.kind = wp.array(kind, dtype=wp.int32, device=device)
         self.direction = wp.array(cat([m.directions for m in layers]), dtype=wp.vec3d, device=device)
         self.thickness = wp.array(cat([m.thickness for m in layers]), dtype=wp.float64, device=device)
-        self.modulus = wp.array(cat([np.full(len(m.quads), m.law.modulus) for m in layers]), dtype=wp.float64,
-                                device=device)  # fmt: skip
-        self.e_t = wp.array(cat([np.full(len(m.quads), m.law.transition_strain) for m in layers]), dtype=wp.float64,
-                            device=device)  # fmt: skip
+        self.modulus = wp.array(
+            cat([np.full(len(m.quads), m.law.modulus) for m in layers]), dtype=wp.float64, device=device
+        )
+        self.e_t = wp.array(
+            cat([np.full(len(m.quads), m.law.transition_strain) for m in layers]), dtype=wp.float64, device=device
+        )
 
     def evaluate(self, x_ref: wp.array, disp: wp.array, want_tangent: bool) -> None:
         launch_items(
             kf.quad_membranes,
             len(self.conn),
-            [per_item(self.conn_dev), x_ref, disp,
-             *map(per_item, [self.kind, self.direction, self.thickness, self.modulus, self.e_t]),
-             int(want_tangent), *map(per_item, [self.fe, self.ke, self.strain])],
+            [
+                per_item(self.conn_dev),
+                x_ref,
+                disp,
+                *map(per_item, [self.kind, self.direction, self.thickness, self.modulus, self.e_t]),
+                int(want_tangent),
+                *map(per_item, [self.fe, self.ke, self.strain]),
+            ],
             self.device,
-        )  # fmt: skip
+        )
 
     def report(self) -> dict[str, dict]:
         e = self.strain.numpy()
-        return {m.name: {"max_fibril_strain_pct": float(100 * e[self.owner == i].max()), "quads": len(m.quads)}
-                for i, m in enumerate(self.layers)}  # fmt: skip
+        return {
+            m.name: {"max_fibril_strain_pct": float(100 * e[self.owner == i].max()), "quads": len(m.quads)}
+            for i, m in enumerate(self.layers)
+        }

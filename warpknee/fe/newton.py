@@ -162,8 +162,9 @@ class NewtonSolver:
         stats.linear_seconds += res.seconds
         return np.where(self.free, self._du.numpy(), 0.0)
 
-    def _krylov_step(self, u: np.ndarray, ev: Evaluation, target: LoadState, rhs: np.ndarray, du0: np.ndarray,
-                     stats: StepStats) -> tuple[np.ndarray, int]:  # fmt: skip
+    def _krylov_step(
+        self, u: np.ndarray, ev: Evaluation, target: LoadState, rhs: np.ndarray, du0: np.ndarray, stats: StepStats
+    ) -> tuple[np.ndarray, int]:
         """Right-preconditioned GMRES on J du = rhs with J v from finite differences of the
         residual. The assembled tangent is the preconditioner, so the Krylov space holds only the
         few directions it gets wrong; ``du0`` (the assembled tangent's answer) is the first
@@ -234,19 +235,31 @@ class NewtonSolver:
     def _norm_free(self, r: np.ndarray) -> float:
         return float(np.linalg.norm(r[self.free]))
 
-    def _increment(self, target: LoadState, stats: StepStats, t: float, max_iterations: int | None = None,
-                   rtol: float | None = None) -> IncrementRecord:  # fmt: skip
+    def _increment(
+        self,
+        target: LoadState,
+        stats: StepStats,
+        t: float,
+        max_iterations: int | None = None,
+        rtol: float | None = None,
+    ) -> IncrementRecord:
         """One increment to ``target``; ``max_iterations`` caps its Newton iterations and ``rtol``
         is its tolerance (defaults the options'). A failure carries the iterations it spent."""
         try:
-            return self._increment_iterations(target, stats, t, max_iterations or self.options.max_iterations,
-                                              self.options.rtol if rtol is None else rtol)  # fmt: skip
+            return self._increment_iterations(
+                target,
+                stats,
+                t,
+                max_iterations or self.options.max_iterations,
+                self.options.rtol if rtol is None else rtol,
+            )
         except _IncrementFailed as exc:
             exc.iterations = self._spent
             raise
 
-    def _increment_iterations(self, target: LoadState, stats: StepStats, t: float, max_iterations: int,
-                              rtol: float) -> IncrementRecord:  # fmt: skip
+    def _increment_iterations(
+        self, target: LoadState, stats: StepStats, t: float, max_iterations: int, rtol: float
+    ) -> IncrementRecord:
         opt = self.options
         self._spent = 0
         prob = self.problem
@@ -291,8 +304,9 @@ class NewtonSolver:
                 break
             if stalled(residuals, opt.stall_iterations, opt.stall_ratio):
                 r = np.where(self.free, ev.residual, 0.0)
-                raise _IncrementFailed(f"no progress in {opt.stall_iterations} iterations (residual "
-                                       f"{rnorm:.3e} N, {self._worst_node(r)})")  # fmt: skip
+                raise _IncrementFailed(
+                    f"no progress in {opt.stall_iterations} iterations (residual {rnorm:.3e} N, {self._worst_node(r)})"
+                )
             du, lits = self._solve(-ev.residual, stats)
             du = np.where(self.free, du, 0.0)
             if opt.krylov_vectors > 0 and it >= 2 and rnorm > opt.krylov_when_ratio * residuals[-2]:
@@ -301,8 +315,9 @@ class NewtonSolver:
             lin.append(lits)
             u, pending = self._line_search(u, du, ev, target) if opt.line_search else (u + du, None)
         r = np.where(self.free, ev.residual, 0.0)
-        raise _IncrementFailed(f"no convergence in {max_iterations} iterations (residual {residuals[-1]:.3e} N, "
-                               f"{self._worst_node(r)})")  # fmt: skip
+        raise _IncrementFailed(
+            f"no convergence in {max_iterations} iterations (residual {residuals[-1]:.3e} N, {self._worst_node(r)})"
+        )
 
     def _worst_node(self, r: np.ndarray) -> str:
         """Where the largest free residual ``r`` (per node) sits, in words."""
@@ -310,8 +325,9 @@ class NewtonSolver:
         where = self.describe_node(worst) if self.describe_node is not None else f"node {worst}"
         return f"largest {np.linalg.norm(r[worst]):.3e} N (N mm on a rotation) at {where}"
 
-    def _line_search(self, u: np.ndarray, du: np.ndarray, ev: Evaluation, target: LoadState
-                     ) -> tuple[np.ndarray, Evaluation | None]:  # fmt: skip
+    def _line_search(
+        self, u: np.ndarray, du: np.ndarray, ev: Evaluation, target: LoadState
+    ) -> tuple[np.ndarray, Evaluation | None]:
         """Step length a in (0, 1] on the directional derivative s(a) = du . R(u + a du): the full
         step if |s(1)| <= line_search_tolerance |s(0)|, else regula falsi on the bracket
         [last a with s < 0, first a with s > 0]. A loose tolerance lets a step overshoot the
@@ -432,8 +448,12 @@ class NewtonSolver:
                     self.last = self.problem.evaluate(self.u, start.blend(target, t), want_tangent=False)
                     break
                 saved = self._multipliers()
-                rec = IncrementRecord(t, rec.iterations + more.iterations, rec.residuals + more.residuals,
-                                      rec.linear_iterations + more.linear_iterations)  # fmt: skip
+                rec = IncrementRecord(
+                    t,
+                    rec.iterations + more.iterations,
+                    rec.residuals + more.residuals,
+                    rec.linear_iterations + more.linear_iterations,
+                )
             stats.augmentations += rounds
             self._told(name, t, rec.iterations, began, None)
             stats.increments.append(rec)

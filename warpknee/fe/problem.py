@@ -164,8 +164,9 @@ class StaticProblem:
         if rigid is not None and rigid.bodies:
             keys = self.pattern.keys()
             rn = np.array([rigid.r_node(b) for b in range(len(rigid.bodies))], dtype=np.int64)
-            self._body_diag = wp.array(np.searchsorted(keys, rn * self.n + rn).astype(np.int32), dtype=wp.int32,
-                                       device=self.device)  # fmt: skip
+            self._body_diag = wp.array(
+                np.searchsorted(keys, rn * self.n + rn).astype(np.int32), dtype=wp.int32, device=self.device
+            )
             self._body_blocks = wp.zeros(len(rn), dtype=wp.mat33d, device=self.device)
             if self.body_springs:
                 idx = list(self.body_springs)
@@ -177,8 +178,9 @@ class StaticProblem:
                     self._spring_k = np.array(k, dtype=float)
                     # where each spring is unstretched (mm, rad): the reference state unless re-anchored
                     self._spring_anchor = np.zeros((len(nodes), 3))
-                self._spring_diag = wp.array(np.searchsorted(keys, nodes * self.n + nodes).astype(np.int32),
-                                             dtype=wp.int32, device=self.device)  # fmt: skip
+                self._spring_diag = wp.array(
+                    np.searchsorted(keys, nodes * self.n + nodes).astype(np.int32), dtype=wp.int32, device=self.device
+                )
                 eye = np.eye(3)[None] * self._spring_k[:, None, None]
                 self._spring_blocks = wp.array(eye, dtype=wp.mat33d, device=self.device)
 
@@ -251,8 +253,9 @@ class StaticProblem:
         """Move slave rows of ``u`` (in place) with their bodies; returns (axes, r) or None."""
         return self.rigid.kinematics(u) if self.rigid is not None else None
 
-    def evaluate(self, u: np.ndarray, loads: LoadState, want_tangent: bool,
-                 searched_at: np.ndarray | None = None) -> Evaluation:  # fmt: skip
+    def evaluate(
+        self, u: np.ndarray, loads: LoadState, want_tangent: bool, searched_at: np.ndarray | None = None
+    ) -> Evaluation:
         """Residual (and, if asked, the tangent in ``self.matrix``) at ``u``.
 
         Slave rows of ``u`` are overwritten from their bodies' rows. ``searched_at``: a state
@@ -268,8 +271,9 @@ class StaticProblem:
             self.timing["evaluate_s"] += time.perf_counter() - t_start
             self.timing["evaluations"] += 1
 
-    def _evaluate(self, u: np.ndarray, loads: LoadState, want_tangent: bool,
-                  searched_at: np.ndarray | None = None) -> Evaluation:  # fmt: skip
+    def _evaluate(
+        self, u: np.ndarray, loads: LoadState, want_tangent: bool, searched_at: np.ndarray | None = None
+    ) -> Evaluation:
         kin = self.kinematics(u)
         self.u.assign(u)
         self.solid.evaluate(self.u, want_tangent)
@@ -322,16 +326,28 @@ class StaticProblem:
             wp.launch(
                 ksurf.quad_pressure,
                 dim=len(self.faces),
-                inputs=[self.faces_dev, self.solid.x_ref, self.u, self.pressure_dev, int(want_tangent), self.ff,
-                        self.kf, self.face_area],
+                inputs=[
+                    self.faces_dev,
+                    self.solid.x_ref,
+                    self.u,
+                    self.pressure_dev,
+                    int(want_tangent),
+                    self.ff,
+                    self.kf,
+                    self.face_area,
+                ],
                 device=self.device,
-            )  # fmt: skip
+            )
             self.face_gather.vectors(self.ff, self.f_tmp)
             f_ext += self.f_tmp.numpy()
             area = self.face_area.numpy()
             if want_tangent:
-                wp.launch(ksurf.load_stiffness_blocks, dim=len(self.faces),
-                          inputs=[self.kf, int(self.symmetric_tangent), self.kf_sym], device=self.device)  # fmt: skip
+                wp.launch(
+                    ksurf.load_stiffness_blocks,
+                    dim=len(self.faces),
+                    inputs=[self.kf, int(self.symmetric_tangent), self.kf_sym],
+                    device=self.device,
+                )
                 self.face_gather.blocks(self.kf_sym, self.matrix, self.left_ops, self.right_ops, add=True)
         if kin is None:
             return Evaluation(f_int - f_ext, f_int, f_ext, None, area)
@@ -344,8 +360,12 @@ class StaticProblem:
         if want_tangent and self.rigid.bodies:
             g = self.rigid.geometric_blocks(full_residual, axes, r, moments, self.symmetric_tangent)
             self._body_blocks.assign(g)
-            wp.launch(ks.add_blocks, dim=len(g), inputs=[self._body_diag, self._body_blocks, self.matrix.values],
-                      device=self.device)  # fmt: skip
+            wp.launch(
+                ks.add_blocks,
+                dim=len(g),
+                inputs=[self._body_diag, self._body_blocks, self.matrix.values],
+                device=self.device,
+            )
         if self.body_springs:
             internal[self._spring_nodes] += self._spring_k[:, None] * (u[self._spring_nodes] - self._spring_anchor)
             if want_tangent:

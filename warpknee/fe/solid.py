@@ -117,11 +117,22 @@ class HexSolid:
         launch_items(
             hex8.hex_local,
             self.mesh.n_elements,
-            [each(self.conn), each(self.grad0), each(self.w0), disp, each(self.model), each(self.params),
-             self.mean_dilatation, int(want_tangent), each(self.fe), each(self.ke), each(self.energy),
-             each(self.jmin)],
+            [
+                each(self.conn),
+                each(self.grad0),
+                each(self.w0),
+                disp,
+                each(self.model),
+                each(self.params),
+                self.mean_dilatation,
+                int(want_tangent),
+                each(self.fe),
+                each(self.ke),
+                each(self.energy),
+                each(self.jmin),
+            ],
             self.device,
-        )  # fmt: skip
+        )
 
     def worst_element(self) -> tuple[int, float]:
         if self.mesh.n_elements == 0:

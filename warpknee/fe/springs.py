@@ -64,8 +64,12 @@ class SpringSet:
         out = {}
         for i, b in enumerate(self.bundles):
             sel = self.owner == i
-            entry = {"force_N": float(f[sel].sum()), "strain": float(e[sel].mean()),
-                     "strand_force_N": f[sel].tolist(), "strand_strain": e[sel].tolist()}  # fmt: skip
+            entry = {
+                "force_N": float(f[sel].sum()),
+                "strain": float(e[sel].mean()),
+                "strand_force_N": f[sel].tolist(),
+                "strand_strain": e[sel].tolist(),
+            }
             if b.area_mm2:
                 entry["stress_MPa"] = entry["force_N"] / b.area_mm2
             out[b.name] = entry

@@ -23,8 +23,9 @@ class StopSet:
             return wp.array(np.asarray(values, dtype=float), dtype=f64, device=device)
 
         self.nodes_dev = wp.array(self.conn, dtype=wp.int32, device=device)
-        self.normal = wp.array(np.array([s.normal for s in stops], dtype=float).reshape(m, 3), dtype=wp.vec3d,
-                               device=device)  # fmt: skip
+        self.normal = wp.array(
+            np.array([s.normal for s in stops], dtype=float).reshape(m, 3), dtype=wp.vec3d, device=device
+        )
         self.offset = column([s.offset_mm for s in stops])
         self.radius = column([s.radius_mm for s in stops])
         self.k = column([s.stiffness_N_per_mm for s in stops])
@@ -38,10 +39,22 @@ class StopSet:
         wp.launch(
             kst.plane_stop_local,
             dim=len(self.conn),
-            inputs=[self.nodes_dev, x_ref, disp, self.normal, self.offset, self.radius, self.k, self.d_t, self.fe,
-                    self.ke, self.force, self.gap],
+            inputs=[
+                self.nodes_dev,
+                x_ref,
+                disp,
+                self.normal,
+                self.offset,
+                self.radius,
+                self.k,
+                self.d_t,
+                self.fe,
+                self.ke,
+                self.force,
+                self.gap,
+            ],
             device=self.device,
-        )  # fmt: skip
+        )
 
     def forces(self) -> np.ndarray:
         """(m, 3) force (N) each plane exerts on its sphere, at the last evaluation."""

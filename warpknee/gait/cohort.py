@@ -93,7 +93,7 @@ class Cohort:
             ("mass_kg", self.mass_kg),
             ("side", self.side),
         ):
-            out.write(f"# {key}: {value}\n")  # fmt: skip
+            out.write(f"# {key}: {value}\n")
         w = csv.writer(out, lineterminator="\n")
         w.writerow(COLUMNS)
         for pct in sorted(self.instants):
@@ -154,8 +154,14 @@ def _parse(text: str, source: str) -> Cohort:
         if pct in instants:
             raise CohortError(f"{source}: row {i}, column stance_pct = {pct!r} appears twice")
         instants[pct] = Instant(**values)
-    return Cohort(meta.get("name", Path(source).stem), meta.get("origin", ""), float(meta["body_weight_N"]),
-                  float(meta["mass_kg"]), instants, meta.get("side", "right"))  # fmt: skip
+    return Cohort(
+        meta.get("name", Path(source).stem),
+        meta.get("origin", ""),
+        float(meta["body_weight_N"]),
+        float(meta["mass_kg"]),
+        instants,
+        meta.get("side", "right"),
+    )
 
 
 def load_cohort(name_or_path: str | Path) -> Cohort:

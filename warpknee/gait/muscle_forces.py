@@ -21,14 +21,22 @@ class InstantForces:
     cvxpy_difference: float | None  # max |F_slsqp - F_cvxpy| / max |F|
 
 
-def cohort_muscle_forces(cohort: Cohort, mode: str, instants=None, check: bool = False,
-                         options: OptimizationOptions | None = None) -> list[InstantForces]:  # fmt: skip
+def cohort_muscle_forces(
+    cohort: Cohort, mode: str, instants=None, check: bool = False, options: OptimizationOptions | None = None
+) -> list[InstantForces]:
     knee = RigidKnee()
     out = []
     for pct in instants if instants is not None else sorted(cohort.instants):
         ins = cohort.instant(pct)
-        prob = build_moment_problem(ins.pose, ins.hip_moment, ins.knee_moment, ins.ankle_dorsiflexion_moment_Nm,
-                                    mode, knee=knee, options=options)  # fmt: skip
+        prob = build_moment_problem(
+            ins.pose,
+            ins.hip_moment,
+            ins.knee_moment,
+            ins.ankle_dorsiflexion_moment_Nm,
+            mode,
+            knee=knee,
+            options=options,
+        )
         sol = solve_slsqp(prob)
         diff = None
         if check:
@@ -57,8 +65,12 @@ def format_table(rows: list[InstantForces], by_group: bool = True) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         vals = group_totals(r.forces_N) if by_group else r.forces_N
-        cells = [f"{r.stance_pct:g}", *(f"{vals.get(k, 0.0):.0f}" for k in keys), str(r.iterations),
-                 f"{1e3 * r.seconds:.1f}"]  # fmt: skip
+        cells = [
+            f"{r.stance_pct:g}",
+            *(f"{vals.get(k, 0.0):.0f}" for k in keys),
+            str(r.iterations),
+            f"{1e3 * r.seconds:.1f}",
+        ]
         if r.cvxpy_difference is not None:
             cells.append(f"{r.cvxpy_difference:.1e}")
         lines.append("| " + " | ".join(cells) + " |")

@@ -8,8 +8,7 @@ from warpknee.geometry.mesh import HexMesh
 from warpknee.geometry.raycast import signed_distances
 
 
-def unpaired_clearance(mesh: HexMesh, x: np.ndarray, unpaired: dict[str, tuple[str, ...]],
-                       device: str = "cpu") -> dict:  # fmt: skip
+def unpaired_clearance(mesh: HexMesh, x: np.ndarray, unpaired: dict[str, tuple[str, ...]], device: str = "cpu") -> dict:
     """For every part and surface of ``unpaired`` (part -> surfaces that must stay out of it),
     the smallest signed distance (mm) of the surface's nodes to the part's closed boundary in
     the configuration ``x`` (node positions), negative inside it; and the smallest of all."""

@@ -139,8 +139,9 @@ def cartilage_network(
     families = []
     if trans:
         families.append(HexFibrils(f"{name} transitional", np.array(trans), "principal", phi[1], law))
-    membranes = [Membranes(f"{name} superficial", np.array(sup_quads), "uniform", np.array(sup_t), law,
-                           zone="superficial")]  # fmt: skip
+    membranes = [
+        Membranes(f"{name} superficial", np.array(sup_quads), "uniform", np.array(sup_t), law, zone="superficial")
+    ]
     if deep_faces:
         quads, thick, dirs = [], [], []
         for entries in deep_faces.values():
@@ -150,8 +151,11 @@ def cartilage_network(
             thick.append(phi[2] * width / (2.0 if shared else 4.0))
             d = np.mean([e[2] for e in entries], axis=0)
             dirs.append(d / np.linalg.norm(d))
-        membranes.append(Membranes(f"{name} deep", np.array(quads), "fixed", np.array(thick), law,
-                                   directions=np.array(dirs), zone="deep"))  # fmt: skip
+        membranes.append(
+            Membranes(
+                f"{name} deep", np.array(quads), "fixed", np.array(thick), law, directions=np.array(dirs), zone="deep"
+            )
+        )
     return families, membranes
 
 

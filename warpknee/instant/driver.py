@@ -56,9 +56,16 @@ START_IMBALANCE_INCREMENTS = 4
 class InstantDriver:
     """One instant's FE knee, its loads and the muscle iteration."""
 
-    def __init__(self, knee: Knee, cohort: Cohort, stance_pct: float, options: DriverOptions,
-                 on_run: Callable[[KneeRun], None] | None = None, passive_path: dict | None = None,
-                 passive_start: dict | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        knee: Knee,
+        cohort: Cohort,
+        stance_pct: float,
+        options: DriverOptions,
+        on_run: Callable[[KneeRun], None] | None = None,
+        passive_path: dict | None = None,
+        passive_start: dict | None = None,
+    ) -> None:
         """``on_run`` is called with every KneeRun the instant solves, as it is made (the passive
         path's, then the instant's own): to attach progress reports. ``passive_path``: the
         record of a passive path solved before for this instant (``checkpoint_passive_path``),
@@ -121,21 +128,30 @@ class InstantDriver:
             t.force[self._point_node[m.name]] += forces.get(m.name, 0.0) * m.direction
         return t
 
-    def _solve(self, name: str, target, change_N: float, change_deg: float = 0.0, at_least: int = 1,
-               least_share: float = 1.0, traverse_first: bool = False,
-               balanced: tuple | None = None) -> tuple[int, float]:  # fmt: skip
+    def _solve(
+        self,
+        name: str,
+        target,
+        change_N: float,
+        change_deg: float = 0.0,
+        at_least: int = 1,
+        least_share: float = 1.0,
+        traverse_first: bool = False,
+        balanced: tuple | None = None,
+    ) -> tuple[int, float]:
         """Reach ``target`` in increments of at most ``force_step_N`` and ``rotation_step_deg``.
         Where load control cannot, the free bodies creep on with re-anchored springs, and the
-        springs are then released (``KneeRun.reach_released``), so the tibia and patella are
-        held by the knee alone when the moments are read (a weak spring left stretched by the
-        tibia's travel carries enough to move the unbalanced moments). Where load control fails past ``least_share`` of the way, that
-        equilibrium is kept; with ``traverse_first`` the bodies creep from the start
-        (``KneeRun.reach_released``, with ``balanced`` its fallback). Returns the solves made and
-        the share of the step reached."""
+        springs are then released (``KneeRun.reach_released``), so the tibia and patella are held by
+        the knee alone when the moments are read (a weak spring left stretched by the tibia's travel
+        carries enough to move the unbalanced moments). Where load control fails past
+        ``least_share`` of the way, that equilibrium is kept; with ``traverse_first`` the bodies
+        creep from the start (``KneeRun.reach_released``, with ``balanced`` its fallback). Returns
+        the solves made and the share of the step reached."""
         o = self.options
         n = max(at_least, math.ceil(change_N / o.force_step_N), math.ceil(change_deg / o.rotation_step_deg))
-        solves, passes, share = self.run.reach_released(name, target, increments=n, least_share=least_share,
-                                                        traverse_first=traverse_first, balanced=balanced)  # fmt: skip
+        solves, passes, share = self.run.reach_released(
+            name, target, increments=n, least_share=least_share, traverse_first=traverse_first, balanced=balanced
+        )
         return solves + passes, share
 
     # -- the state's moments ------------------------------------------------------------------
@@ -228,8 +244,15 @@ class InstantDriver:
         o = self.options
         ins = self.instant
         opt = replace(o.optimization, knee_extra_demand_Nm=tuple(target_Nm + np.array(ins.knee_moment)))
-        prob = build_moment_problem(self.pose, ins.hip_moment, ins.knee_moment, ins.ankle_dorsiflexion_moment_Nm,
-                                    o.mode, knee=FEKneeLeverArms(arms, self.equations), options=opt)  # fmt: skip
+        prob = build_moment_problem(
+            self.pose,
+            ins.hip_moment,
+            ins.knee_moment,
+            ins.ankle_dorsiflexion_moment_Nm,
+            o.mode,
+            knee=FEKneeLeverArms(arms, self.equations),
+            options=opt,
+        )
         sol = solve_muscles(prob, o.optimizer)
         if sol.method != o.optimizer:
             self.optimizer_fallbacks += 1
@@ -271,12 +294,22 @@ class InstantDriver:
         tolerance. Other options (the solvers') may differ: the instant then goes on under the
         new ones, and its history says so."""
         o = self.options
-        return {"model": self.knee.name, "knee_fingerprint": self.knee.fingerprint(), "cohort": self.cohort.name,
-                "stance_pct": self.instant.stance_pct, "mode": o.mode, "tolerance_Nm": o.tolerance_Nm,
-                "adduction": o.adduction, "internal_rotation": o.internal_rotation,
-                "dofs": int(self.run.solver.u.size),
-                **({"start_state": f"{self.start_state.model} {self.start_state.info['knee_fingerprint']}"}
-                   if self.start_state is not None else {})}  # fmt: skip
+        return {
+            "model": self.knee.name,
+            "knee_fingerprint": self.knee.fingerprint(),
+            "cohort": self.cohort.name,
+            "stance_pct": self.instant.stance_pct,
+            "mode": o.mode,
+            "tolerance_Nm": o.tolerance_Nm,
+            "adduction": o.adduction,
+            "internal_rotation": o.internal_rotation,
+            "dofs": int(self.run.solver.u.size),
+            **(
+                {"start_state": f"{self.start_state.model} {self.start_state.info['knee_fingerprint']}"}
+                if self.start_state is not None
+                else {}
+            ),
+        }
 
     def _save(self, path, it: _Iteration, elapsed_s: float) -> None:
         """Write the iteration's state to ``path`` (a checkpoint), if one is asked for."""
@@ -287,10 +320,16 @@ class InstantDriver:
         arrays = self.run.snapshot()
         if self.prestrained is not None:
             arrays.update(state_arrays("prestrained_", self.prestrained))
-        info = {"identity": self._identity(), "options": repr(self.options), "iteration": it.as_dict(),
-                "log": self.run.log,
-                "forces_N": self.forces_N, "optimizer_fallbacks": self.optimizer_fallbacks,
-                "elapsed_s": elapsed_s, "passive_path": self.passive_path}  # fmt: skip
+        info = {
+            "identity": self._identity(),
+            "options": repr(self.options),
+            "iteration": it.as_dict(),
+            "log": self.run.log,
+            "forces_N": self.forces_N,
+            "optimizer_fallbacks": self.optimizer_fallbacks,
+            "elapsed_s": elapsed_s,
+            "passive_path": self.passive_path,
+        }
         write_checkpoint(path, arrays, info)
 
     def _resume(self, path) -> tuple[_Iteration, float] | None:
@@ -306,8 +345,10 @@ class InstantDriver:
         # both ways: a checkpoint of a start-stateed instant is not the plain instant's
         differ = identity_differences(info["identity"], self._identity())
         if differ:
-            raise ValueError(f"{path}: a checkpoint of another computation ({'; '.join(differ)}); "
-                             "remove it to start this instant afresh")  # fmt: skip
+            raise ValueError(
+                f"{path}: a checkpoint of another computation ({'; '.join(differ)}); "
+                "remove it to start this instant afresh"
+            )
         self.run.restore(arrays)
         if "prestrained_u" in arrays:
             self.prestrained = arrays_state("prestrained_", arrays, self.run.layout.problem)
@@ -320,16 +361,22 @@ class InstantDriver:
             it.note = f"{it.note}; {part}" if it.note else part
         return it, float(info["elapsed_s"])
 
-    def solve(self, on_iteration: Callable[[IterationRecord], None] | None = None, start: dict | None = None,
-              checkpoint=None, start_state: StartState | None = None) -> InstantResult:  # fmt: skip
-        """The instant's iteration; ``on_iteration`` is called with each iteration's record; ``start``: a prestrained state (``state()`` of another
-        instant's driver after its prestrain) to begin from instead of solving it again.
-        ``checkpoint``: a file (``.npz``) to which the state is written after the prestrain,
-        the rotation, the distal loads and every muscle step; if it exists, the instant goes on
-        from the state it holds, and the result is the uninterrupted one. ``start_state``: the final
-        state of this instant solved on another mesh of the knee (``knee.transfer``): the
-        prestrain, rotation and distal loads are replaced by one solve from that state, under
-        the loads of its muscle forces, and the muscle iteration goes on from there."""
+    def solve(
+        self,
+        on_iteration: Callable[[IterationRecord], None] | None = None,
+        start: dict | None = None,
+        checkpoint=None,
+        start_state: StartState | None = None,
+    ) -> InstantResult:
+        """The instant's iteration; ``on_iteration`` is called with each iteration's record;
+        ``start``: a prestrained state (``state()`` of another instant's driver after its prestrain)
+        to begin from instead of solving it again. ``checkpoint``: a file (``.npz``) to which the
+        state is written after the prestrain, the rotation, the distal loads and every muscle step;
+        if it exists, the instant goes on from the state it holds, and the result is the
+        uninterrupted one. ``start_state``: the final state of this instant solved on another mesh
+        of the knee (``knee.transfer``): the prestrain, rotation and distal loads are replaced by
+        one solve from that state, under the loads of its muscle forces, and the muscle iteration
+        goes on from there."""
         o = self.options
         self.prestrained = None
         self.start_state = start_state
@@ -358,8 +405,9 @@ class InstantDriver:
                 # every solve of the muscle step: load control, a traverse, the springs' release
                 newton = sum(s.get("newton_iterations", 0) for s in self.run.log[it.logged :])
                 it.logged = len(self.run.log)
-                history.append(IterationRecord(k, mu.tolist(), _groups(it.all_forces), newton,
-                                               time.perf_counter() - t0, it.note))  # fmt: skip
+                history.append(
+                    IterationRecord(k, mu.tolist(), _groups(it.all_forces), newton, time.perf_counter() - t0, it.note)
+                )
                 note = ""
                 on_iteration(history[-1])
                 if np.max(np.abs(mu)) < o.tolerance_Nm:
@@ -390,8 +438,9 @@ class InstantDriver:
                 step = {n: (1 - w) * all_forces.get(n, 0.0) + w * proposed.get(n, 0.0) for n in names}
                 new = {m.name: step.get(m.name, 0.0) for m in self.muscles}
                 change = max(abs(new[n] - self.forces_N[n]) for n in new)
-                _, share = self._solve(f"muscles {k + 1}", self.loads(self.angles_rad, 1.0, new), change,
-                                       least_share=LEAST_STEP_SHARE)  # fmt: skip
+                _, share = self._solve(
+                    f"muscles {k + 1}", self.loads(self.angles_rad, 1.0, new), change, least_share=LEAST_STEP_SHARE
+                )
                 if share < 1.0:
                     # loads are linear in the forces: the equilibrium reached holds this blend
                     step = {n: all_forces.get(n, 0.0) + share * (step[n] - all_forces.get(n, 0.0)) for n in names}
@@ -405,8 +454,11 @@ class InstantDriver:
             out_of_reach = exc.equation if isinstance(exc, InfeasibleDemandError) else ""
         all_forces, history = it.all_forces, it.history
         state = instant_state(self) if self.run.solver.last is not None else {}
-        wrench = {"force_N": self.wrench.force_N.tolist(), "moment_Nm": self.wrench.moment_Nm.tolist(),
-                  "line_offset_mm": self.wrench.line_offset_mm}  # fmt: skip
+        wrench = {
+            "force_N": self.wrench.force_N.tolist(),
+            "moment_Nm": self.wrench.moment_Nm.tolist(),
+            "line_offset_mm": self.wrench.line_offset_mm,
+        }
         names = list(muscle_table()) if o.mode == "global" else sorted(set(all_forces) | set(self.forces_N))
         muscles = {n: float(all_forces.get(n, self.forces_N.get(n, 0.0))) for n in names}
         wall = time.perf_counter() - t0 + self.passive_path.get("seconds", 0.0)
@@ -415,9 +467,23 @@ class InstantDriver:
             for i, a in enumerate(np.degrees(self.knee_angles_rad())):
                 if i not in self.held:  # where the knee took its free rotations
                     angles[i] = float(a)
-        return InstantResult(self.instant.stance_pct, self.cohort.name, o.mode, self.knee.name, converged, message,
-                             history, muscles, state, wrench, list(self.run.log), wall, tuple(angles),
-                             self.passive_path, out_of_reach)  # fmt: skip
+        return InstantResult(
+            self.instant.stance_pct,
+            self.cohort.name,
+            o.mode,
+            self.knee.name,
+            converged,
+            message,
+            history,
+            muscles,
+            state,
+            wrench,
+            list(self.run.log),
+            wall,
+            tuple(angles),
+            self.passive_path,
+            out_of_reach,
+        )
 
     def _warm_phase(self, start_state: StartState) -> Callable[[], dict[str, float]]:
         """The loading phase of an instant started from ``start_state``: its state carried onto
@@ -483,14 +549,27 @@ class _Iteration:
     loaded: int = 0  # loading phases done (prestrain, rotate, distal loads)
 
     def as_dict(self) -> dict:
-        return {"history": [vars(h) for h in self.history], "all_forces": self.all_forces,
-                "relaxation": self.relaxation, "note": self.note, "next": self.next, "logged": self.logged,
-                "loaded": self.loaded}  # fmt: skip
+        return {
+            "history": [vars(h) for h in self.history],
+            "all_forces": self.all_forces,
+            "relaxation": self.relaxation,
+            "note": self.note,
+            "next": self.next,
+            "logged": self.logged,
+            "loaded": self.loaded,
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> _Iteration:
-        return cls([IterationRecord(**h) for h in d["history"]], dict(d["all_forces"]), float(d["relaxation"]),
-                   d["note"], int(d["next"]), int(d["logged"]), int(d.get("loaded", 3)))  # fmt: skip
+        return cls(
+            [IterationRecord(**h) for h in d["history"]],
+            dict(d["all_forces"]),
+            float(d["relaxation"]),
+            d["note"],
+            int(d["next"]),
+            int(d["logged"]),
+            int(d.get("loaded", 3)),
+        )
 
 
 def next_relaxation(history: list[IterationRecord], w: float, options: DriverOptions) -> float:
@@ -535,8 +614,15 @@ def _groups(forces: dict[str, float]) -> dict[str, float]:
     return out
 
 
-def solve_instant(knee: Knee, cohort: str | Cohort = "normal", stance: float = 25.0, mode: str = "global",
-                  options: DriverOptions | None = None, on_iteration=None, start_from=None) -> InstantResult:  # fmt: skip
+def solve_instant(
+    knee: Knee,
+    cohort: str | Cohort = "normal",
+    stance: float = 25.0,
+    mode: str = "global",
+    options: DriverOptions | None = None,
+    on_iteration=None,
+    start_from=None,
+) -> InstantResult:
     """Muscle forces and the knee's passive response at one instant (METHOD section 6).
     ``on_iteration``: called with each muscle iteration's ``IterationRecord``.
     ``start_from``: a final state a stance run kept of this instant on another mesh of the knee

@@ -1,4 +1,5 @@
-"""The instant's options: modelling choices (how each knee angle is taken, what a rotation out of the muscles' reach does) and the iteration's controls; no FE here."""
+"""The instant's options: modelling choices (how each knee angle is taken, what a rotation out of
+the muscles' reach does) and the iteration's controls; no FE here."""
 
 from __future__ import annotations
 
@@ -60,7 +61,6 @@ class DriverOptions:
 INSTANT_ANGLE_FIELDS = {"adduction": "knee_adduction_deg", "internal": "knee_internal_deg"}
 
 
-
 def _angles_taken(options: DriverOptions, how_taken: str) -> tuple[str, ...]:
     """The knee angles ("adduction", "internal") whose option in ``options`` is ``how_taken``."""
     names = []
@@ -88,7 +88,6 @@ def held_rotations(options: DriverOptions) -> tuple[int, ...]:
     the others unless ``options`` leave them free."""
     free = free_angles(options)
     return tuple(i for i, name in enumerate(COMPONENTS) if name not in free)
-
 
 
 # the knee equation of each rotation an instant may release, and the option that holds it

@@ -1,4 +1,5 @@
-"""The knee's own passive path: the adduction and internal rotation it takes at an instant's flexion under the prestrain, preload and quadriceps tone alone (METHOD section 6)."""
+"""The knee's own passive path: the adduction and internal rotation it takes at an instant's
+flexion under the prestrain, preload and quadriceps tone alone (METHOD section 6)."""
 
 from __future__ import annotations
 
@@ -12,9 +13,14 @@ from warpknee.knee.model import Knee
 from warpknee.knee.run import KneeRun
 
 
-def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[str, ...] = ("adduction",),
-                     on_run: Callable[[KneeRun], None] | None = None,
-                     start: dict | None = None) -> tuple[dict[str, float], int, dict]:  # fmt: skip
+def passive_path_deg(
+    knee: Knee,
+    instant,
+    options: DriverOptions,
+    free: tuple[str, ...] = ("adduction",),
+    on_run: Callable[[KneeRun], None] | None = None,
+    start: dict | None = None,
+) -> tuple[dict[str, float], int, dict]:
     """The knee's own angles (deg) named in ``free`` ("adduction", "internal") at ``instant``'s
     flexion and its other angle, the Newton iterations it took and the path's prestrained
     state: those rotations and the tibia's translations free, the joint loaded only by the
@@ -39,16 +45,21 @@ def passive_path_deg(knee: Knee, instant, options: DriverOptions, free: tuple[st
     return {n: float(np.degrees(run.solver.u[r, COMPONENTS.index(n)])) for n in free}, newton, prestrained
 
 
-def passive_path_prestrain(knee: Knee, options: DriverOptions, free: tuple[str, ...],
-                           on_run: Callable[[KneeRun], None] | None = None) -> dict:  # fmt: skip
+def passive_path_prestrain(
+    knee: Knee, options: DriverOptions, free: tuple[str, ...], on_run: Callable[[KneeRun], None] | None = None
+) -> dict:
     """The passive path's prestrained state (``passive_path_deg``'s third result) solved alone,
     for a study's instants to start their paths from: the same for all of them."""
     return _prestrained_path(knee, options, free, on_run).snapshot()
 
 
-def _prestrained_path(knee: Knee, options: DriverOptions, free: tuple[str, ...],
-                      on_run: Callable[[KneeRun], None] | None = None,
-                      start: dict | None = None) -> KneeRun:  # fmt: skip
+def _prestrained_path(
+    knee: Knee,
+    options: DriverOptions,
+    free: tuple[str, ...],
+    on_run: Callable[[KneeRun], None] | None = None,
+    start: dict | None = None,
+) -> KneeRun:
     """The passive path's FE knee (flexion held, and the angles not in ``free``), prestrained
     with its held angles at zero under the preload and quadriceps tone, or put in ``start`` (a
     ``KneeRun.snapshot``: with its stabilising springs' anchors, so that the rotation that

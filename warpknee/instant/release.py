@@ -1,4 +1,5 @@
-"""Releasing a held knee rotation whose moment the muscles cannot meet: which rotation, and the instant solved again in attempts with it free."""
+"""Releasing a held knee rotation whose moment the muscles cannot meet: which rotation, and the
+instant solved again in attempts with it free."""
 
 from __future__ import annotations
 
@@ -37,8 +38,12 @@ def restart_from_reference(result: InstantResult) -> bool:
 ROTATION_WORDS = {"adduction": "adduction", "internal": "internal rotation"}
 
 
-def solve_releasing(attempt: Callable, options: DriverOptions, start: StartState | None = None,
-                    progress: Callable[[str], None] | None = None) -> tuple[InstantResult, object, object]:  # fmt: skip
+def solve_releasing(
+    attempt: Callable,
+    options: DriverOptions,
+    start: StartState | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[InstantResult, object, object]:
     """An instant solved in attempts: ``attempt(options, start_state, released, restarted)`` makes and
     solves one (an ``InstantDriver`` and its ``InstantResult``) from ``start_state`` (None or
     ``start``: the instant's own start), ``released`` naming the rotations freed so far and
@@ -49,8 +54,9 @@ def solve_releasing(attempt: Callable, options: DriverOptions, start: StartState
     last attempt's result with the stopped ones kept (``InstantResult.after``), the first
     attempt's driver and the last's."""
     if options.out_of_reach not in OUT_OF_REACH_CHOICES:  # before hours of work, not after
-        raise ValueError(f"driver: out_of_reach must be one of {', '.join(OUT_OF_REACH_CHOICES)}, "
-                         f"got {options.out_of_reach!r}")  # fmt: skip
+        raise ValueError(
+            f"driver: out_of_reach must be one of {', '.join(OUT_OF_REACH_CHOICES)}, got {options.out_of_reach!r}"
+        )
     progress = progress or (lambda _: None)
     stopped: list[dict] = []
     start_state, first = start, None
@@ -74,7 +80,9 @@ def solve_releasing(attempt: Callable, options: DriverOptions, start: StartState
         # the angle held has no solution within the muscles' reach: go on from this state with
         # it free (the stopped attempt's record is kept in the instant's)
         stopped.append(result.stopped_attempt(rotation))
-        progress(f"{ROTATION_WORDS[rotation]} released ({result.out_of_reach} out of the muscles' reach at the "
-            f"cohort's {stopped[-1]['held_deg']:.2f} deg); going on with it free")  # fmt: skip
+        progress(
+            f"{ROTATION_WORDS[rotation]} released ({result.out_of_reach} out of the muscles' reach at the "
+            f"cohort's {stopped[-1]['held_deg']:.2f} deg); going on with it free"
+        )
         options = released_options(options, rotation)
         start_state = StartState.of_run(driver.run, result.muscles_N, f"its state with the {rotation} held")

@@ -154,16 +154,24 @@ class InstantResult:
             **({"passive_path": self.passive_path} if self.passive_path else {}),
             **({"out_of_reach": self.out_of_reach} if self.out_of_reach else {}),
             **({"released": self.released} if self.released else {}),
-            "history": [{"iteration": h.iteration, "max_unbalanced_Nm": h.max_unbalanced_Nm,
-                         "unbalanced_Nm": h.unbalanced_Nm, "muscle_groups_N": h.muscle_groups_N,
-                         "newton_iterations": h.newton_iterations, "seconds": h.seconds,
-                         **({"note": h.note} if h.note else {})} for h in self.history],
+            "history": [
+                {
+                    "iteration": h.iteration,
+                    "max_unbalanced_Nm": h.max_unbalanced_Nm,
+                    "unbalanced_Nm": h.unbalanced_Nm,
+                    "muscle_groups_N": h.muscle_groups_N,
+                    "newton_iterations": h.newton_iterations,
+                    "seconds": h.seconds,
+                    **({"note": h.note} if h.note else {}),
+                }
+                for h in self.history
+            ],
             "steps": self.steps,
             "wall_time_s": self.wall_time_s,
             # of which the linear solver's factorisations (or preconditioners), all steps
             "factor_seconds": sum(st.get("factor_seconds", 0.0) for st in self.steps)
             + sum(r["factor_seconds"] for r in self.released),
-        }  # fmt: skip
+        }
 
     def stopped_attempt(self, rotation: str) -> dict:
         """What this attempt, stopped out of reach, leaves in the record of the instant that
@@ -173,12 +181,18 @@ class InstantResult:
         factor = sum(st.get("factor_seconds", 0.0) for st in self.steps) + sum(
             r["factor_seconds"] for r in self.released
         )
-        return {"rotation": rotation, "held_deg": self.knee_angles_deg[COMPONENTS.index(rotation)],
-                "equation": self.out_of_reach, "message": self.message, "iterations": self.iterations,
-                "max_unbalanced_Nm": [h.max_unbalanced_Nm for h in self.history],
-                "muscle_groups_N": self.history[-1].muscle_groups_N if self.history else {},
-                "newton_iterations": sum(st.get("newton_iterations", 0) for st in self.steps),
-                "wall_time_s": self.wall_time_s, "factor_seconds": factor}  # fmt: skip
+        return {
+            "rotation": rotation,
+            "held_deg": self.knee_angles_deg[COMPONENTS.index(rotation)],
+            "equation": self.out_of_reach,
+            "message": self.message,
+            "iterations": self.iterations,
+            "max_unbalanced_Nm": [h.max_unbalanced_Nm for h in self.history],
+            "muscle_groups_N": self.history[-1].muscle_groups_N if self.history else {},
+            "newton_iterations": sum(st.get("newton_iterations", 0) for st in self.steps),
+            "wall_time_s": self.wall_time_s,
+            "factor_seconds": factor,
+        }
 
     def after(self, stopped: list[dict]) -> InstantResult:
         """This result as the attempt after the ``stopped`` ones (``stopped_attempt``): their

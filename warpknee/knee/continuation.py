@@ -52,9 +52,16 @@ class Continuation:
         self._tell(f"{failure}; traversing it with re-anchored springs")
         return 1 + self.traverse(name, target, increments, failure), 1.0
 
-    def reach_released(self, name: str, target, increments: int = 1, least_share: float = 1.0,
-                       traverse_first: bool = False, balanced: tuple | None = None,
-                       give_up_first: bool = False) -> tuple[int, int, float]:  # fmt: skip
+    def reach_released(
+        self,
+        name: str,
+        target,
+        increments: int = 1,
+        least_share: float = 1.0,
+        traverse_first: bool = False,
+        balanced: tuple | None = None,
+        give_up_first: bool = False,
+    ) -> tuple[int, int, float]:
         """Reach ``target`` (``solve_level``) and release the stabilising springs (``settle``), so
         the knee alone holds the free bodies. Load control can converge just past a limit point
         with the weak springs holding the knee, and softening them then fails: if the springs
@@ -80,9 +87,15 @@ class Continuation:
             passes += self.settle(name, target)
         return solves, passes, share
 
-    def reach_tightened(self, name: str, target, increments: int = 1, traverse_first: bool = False,
-                        balanced: tuple | None = None,
-                        give_up_first: bool = False) -> tuple[int, int, bool]:  # fmt: skip
+    def reach_tightened(
+        self,
+        name: str,
+        target,
+        increments: int = 1,
+        traverse_first: bool = False,
+        balanced: tuple | None = None,
+        give_up_first: bool = False,
+    ) -> tuple[int, int, bool]:
         """``reach_released`` (with ``traverse_first``, ``balanced`` and ``give_up_first``, for a
         level started from another mesh's state), then ``tighten``, as the passive studies solve each level. Near a
         limit point of the joint, the equilibrium at the study tolerance can lie far from the
@@ -91,8 +104,9 @@ class Continuation:
         again and the level tightened again, up to ``RELEASE_ROUNDS`` rounds. Returns the solves
         logged (tightening included), the settle passes and whether the last tightening reached
         the final tolerance."""
-        solves, passes, _ = self.reach_released(name, target, increments, traverse_first=traverse_first,
-                                                balanced=balanced, give_up_first=give_up_first)  # fmt: skip
+        solves, passes, _ = self.reach_released(
+            name, target, increments, traverse_first=traverse_first, balanced=balanced, give_up_first=give_up_first
+        )
         tight, rounds = self.tighten(name, target), 1
         if tight and not self.springs_released():
             # settle again at the final tolerance: at the study's, the bodies would go back
@@ -116,8 +130,15 @@ class Continuation:
         finally:
             newton.rtol, newton.atol = saved
 
-    def traverse(self, name: str, target, increments: int, failure: str = "", balanced: tuple | None = None,
-                 give_up_first: bool = False) -> int:  # fmt: skip
+    def traverse(
+        self,
+        name: str,
+        target,
+        increments: int,
+        failure: str = "",
+        balanced: tuple | None = None,
+        give_up_first: bool = False,
+    ) -> int:
         """Reach ``target`` from the last equilibrium through a snap-through, quasi-statically.
         The springs of the free bodies are anchored at the state with ``TRAVERSE_STIFFNESS``, so
         the stiffened problem has a nearby equilibrium; after each solve they are re-anchored and
@@ -145,8 +166,10 @@ class Continuation:
 
         def unbalanced() -> float:
             """The springs' largest load as a multiple of the settle thresholds."""
-            return max(max(np.linalg.norm(f) / SETTLE_FORCE_N, np.linalg.norm(m) / SETTLE_MOMENT_NMM)
-                       for f, m in prob.spring_loads(self.solver.u).values())  # fmt: skip
+            return max(
+                max(np.linalg.norm(f) / SETTLE_FORCE_N, np.linalg.norm(m) / SETTLE_MOMENT_NMM)
+                for f, m in prob.spring_loads(self.solver.u).values()
+            )
 
         scale, solves, reached, last = 1.0, 0, False, np.inf
         newton = self.solver.options
@@ -209,13 +232,13 @@ class Continuation:
     def settle(self, name: str, target) -> int:
         """Release the stabilising springs from a converged level: re-anchor them at the state,
         soften them tenfold and solve ``target`` again, until the loads they carry fall below the
-        thresholds ``SETTLE_FORCE_N`` and ``SETTLE_MOMENT_NMM`` (or after ``SETTLE_PASSES`` passes). A body that only the springs
-        held along some direction (a patella sliding down its trochlea) then moves on to where
-        the knee itself holds it. The springs get their stiffness back for the next step, still
-        carrying the small loads of the last pass, which are reported. A pass that fails leaves the
-        state of the one before; it fails at its first failed increment, since its loads are the
-        state's own (``NewtonSolver.run_step`` cuts back nothing then), and the level goes on with
-        ``traverse``. Returns the solves made (each logged)."""
+        thresholds ``SETTLE_FORCE_N`` and ``SETTLE_MOMENT_NMM`` (or after ``SETTLE_PASSES`` passes).
+        A body that only the springs held along some direction (a patella sliding down its trochlea)
+        then moves on to where the knee itself holds it. The springs get their stiffness back for
+        the next step, still carrying the small loads of the last pass, which are reported. A pass
+        that fails leaves the state of the one before; it fails at its first failed increment, since
+        its loads are the state's own (``NewtonSolver.run_step`` cuts back nothing then), and the
+        level goes on with ``traverse``. Returns the solves made (each logged)."""
         prob = self.layout.problem
         stiffness = prob.spring_stiffness()
         small = self.springs_released
@@ -257,8 +280,10 @@ class Continuation:
     def springs_released(self) -> bool:
         """Whether the stabilising springs carry under the settle thresholds: the knee alone
         holds the bodies."""
-        return all(np.linalg.norm(f) <= SETTLE_FORCE_N and np.linalg.norm(m) <= SETTLE_MOMENT_NMM
-                   for f, m in self.layout.problem.spring_loads(self.solver.u).values())  # fmt: skip
+        return all(
+            np.linalg.norm(f) <= SETTLE_FORCE_N and np.linalg.norm(m) <= SETTLE_MOMENT_NMM
+            for f, m in self.layout.problem.spring_loads(self.solver.u).values()
+        )
 
     def tighten(self, name: str, target) -> bool:
         """Solve ``target`` again from the converged state to ``FINAL_RTOL`` and

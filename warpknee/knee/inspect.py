@@ -21,8 +21,9 @@ def to_meshio(knee) -> meshio.Mesh:
 
     for i, name in enumerate(CARTILAGE_PARTS + MENISCI):
         part[m.element_sets[name]] = i
-    return meshio.Mesh(m.points, [("hexahedron", m.hexes)], cell_data={"part": [part]}, point_sets=point_sets,
-                       cell_sets=cell_sets)  # fmt: skip
+    return meshio.Mesh(
+        m.points, [("hexahedron", m.hexes)], cell_data={"part": [part]}, point_sets=point_sets, cell_sets=cell_sets
+    )
 
 
 def write_mesh(knee, path: str | Path, file_format: str | None = None) -> Path:
@@ -33,8 +34,9 @@ def write_mesh(knee, path: str | Path, file_format: str | None = None) -> Path:
     mesh = to_meshio(knee)
     if path.suffix == ".vtu" or file_format == "vtu":
         # VTU keeps no sets: store them as 0/1 fields named set:...
-        mesh.point_data = {f"set:{k}": np.isin(np.arange(len(mesh.points)), v).astype(np.uint8)
-                           for k, v in mesh.point_sets.items()}  # fmt: skip
+        mesh.point_data = {
+            f"set:{k}": np.isin(np.arange(len(mesh.points)), v).astype(np.uint8) for k, v in mesh.point_sets.items()
+        }
         for k, v in mesh.cell_sets.items():
             mask = np.zeros(knee.mesh.n_elements, dtype=np.uint8)
             mask[v[0]] = 1
@@ -44,8 +46,12 @@ def write_mesh(knee, path: str | Path, file_format: str | None = None) -> Path:
     meshio.write(tmp, mesh, file_format=file_format or meshio._helpers._filetypes_from_path(path)[0])
     tmp.replace(path)
     if knee.spec is not None:
-        meta = {"resolution": knee.spec.resolution.to_dict(), "dimensions": knee.spec.dimensions.to_dict(),
-                "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes}  # fmt: skip
+        meta = {
+            "resolution": knee.spec.resolution.to_dict(),
+            "dimensions": knee.spec.dimensions.to_dict(),
+            "elements": knee.mesh.n_elements,
+            "nodes": knee.mesh.n_nodes,
+        }
         path.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
     return path
 
@@ -66,8 +72,7 @@ def inspect(knee, device: str = "cpu") -> dict:
     parts = {}
     for name in CARTILAGE_PARTS + MENISCI:
         e = m.element_sets[name]
-        entry = {"elements": int(len(e)), "min_scaled_jacobian": float(sj[e].min()),
-                 "open_edges": open_edges(m, e)}  # fmt: skip
+        entry = {"elements": int(len(e)), "min_scaled_jacobian": float(sj[e].min()), "open_edges": open_edges(m, e)}
         layers = knee.layers.get(name) if getattr(knee, "layers", None) else None
         if layers is not None:
             h = layer_thicknesses(m, *layers)
@@ -92,8 +97,10 @@ def inspect(knee, device: str = "cpu") -> dict:
             covered = mp.nodal_sums()[:, 0] >= 0.5 * a.node_area
             if covered.any():
                 worst = min(worst, float(mp.weighted_gap()[covered].min()))
-        pen[c.name] = {"largest_penetration_mm": max(0.0, -worst) if np.isfinite(worst) else 0.0,
-                       "smallest_gap_mm": worst if np.isfinite(worst) else None}  # fmt: skip
+        pen[c.name] = {
+            "largest_penetration_mm": max(0.0, -worst) if np.isfinite(worst) else 0.0,
+            "smallest_gap_mm": worst if np.isfinite(worst) else None,
+        }
     from warpknee.geometry.clearance import unpaired_clearance
 
     return {

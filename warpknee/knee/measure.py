@@ -1,4 +1,6 @@
-"""What is read off a solved knee: contact per compartment and pair, pressures, ligament and spine forces, the tibia's and patella's poses, the stabilising springs' loads and the tibia's rotational stiffness."""
+"""What is read off a solved knee: contact per compartment and pair, pressures, ligament and spine
+forces, the tibia's and patella's poses, the stabilising springs' loads and the tibia's
+rotational stiffness."""
 
 from __future__ import annotations
 
@@ -12,8 +14,12 @@ def surface_resultant(pair, surface: str) -> np.ndarray:
 
 
 def _pair_summary(rep: dict) -> dict:
-    return {"force_N": rep["force_magnitude_N"], "area_mm2": rep["area_mm2"], "peak_MPa": rep["peak_MPa"],
-            "mean_MPa": rep["mean_MPa"]}  # fmt: skip
+    return {
+        "force_N": rep["force_magnitude_N"],
+        "area_mm2": rep["area_mm2"],
+        "peak_MPa": rep["peak_MPa"],
+        "mean_MPa": rep["mean_MPa"],
+    }
 
 
 COMPARTMENTS = ("medial", "lateral")
@@ -31,7 +37,8 @@ def _surface_loads(pairs: list, name: str) -> tuple[np.ndarray, np.ndarray, np.n
 
 
 class KneeMeasures:
-    """Read-outs of a solved knee, mixed into KneeRun (forces N, areas mm², pressures MPa, angles deg, translations mm)."""
+    """Read-outs of a solved knee, mixed into KneeRun (forces N, areas mm², pressures MPa, angles
+    deg, translations mm)."""
 
     # -- reading the state ----------------------------------------------------------------
     def contact(self) -> dict:
@@ -72,15 +79,22 @@ class KneeMeasures:
         total = float(np.linalg.norm(force.sum(axis=0)))
         bearing = float(area[on].sum())
         mean = total / bearing if bearing > 0 else 0.0
-        return {"force_N": total, "covered_N": 0.0, "uncovered_N": total, "area_mm2": bearing,
-                "peak_MPa": float(pressure.max(initial=0.0)), "mean_MPa": mean}  # fmt: skip
+        return {
+            "force_N": total,
+            "covered_N": 0.0,
+            "uncovered_N": total,
+            "area_mm2": bearing,
+            "peak_MPa": float(pressure.max(initial=0.0)),
+            "mean_MPa": mean,
+        }
 
     def plateau_pressure(self, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tibial plateau nodes, their contact pressure (MPa) from femur and meniscus together,
         and their tributary areas (mm^2)."""
         pairs = {p.name: p for p in self.layout.problem.contact.pairs}
-        nodes, force, area = _surface_loads([pairs[f"tf_{side}"], pairs[f"mt_{side}"]],
-                                            f"tibial cartilage {side} articular")  # fmt: skip
+        nodes, force, area = _surface_loads(
+            [pairs[f"tf_{side}"], pairs[f"mt_{side}"]], f"tibial cartilage {side} articular"
+        )
         return nodes, np.linalg.norm(force, axis=1) / area, area
 
     def ligaments(self) -> dict[str, float]:
@@ -109,9 +123,11 @@ class KneeMeasures:
         ang = np.degrees(u[lay.rotation_node("patella")])
         t = u[lay.translation_node("patella")]
         x = lay.rigid.centres[b] + t
-        return {"translation_mm": t.tolist(),
-                "rotation_deg": {"flexion": float(-ang[0]), "spin": float(ang[1]), "tilt": float(ang[2])},
-                "trochlear_angle_deg": float(np.degrees(np.arctan2(x[1], x[0])))}  # fmt: skip
+        return {
+            "translation_mm": t.tolist(),
+            "rotation_deg": {"flexion": float(-ang[0]), "spin": float(ang[1]), "tilt": float(ang[2])},
+            "trochlear_angle_deg": float(np.degrees(np.arctan2(x[1], x[0]))),
+        }
 
     def unpaired_clearance(self) -> dict:
         """How close the surfaces that no contact pair keeps apart come to the parts they must
@@ -126,8 +142,10 @@ class KneeMeasures:
         """Loads carried by the stabilising springs (N, N mm): should be small."""
         prob = self.layout.problem
         names = {prob.rigid.index[n]: n for n in prob.rigid.index}
-        return {names[b]: {"force_N": f.tolist(), "moment_Nmm": m.tolist()}
-                for b, (f, m) in prob.spring_loads(self.solver.u).items()}  # fmt: skip
+        return {
+            names[b]: {"force_N": f.tolist(), "moment_Nmm": m.tolist()}
+            for b, (f, m) in prob.spring_loads(self.solver.u).items()
+        }
 
     def rotation_stiffness(self) -> dict:
         """Stiffness of the tibia's free JCS rotations at the current equilibrium (N m/deg): the
@@ -153,9 +171,12 @@ class KneeMeasures:
             compliance[:, col] = np.degrees(du[r, free])
         stiffness = np.linalg.inv(compliance)
         names = ("flexion", "adduction", "internal")
-        return {"angles": [names[k] for k in free], "compliance_deg_per_Nm": compliance.tolist(),
-                "stiffness_Nm_per_deg": {names[k]: float(stiffness[i, i]) for i, k in enumerate(free)},
-                "smallest_Nm_per_deg": float(np.linalg.eigvalsh(0.5 * (stiffness + stiffness.T)).min())}  # fmt: skip
+        return {
+            "angles": [names[k] for k in free],
+            "compliance_deg_per_Nm": compliance.tolist(),
+            "stiffness_Nm_per_deg": {names[k]: float(stiffness[i, i]) for i, k in enumerate(free)},
+            "smallest_Nm_per_deg": float(np.linalg.eigvalsh(0.5 * (stiffness + stiffness.T)).min()),
+        }
 
     def tibia_balance(self, axial_N: float) -> dict:
         """Equilibrium of the tibia: the residual at its free dofs against the applied load."""
@@ -163,5 +184,7 @@ class KneeMeasures:
         r = self.solver.last.residual
         t = lay.translation_node("tibia")
         free = ~lay.problem.fixed[t]
-        return {"residual_N": float(np.linalg.norm(r[t][free])),
-                "relative": float(np.linalg.norm(r[t][free]) / max(abs(axial_N), 1.0))}  # fmt: skip
+        return {
+            "residual_N": float(np.linalg.norm(r[t][free])),
+            "relative": float(np.linalg.norm(r[t][free]) / max(abs(axial_N), 1.0)),
+        }

@@ -26,18 +26,28 @@ from warpknee.model.ligaments import BodyPoint, LigamentBundle
 from warpknee.model.materials import Material, Ogden
 from warpknee.model.stops import PlaneStop
 
-CARTILAGE_PARTS = ("femoral cartilage medial", "femoral cartilage lateral", "trochlear cartilage",
-                   "tibial cartilage medial", "tibial cartilage lateral", "patellar cartilage")  # fmt: skip
+CARTILAGE_PARTS = (
+    "femoral cartilage medial",
+    "femoral cartilage lateral",
+    "trochlear cartilage",
+    "tibial cartilage medial",
+    "tibial cartilage lateral",
+    "patellar cartilage",
+)
 MENISCI = ("meniscus medial", "meniscus lateral")
 # Surfaces that no contact pair keeps out of a part, but which a large enough motion could push
 # into it: a tibia translated far forward reaches the distal trochlea, a patella far down its
 # trochlea the condyles. Studies report how close they come (KneeRun.unpaired_clearance).
 UNPAIRED = {
-    "trochlear cartilage": ("tibial cartilage medial articular", "tibial cartilage lateral articular",
-                            "meniscus medial superior", "meniscus lateral superior"),
+    "trochlear cartilage": (
+        "tibial cartilage medial articular",
+        "tibial cartilage lateral articular",
+        "meniscus medial superior",
+        "meniscus lateral superior",
+    ),
     "femoral cartilage medial": ("patellar cartilage articular",),
     "femoral cartilage lateral": ("patellar cartilage articular",),
-}  # fmt: skip
+}
 
 
 @dataclass
@@ -64,8 +74,15 @@ def load_ligaments(patella_centre: np.ndarray) -> list[LigamentBundle]:
             if body == "patella":
                 at = at + patella_centre
             ends.append(BodyPoint(body, tuple(float(v) for v in at)))
-        out.append(LigamentBundle(r["name"], ((ends[0], ends[1]),), float(r["stiffness"]),
-                                  float(r["reference_strain"]), area_mm2=float(r["area"])))  # fmt: skip
+        out.append(
+            LigamentBundle(
+                r["name"],
+                ((ends[0], ends[1]),),
+                float(r["stiffness"]),
+                float(r["reference_strain"]),
+                area_mm2=float(r["area"]),
+            )
+        )
     return out
 
 
@@ -110,8 +127,13 @@ class Knee:
         ``resolution`` (a ``Resolution.to_dict()``): the digest a knee of these dimensions has
         at that resolution instead, to tell whether a state of another mesh is of this knee."""
         if self.spec is not None:
-            text = json.dumps({"resolution": resolution or self.spec.resolution.to_dict(),
-                               "dimensions": self.spec.dimensions.to_dict()}, sort_keys=True)  # fmt: skip
+            text = json.dumps(
+                {
+                    "resolution": resolution or self.spec.resolution.to_dict(),
+                    "dimensions": self.spec.dimensions.to_dict(),
+                },
+                sort_keys=True,
+            )
             return hashlib.sha256(text.encode()).hexdigest()[:12]
         digest = hashlib.sha256(np.ascontiguousarray(self.mesh.points).tobytes())
         digest.update(np.ascontiguousarray(self.mesh.hexes).tobytes())
@@ -123,8 +145,14 @@ class Knee:
         centre, _, _ = patella_frame(d)
         ns = mesh.node_sets
         femur_nodes = np.concatenate([ns[f"{p} bone"] for p in CARTILAGE_PARTS[:3]])
-        tibia_nodes = np.concatenate([ns["tibial cartilage medial bone"], ns["tibial cartilage lateral bone"],
-                                      ns["meniscus medial horn ends"], ns["meniscus lateral horn ends"]])  # fmt: skip
+        tibia_nodes = np.concatenate(
+            [
+                ns["tibial cartilage medial bone"],
+                ns["tibial cartilage lateral bone"],
+                ns["meniscus medial horn ends"],
+                ns["meniscus lateral horn ends"],
+            ]
+        )
         bodies = [
             RigidBody("femur", (0.0, 0.0, 0.0), femur_nodes),
             RigidBody("tibia", (0.0, 0.0, 0.0), tibia_nodes, KNEE_RIGHT),
@@ -141,11 +169,16 @@ class Knee:
                 }
             }
             contacts += [
-                ContactSpec(f"tf_{side}", f"tibial cartilage {side} articular", f"femoral cartilage {side} articular",
-                            e_cart, regions),
+                ContactSpec(
+                    f"tf_{side}",
+                    f"tibial cartilage {side} articular",
+                    f"femoral cartilage {side} articular",
+                    e_cart,
+                    regions,
+                ),
                 ContactSpec(f"fm_{side}", f"meniscus {side} superior", f"femoral cartilage {side} articular", 10.0),
                 ContactSpec(f"mt_{side}", f"meniscus {side} inferior", f"tibial cartilage {side} articular", 10.0),
-            ]  # fmt: skip
+            ]
         contacts.append(ContactSpec("pf", "patellar cartilage articular", "trochlear cartilage articular", e_cart))
         if d.trochlea_distal_drop > 0.0:
             # a trochlea that runs down onto the condyles hands the patella over to them in
@@ -153,12 +186,27 @@ class Knee:
             # where it overlaps the condyles it comes within the menisci's reach: with the
             # tibia far forward their anterior horns meet it
             for side in ("medial", "lateral"):
-                contacts.append(ContactSpec(f"pc_{side}", "patellar cartilage articular",
-                                            f"femoral cartilage {side} articular", e_cart))  # fmt: skip
-                contacts.append(ContactSpec(f"tm_{side}", f"meniscus {side} superior", "trochlear cartilage articular",
-                                            10.0))  # fmt: skip
-        return cls(name, mesh, bodies, load_ligaments(centre), materials, contacts, fibrils, membranes, spec,
-                   info["layers"], tibial_spines(d))  # fmt: skip
+                contacts.append(
+                    ContactSpec(
+                        f"pc_{side}", "patellar cartilage articular", f"femoral cartilage {side} articular", e_cart
+                    )
+                )
+                contacts.append(
+                    ContactSpec(f"tm_{side}", f"meniscus {side} superior", "trochlear cartilage articular", 10.0)
+                )
+        return cls(
+            name,
+            mesh,
+            bodies,
+            load_ligaments(centre),
+            materials,
+            contacts,
+            fibrils,
+            membranes,
+            spec,
+            info["layers"],
+            tibial_spines(d),
+        )
 
     def unpaired(self) -> dict[str, tuple[str, ...]]:
         """``UNPAIRED`` less the surfaces this knee's contact pairs do keep apart: {part:
@@ -180,9 +228,16 @@ class Knee:
             out.append((c.name, (c.slave, self.mesh.surfaces[c.slave]), (c.master, self.mesh.surfaces[c.master]), opts))
         return out
 
-    def build(self, device: str = "cpu", body_fixed: dict | None = None, contact: ContactOptions | None = None,
-              points: list[BodyPoint] | None = None, stabilization: dict | None = None,
-              symmetric_tangent: bool = True, mean_dilatation: bool | float = True) -> ProblemLayout:  # fmt: skip
+    def build(
+        self,
+        device: str = "cpu",
+        body_fixed: dict | None = None,
+        contact: ContactOptions | None = None,
+        points: list[BodyPoint] | None = None,
+        stabilization: dict | None = None,
+        symmetric_tangent: bool = True,
+        mean_dilatation: bool | float = True,
+    ) -> ProblemLayout:
         """The FE problem of this knee. body_fixed: body name -> (translation axes, rotation
         indices) held or prescribed (the femur is always fixed); mean_dilatation: the
         hexahedron's share of the volumetric potential on the mean dilatation (True: the
@@ -190,15 +245,28 @@ class Knee:
         fixed = {"femur": ([0, 1, 2], [0, 1, 2])}
         fixed.update(body_fixed or {})
         return build_problem(
-            self.mesh, self.materials, device, bodies=self.bodies, ligaments=self.ligaments, points=points,
-            body_fixed=fixed, fibrils=self.fibrils, membranes=self.membranes,
-            contact=self.contact_list(contact), body_springs=stabilization, symmetric_tangent=symmetric_tangent,
-            mean_dilatation=mean_dilatation, stops=self.stops,
-        )  # fmt: skip
+            self.mesh,
+            self.materials,
+            device,
+            bodies=self.bodies,
+            ligaments=self.ligaments,
+            points=points,
+            body_fixed=fixed,
+            fibrils=self.fibrils,
+            membranes=self.membranes,
+            contact=self.contact_list(contact),
+            body_springs=stabilization,
+            symmetric_tangent=symmetric_tangent,
+            mean_dilatation=mean_dilatation,
+            stops=self.stops,
+        )
 
     def counts(self) -> dict:
-        return {"elements": self.mesh.n_elements, "nodes": self.mesh.n_nodes,
-                "parts": {p: int(len(self.mesh.element_sets[p])) for p in CARTILAGE_PARTS + MENISCI}}  # fmt: skip
+        return {
+            "elements": self.mesh.n_elements,
+            "nodes": self.mesh.n_nodes,
+            "parts": {p: int(len(self.mesh.element_sets[p])) for p in CARTILAGE_PARTS + MENISCI},
+        }
 
 
 # the tibial spines' contact with the notch walls: bone covered by a thin cartilage, so stiffer
@@ -217,15 +285,26 @@ def tibial_spines(d: KneeDimensions) -> list[PlaneStop]:
     wall = 0.5 * d.notch_width
     z = wall - d.tibial_spine_clearance - r
     if z < 0.0:
-        raise ValueError(f"knee dimensions: tibial spines of radius {r} mm with {d.tibial_spine_clearance} mm "
-                         f"clearance do not fit a {d.notch_width} mm notch")  # fmt: skip
+        raise ValueError(
+            f"knee dimensions: tibial spines of radius {r} mm with {d.tibial_spine_clearance} mm "
+            f"clearance do not fit a {d.notch_width} mm notch"
+        )
     out = []
     for name, side in (("medial", -1.0), ("lateral", 1.0)):
         # the medial spine is pushed laterally by the medial condyle's inner face, and so on
         normal = (0.0, 0.0, -side)
         centre = BodyPoint("tibia", (0.0, -d.tibial_spine_depth, side * z))
-        out.append(PlaneStop(f"tibial spine {name}", centre, r, normal, -wall, TIBIAL_SPINE_STIFFNESS_N_PER_MM,
-                             TIBIAL_SPINE_TRANSITION_MM))  # fmt: skip
+        out.append(
+            PlaneStop(
+                f"tibial spine {name}",
+                centre,
+                r,
+                normal,
+                -wall,
+                TIBIAL_SPINE_STIFFNESS_N_PER_MM,
+                TIBIAL_SPINE_TRANSITION_MM,
+            )
+        )
     return out
 
 
@@ -259,8 +338,9 @@ def _materials(mesh: HexMesh, info: dict, res) -> tuple[list, list, list]:
             inf = mesh.surfaces[f"{part} inferior"]
             h_top = _layer_thickness(mesh, layers[0])
             h_bot = _layer_thickness(mesh, layers[-1])
-            f, m = meniscus_network(mesh, es[part], info["circumferential"][part], [0.0, 1.0, 0.0], [sup, inf],
-                                    [h_top, h_bot], name=part)  # fmt: skip
+            f, m = meniscus_network(
+                mesh, es[part], info["circumferential"][part], [0.0, 1.0, 0.0], [sup, inf], [h_top, h_bot], name=part
+            )
             fibrils += f
             membranes += m
     return materials, fibrils, membranes

@@ -66,8 +66,9 @@ class FEKneeLeverArms:
     balances its own moment, so its equation is left out); muscles that do not load the knee
     have zero arms."""
 
-    def __init__(self, arms_m: dict[str, np.ndarray],
-                 equations: tuple[str, ...] = ("flexion", "adduction", "internal")) -> None:  # fmt: skip
+    def __init__(
+        self, arms_m: dict[str, np.ndarray], equations: tuple[str, ...] = ("flexion", "adduction", "internal")
+    ) -> None:
         bad = set(equations) - {"flexion", "adduction", "internal"}
         if bad or not equations:
             raise ValueError(f"knee equations must be among flexion, adduction, internal, got {equations!r}")

@@ -1,4 +1,5 @@
-"""The knee's solve engine: its FE problem built from a ``Knee``, the loads of the passive studies and the stance instants, each solve logged, and the state kept and restored (METHOD 4.1, 6)."""
+"""The knee's solve engine: its FE problem built from a ``Knee``, the loads of the passive studies
+and the stance instants, each solve logged, and the state kept and restored (METHOD 4.1, 6)."""
 
 from __future__ import annotations
 
@@ -35,21 +36,32 @@ class KneeRun(Continuation, KneeMeasures):
     on_solve: Callable[[dict], None] | None = None
 
     @classmethod
-    def start(cls, knee: Knee, options: KneeRunOptions, held_rotations: tuple[int, ...] = (0,),
-              points: list | None = None) -> KneeRun:  # fmt: skip
+    def start(
+        cls, knee: Knee, options: KneeRunOptions, held_rotations: tuple[int, ...] = (0,), points: list | None = None
+    ) -> KneeRun:
         """Femur fixed; the tibia's JCS angles ``held_rotations`` (0 flexion, 1 adduction, 2
         internal rotation) held or prescribed, its other angles and its translations free; the
         patella free. ``points``: extra body points (muscle insertions)."""
         held = ([], list(held_rotations))
         free_angles = [i for i in range(3) if i not in held_rotations]
         # only the free angles of the tibia need the weak stabilising spring
-        stab = {"tibia": options.stabilization if free_angles else (options.stabilization[0], 0.0),
-                "patella": options.stabilization}  # fmt: skip
-        contact = ContactOptions(gap_tolerance=options.gap_tolerance,
-                                 merge_boundary=options.merge_boundary,
-                                 overlap_tangent=options.overlap_tangent)  # fmt: skip
-        layout = knee.build(options.device, body_fixed={"tibia": held}, contact=contact, points=points,
-                            stabilization=stab, mean_dilatation=options.mean_dilatation)  # fmt: skip
+        stab = {
+            "tibia": options.stabilization if free_angles else (options.stabilization[0], 0.0),
+            "patella": options.stabilization,
+        }
+        contact = ContactOptions(
+            gap_tolerance=options.gap_tolerance,
+            merge_boundary=options.merge_boundary,
+            overlap_tangent=options.overlap_tangent,
+        )
+        layout = knee.build(
+            options.device,
+            body_fixed={"tibia": held},
+            contact=contact,
+            points=points,
+            stabilization=stab,
+            mean_dilatation=options.mean_dilatation,
+        )
         prob = layout.problem
         solver = NewtonSolver(
             prob,
@@ -87,12 +99,20 @@ class KneeRun(Continuation, KneeMeasures):
             self.log.append({"step": name, "failed": str(exc), "seconds": time.perf_counter() - t0})
             self._solved()
             raise
-        self.log.append({"step": name, "newton_iterations": stats.newton_iterations,
-                         "linear_iterations": stats.linear_iterations, "augmentations": stats.augmentations,
-                         "cutbacks": stats.cutbacks, "augmentation_failures": stats.augmentation_failures,
-                         "failed_newton_iterations": stats.failed_iterations,
-                         "factor_seconds": stats.setup_seconds, "linear_solve_seconds": stats.linear_seconds,
-                         "seconds": time.perf_counter() - t0})  # fmt: skip
+        self.log.append(
+            {
+                "step": name,
+                "newton_iterations": stats.newton_iterations,
+                "linear_iterations": stats.linear_iterations,
+                "augmentations": stats.augmentations,
+                "cutbacks": stats.cutbacks,
+                "augmentation_failures": stats.augmentation_failures,
+                "failed_newton_iterations": stats.failed_iterations,
+                "factor_seconds": stats.setup_seconds,
+                "linear_solve_seconds": stats.linear_seconds,
+                "seconds": time.perf_counter() - t0,
+            }
+        )
         self._solved()
         return stats
 

@@ -42,8 +42,13 @@ LEVEL_MATCHING = ("study", "preload_N", "quadriceps_tone_N", "axial_N")
 def matching_meta(cohort_name: str, options) -> dict:
     """What a start must share with the instant it starts (``MATCHING``), from the cohort's name
     and the driver's options."""
-    return {"cohort": cohort_name, "mode": options.mode, "tolerance_Nm": options.tolerance_Nm,
-            "adduction": options.adduction, "internal_rotation": options.internal_rotation}  # fmt: skip
+    return {
+        "cohort": cohort_name,
+        "mode": options.mode,
+        "tolerance_Nm": options.tolerance_Nm,
+        "adduction": options.adduction,
+        "internal_rotation": options.internal_rotation,
+    }
 
 
 def state_file(out: Path, pct: float) -> Path:
@@ -62,22 +67,33 @@ def _passes(run) -> list:
     return list(contact.passes) if contact is not None else []
 
 
-def write_final_state(path: Path, run, muscles_N: dict[str, float], meta: dict, stance_pct: float,
-                      converged: bool) -> None:  # fmt: skip
+def write_final_state(
+    path: Path, run, muscles_N: dict[str, float], meta: dict, stance_pct: float, converged: bool
+) -> None:
     """Keep ``run``'s last state at ``path``: the displacements of every node (the bodies'
     translations and rotations included), the mesh they belong to, the contact multipliers with
     their slave nodes' reference positions, the muscle forces (N) that loaded it, and whether
     the instant converged there (an instant that stopped keeps its last equilibrium too)."""
-    _write_state(path, run, {"stance_pct": float(stance_pct), "converged": bool(converged),
-                             "meta": {k: meta.get(k) for k in MATCHING},
-                             "muscles_N": {k: float(v) for k, v in muscles_N.items()}})  # fmt: skip
+    _write_state(
+        path,
+        run,
+        {
+            "stance_pct": float(stance_pct),
+            "converged": bool(converged),
+            "meta": {k: meta.get(k) for k in MATCHING},
+            "muscles_N": {k: float(v) for k, v in muscles_N.items()},
+        },
+    )
 
 
 def write_level_state(path: Path, run, meta: dict, value: float) -> None:
     """Keep the state of a passive study's converged level (``value`` on its axis) at ``path``,
     as ``write_final_state`` keeps an instant's: no muscles load it."""
-    _write_state(path, run, {"level": float(value), "converged": True,
-                             "meta": {k: meta.get(k) for k in LEVEL_MATCHING}, "muscles_N": {}})  # fmt: skip
+    _write_state(
+        path,
+        run,
+        {"level": float(value), "converged": True, "meta": {k: meta.get(k) for k in LEVEL_MATCHING}, "muscles_N": {}},
+    )
 
 
 def _write_state(path: Path, run, info: dict) -> None:
@@ -97,9 +113,16 @@ def _state_arrays(run, info: dict) -> tuple[dict[str, np.ndarray], dict]:
     spec = run.knee.spec
     if spec is not None:  # every dimension, so that a start of another knee is told apart by name
         info = {"resolution": spec.resolution.to_dict(), "dimensions": spec.dimensions.to_dict(), **info}
-    info = {"model": run.knee.name, "knee_fingerprint": run.knee.fingerprint(), **info, "parts": parts,
-            "bodies": [b.name for b in rigid.bodies], "t_base": int(rigid.t_base), "r_base": int(rigid.r_base),
-            "passes": [[p.slave.name, p.master.name] for p in _passes(run)]}  # fmt: skip
+    info = {
+        "model": run.knee.name,
+        "knee_fingerprint": run.knee.fingerprint(),
+        **info,
+        "parts": parts,
+        "bodies": [b.name for b in rigid.bodies],
+        "t_base": int(rigid.t_base),
+        "r_base": int(rigid.r_base),
+        "passes": [[p.slave.name, p.master.name] for p in _passes(run)],
+    }
     return arrays, info
 
 
@@ -112,8 +135,16 @@ class StartState:
     info: dict
 
     @classmethod
-    def read(cls, path: str | Path, meta: dict, at: float, at_key: str = "stance_pct",
-             matching: tuple[str, ...] = MATCHING, knee=None, other_dimensions: bool = False) -> StartState:  # fmt: skip
+    def read(
+        cls,
+        path: str | Path,
+        meta: dict,
+        at: float,
+        at_key: str = "stance_pct",
+        matching: tuple[str, ...] = MATCHING,
+        knee=None,
+        other_dimensions: bool = False,
+    ) -> StartState:
         """The state at ``path``; an error names the file and what differs where it was solved
         for another computation than ``meta`` says (its ``matching`` keys: for an instant the
         cohort, mode, tolerance and angle options), or at another instant or level (``at``, kept
@@ -123,8 +154,10 @@ class StartState:
         path = Path(path)
         if not path.exists():
             what = "instant" if at_key == "stance_pct" else "level"
-            raise FileNotFoundError(f"{path}: no final state to start from (a run of this version keeps one per "
-                                    f"finished {what}; solve the {what} there first)")  # fmt: skip
+            raise FileNotFoundError(
+                f"{path}: no final state to start from (a run of this version keeps one per "
+                f"finished {what}; solve the {what} there first)"
+            )
         arrays, info = read_checkpoint(path)
         kept = info.get("meta", {})
         differ = [f"{k} {kept.get(k)!r} (here {meta.get(k)!r})" for k in matching if kept.get(k) != meta.get(k)]
@@ -164,8 +197,10 @@ class StartState:
             raise ValueError(f"{self.path}: a state of a {self.model!r} knee that does not say its dimensions")
         here = knee.fingerprint(known.to_dict())
         if here != self.info["knee_fingerprint"]:
-            return (f"its fingerprint {self.info['knee_fingerprint']}; this knee's dimensions at the "
-                    f"{self.model} resolution give {here}")  # fmt: skip
+            return (
+                f"its fingerprint {self.info['knee_fingerprint']}; this knee's dimensions at the "
+                f"{self.model} resolution give {here}"
+            )
         return ""
 
     @classmethod
@@ -196,8 +231,10 @@ class StartState:
         mesh, rigid = run.knee.mesh, run.layout.rigid
         names = [b.name for b in rigid.bodies]
         if names != info["bodies"] or not np.allclose(rigid.centres, a["body_centres"], atol=1e-6):
-            raise ValueError(f"{self.path}: its bodies ({', '.join(info['bodies'])}) or their reference points "
-                             f"differ from this knee's ({', '.join(names)}): not the same knee")  # fmt: skip
+            raise ValueError(
+                f"{self.path}: its bodies ({', '.join(info['bodies'])}) or their reference points "
+                f"differ from this knee's ({', '.join(names)}): not the same knee"
+            )
         src_u = a["u"]
         u = np.zeros_like(run.solver.u)
         nb = len(names)
@@ -217,8 +254,10 @@ class StartState:
             if name == "all" or same_mesh:
                 continue
             if name not in src_parts:
-                raise ValueError(f"{self.path}: the part {name!r} is not in the mesh it was solved on "
-                                 f"(its parts: {', '.join(info['parts'])})")  # fmt: skip
+                raise ValueError(
+                    f"{self.path}: the part {name!r} is not in the mesh it was solved on "
+                    f"(its parts: {', '.join(info['parts'])})"
+                )
             nodes = np.unique(mesh.hexes[elements])
             nodes = nodes[~done[nodes]]
             if not nodes.size:  # all on parts done before (a shared boundary)
@@ -245,8 +284,13 @@ class StartState:
                 continue
             lam = nearest_average(a[f"slave_points_{k}"], a[f"multiplier_{k}"], mesh.points[p.slave.nodes])
             multipliers.append(np.maximum(lam, 0.0))
-        record = {"from": str(self.path), "model": self.model, "source_converged": self.info.get("converged"),
-                  "largest_outside_natural": outside, "nodes_not_located": not_located}  # fmt: skip
+        record = {
+            "from": str(self.path),
+            "model": self.model,
+            "source_converged": self.info.get("converged"),
+            "largest_outside_natural": outside,
+            "nodes_not_located": not_located,
+        }
         return {"u": u, "loads": loads.copy(), "multipliers": multipliers}, record
 
     def change_on(self, run, since: StartState, loads) -> tuple[dict, dict]:
@@ -265,8 +309,9 @@ class StartState:
         record["change_since"] = str(since.path)
         return {"u": u, "loads": loads.copy(), "multipliers": multipliers}, record
 
-    def impose_on(self, run, target, step: str, release_increments: int,
-                   since: StartState | None = None) -> tuple | None:  # fmt: skip
+    def impose_on(
+        self, run, target, step: str, release_increments: int, since: StartState | None = None
+    ) -> tuple | None:
         """Put this state onto ``run`` (a ``KneeRun``) under ``target`` (``state_on``; with
         ``since``, ``run``'s state plus the change from it, ``change_on``) and log the transfer
         as the solve ``step`` (no Newton iterations; its record, with the tissues' imbalance on

@@ -55,8 +55,14 @@ def muscle_table() -> dict[str, Muscle]:
     """The 34 muscles (33 of gait2392 plus tibialis anterior), keyed by METHOD's names."""
     out = {}
     for r in _rows("muscles.csv"):
-        out[r["name"]] = Muscle(r["name"], r["gait2392"], float(r["fmax_N"]), float(r["pcsa_mm2"]), r["group"],
-                                frozenset(r["crosses"].split()))  # fmt: skip
+        out[r["name"]] = Muscle(
+            r["name"],
+            r["gait2392"],
+            float(r["fmax_N"]),
+            float(r["pcsa_mm2"]),
+            r["group"],
+            frozenset(r["crosses"].split()),
+        )
     return out
 
 

@@ -184,8 +184,15 @@ def solve_slsqp(problem: MomentProblem, ftol: float = 1e-13, max_iterations: int
     w = 1.0 / np.maximum(1.0, np.abs(problem.demand_Nm))
     aw, bw = a * w[:, None], problem.demand_Nm * w
     cons = {"type": "eq", "fun": lambda x: aw @ x - bw, "jac": lambda x: aw}
-    res = minimize(objective, x0, jac=gradient, method="SLSQP", bounds=list(zip(lo, hi, strict=True)),
-                   constraints=[cons], options={"ftol": ftol, "maxiter": max_iterations})  # fmt: skip
+    res = minimize(
+        objective,
+        x0,
+        jac=gradient,
+        method="SLSQP",
+        bounds=list(zip(lo, hi, strict=True)),
+        constraints=[cons],
+        options={"ftol": ftol, "maxiter": max_iterations},
+    )
     x = _polish(a, problem.demand_Nm, lo, hi, np.clip(res.x, lo, hi))
     if not res.success:
         kkt = kkt_residuals(problem, x * problem.pcsa_mm2, tol=1e-7)
@@ -193,8 +200,9 @@ def solve_slsqp(problem: MomentProblem, ftol: float = 1e-13, max_iterations: int
             raise RuntimeError(f"SLSQP did not converge: {res.message}")
     forces = x * problem.pcsa_mm2
     resid = float(np.max(np.abs(problem.lever_arms_m @ forces - problem.demand_Nm)))
-    return MuscleSolution(problem.muscles, forces, "slsqp", int(res.nit), time.perf_counter() - t0,
-                          float(np.sum(x**3)), resid)  # fmt: skip
+    return MuscleSolution(
+        problem.muscles, forces, "slsqp", int(res.nit), time.perf_counter() - t0, float(np.sum(x**3)), resid
+    )
 
 
 def solve_muscles(problem: MomentProblem, optimizer: str = "slsqp", max_iterations: int = 500) -> MuscleSolution:
@@ -281,8 +289,15 @@ def solve_cvxpy(problem: MomentProblem) -> MuscleSolution:
     forces = xv * problem.pcsa_mm2
     resid = float(np.max(np.abs(problem.lever_arms_m @ forces - problem.demand_Nm)))
     iters = int(prob.solver_stats.num_iters or 0)
-    return MuscleSolution(problem.muscles, forces, f"cvxpy-clarabel ({prob.status})", iters, time.perf_counter() - t0,
-                          float(np.sum(xv**3)), resid)  # fmt: skip
+    return MuscleSolution(
+        problem.muscles,
+        forces,
+        f"cvxpy-clarabel ({prob.status})",
+        iters,
+        time.perf_counter() - t0,
+        float(np.sum(xv**3)),
+        resid,
+    )
 
 
 def kkt_residuals(problem: MomentProblem, forces_N: np.ndarray, tol: float = 1e-9) -> dict[str, float]:

@@ -62,8 +62,11 @@ def curves(levels: list[dict], x_key: str, x_label: str, path: str | Path, title
         axes[1, 0].plot(x, [lv["contact"][key]["area_mm2"] for lv in levels], "o-", label=label)
         axes[1, 1].plot(x, [lv["contact"][key]["peak_MPa"] for lv in levels], "o-", label=label)
     axes[0, 1].plot(x, [100 * lv["contact"]["menisci_share"] for lv in levels], "o-", color="C3")
-    for ax, ylabel in zip(axes.ravel(), ("contact force (N)", "menisci share of tibial load (%)",
-                                         "contact area (mm²)", "peak pressure (MPa)"), strict=True):  # fmt: skip
+    for ax, ylabel in zip(
+        axes.ravel(),
+        ("contact force (N)", "menisci share of tibial load (%)", "contact area (mm²)", "peak pressure (MPa)"),
+        strict=True,
+    ):
         ax.set_xlabel(x_label)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)

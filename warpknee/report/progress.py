@@ -39,8 +39,9 @@ def verbose_progress(run: KneeRun, progress, lead: str = "") -> None:
     run.solver.on_increment = increment
 
 
-def increment_line(name: str, t: float, iterations: int, seconds: float, failure: str | None = None,
-                   lead: str = "") -> str:  # fmt: skip
+def increment_line(
+    name: str, t: float, iterations: int, seconds: float, failure: str | None = None, lead: str = ""
+) -> str:
     """One increment of a step as a progress line: its load factor, its Newton iterations and
     seconds, and why it failed if it did."""
     how = f"failed after {iterations} Newton iterations ({failure})" if failure else f"Newton {iterations}"

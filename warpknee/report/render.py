@@ -51,11 +51,26 @@ def plateau_pressure_render(run, path: str | Path, title: str, window: tuple[int
         surf.point_data["pressure (MPa)"] = values
         plates.append(surf)
         vmax = max(vmax, float(pressure.max(initial=0.0)))
-    bar = {"title": "pressure (MPa)", "color": "black", "vertical": True, "position_x": 0.86, "position_y": 0.15,
-           "height": 0.7}  # fmt: skip
+    bar = {
+        "title": "pressure (MPa)",
+        "color": "black",
+        "vertical": True,
+        "position_x": 0.86,
+        "position_y": 0.15,
+        "height": 0.7,
+    }
     for k, surf in enumerate(plates):
-        plotter.add_mesh(surf, scalars="pressure (MPa)", cmap="inferno", clim=(0.0, vmax), show_edges=True,
-                         edge_color="grey", line_width=0.3, show_scalar_bar=k == 0, scalar_bar_args=bar)  # fmt: skip
+        plotter.add_mesh(
+            surf,
+            scalars="pressure (MPa)",
+            cmap="inferno",
+            clim=(0.0, vmax),
+            show_edges=True,
+            edge_color="grey",
+            line_width=0.3,
+            show_scalar_bar=k == 0,
+            scalar_bar_args=bar,
+        )
     for side in ("medial", "lateral"):
         name = f"meniscus {side} superior"
         if name in mesh.surfaces:

@@ -37,8 +37,10 @@ def stance_tables(out: Path, instants: list[dict]) -> dict[str, str]:
     )
     fields = ("force_N", "covered_N", "uncovered_N", "area_mm2", "peak_MPa", "mean_MPa")
     header = ["stance_pct"] + [f"{k}_{f}" for k in CONTACT_KEYS for f in fields] + ["menisci_share"]
-    rows = [[i["stance_pct"]] + [i["contact"][k][f] for k in CONTACT_KEYS for f in fields]
-            + [i["contact"]["menisci_share"]] for i in ok]  # fmt: skip
+    rows = [
+        [i["stance_pct"]] + [i["contact"][k][f] for k in CONTACT_KEYS for f in fields] + [i["contact"]["menisci_share"]]
+        for i in ok
+    ]
     tables["contact"] = write_csv_atomic(out / "contact.csv", header, rows)
     header = [
         "stance_pct",
@@ -57,8 +59,19 @@ def stance_tables(out: Path, instants: list[dict]) -> dict[str, str]:
     for i in instants:
         pm = i.get("passive_moment_Nm") or {}
         t = i.get("tibia_translation_mm") or [None] * 3
-        rows.append([i["stance_pct"], i["converged"], i["iterations"], i["max_unbalanced_Nm"], pm.get("flexion"),
-                     pm.get("adduction"), pm.get("internal"), *t, i["wall_time_s"]])  # fmt: skip
+        rows.append(
+            [
+                i["stance_pct"],
+                i["converged"],
+                i["iterations"],
+                i["max_unbalanced_Nm"],
+                pm.get("flexion"),
+                pm.get("adduction"),
+                pm.get("internal"),
+                *t,
+                i["wall_time_s"],
+            ]
+        )
     tables["instants"] = write_csv_atomic(out / "instants.csv", header, rows)
     return tables
 

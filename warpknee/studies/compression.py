@@ -31,11 +31,22 @@ class CompressionPlan:
     maps_at: tuple[float, ...] = (1000.0,)  # loads (N) whose plateau pressure maps are drawn
 
 
-def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, levels: int = 8,
-                    options: KneeRunOptions | None = None, progress=print, maps_at=(1000.0,),
-                    increment_N: float = 100.0, resume: bool = False, verbose: bool = False,
-                    start_from: str | Path | None = None, start_from_levels: str = "all",
-                    other_dimensions: bool = False, config_source: str | None = None) -> dict:  # fmt: skip
+def run_compression(
+    knee: Knee,
+    out: str | Path,
+    max_force_N: float = 2000.0,
+    levels: int = 8,
+    options: KneeRunOptions | None = None,
+    progress=print,
+    maps_at=(1000.0,),
+    increment_N: float = 100.0,
+    resume: bool = False,
+    verbose: bool = False,
+    start_from: str | Path | None = None,
+    start_from_levels: str = "all",
+    other_dimensions: bool = False,
+    config_source: str | None = None,
+) -> dict:
     """Solve the prestrain step, then each load level; write summary.json after every level
     (nothing computed is lost if a later one fails), then the CSV table and the figures. A level
     that does not converge ends the study with ``meta.message`` set (with the trend of the
@@ -54,32 +65,66 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
     live_progress(run, progress)
     if verbose:
         verbose_progress(run, progress)
-    summary = {"meta": {"study": "compression", "model": knee.name, "device": options.device,
-                        "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,
-                        "max_force_N": max_force_N, "quadriceps_tone_N": options.quadriceps_tone_N,
-                        "preload_N": options.preload_N, "stabilization": list(options.stabilization),
-                        "completed": False, "message": ""},
-               "levels": []}  # fmt: skip
+    summary = {
+        "meta": {
+            "study": "compression",
+            "model": knee.name,
+            "device": options.device,
+            "elements": knee.mesh.n_elements,
+            "nodes": knee.mesh.n_nodes,
+            "max_force_N": max_force_N,
+            "quadriceps_tone_N": options.quadriceps_tone_N,
+            "preload_N": options.preload_N,
+            "stabilization": list(options.stabilization),
+            "completed": False,
+            "message": "",
+        },
+        "levels": [],
+    }
     summary["meta"]["knee_fingerprint"] = knee.fingerprint()
-    summary["meta"]["configuration"] = {"source": config_source, "compression": options_as_toml_values(CompressionPlan(max_force_N, levels, increment_N, tuple(maps_at))),
-                                        **knee_run_record(options, knee)}  # fmt: skip
+    summary["meta"]["configuration"] = {
+        "source": config_source,
+        "compression": options_as_toml_values(CompressionPlan(max_force_N, levels, increment_N, tuple(maps_at))),
+        **knee_run_record(options, knee),
+    }
     if knee.changed_dimensions():
         summary["meta"]["dimensions"] = knee.changed_dimensions()
     progress(f"compression: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
     loads = [options.preload_N] + list(np.linspace(0.0, max_force_N, levels + 1)[1:])
     # increments of at most increment_N: a joint closing under a large jump overshoots
-    plan = [Level(force, "prestrain" if k == 0 else f"{force:.0f} N", run.loads(axial_N=force),
-                  4 if k == 0 else max(1, int(np.ceil((force - loads[k - 1]) / increment_N))), f"{force:.0f}N",
-                  f"Tibial plateau pressure, {force:.0f} N axial ({knee.name})", force)
-            for k, force in enumerate(loads)]  # fmt: skip
+    plan = [
+        Level(
+            force,
+            "prestrain" if k == 0 else f"{force:.0f} N",
+            run.loads(axial_N=force),
+            4 if k == 0 else max(1, int(np.ceil((force - loads[k - 1]) / increment_N))),
+            f"{force:.0f}N",
+            f"Tibial plateau pressure, {force:.0f} N axial ({knee.name})",
+            force,
+        )
+        for k, force in enumerate(loads)
+    ]
 
     def describe(level: dict) -> str:
         menisci = f"menisci {100 * level['contact']['menisci_share']:4.1f} %"
         return progress_line(f"{level['axial_force_N']:7.0f} N", level, menisci)
 
-    figures = sweep(run, plan, summary, "axial_force_N", "N", out, progress, t0, describe, maps_at, resume=resume,
-                    start_from=None if start_from is None else Path(start_from), start_from_levels=start_from_levels,
-                    other_dimensions=other_dimensions)  # fmt: skip
+    figures = sweep(
+        run,
+        plan,
+        summary,
+        "axial_force_N",
+        "N",
+        out,
+        progress,
+        t0,
+        describe,
+        maps_at,
+        resume=resume,
+        start_from=None if start_from is None else Path(start_from),
+        start_from_levels=start_from_levels,
+        other_dimensions=other_dimensions,
+    )
     if not summary["levels"]:
         write_json_atomic(out / "summary.json", summary)
         return summary
@@ -87,8 +132,9 @@ def run_compression(knee: Knee, out: str | Path, max_force_N: float = 2000.0, le
     title = f"Tibial plateau pressure, {summary['levels'][-1]['axial_force_N']:.0f} N axial"
     figures["pressure_map_final"] = str(plateau_pressure_map(run, fig / "plateau_pressure_final.png", title))
     title = f"Compression at full extension ({knee.name})"
-    figures["curves"] = str(curves(summary["levels"], "axial_force_N", "axial force (N)", fig / "compression.png",
-                                   title))  # fmt: skip
+    figures["curves"] = str(
+        curves(summary["levels"], "axial_force_N", "axial force (N)", fig / "compression.png", title)
+    )
     summary["figures"] = figures
     summary["meta"]["wall_time_s"] = elapsed_s(summary, t0)
     write_json_atomic(out / "summary.json", summary)

@@ -32,11 +32,22 @@ class FlexionPlan:
     maps_at: tuple[float, ...] = (0.0, 45.0, 90.0)  # angles (deg) whose plateau pressure maps are drawn
 
 
-def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_deg: float = 15.0,
-                options: KneeRunOptions | None = None, progress=print, rotation_step_deg: float = 1.0,
-                maps_at: tuple[float, ...] = (0.0, 45.0, 90.0), resume: bool = False,
-                verbose: bool = False, start_from: str | Path | None = None, start_from_levels: str = "all",
-                other_dimensions: bool = False, config_source: str | None = None) -> dict:  # fmt: skip
+def run_flexion(
+    knee: Knee,
+    out: str | Path,
+    max_angle_deg: float = 90.0,
+    step_deg: float = 15.0,
+    options: KneeRunOptions | None = None,
+    progress=print,
+    rotation_step_deg: float = 1.0,
+    maps_at: tuple[float, ...] = (0.0, 45.0, 90.0),
+    resume: bool = False,
+    verbose: bool = False,
+    start_from: str | Path | None = None,
+    start_from_levels: str = "all",
+    other_dimensions: bool = False,
+    config_source: str | None = None,
+) -> dict:
     """Prestrain at full extension, then flex in levels of ``step_deg`` (degrees) up to
     ``max_angle_deg``, each reached in increments of at most ``rotation_step_deg`` (larger ones
     let the femur slide over the menisci and cut back). summary.json is written after every
@@ -59,15 +70,29 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
     if verbose:
         verbose_progress(run, progress)
     axial = options.preload_N
-    summary = {"meta": {"study": "flexion", "model": knee.name, "device": options.device,
-                        "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,
-                        "max_angle_deg": max_angle_deg, "step_deg": step_deg, "axial_N": axial,
-                        "quadriceps_tone_N": options.quadriceps_tone_N, "stabilization": list(options.stabilization),
-                        "completed": False, "message": ""},
-               "levels": []}  # fmt: skip
+    summary = {
+        "meta": {
+            "study": "flexion",
+            "model": knee.name,
+            "device": options.device,
+            "elements": knee.mesh.n_elements,
+            "nodes": knee.mesh.n_nodes,
+            "max_angle_deg": max_angle_deg,
+            "step_deg": step_deg,
+            "axial_N": axial,
+            "quadriceps_tone_N": options.quadriceps_tone_N,
+            "stabilization": list(options.stabilization),
+            "completed": False,
+            "message": "",
+        },
+        "levels": [],
+    }
     summary["meta"]["knee_fingerprint"] = knee.fingerprint()
-    summary["meta"]["configuration"] = {"source": config_source, "flexion": options_as_toml_values(FlexionPlan(max_angle_deg, step_deg, rotation_step_deg, tuple(maps_at))),
-                                        **knee_run_record(options, knee)}  # fmt: skip
+    summary["meta"]["configuration"] = {
+        "source": config_source,
+        "flexion": options_as_toml_values(FlexionPlan(max_angle_deg, step_deg, rotation_step_deg, tuple(maps_at))),
+        **knee_run_record(options, knee),
+    }
     if knee.changed_dimensions():
         summary["meta"]["dimensions"] = knee.changed_dimensions()
     progress(f"flexion: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
@@ -76,10 +101,18 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
     if angles[-1] < max_angle_deg - 1e-9:
         angles.append(float(max_angle_deg))
     rot = run.layout.rotation_node("tibia")
-    plan = [Level(angle, "prestrain" if k == 0 else f"{angle:.0f} deg", run.loads(axial_N=axial, flexion_deg=angle),
-                  4 if k == 0 else max(1, math.ceil((angle - angles[k - 1]) / rotation_step_deg)), f"{angle:.0f}deg",
-                  f"Tibial plateau pressure, {angle:.0f} deg flexion ({knee.name})", axial)
-            for k, angle in enumerate(angles)]  # fmt: skip
+    plan = [
+        Level(
+            angle,
+            "prestrain" if k == 0 else f"{angle:.0f} deg",
+            run.loads(axial_N=axial, flexion_deg=angle),
+            4 if k == 0 else max(1, math.ceil((angle - angles[k - 1]) / rotation_step_deg)),
+            f"{angle:.0f}deg",
+            f"Tibial plateau pressure, {angle:.0f} deg flexion ({knee.name})",
+            axial,
+        )
+        for k, angle in enumerate(angles)
+    ]
 
     def flexion_moment(level: dict) -> None:
         # the moment the prescribed flexion needs: the knee's passive resistance (N m)
@@ -92,16 +125,32 @@ def run_flexion(knee: Knee, out: str | Path, max_angle_deg: float = 90.0, step_d
         return progress_line(f"{level['flexion_deg']:5.1f} deg", level, pf)
 
     start = None if start_from is None else Path(start_from)
-    figures = sweep(run, plan, summary, "flexion_deg", "deg", out, progress, t0, describe, maps_at, flexion_moment,
-                    resume=resume, start_from=start, start_from_levels=start_from_levels, other_dimensions=other_dimensions)  # fmt: skip
+    figures = sweep(
+        run,
+        plan,
+        summary,
+        "flexion_deg",
+        "deg",
+        out,
+        progress,
+        t0,
+        describe,
+        maps_at,
+        flexion_moment,
+        resume=resume,
+        start_from=start,
+        start_from_levels=start_from_levels,
+        other_dimensions=other_dimensions,
+    )
     if not summary["meta"]["completed"] and knee.spec is not None:
         note = trochlea_note(summary["levels"], knee.spec.dimensions.trochlea_from_deg)
         if note:
             summary["meta"]["message"] += "; " + note
     if summary["levels"]:
         title = f"Passive flexion ({knee.name})"
-        figures["curves"] = str(curves(summary["levels"], "flexion_deg", "flexion (deg)",
-                                       out / "figures" / "flexion.png", title))  # fmt: skip
+        figures["curves"] = str(
+            curves(summary["levels"], "flexion_deg", "flexion (deg)", out / "figures" / "flexion.png", title)
+        )
         write_levels_csv(out / "levels.csv", summary["levels"], "flexion_deg")
     summary["figures"] = figures
     summary["meta"]["wall_time_s"] = elapsed_s(summary, t0)
@@ -120,6 +169,8 @@ def trochlea_note(levels: list[dict], trochlea_from_deg: float) -> str:
     angle = last["patella"]["trochlear_angle_deg"]
     if angle > trochlea_from_deg + 15.0:
         return ""
-    return (f"at {last['flexion_deg']:g} deg the patella's centre was at {angle:.1f} deg along its trochlea, "
-            f"whose distal end is at {trochlea_from_deg:g} deg: it is running off the trochlea "
-            "(docs/knee.md, passive flexion study)")  # fmt: skip
+    return (
+        f"at {last['flexion_deg']:g} deg the patella's centre was at {angle:.1f} deg along its trochlea, "
+        f"whose distal end is at {trochlea_from_deg:g} deg: it is running off the trochlea "
+        "(docs/knee.md, passive flexion study)"
+    )

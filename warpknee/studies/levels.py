@@ -75,11 +75,23 @@ def elapsed_s(summary: dict, t0: float) -> float:
     return time.perf_counter() - t0 + summary["meta"].get("earlier_runs_s", 0.0)
 
 
-def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: str, out: Path,
-          progress, t0: float, describe: Callable[[dict], str], maps_at: tuple[float, ...] = (),
-          extra: Callable[[dict], None] | None = None, resume: bool = False,
-          start_from: Path | None = None, start_from_levels: str = "all",
-          other_dimensions: bool = False) -> dict[str, str]:  # fmt: skip
+def sweep(
+    run: KneeRun,
+    levels: list[Level],
+    summary: dict,
+    x_key: str,
+    unit: str,
+    out: Path,
+    progress,
+    t0: float,
+    describe: Callable[[dict], str],
+    maps_at: tuple[float, ...] = (),
+    extra: Callable[[dict], None] | None = None,
+    resume: bool = False,
+    start_from: Path | None = None,
+    start_from_levels: str = "all",
+    other_dimensions: bool = False,
+) -> dict[str, str]:
     """Solve the levels in order into ``summary["levels"]`` (``x_key``: the value's key, in
     ``unit``). ``describe`` gives the progress line of a level's record, ``extra`` adds
     study-specific fields to it. Sets ``meta.completed``, or ``meta.message`` with the trend of
@@ -94,7 +106,10 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
     if start_from_levels not in START_FROM_LEVELS:
         raise ValueError(f"start_from_levels {start_from_levels!r}: expected one of {', '.join(START_FROM_LEVELS)}")
     if start_from_levels != "all" and start_from is None:
-        raise ValueError(f"start_from_levels {start_from_levels!r} says which levels start from start_from's states, and none is given")
+        raise ValueError(
+            f"start_from_levels {start_from_levels!r} says which levels start from start_from's states, "
+            "and none is given"
+        )
     figures: dict[str, str] = {}
     checkpoint = out / CHECKPOINT
     study = summary["meta"]["study"]
@@ -105,8 +120,9 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
             summary["meta"]["start_from_levels"] = start_from_levels
         for lv in levels if start_from_levels == "all" else levels[:1]:
             path = level_state_file(start_from, study, lv.value)
-            starts[lv.value] = StartState.read(path, summary["meta"], lv.value, "level", LEVEL_MATCHING, run.knee,
-                                              other_dimensions)  # fmt: skip
+            starts[lv.value] = StartState.read(
+                path, summary["meta"], lv.value, "level", LEVEL_MATCHING, run.knee, other_dimensions
+            )
         differ = starts[levels[0].value].dimension_differences(run.knee) if other_dimensions else ""
         if differ:
             summary["meta"]["start_from_other_dimensions"] = differ
@@ -117,8 +133,7 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
             arrays, info = read_checkpoint(checkpoint)
             if info["identity"] != identity:
                 differ = "; ".join(identity_differences(info["identity"], identity))
-                raise ValueError(f"{checkpoint}: a checkpoint of another study ({differ}); "
-                                 "remove it to start afresh")  # fmt: skip
+                raise ValueError(f"{checkpoint}: a checkpoint of another study ({differ}); remove it to start afresh")
             if info.get("options") != repr(run.options):
                 summary["meta"]["resumed_with_other_options"] = True
                 progress(f"  note: {checkpoint} was written with other solver options; going on with these")
@@ -143,8 +158,11 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
                 solves, passes, tight, carried = _reach_from(run, starts[lv.value], lv, since, change_first)
             else:
                 solves, passes, tight = run.reach_tightened(lv.name, lv.target, increments=lv.increments)
-            level = {x_key: float(lv.value), **level_record(run, lv.axial_N, solves + passes, passes),
-                     "tightened": tight}  # fmt: skip
+            level = {
+                x_key: float(lv.value),
+                **level_record(run, lv.axial_N, solves + passes, passes),
+                "tightened": tight,
+            }
             if carried is not None:
                 level["start_from"] = str(starts[lv.value].path)
                 if carried == "change":  # this mesh's level before plus the start's change since its own
@@ -159,8 +177,14 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
                 figures.update(pressure_maps(run, out / "figures", lv.map_tag, lv.map_title))
             summary["meta"]["wall_time_s"] = elapsed_s(summary, t0)
             write_json_atomic(out / "summary.json", summary)
-            info = {"identity": identity, "options": repr(run.options), "levels": summary["levels"], "log": run.log,
-                    "figures": figures, "elapsed_s": summary["meta"]["wall_time_s"]}  # fmt: skip
+            info = {
+                "identity": identity,
+                "options": repr(run.options),
+                "levels": summary["levels"],
+                "log": run.log,
+                "figures": figures,
+                "elapsed_s": summary["meta"]["wall_time_s"],
+            }
             write_checkpoint(checkpoint, run.snapshot(), info)
             # reported once it is saved
             if run.solver.on_iteration is not None:
@@ -186,8 +210,9 @@ def sweep(run: KneeRun, levels: list[Level], summary: dict, x_key: str, unit: st
 START_WAYS: tuple[str, ...] = ("carried", "change")
 
 
-def _reach_from(run: KneeRun, start_state: StartState, lv: Level, since: StartState | None = None,
-                change_first: bool = False) -> tuple[int, int, bool, str | None]:  # fmt: skip
+def _reach_from(
+    run: KneeRun, start_state: StartState, lv: Level, since: StartState | None = None, change_first: bool = False
+) -> tuple[int, int, bool, str | None]:
     """Solve level ``lv`` from ``start_state``'s state on ``run``'s knee, each of ``START_WAYS`` in
     turn: carried over (``StartState.state_on``), or, with ``since`` (the start's level before)
     and this mesh at its own solution of that level, that solution plus the start's change
@@ -228,8 +253,15 @@ def _identity(run: KneeRun, levels: list[Level], summary: dict) -> dict:
     """What a study's checkpoint must match to be continued: the study, the knee (by its
     fingerprint; ``dimensions`` only records what differs from the defaults of the day) and the
     levels (solver options may differ)."""
-    skip = ("completed", "message", "wall_time_s", "earlier_runs_s", "resumed_with_other_options", "dimensions",
-            "configuration")
+    skip = (
+        "completed",
+        "message",
+        "wall_time_s",
+        "earlier_runs_s",
+        "resumed_with_other_options",
+        "dimensions",
+        "configuration",
+    )
     meta = {k: v for k, v in summary["meta"].items() if k not in skip}
     return {"meta": meta, "levels": [float(lv.value) for lv in levels], "dofs": int(run.solver.u.size)}
 
@@ -245,6 +277,8 @@ def progress_line(head: str, level: dict, detail: str) -> str:
     traverse = f" ({how}: {n} stabilised solves)" if n else ""
     if "start_failed" in level:
         traverse += " (its carried-over start found no equilibrium nearby: solved from the level before)"
-    return (f"  {head}: medial {c['tf_medial']['force_N']:7.1f} N, lateral {c['tf_lateral']['force_N']:7.1f} N, "
-            f"{detail}, tibia internal {level['tibia']['rotation_deg']['internal']:5.1f} deg, "
-            f"Newton {level['newton_iterations']}{traverse}, {level['seconds']:.1f} s")  # fmt: skip
+    return (
+        f"  {head}: medial {c['tf_medial']['force_N']:7.1f} N, lateral {c['tf_lateral']['force_N']:7.1f} N, "
+        f"{detail}, tibia internal {level['tibia']['rotation_deg']['internal']:5.1f} deg, "
+        f"Newton {level['newton_iterations']}{traverse}, {level['seconds']:.1f} s"
+    )

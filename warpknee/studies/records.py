@@ -1,4 +1,5 @@
-"""The record of one level of a passive study: what is read off the solved knee, the tibia's statics and the trend of its rotational stiffness."""
+"""The record of one level of a passive study: what is read off the solved knee, the tibia's
+statics and the trend of its rotational stiffness."""
 
 from __future__ import annotations
 
@@ -49,10 +50,14 @@ def stability_note(levels: list[dict], x_key: str, unit: str) -> str:
         return ""
     (x0, k0), (x1, k1) = max(k, key=lambda item: item[1]), k[-1]
     if x0 == x1:  # stiffest at the last level reached: the tibia was not the body that gave way
-        return (f"the tibia's smallest free-rotation stiffness was highest at the last level reached "
-                f"({k1:.3g} N m/deg at {x1:g} {unit})")  # fmt: skip
-    note = (f"the tibia's smallest free-rotation stiffness went from {k0:.3g} N m/deg at {x0:g} {unit} "
-            f"to {k1:.3g} at {x1:g} {unit}")  # fmt: skip
+        return (
+            f"the tibia's smallest free-rotation stiffness was highest at the last level reached "
+            f"({k1:.3g} N m/deg at {x1:g} {unit})"
+        )
+    note = (
+        f"the tibia's smallest free-rotation stiffness went from {k0:.3g} N m/deg at {x0:g} {unit} "
+        f"to {k1:.3g} at {x1:g} {unit}"
+    )
     if k1 < 0.25 * k0:
         note += " (a limit point of the joint's rotational stability is near)"
     return note
@@ -84,5 +89,11 @@ def tibia_statics(run: KneeRun, axial_N: float) -> dict:
     nodes = np.unique(np.concatenate([mesh.hexes[mesh.element_sets[n]].ravel() for n in parts]))
     body = np.concatenate([nodes, [lay.translation_node("tibia")]])
     r = np.where(run.solver.free, run.solver.last.residual, 0.0)[body, 1]
-    return {"contact_N": float(contact[1]), "ligaments_N": float(ligaments[1]), "applied_N": float(axial_N),
-            "spines_N": float(spines[1]), "other_N": float(stab[1]), "residual_N": float(r.sum())}  # fmt: skip
+    return {
+        "contact_N": float(contact[1]),
+        "ligaments_N": float(ligaments[1]),
+        "applied_N": float(axial_N),
+        "spines_N": float(spines[1]),
+        "other_N": float(stab[1]),
+        "residual_N": float(r.sum()),
+    }

@@ -14,8 +14,9 @@ from warpknee.studies.stance import run_stance
 STUDIES = ("stance", "compression", "flexion")
 
 
-def run_study(name: str, model: str = "simplified", out: str | Path | None = None, config: str | Path | None = None,
-              **options) -> dict:  # fmt: skip
+def run_study(
+    name: str, model: str = "simplified", out: str | Path | None = None, config: str | Path | None = None, **options
+) -> dict:
     """Run a study on the built-in knee ``model`` and return its summary (also in
     ``out/summary.json``). ``config``: a configuration file (docs/configuration.md) whose sections
     set the run's options. Keywords, over the file's values:
@@ -44,5 +45,11 @@ def run_study(name: str, model: str = "simplified", out: str | Path | None = Non
     plan = {k: options.pop(k) for k in list(options) if k in plan_fields}
     configuration = configuration.with_values(name, **plan)
     runner = run_compression if name == "compression" else run_flexion
-    return runner(knee, out or f"runs/{name}-{model}", **asdict(configuration[name]), options=configuration["knee_run"],
-                  config_source=source, **options)  # fmt: skip
+    return runner(
+        knee,
+        out or f"runs/{name}-{model}",
+        **asdict(configuration[name]),
+        options=configuration["knee_run"],
+        config_source=source,
+        **options,
+    )

@@ -55,27 +55,50 @@ def checkpoint_file(out: Path, pct: float, released: tuple[str, ...] = (), resta
 
 
 def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
-    return {"version": warpknee.__version__, "model": knee.name, "cohort": cohort.name, "mode": options.mode,
-            "device": options.run.device, "elements": knee.mesh.n_elements, "nodes": knee.mesh.n_nodes,
-            "body_weight_N": cohort.body_weight_N, "tolerance_Nm": options.tolerance_Nm,
-            "adduction": options.adduction, "internal_rotation": options.internal_rotation,
-            "out_of_reach": options.out_of_reach, "knee_fingerprint": knee.fingerprint(),
-            **({"dimensions": knee.changed_dimensions()} if knee.changed_dimensions() else {})}  # fmt: skip
+    return {
+        "version": warpknee.__version__,
+        "model": knee.name,
+        "cohort": cohort.name,
+        "mode": options.mode,
+        "device": options.run.device,
+        "elements": knee.mesh.n_elements,
+        "nodes": knee.mesh.n_nodes,
+        "body_weight_N": cohort.body_weight_N,
+        "tolerance_Nm": options.tolerance_Nm,
+        "adduction": options.adduction,
+        "internal_rotation": options.internal_rotation,
+        "out_of_reach": options.out_of_reach,
+        "knee_fingerprint": knee.fingerprint(),
+        **({"dimensions": knee.changed_dimensions()} if knee.changed_dimensions() else {}),
+    }
 
 
 def configuration_record(options: DriverOptions, knee: Knee) -> dict:
     """The configuration a stance run solves with, by section (``warpknee config show stance``)."""
-    record = {"instant": options_as_toml_values(options), "knee_run": options_as_toml_values(options.run),
-              "optimization": options_as_toml_values(options.optimization)}  # fmt: skip
+    record = {
+        "instant": options_as_toml_values(options),
+        "knee_run": options_as_toml_values(options.run),
+        "optimization": options_as_toml_values(options.optimization),
+    }
     if knee.spec is not None:
         record["dimensions"] = options_as_toml_values(knee.spec.dimensions)
     return record
 
 
-def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: str | Path = "runs/stance",
-               options: DriverOptions | None = None, resume: bool = False, progress: Callable[[str], None] = print,
-               figures: bool = True, verbose: bool = False, jobs: int | str = 1,
-               start_from: str | Path | None = None, config_source: str | None = None) -> dict:  # fmt: skip
+def run_stance(
+    knee: Knee,
+    cohort: str | Cohort = "normal",
+    instants=None,
+    out: str | Path = "runs/stance",
+    options: DriverOptions | None = None,
+    resume: bool = False,
+    progress: Callable[[str], None] = print,
+    figures: bool = True,
+    verbose: bool = False,
+    jobs: int | str = 1,
+    start_from: str | Path | None = None,
+    config_source: str | None = None,
+) -> dict:
     """Solve the instants (stance %); returns the summary (also in ``out/summary.json``).
     ``verbose``: a progress line for every FE solve too (its Newton iterations and seconds).
     ``jobs``: instants solved at once, each in its own process, after one shared prestrain
@@ -111,8 +134,9 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
                 kept = saved.get("meta", {})
                 # the same knee by its fingerprint: "dimensions" records only what differs from
                 # the defaults of the version that wrote it
-                same = all(kept.get(k) == meta[k] for k in ("model", "knee_fingerprint", "cohort", "mode",
-                                                            "tolerance_Nm"))  # fmt: skip
+                same = all(
+                    kept.get(k) == meta[k] for k in ("model", "knee_fingerprint", "cohort", "mode", "tolerance_Nm")
+                )
                 same = same and all(kept.get(k, "prescribed") == meta[k] for k in ("adduction", "internal_rotation"))
                 # a converged instant is the same whatever an unconverged one would have done
                 reach = kept.get("out_of_reach", "stop") == meta["out_of_reach"]
@@ -128,8 +152,10 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
         summary["meta"]["wall_time_s"] = sum(i["wall_time_s"] for i in summary["instants"])
         write_json_atomic(out / "summary.json", summary)
 
-    progress(f"stance: {cohort.name} cohort, {options.mode} mode, {knee.name} knee "
-             f"({knee.mesh.n_elements:,} elements), instants {', '.join(f'{p:g}' for p in wanted)} %")  # fmt: skip
+    progress(
+        f"stance: {cohort.name} cohort, {options.mode} mode, {knee.name} knee "
+        f"({knee.mesh.n_elements:,} elements), instants {', '.join(f'{p:g}' for p in wanted)} %"
+    )
     job = _InstantJob(knee, cohort, options, out, meta, resume, verbose, figures, start_from)
 
     def finished(p: float, record: dict) -> None:
@@ -137,19 +163,25 @@ def run_stance(knee: Knee, cohort: str | Cohort = "normal", instants=None, out: 
         write_summary()
         c = record["contact"]
         state = "converged" if record["converged"] else "NOT converged"
-        extra = (f"medial {c['tf_medial']['force_N']:.0f} N, lateral {c['tf_lateral']['force_N']:.0f} N"
-                 if c else record["message"])  # fmt: skip
-        progress(f"  {p:5.1f} %: {state} in {record['iterations']} iterations, {extra}, "
-                 f"{record['wall_time_s']:.0f} s")  # fmt: skip
+        extra = (
+            f"medial {c['tf_medial']['force_N']:.0f} N, lateral {c['tf_lateral']['force_N']:.0f} N"
+            if c
+            else record["message"]
+        )
+        progress(f"  {p:5.1f} %: {state} in {record['iterations']} iterations, {extra}, {record['wall_time_s']:.0f} s")
         for r in (r for r in record.get("released", []) if not r.get("restarted")):
-            progress(f"         {ROTATION_WORDS[r['rotation']]} released: held at the cohort's {r['held_deg']:.2f} "
-                     f"deg, the knee took {record['knee_angles_deg'][r['rotation']]:.2f} deg")  # fmt: skip
+            progress(
+                f"         {ROTATION_WORDS[r['rotation']]} released: held at the cohort's {r['held_deg']:.2f} "
+                f"deg, the knee took {record['knee_angles_deg'][r['rotation']]:.2f} deg"
+            )
         if not record["converged"]:
             progress(f"         {record['message']}")
             if "InfeasibleDemandError: knee" in record["message"] and meta["out_of_reach"] == "stop":
-                progress("         (the cohort's knee angles may lie off this knee's passive path, where the "
-                         "muscles cannot balance it: see --out-of-reach release, or --adduction and "
-                         "--internal-rotation passive or free, in docs/stance.md)")  # fmt: skip
+                progress(
+                    "         (the cohort's knee angles may lie off this knee's passive path, where the "
+                    "muscles cannot balance it: see --out-of-reach release, or --adduction and "
+                    "--internal-rotation passive or free, in docs/stance.md)"
+                )
 
     todo = [p for p in wanted if p not in done]
     if jobs == "auto":
@@ -188,8 +220,9 @@ class _InstantJob:
     figures: bool
     start_from: Path | None = None
 
-    def solve(self, p: float, prestrained: dict | None, progress: Callable[[str], None],
-              passive_start: dict | None = None) -> tuple[dict, dict | None, dict | None]:  # fmt: skip
+    def solve(
+        self, p: float, prestrained: dict | None, progress: Callable[[str], None], passive_start: dict | None = None
+    ) -> tuple[dict, dict | None, dict | None]:
         """Solve the instant at ``p`` % of stance from ``prestrained`` (None: prestrain first),
         its passive path (where the options take angles from it) from ``passive_start`` (None:
         prestrain it first), write its record, fields and figures; returns the record and the
@@ -197,8 +230,10 @@ class _InstantJob:
         out, start = self.out, time.perf_counter()
 
         def on_iteration(h: IterationRecord) -> None:
-            progress(f"  {p:5.1f} % iteration {h.iteration:2d}: largest unbalanced moment "
-                     f"{h.max_unbalanced_Nm:8.3f} N m  ({time.perf_counter() - start:6.1f} s)")  # fmt: skip
+            progress(
+                f"  {p:5.1f} % iteration {h.iteration:2d}: largest unbalanced moment "
+                f"{h.max_unbalanced_Nm:8.3f} N m  ({time.perf_counter() - start:6.1f} s)"
+            )
             if h.note:
                 progress(f"  {p:5.1f} %   {h.note}")
 
@@ -219,15 +254,24 @@ class _InstantJob:
         def attempt(options, start_state, released, restarted):
             partial = checkpoint_file(out, p, released, restarted)
             # a resumed instant keeps the passive path its checkpoint was solved on
-            driver = InstantDriver(self.knee, self.cohort, p, options, on_run=on_run,
-                                   passive_path=checkpoint_passive_path(partial, options),
-                                   passive_start=None if released or restarted else passive_start)  # fmt: skip
+            driver = InstantDriver(
+                self.knee,
+                self.cohort,
+                p,
+                options,
+                on_run=on_run,
+                passive_path=checkpoint_passive_path(partial, options),
+                passive_start=None if released or restarted else passive_start,
+            )
             if partial.exists():
                 progress(f"  {p:5.1f} %: going on from {partial}")
-            return driver, driver.solve(on_iteration, start=None if start_state else prestrained, checkpoint=partial, start_state=start_state)
+            return driver, driver.solve(
+                on_iteration, start=None if start_state else prestrained, checkpoint=partial, start_state=start_state
+            )
 
-        result, first, driver = solve_releasing(attempt, self.options, start_state,
-                                                lambda line: progress(f"  {p:5.1f} %: {line}"))  # fmt: skip
+        result, first, driver = solve_releasing(
+            attempt, self.options, start_state, lambda line: progress(f"  {p:5.1f} %: {line}")
+        )
         record = result.summary()
         if driver.run.solver.last is not None:
             from warpknee.fe.fields import write_fields
@@ -247,11 +291,17 @@ class _InstantJob:
 
             fig = out / "figures"
             record["figures"] = {
-                "plateau_pressure": str(plateau_pressure_map(driver.run, fig / f"plateau_pressure_{p:05.1f}.png",
-                                                             f"Tibial plateau pressure, {p:g} % stance")),
-                "cartilage_strain": str(cartilage_strain_map(driver, fig / f"cartilage_strain_{p:05.1f}.png",
-                                                             f"Tibial cartilage strain, {p:g} % stance")),
-            }  # fmt: skip
+                "plateau_pressure": str(
+                    plateau_pressure_map(
+                        driver.run, fig / f"plateau_pressure_{p:05.1f}.png", f"Tibial plateau pressure, {p:g} % stance"
+                    )
+                ),
+                "cartilage_strain": str(
+                    cartilage_strain_map(
+                        driver, fig / f"cartilage_strain_{p:05.1f}.png", f"Tibial cartilage strain, {p:g} % stance"
+                    )
+                ),
+            }
         write_json_atomic(instant_file(out, p), {"meta": self.meta, "instant": record})
         for f in _checkpoints(out, p):
             f.unlink(missing_ok=True)
@@ -322,8 +372,14 @@ def _forward(lines, progress: Callable[[str], None]) -> None:
             return
 
 
-def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress: Callable[[str], None],
-                       finished: Callable[[float, dict], None], meta: dict) -> None:  # fmt: skip
+def _solve_in_parallel(
+    job: _InstantJob,
+    todo: list[float],
+    jobs: int,
+    progress: Callable[[str], None],
+    finished: Callable[[float, dict], None],
+    meta: dict,
+) -> None:
     """Solve the instants ``todo`` in ``jobs`` worker processes (spawned: Warp and the direct
     solvers hold state a fork would share), each from one prestrained state solved here first;
     ``finished`` gets each record as it arrives. An instant that raises does not stop the
@@ -346,14 +402,15 @@ def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress:
             passive = passive_path_prestrain(job.knee, o, passive_angles(o) + free_angles(o), on_run)
         if prestrained is not None:
             meta["shared_prestrain_s"] = time.perf_counter() - t0
-            progress(f"  prestrained once for all instants ({meta['shared_prestrain_s']:.1f} s); "
-                     f"{len(todo)} instants in {workers} processes")  # fmt: skip
+            progress(
+                f"  prestrained once for all instants ({meta['shared_prestrain_s']:.1f} s); "
+                f"{len(todo)} instants in {workers} processes"
+            )
     context = multiprocessing.get_context("spawn")
     lines = context.Queue()
     threads = max(1, available_cores() // workers)
     errors: list[tuple[float, BaseException]] = []
-    with ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
-                             initargs=(lines, threads)) as pool:  # fmt: skip
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker, initargs=(lines, threads)) as pool:
         pending = {pool.submit(_worker_solve, job, p, prestrained, passive): p for p in todo}
         while pending:
             ended, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
@@ -370,8 +427,10 @@ def _solve_in_parallel(job: _InstantJob, todo: list[float], jobs: int, progress:
         p, exc = errors[0]
         hint = ""
         if isinstance(exc, BrokenProcessPool):
-            hint = ("; a worker process ended abruptly: out of memory (fewer jobs), or a script that calls "
-                    "run_stance outside `if __name__ == '__main__':` (spawned workers import it again)")  # fmt: skip
+            hint = (
+                "; a worker process ended abruptly: out of memory (fewer jobs), or a script that calls "
+                "run_stance outside `if __name__ == '__main__':` (spawned workers import it again)"
+            )
         failed = f"{len(errors)} of {len(todo)} instants failed; the others are kept"
         what = f"{type(exc).__name__}: {exc}"
         raise RuntimeError(f"stance: the instant at {p:g} % raised {what} ({failed}){hint}") from exc

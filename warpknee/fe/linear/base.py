@@ -33,4 +33,3 @@ class LinearSolver:
 
     def solve(self, b: wp.array, x: wp.array) -> LinearStats:
         raise NotImplementedError
-

@@ -56,10 +56,20 @@ class DirectSolver(LinearSolver):
 
     name = "direct"
 
-    def __init__(self, ordering: str = "auto", diag_pivot_thresh: float = 0.01, symmetric: bool = True,
-                 check_residual: float = 1e-6, nested_dissection_dofs: int = 100_000, backend: str = "auto",
-                 symmetric_tolerance: float = 1e-10, pardiso_dofs: int = 100_000, precision: str = "mixed",
-                 refine_tolerance: float = 1e-10, refine_steps: int = 10) -> None:  # fmt: skip
+    def __init__(
+        self,
+        ordering: str = "auto",
+        diag_pivot_thresh: float = 0.01,
+        symmetric: bool = True,
+        check_residual: float = 1e-6,
+        nested_dissection_dofs: int = 100_000,
+        backend: str = "auto",
+        symmetric_tolerance: float = 1e-10,
+        pardiso_dofs: int = 100_000,
+        precision: str = "mixed",
+        refine_tolerance: float = 1e-10,
+        refine_steps: int = 10,
+    ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"unknown direct-solver backend {backend!r} (expected one of {', '.join(BACKENDS)})")
         if precision not in PRECISIONS:
@@ -143,8 +153,9 @@ class DirectSolver(LinearSolver):
         self._factored_perm = self._perm
         t0 = time.perf_counter()
         try:
-            self._lu = spla.splu(a, permc_spec=spec, diag_pivot_thresh=self.diag_pivot_thresh,
-                                 options={"SymmetricMode": self.symmetric})  # fmt: skip
+            self._lu = spla.splu(
+                a, permc_spec=spec, diag_pivot_thresh=self.diag_pivot_thresh, options={"SymmetricMode": self.symmetric}
+            )
         except RuntimeError:  # "Factor is exactly singular"
             self._factor_robustly()
         self.factor_seconds += time.perf_counter() - t0

@@ -56,8 +56,24 @@ def _load():
         except (OSError, AttributeError):
             continue
         i32 = ctypes.POINTER(ctypes.c_int32)
-        fn.argtypes = [ctypes.POINTER(ctypes.c_int64), i32, i32, i32, i32, i32, ctypes.c_void_p, i32, i32, i32,
-                       i32, i32, i32, ctypes.c_void_p, ctypes.c_void_p, i32]  # fmt: skip
+        fn.argtypes = [
+            ctypes.POINTER(ctypes.c_int64),
+            i32,
+            i32,
+            i32,
+            i32,
+            i32,
+            ctypes.c_void_p,
+            i32,
+            i32,
+            i32,
+            i32,
+            i32,
+            i32,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+            i32,
+        ]
         fn.restype = None
         _lib = lib
         return lib
@@ -73,11 +89,19 @@ def available() -> bool:
 class PardisoError(RuntimeError):
     """PARDISO returned an error code (its meaning from MKL's documentation)."""
 
-    MEANINGS = {-1: "input inconsistent", -2: "not enough memory", -3: "reordering problem",
-                -4: "zero pivot, numerical factorization or iterative refinement problem",
-                -5: "unclassified (internal) error", -6: "reordering failed", -7: "diagonal matrix is singular",
-                -8: "32-bit integer overflow problem", -9: "not enough memory for OOC",
-                -10: "error opening OOC files", -11: "read/write error with OOC files"}  # fmt: skip
+    MEANINGS = {
+        -1: "input inconsistent",
+        -2: "not enough memory",
+        -3: "reordering problem",
+        -4: "zero pivot, numerical factorization or iterative refinement problem",
+        -5: "unclassified (internal) error",
+        -6: "reordering failed",
+        -7: "diagonal matrix is singular",
+        -8: "32-bit integer overflow problem",
+        -9: "not enough memory for OOC",
+        -10: "error opening OOC files",
+        -11: "read/write error with OOC files",
+    }
 
     def __init__(self, code: int, phase: int) -> None:
         self.code = code
@@ -148,12 +172,24 @@ class Pardiso:
         pt = self._pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64))
         ip = self._iparm.ctypes.data_as(ctypes.POINTER(i32))
         null = ctypes.POINTER(i32)()
-        self._fn(pt, ctypes.byref(i32(1)), ctypes.byref(i32(1)), ctypes.byref(i32(self._mtype)),
-                 ctypes.byref(i32(phase)), ctypes.byref(i32(n)), data.ctypes.data,
-                 indptr.ctypes.data_as(ctypes.POINTER(i32)), indices.ctypes.data_as(ctypes.POINTER(i32)), null,
-                 ctypes.byref(i32(nrhs)), ip, ctypes.byref(i32(0)),
-                 b.ctypes.data if b is not None else None, x.ctypes.data if x is not None else None,
-                 ctypes.byref(err))  # fmt: skip
+        self._fn(
+            pt,
+            ctypes.byref(i32(1)),
+            ctypes.byref(i32(1)),
+            ctypes.byref(i32(self._mtype)),
+            ctypes.byref(i32(phase)),
+            ctypes.byref(i32(n)),
+            data.ctypes.data,
+            indptr.ctypes.data_as(ctypes.POINTER(i32)),
+            indices.ctypes.data_as(ctypes.POINTER(i32)),
+            null,
+            ctypes.byref(i32(nrhs)),
+            ip,
+            ctypes.byref(i32(0)),
+            b.ctypes.data if b is not None else None,
+            x.ctypes.data if x is not None else None,
+            ctypes.byref(err),
+        )
         if err.value != 0:
             raise PardisoError(err.value, phase)
         return x
@@ -163,9 +199,14 @@ class Pardiso:
         the upper triangle with every diagonal slot, sorted CSR). The analysis is redone only
         when the pattern or the type changed."""
         indptr, indices = m.indptr.astype(np.int32, copy=False), m.indices.astype(np.int32, copy=False)
-        same = (self._pattern is not None and mtype == self._mtype and indptr.size == self._pattern[0].size
-                and indices.size == self._pattern[1].size and np.array_equal(indptr, self._pattern[0])
-                and np.array_equal(indices, self._pattern[1]))  # fmt: skip
+        same = (
+            self._pattern is not None
+            and mtype == self._mtype
+            and indptr.size == self._pattern[0].size
+            and indices.size == self._pattern[1].size
+            and np.array_equal(indptr, self._pattern[0])
+            and np.array_equal(indices, self._pattern[1])
+        )
         # the values in the factor's precision; PARDISO reads them again when it solves, so kept
         values = sp.csr_matrix((np.ascontiguousarray(m.data, dtype=self._dtype), m.indices, m.indptr), shape=m.shape)
         if not same:
@@ -337,8 +378,12 @@ class StablePattern:
         if self._structure is None or _is_blocks(a) != (self._order_dev is not None):
             return False
         indptr, indices = self._structure
-        same = (indptr.size == a.indptr.size and indices.size == a.indices.size
-                and np.array_equal(indptr, a.indptr) and np.array_equal(indices, a.indices))  # fmt: skip
+        same = (
+            indptr.size == a.indptr.size
+            and indices.size == a.indices.size
+            and np.array_equal(indptr, a.indptr)
+            and np.array_equal(indices, a.indices)
+        )
         self._checked = a if same else None
         return same
 

@@ -85,10 +85,15 @@ class _DeviceBSR:
         wp.launch(
             self.kernel,
             dim=self.rows,
-            inputs=[self.offsets, self.columns, self.values, _view(x, self.vc_t, self.cols),
-                    _view(y, self.vr_t, self.rows)],
+            inputs=[
+                self.offsets,
+                self.columns,
+                self.values,
+                _view(x, self.vc_t, self.cols),
+                _view(y, self.vr_t, self.rows),
+            ],
             device=self.device,
-        )  # fmt: skip
+        )
 
 
 def _block_diagonal_inverse(a: sp.bsr_matrix) -> np.ndarray:
@@ -134,10 +139,18 @@ class _Level:
             wp.launch(
                 self.sweep_kernel,
                 dim=nb,
-                inputs=[self.a.offsets, self.a.columns, self.a.values, self.dinv, self.omega,
-                        _view(self.b, self.v_t, nb), _view(self.x, self.v_t, nb), _view(self.tmp, self.v_t, nb)],
+                inputs=[
+                    self.a.offsets,
+                    self.a.columns,
+                    self.a.values,
+                    self.dinv,
+                    self.omega,
+                    _view(self.b, self.v_t, nb),
+                    _view(self.x, self.v_t, nb),
+                    _view(self.tmp, self.v_t, nb),
+                ],
                 device=self.a.device,
-            )  # fmt: skip
+            )
             self.x, self.tmp = self.tmp, self.x
 
 
@@ -179,8 +192,12 @@ class SmoothedAggregationAMG:
 
     def _cycle(self, k: int) -> None:
         if k == len(self.levels):
-            wp.launch(ks.dense_mv, dim=self.coarse_b.shape[0], inputs=[self.coarse_inv, self.coarse_b, self.coarse_x],
-                      device=self.device)  # fmt: skip
+            wp.launch(
+                ks.dense_mv,
+                dim=self.coarse_b.shape[0],
+                inputs=[self.coarse_inv, self.coarse_b, self.coarse_x],
+                device=self.device,
+            )
             return
         lvl = self.levels[k]
         coarse = k + 1 == len(self.levels)

@@ -34,8 +34,16 @@ def grid_hexes(ni: int, nj: int, nk: int) -> np.ndarray:
     """Hexahedra of an (ni+1) x (nj+1) x (nk+1) node grid indexed [i, j, k] (C order): (ni nj nk, 8)."""
     idx = np.arange((ni + 1) * (nj + 1) * (nk + 1)).reshape(ni + 1, nj + 1, nk + 1)
     i, j, k = np.meshgrid(np.arange(ni), np.arange(nj), np.arange(nk), indexing="ij")
-    c = [idx[i, j, k], idx[i + 1, j, k], idx[i + 1, j + 1, k], idx[i, j + 1, k],
-         idx[i, j, k + 1], idx[i + 1, j, k + 1], idx[i + 1, j + 1, k + 1], idx[i, j + 1, k + 1]]  # fmt: skip
+    c = [
+        idx[i, j, k],
+        idx[i + 1, j, k],
+        idx[i + 1, j + 1, k],
+        idx[i, j + 1, k],
+        idx[i, j, k + 1],
+        idx[i + 1, j, k + 1],
+        idx[i + 1, j + 1, k + 1],
+        idx[i, j + 1, k + 1],
+    ]
     return np.stack([a.ravel() for a in c], axis=1).astype(np.int32)
 
 

@@ -123,16 +123,18 @@ def trochlea_drop(d: KneeDimensions, angle_deg: np.ndarray) -> np.ndarray:
     return drop + roll
 
 
-def _ease_to_distal_end(d: KneeDimensions, angle: np.ndarray, depth: float, start_deg: float, name: str,
-                        smooth: bool) -> np.ndarray:  # fmt: skip
+def _ease_to_distal_end(
+    d: KneeDimensions, angle: np.ndarray, depth: float, start_deg: float, name: str, smooth: bool
+) -> np.ndarray:
     """``depth`` (mm) times an easing from 0 at ``start_deg`` to 1 at ``trochlea_from_deg``:
     3x^2 - 2x^3 (``smooth``) or x^2."""
     if depth == 0.0:
         return np.zeros_like(angle)
     span = start_deg - d.trochlea_from_deg
     if span <= 0.0:
-        raise ValueError(f"knee dimensions: {name} ({start_deg:g}) must lie above "
-                         f"trochlea_from_deg ({d.trochlea_from_deg:g})")  # fmt: skip
+        raise ValueError(
+            f"knee dimensions: {name} ({start_deg:g}) must lie above trochlea_from_deg ({d.trochlea_from_deg:g})"
+        )
     x = np.clip((start_deg - angle) / span, 0.0, 1.0)
     return depth * x * x * (3.0 - 2.0 * x) if smooth else depth * x * x
 
