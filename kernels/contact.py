@@ -163,7 +163,7 @@ vec4d = wp.types.vector(length=4, dtype=wp.float64)
 
 
 @wp.func
-def _triangle(
+def centre_split_triangle(
     quads: wp.array2d(dtype=wp.int32), t: int, x_ref: wp.array(dtype=wp.vec3d), disp: wp.array(dtype=wp.vec3d)
 ):
     """Vertices of triangle t = 4 f + k of the centre split: quad f's nodes k, k + 1, its centre."""
@@ -178,7 +178,7 @@ def _triangle(
 
 
 @wp.func
-def _coefficients(a: int, nsh: vec4d, k: int):
+def centre_split_coefficients(a: int, nsh: vec4d, k: int):
     """How cell node a enters z = (x, pa, pb, c): slave nodes a < 4 through x with N_a, master
     quad node j = a - 4 as pa (j = k), pb (j = k + 1) and a quarter of the centre."""
     c = vec4d()
@@ -250,7 +250,7 @@ def surface_points(
     if prev >= 0 and prev != t:
         # keep the previous triangle while the point still projects (nearly) inside it: deformed
         # faces meeting at an edge are not coplanar, and flipping between them stalls Newton
-        h0, h1, h2 = _triangle(master_quads, prev, x_ref, disp)
+        h0, h1, h2 = centre_split_triangle(master_quads, prev, x_ref, disp)
         wb = plane_bary(x, h0, h1, h2)
         if wp.min(wp.min(wb[0], wb[1]), wb[2]) >= -keep_tolerance:
             t = prev
@@ -259,7 +259,7 @@ def surface_points(
     k = t % 4
     for j in range(4):
         conn[q, 4 + j] = master_quads[mf, j]
-    pa, pb, pc = _triangle(master_quads, t, x_ref, disp)
+    pa, pb, pc = centre_split_triangle(master_quads, t, x_ref, disp)
     if wp.length(wp.cross(pb - pa, pc - pa)) <= wp.float64(0.0):
         return
     g, dg, hg = plane_gap(x, pa, pb, pc)
@@ -271,13 +271,13 @@ def surface_points(
     wt = weight * point_weight[q]
     kz = (wt * penalty * slope) * wp.outer(dg, dg) - (wt * p) * hg
     for a in range(8):
-        ca = _coefficients(a, nsh, k)
+        ca = centre_split_coefficients(a, nsh, k)
         fa = wp.vec3d()
         for za in range(4):
             fa = fa + ca[za] * wp.vec3d(dg[3 * za], dg[3 * za + 1], dg[3 * za + 2])
         fe[q, a] = (-wt * p) * fa
         for b in range(8):
-            cb = _coefficients(b, nsh, k)
+            cb = centre_split_coefficients(b, nsh, k)
             blk = wp.mat33d()
             for za in range(4):
                 for zb in range(4):

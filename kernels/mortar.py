@@ -16,7 +16,7 @@ A segment's cell is [slave quad's 4 nodes, master quad's 4 nodes]: forces (8), b
 
 import warp as wp
 
-from .contact import _coefficients, _triangle, plane_gap, plane_gap_gradient, smoothed_pressure
+from .contact import centre_split_coefficients, centre_split_triangle, plane_gap, plane_gap_gradient, smoothed_pressure
 
 wp.set_module_options({"max_unroll": 1})
 
@@ -157,7 +157,7 @@ def count_segments(
     and overlap it by more than min_area (relative), and list the first limit[s] of them from
     segments[offsets[s]]."""
     s = wp.tid()
-    a, b, c = _triangle(slave_quads, s, x_ref, disp)
+    a, b, c = centre_split_triangle(slave_quads, s, x_ref, disp)
     lo = wp.min(wp.min(a, b), c)
     hi = wp.max(wp.max(a, b), c)
     r = wp.float64(reach)
@@ -178,7 +178,7 @@ def count_segments(
     t = int(0)
     n_found = int(0)
     while wp.mesh_query_aabb_next(q, t):
-        pa, pb, pc = _triangle(master_quads, t, x_ref, disp)
+        pa, pb, pc = centre_split_triangle(master_quads, t, x_ref, disp)
         px, py = _project_on(a, e1, e2, pa, pb, pc)
         if _boxes_apart(px, py, bx, cx, cy):
             continue
@@ -269,8 +269,8 @@ def mortar_segments(
     ks = s % 4
     km = t % 4
     mf = t // 4
-    a0, b0, c0 = _triangle(slave_quads, s, x_ref, disp)
-    pa, pb, pc = _triangle(master_quads, t, x_ref, disp)
+    a0, b0, c0 = centre_split_triangle(slave_quads, s, x_ref, disp)
+    pa, pb, pc = centre_split_triangle(master_quads, t, x_ref, disp)
     px, py, n, bx, cx, cy = _overlap(a0, b0, c0, pa, pb, pc)
     # reference over current area of the slave triangle: weights in reference measure
     xa = x_ref[slave_quads[f, ks]]
@@ -337,7 +337,7 @@ def mortar_segments(
         conn[q, 4 + a] = master_quads[mf, a]
         fe[q, a] = -p_n[a] * nrm
     for j in range(4):
-        cm = _coefficients(4 + j, nsh0, km)
+        cm = centre_split_coefficients(4 + j, nsh0, km)
         fj = wp.vec3d()
         for zb in range(1, 4):
             fj = fj + cm[zb] * wp.vec3d(fm[3 * (zb - 1)], fm[3 * (zb - 1) + 1], fm[3 * (zb - 1) + 2])
@@ -359,7 +359,7 @@ def mortar_segments(
         for b in range(4):
             ke[q, 8 * a + b] = ss[a, b] * nn
     for j in range(4):
-        cm = _coefficients(4 + j, nsh0, km)
+        cm = centre_split_coefficients(4 + j, nsh0, km)
         for a in range(4):
             blk = wp.mat33d()
             for zb in range(1, 4):
@@ -373,7 +373,7 @@ def mortar_segments(
             ke[q, 8 * a + 4 + j] = blk
             ke[q, 8 * (4 + j) + a] = wp.transpose(blk)
         for i in range(4):
-            ci = _coefficients(4 + i, nsh0, km)
+            ci = centre_split_coefficients(4 + i, nsh0, km)
             blk = wp.mat33d()
             for za in range(1, 4):
                 for zb in range(1, 4):
@@ -491,7 +491,7 @@ def segment_forces(
         for i in range(3):
             f[a, i] = fa[i]
     for j in range(4):
-        cm = _coefficients(4 + j, nsh0, km)
+        cm = centre_split_coefficients(4 + j, nsh0, km)
         fj = wp.vec3d()
         for zb in range(1, 4):
             fj = fj + cm[zb] * wp.vec3d(fm[3 * (zb - 1)], fm[3 * (zb - 1) + 1], fm[3 * (zb - 1) + 2])

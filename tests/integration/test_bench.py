@@ -18,6 +18,30 @@ def test_solver_bench_runs(tmp_path):
     assert all(r["difference_to_first"] < 1e-6 for r in data["rows"])
 
 
+def test_bench_json_is_stamped_and_becomes_the_docs_tables(tmp_path, capsys):
+    """``--out``'s JSON keeps the printed tables with the date, commit, machine and Warp version,
+    and ``warpknee bench markdown`` writes them as docs/benchmarks.md's tables."""
+    import datetime
+    import json
+
+    import warp as wp
+
+    from warpknee.cli import main
+
+    out = tmp_path / "s.json"
+    run_solver_bench(sizes=[600], out=str(out))
+    data = json.loads(out.read_text())
+    assert data["stamp"]["date"] == datetime.date.today().isoformat() and data["stamp"]["warp"] == wp.__version__
+    assert data["stamp"]["commit"] and data["tables"][0]["header"][0]
+    capsys.readouterr()
+    assert main(["bench", "markdown", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert f"commit `{data['stamp']['commit']}`" in text and f"Warp {wp.__version__}" in text
+    row = data["tables"][0]["rows"][0]
+    assert "| " + " | ".join(row) + " |" in text and f"### {data['tables'][0]['title']}" in text
+    assert main(["bench", "markdown", str(tmp_path / "missing.json")]) == 2
+
+
 def test_contact_bench_runs_the_runs_asked_for(tmp_path):
     """One run (here only the augmented one, as ``--augmentation on`` asks) on a tiny pair of
     blocks: it is reported, saved, and its augmentation closes the gap to the tolerance."""

@@ -265,6 +265,7 @@ def test_an_unreachable_knee_demand_steps_to_the_closest_one(knee):
     assert supplied == pytest.approx([-20.0, 0.1, 0.2], abs=1e-4)
 
 
+@pytest.mark.slow  # over 15 s on 2 cores: run with -m slow
 def test_a_muscle_step_the_knee_cannot_finish_keeps_the_equilibrium_it_reached(knee):
     """If load control fails part of the way through a muscle step (simulated here: every
     increment past 60 % of the first muscle step fails), the equilibrium reached is kept with

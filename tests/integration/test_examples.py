@@ -81,15 +81,15 @@ def test_deck_examples_give_their_numbers(deck, number, value, tmp_path):
 
 def test_an_example_runs_as_a_script(tmp_path):
     run = subprocess.run(
-        [sys.executable, str(EXAMPLES / "deck_stacked_blocks_contact.py")],
+        [sys.executable, str(EXAMPLES / "muscles.py"), "normal", "local"],
         cwd=tmp_path,
         capture_output=True,
         text=True,
         timeout=600,
     )
     assert run.returncode == 0, run.stderr
-    assert "stacked blocks in contact: completed; contact 2.081 N" in run.stdout
-    assert (tmp_path / "runs" / "deck-stacked_blocks_contact" / "result.json").exists()
+    assert "Muscle forces (N), cohort normal, local mode" in run.stdout
+    assert "largest SLSQP - cvxpy difference" in run.stdout
 
 
 def test_the_stacked_blocks_mesh_is_the_one_its_script_makes(tmp_path):

@@ -295,6 +295,7 @@ def test_reduced_compression_to_1000_N_obeys_the_statics_of_the_tibia(tmp_path):
     assert (tmp_path / "figures" / "plateau_pressure_1000N.png").exists()
 
 
+@pytest.mark.slow  # over 15 s on 2 cores: run with -m slow
 def test_the_knee_runs_with_any_hexahedron_blend():
     """``KneeRunOptions.mean_dilatation`` picks the knee's element: 0.9 of the volumetric
     potential on the mean dilatation by default, or pure mean dilatation (1) or full
@@ -1085,6 +1086,7 @@ def test_a_level_whose_carried_over_start_fails_starts_from_the_level_before_plu
         assert _level_forces(second)[pair] == pytest.approx(force, rel=1e-4, abs=1e-3), pair
 
 
+@pytest.mark.slow  # over 15 s on 2 cores: run with -m slow
 def test_after_a_level_whose_carried_over_start_failed_the_change_is_tried_first(
     reduced_compression, tmp_path, monkeypatch
 ):

@@ -138,6 +138,7 @@ def run_contact_bench(
             "time (s)",
         ],
         rows,
+        data=data,
     )
     print(
         f"\ncontact search + integration: {faces:,} slave faces, {segments:,} segments per evaluation: "

@@ -91,7 +91,9 @@ def run_fibril_bench(device: str = "cpu", out: str | None = None, size: int = 10
     data = {"machine": machine(device)}
     rows = _throughput(size, device)
     data["throughput"] = rows
-    print_table(f"Fibril kernels, force + tangent ({data['machine']})", ["kernel", "cells", "cells / s"], rows)
+    print_table(
+        f"Fibril kernels, force + tangent ({data['machine']})", ["kernel", "cells", "cells / s"], rows, data=data
+    )
     slabs = [_slab(False, device), _slab(True, device)]
     data["slab"] = slabs
     print_table(
@@ -108,6 +110,7 @@ def run_fibril_bench(device: str = "cpu", out: str | None = None, size: int = 10
             ]
             for s in slabs
         ],
+        data=data,
     )
     save(out, data)
     return data

@@ -149,6 +149,7 @@ def run_kernel_bench(sizes=None, device="cpu", peer=True, out=None, repeat=3, pe
             "warpknee / skfem",
         ],
         rows,
+        data=data,
     )
     save(out, data)
     return data

@@ -26,6 +26,10 @@ from warpknee.bench.timing import machine, print_table, save
 from warpknee.fe.device import init_warp, resolve_device
 from warpknee.fe.linear import pardiso
 from warpknee.fe.linear.direct import DirectSolver
+from warpknee.knee.model import Knee
+from warpknee.knee.options import KneeRunOptions
+from warpknee.knee.run import KneeRun
+from warpknee.store.checkpoint import read_checkpoint
 
 # (label, DirectSolver options); PARDISO's second label refactorises with its analysis kept,
 # as Newton does while the pattern stays
@@ -43,10 +47,6 @@ def knee_tangent(model: str, device: str = "cpu", state: str | None = None):
     """The knee's first prestrain tangent, or with ``state`` its tangent at the state of a
     passive study's checkpoint (Dirichlet rows applied), and the right-hand side (the
     residual's negative; at a converged state, unit loads on the free dofs)."""
-    from warpknee.knee.model import Knee
-    from warpknee.knee.options import KneeRunOptions
-    from warpknee.knee.run import KneeRun
-    from warpknee.store.checkpoint import read_checkpoint
 
     run = KneeRun.start(Knee.parametric(model), KneeRunOptions(device=device))
     prob = run.layout.problem
@@ -156,6 +156,6 @@ def run_ordering_bench(
         f"speed-up over {base_label}",
         "relative residual",
     ]
-    print_table(title, header, rows)
+    print_table(title, header, rows, data=data)
     save(out, data)
     return data

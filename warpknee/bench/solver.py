@@ -95,6 +95,7 @@ def run_solver_bench(sizes=None, device="cpu", direct_limit=100_000, out=None, r
         f"Linear solve, nearly incompressible block (nu = 0.49), rtol {rtol:g} ({data['machine']})",
         ["dofs", "solver", "setup (s)", "solve (s)", "iterations", "ms / iteration", "vs block-Jacobi"],
         rows,
+        data=data,
     )
     save(out, data)
     return data

@@ -1,64 +1,92 @@
-"""``warpknee bench``: benchmarks that measure (they assert nothing) and write JSON (docs/benchmarks.md)."""
+"""``warpknee bench``: benchmarks that measure (they assert nothing) and write stamped JSON, and
+``warpknee bench markdown`` turns that JSON into the tables of docs/benchmarks.md."""
 
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
+
+
+def _sizes(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers, got {text!r}") from None
 
 
 def add_parser(sub) -> None:
     b = sub.add_parser("bench", help="benchmarks (they measure, they do not assert)")
-    b.add_argument("what", choices=("kernels", "solver", "fibrils", "contact", "ordering"))
-    b.add_argument("--model", choices=("simplified", "refined"), default="simplified", help="knee (ordering)")
-    b.add_argument(
-        "--sizes",
-        type=lambda v: [int(x) for x in v.split(",")],
-        default=None,
-        help="comma-separated sizes (elements: kernels, contact; dofs: solver)",
+    benches = b.add_subparsers(dest="bench", required=True, metavar="BENCH")
+
+    def bench(name: str, help: str, sizes: str | None = None) -> argparse.ArgumentParser:
+        p = benches.add_parser(name, help=help, description=help)
+        p.add_argument("--device", default="cpu", help="Warp device, cpu or cuda:0")
+        p.add_argument(
+            "--out",
+            default=None,
+            metavar="FILE.json",
+            help="also write the tables as JSON, stamped with date, commit, machine and Warp version",
+        )
+        if sizes:
+            p.add_argument("--sizes", type=_sizes, default=None, help=sizes)
+        p.set_defaults(func=run)
+        return p
+
+    k = bench(
+        "kernels",
+        "hexahedra per second for force and tangent, against a scikit-fem peer",
+        "comma-separated element counts",
     )
-    b.add_argument("--device", default="cpu")
-    b.add_argument(
-        "--state",
-        default=None,
-        help="ordering: the tangent at the state of a passive study's checkpoint (levels.partial.npz)",
-    )
-    b.add_argument("--no-superlu", action="store_true", help="ordering: PARDISO's rows only")
-    b.add_argument("--no-peer", action="store_true", help="skip the scikit-fem peer (kernels)")
-    b.add_argument(
+    k.add_argument("--no-peer", action="store_true", help="skip the scikit-fem peer")
+    s = bench("solver", "PCG (block-Jacobi, AMG) and the direct solver on elastic blocks", "comma-separated dof counts")
+    s.add_argument(
         "--direct-limit",
         type=int,
         default=100_000,
-        help="largest dof count for the direct solver (SuperLU fill grows fast in 3-D)",
+        help="largest dof count for the direct solver (its fill grows fast in 3-D)",
     )
-    b.add_argument(
+    bench("fibrils", "the fibril kernels and a cartilage slab with and without its network")
+    c = bench(
+        "contact", "mortar contact of two blocks: search, integration and the solve", "comma-separated element counts"
+    )
+    c.add_argument(
         "--augmentation",
         choices=("both", "off", "on"),
         default="both",
-        help="contact: without and with augmentation, or just one (to run them side by side)",
+        help="without and with augmentation, or just one (to run them side by side)",
     )
-    b.add_argument("--out", default=None, help="also write the table as JSON here")
-    b.set_defaults(func=run)
+    o = bench("ordering", "the direct solver's orderings and libraries on the knee's tangent")
+    o.add_argument("--model", choices=("simplified", "refined"), default="simplified", help="the knee")
+    o.add_argument(
+        "--state",
+        default=None,
+        metavar="levels.partial.npz",
+        help="the tangent at the state of a passive study's checkpoint",
+    )
+    o.add_argument("--no-superlu", action="store_true", help="PARDISO's rows only")
+    m = benches.add_parser("markdown", help="the tables of benchmark JSON files as Markdown (docs/benchmarks.md)")
+    m.add_argument("files", nargs="+", metavar="FILE.json", help="written by warpknee bench ... --out")
+    m.set_defaults(func=markdown)
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.what == "contact":
+    if args.bench == "contact":
         from warpknee.bench.contact import run_contact_bench
 
         augment = {"both": (False, True), "off": (False,), "on": (True,)}[args.augmentation]
         run_contact_bench(device=args.device, out=args.out, sizes=args.sizes, augment=augment)
-        return 0
-    if args.what == "fibrils":
+    elif args.bench == "fibrils":
         from warpknee.bench.fibrils import run_fibril_bench
 
         run_fibril_bench(device=args.device, out=args.out)
-        return 0
-    if args.what == "ordering":
+    elif args.bench == "ordering":
         from warpknee.bench.ordering import run_ordering_bench
 
         run_ordering_bench(
             model=args.model, device=args.device, out=args.out, state=args.state, superlu=not args.no_superlu
         )
-        return 0
-    if args.what == "kernels":
+    elif args.bench == "kernels":
         from warpknee.bench.kernels import run_kernel_bench
 
         run_kernel_bench(sizes=args.sizes, device=args.device, peer=not args.no_peer, out=args.out)
@@ -66,4 +94,19 @@ def run(args: argparse.Namespace) -> int:
         from warpknee.bench.solver import run_solver_bench
 
         run_solver_bench(sizes=args.sizes, device=args.device, direct_limit=args.direct_limit, out=args.out)
+    return 0
+
+
+def markdown(args: argparse.Namespace) -> int:
+    from warpknee.bench.timing import markdown as tables
+
+    for name in args.files:
+        path = Path(name)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such benchmark file")
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: not a benchmark's JSON ({exc})") from None
+        print(tables(data))
     return 0

@@ -13,6 +13,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -40,6 +41,7 @@ from warpknee.msk.optimize import (
     build_moment_problem,
     solve_muscles,
 )
+from warpknee.store.checkpoint import identity_differences, read_checkpoint, write_checkpoint
 from warpknee.store.state import arrays_state, state_arrays
 
 # a muscle step that load control cannot finish keeps the equilibrium it reached if it got this
@@ -315,7 +317,6 @@ class InstantDriver:
         """Write the iteration's state to ``path`` (a checkpoint), if one is asked for."""
         if path is None:
             return
-        from warpknee.store.checkpoint import write_checkpoint
 
         arrays = self.run.snapshot()
         if self.prestrained is not None:
@@ -335,9 +336,6 @@ class InstantDriver:
     def _resume(self, path) -> tuple[_Iteration, float] | None:
         """Restore the state a checkpoint at ``path`` holds; None where there is none. A checkpoint
         of another knee, instant or options is an error that names the file and what differs."""
-        from pathlib import Path
-
-        from warpknee.store.checkpoint import identity_differences, read_checkpoint
 
         if path is None or not Path(path).exists():
             return None

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
 from warpknee.instant.options import COMPONENTS, INSTANT_ANGLE_FIELDS, DriverOptions
 from warpknee.knee.model import Knee
 from warpknee.knee.run import KneeRun
+from warpknee.store.checkpoint import read_checkpoint
 
 
 def passive_path_deg(
@@ -83,9 +85,6 @@ def checkpoint_passive_path(path, options: DriverOptions) -> dict | None:
     """The passive path an instant's checkpoint at ``path`` was solved on (``InstantDriver``'s
     ``passive_path``), or None where there is no checkpoint, it has none, or it took other
     angles from the knee than ``options`` do (resuming it then fails on its identity)."""
-    from pathlib import Path
-
-    from warpknee.store.checkpoint import read_checkpoint
 
     if path is None or not Path(path).exists():
         return None

@@ -8,7 +8,11 @@ from pathlib import Path
 import meshio
 import numpy as np
 
+from warpknee.fe.contact_passes import MortarPass
+from warpknee.fe.contact_surface import ContactSurface
+from warpknee.geometry.clearance import unpaired_clearance
 from warpknee.geometry.quality import layer_thicknesses, open_edges, scaled_jacobians
+from warpknee.knee.model import CARTILAGE_PARTS, MENISCI
 
 
 def to_meshio(knee) -> meshio.Mesh:
@@ -17,7 +21,6 @@ def to_meshio(knee) -> meshio.Mesh:
     cell_sets = {name.replace(" ", "_"): [np.asarray(ids)] for name, ids in m.element_sets.items() if name != "all"}
     point_sets = {name.replace(" ", "_"): np.asarray(ids) for name, ids in m.node_sets.items() if name != "all"}
     part = np.full(m.n_elements, -1, dtype=np.int32)
-    from warpknee.knee.model import CARTILAGE_PARTS, MENISCI
 
     for i, name in enumerate(CARTILAGE_PARTS + MENISCI):
         part[m.element_sets[name]] = i
@@ -63,10 +66,6 @@ def inspect(knee, device: str = "cpu") -> dict:
     (``knee.unpaired()``, mm, negative inside)."""
     import warp as wp
 
-    from warpknee.fe.contact_passes import MortarPass
-    from warpknee.fe.contact_surface import ContactSurface
-    from warpknee.knee.model import CARTILAGE_PARTS, MENISCI
-
     m = knee.mesh
     sj = scaled_jacobians(m)
     parts = {}
@@ -101,7 +100,6 @@ def inspect(knee, device: str = "cpu") -> dict:
             "largest_penetration_mm": max(0.0, -worst) if np.isfinite(worst) else 0.0,
             "smallest_gap_mm": worst if np.isfinite(worst) else None,
         }
-    from warpknee.geometry.clearance import unpaired_clearance
 
     return {
         "elements": m.n_elements,

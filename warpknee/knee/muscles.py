@@ -23,7 +23,7 @@ import numpy as np
 
 from warpknee.geometry.knee.parts import patella_frame
 from warpknee.model.ligaments import BodyPoint
-from warpknee.msk.lever_arms import KNEE_LINES, RigidKnee, _direction
+from warpknee.msk.lever_arms import KNEE_LINES, RigidKnee, line_direction
 from warpknee.msk.skeleton import Pose, Skeleton
 
 QUADRICEPS = tuple(n for n, line in KNEE_LINES.items() if line.axis == "femur")
@@ -48,7 +48,7 @@ def knee_muscles(knee, pose: Pose, skeleton: Skeleton | None = None) -> list[Kne
     base = centre + 0.5 * d.patella_height * e_t  # superior pole, in the patella's own SI axis
     out = []
     for name, line in KNEE_LINES.items():
-        direction = _direction(line)
+        direction = line_direction(line)
         if line.axis == "femur":
             out.append(KneeMuscle(name, BodyPoint("patella", tuple(base.tolist())), direction))
             continue

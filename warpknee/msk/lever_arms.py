@@ -119,7 +119,9 @@ KNEE_LINES = {
 TUBEROSITY = np.array([34.9, -48.2, 13.4]) * 1e-3
 
 
-def _direction(line: KneeLine) -> np.ndarray:
+def line_direction(line: KneeLine) -> np.ndarray:
+    """The unit direction of a muscle's line of action at full extension (knee frame), from its
+    sagittal and frontal angles to the bone's long axis (METHOD 4.6)."""
     d = np.array([np.tan(np.radians(line.sagittal_deg)), 1.0, np.tan(np.radians(line.frontal_deg))])
     return d / np.linalg.norm(d)
 
@@ -160,7 +162,7 @@ class RigidKnee:
             line = KNEE_LINES.get(name)
             if line is None:
                 continue
-            d = _direction(line)
+            d = line_direction(line)
             p = self._point(name, line)
             if line.axis == "femur":  # quadriceps through the patellar tendon
                 m = d[1] * np.cross(rk @ p, rk @ np.array([0.0, 1.0, 0.0]))

@@ -26,6 +26,8 @@ from pathlib import Path
 
 import warpknee
 from warpknee.deck.options_table import options_as_toml_values
+from warpknee.fe.device import init_warp
+from warpknee.fe.fields import write_fields
 from warpknee.fe.launch import available_cores
 from warpknee.gait.cohort import Cohort, load_cohort
 from warpknee.instant.driver import InstantDriver
@@ -35,8 +37,9 @@ from warpknee.instant.release import ROTATION_WORDS, solve_releasing
 from warpknee.instant.result import IterationRecord
 from warpknee.knee.model import Knee
 from warpknee.knee.transfer import StartState, state_file, write_final_state
+from warpknee.report.figures import plateau_pressure_map
 from warpknee.report.progress import live_progress, verbose_progress
-from warpknee.report.stance import stance_figures, stance_tables
+from warpknee.report.stance import cartilage_strain_map, stance_figures, stance_tables
 from warpknee.store.atomic import write_json_atomic
 
 SIX_INSTANTS = (0.0, 5.0, 25.0, 50.0, 75.0, 100.0)
@@ -274,8 +277,6 @@ class _InstantJob:
         )
         record = result.summary()
         if driver.run.solver.last is not None:
-            from warpknee.fe.fields import write_fields
-
             # the final state, for the same instant on another mesh to start from
             write_final_state(state_file(out, p), driver.run, record["muscles"], self.meta, p, record["converged"])
 
@@ -286,9 +287,6 @@ class _InstantJob:
             write_fields(path, driver.run.solver, prob.solid.fields(prob.u))
             record["fields"] = str(path)
         if self.figures and driver.run.solver.last is not None:
-            from warpknee.report.figures import plateau_pressure_map
-            from warpknee.report.stance import cartilage_strain_map
-
             fig = out / "figures"
             record["figures"] = {
                 "plateau_pressure": str(
@@ -353,7 +351,6 @@ def _start_worker(lines, threads: int) -> None:
     _worker_lines = lines
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "WARPKNEE_THREADS"):  # WARPKNEE_THREADS: fe/launch.py
         os.environ.setdefault(var, str(threads))
-    from warpknee.fe.device import init_warp
 
     init_warp()
 

@@ -10,6 +10,7 @@ import warp as wp
 
 from warpknee.fe.linear import pardiso
 from warpknee.fe.linear.base import LinearSolver, LinearStats
+from warpknee.fe.linear.ordering import metis_available, nested_dissection
 from warpknee.fe.matrix import BlockMatrix
 
 BACKENDS = ("auto", "pardiso", "superlu")
@@ -129,7 +130,6 @@ class DirectSolver(LinearSolver):
         if not nested:
             self._perm = None
             return
-        from warpknee.fe.linear.ordering import metis_available, nested_dissection
 
         self._perm = nested_dissection(self._a) if metis_available() else None
 
