@@ -8,9 +8,8 @@ import numpy as np
 import scipy.sparse.linalg as spla
 import warp as wp
 
-from warpknee.fe.linear import pardiso
+from warpknee.fe.linear import ordering, pardiso
 from warpknee.fe.linear.base import LinearSolver, LinearStats
-from warpknee.fe.linear.ordering import metis_available, nested_dissection
 from warpknee.fe.matrix import BlockMatrix
 
 BACKENDS = ("auto", "pardiso", "superlu")
@@ -131,7 +130,8 @@ class DirectSolver(LinearSolver):
             self._perm = None
             return
 
-        self._perm = nested_dissection(self._a) if metis_available() else None
+        # through the module, so that a missing pymetis (or a test standing in for one) is seen
+        self._perm = ordering.nested_dissection(self._a) if ordering.metis_available() else None
 
     def is_symmetric(self) -> bool:
         """Whether the matrix to factorise equals its transpose to ``symmetric_tolerance`` of
