@@ -79,6 +79,7 @@ def test_show_writes_a_file_that_reads_back_to_the_same_configuration(command, t
         "stance": ("instant", {"adduction": "passive", "tolerance_Nm": 0.05}),
         "compression": ("compression", {"levels": 3, "maps_at": (250.0, 500.0)}),
         "flexion": ("flexion", {"step_deg": 30.0}),
+        "validate": ("dimensions", {"medial_slope_deg": 6.0}),
     }[command]
     config = config.with_values(changed[0], **changed[1]).with_values("knee_run", rtol=1e-4, stabilization=(1.0, 2.0))
     path = tmp_path / "c.toml"

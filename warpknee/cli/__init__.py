@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from warpknee.cli import bench, config, mesh, muscles, solve, stance, study
+from warpknee.cli import bench, config, mesh, muscles, solve, stance, study, validate
 
-COMMANDS = (stance, study, solve, muscles, mesh, bench, config)
+COMMANDS = (stance, study, validate, solve, muscles, mesh, bench, config)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -6,7 +6,7 @@ import argparse
 
 from warpknee.cli.common import add_config_options, configuration
 
-CONFIGURED = ("stance", "compression", "flexion")  # warpknee.studies.configuration.COMMANDS
+CONFIGURED = ("stance", "compression", "flexion", "validate")  # warpknee.studies.configuration.COMMANDS
 
 
 def add_parser(sub) -> None:
@@ -15,7 +15,7 @@ def add_parser(sub) -> None:
     s = csub.add_parser(
         "show",
         help="print COMMAND's configuration as TOML, one comment line a setting",
-        description="Print the configuration of COMMAND (stance, or the study compression or "
+        description="Print the configuration of COMMAND (stance, validate, or the study compression or "
         "flexion): its defaults, or what --config and --set make of them. The output "
         "is a file --config takes back.",
     )

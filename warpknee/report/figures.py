@@ -89,3 +89,39 @@ def pressure_maps(run, folder: str | Path, tag: str, title: str) -> dict[str, st
         path = render.plateau_pressure_render(run, folder / f"plateau_pressure_{tag}_3d.png", title)
         out[f"pressure_render_{tag}"] = str(path)
     return out
+
+
+def validation_chart(rows: list[dict], path: str | Path, title: str) -> Path:
+    """Each validation criterion's measured value against its published range, on an axis
+    scaled per criterion, (value - low) / (high - low): the grey band from 0 to 1 is the range;
+    a value far outside sits at the axis' edge as an arrow."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lo, hi = -3.0, 4.0
+    fig, ax = plt.subplots(figsize=(9.0, 0.45 * len(rows) + 1.4))
+    ax.axvspan(0.0, 1.0, color="0.88", zorder=0)
+    for i, r in enumerate(rows):
+        if r["value"] is None:
+            ax.text(0.5, i, "not reached", va="center", ha="center", fontsize=8)
+            continue
+        x = (r["value"] - r["low"]) / (r["high"] - r["low"])
+        shown = min(max(x, lo), hi)
+        marker = "o" if shown == x else ("<" if x < lo else ">")
+        ax.plot([shown], [i], marker, color="tab:green" if r["holds"] else "tab:red")
+        number = f"{r['value']:,.0f}" if abs(r["value"]) >= 100.0 else f"{r['value']:.3g}"
+        ax.annotate(
+            f"{number} {r['unit']}",
+            (shown, i),
+            xytext=(6 if shown < hi - 0.5 else -60, 4),
+            textcoords="offset points",
+            fontsize=7,
+        )
+    ax.set_yticks(range(len(rows)), [f"{r['name']} at {r['load_N']:,.0f} N" for r in rows], fontsize=7)
+    ax.set_xlim(lo - 0.2, hi + 0.2)
+    ax.set_xlabel("(measured − low) / (high − low) of the published range (grey)", fontsize=8)
+    ax.invert_yaxis()
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -29,6 +29,9 @@ class CompressionPlan:
     levels: int = 8  # load levels, evenly spaced up to max_force_N
     increment_N: float = 100.0  # largest load increment within a level: a joint closing under a large jump overshoots
     maps_at: tuple[float, ...] = (1000.0,)  # loads (N) whose plateau pressure maps are drawn
+    # the load levels (N) themselves, rising, where the loads of measurements are wanted (METHOD
+    # section 8: 445, 1,000 and 1,335 N); empty: ``levels`` evenly spaced up to max_force_N
+    loads_N: tuple[float, ...] = ()
 
 
 def run_compression(
@@ -46,8 +49,10 @@ def run_compression(
     start_from_levels: str = "all",
     other_dimensions: bool = False,
     config_source: str | None = None,
+    loads_N: tuple[float, ...] = (),
 ) -> dict:
-    """Solve the prestrain step, then each load level; write summary.json after every level
+    """Solve the prestrain step, then each load level (``loads_N``, or ``levels`` evenly spaced up
+    to ``max_force_N``); write summary.json after every level
     (nothing computed is lost if a later one fails), then the CSV table and the figures. A level
     that does not converge ends the study with ``meta.message`` set (with the trend of the
     tibia's rotational stiffness) and ``meta.completed`` false. ``resume``: go on from the
@@ -60,6 +65,11 @@ def run_compression(
     options came from, recorded with them in ``meta.configuration``."""
     out = Path(out)
     options = options or KneeRunOptions()
+    loads_N = tuple(float(f) for f in loads_N)
+    if loads_N:
+        if any(f <= 0.0 for f in loads_N) or any(b <= a for a, b in zip(loads_N, loads_N[1:])):
+            raise ValueError(f"compression study: loads_N must be positive and rising, got {list(loads_N)}")
+        max_force_N, levels = loads_N[-1], len(loads_N)
     t0 = time.perf_counter()
     run = KneeRun.start(knee, options)
     live_progress(run, progress)
@@ -84,13 +94,15 @@ def run_compression(
     summary["meta"]["knee_fingerprint"] = knee.fingerprint()
     summary["meta"]["configuration"] = {
         "source": config_source,
-        "compression": options_as_toml_values(CompressionPlan(max_force_N, levels, increment_N, tuple(maps_at))),
+        "compression": options_as_toml_values(
+            CompressionPlan(max_force_N, levels, increment_N, tuple(maps_at), loads_N)
+        ),
         **knee_run_record(options, knee),
     }
     if knee.changed_dimensions():
         summary["meta"]["dimensions"] = knee.changed_dimensions()
     progress(f"compression: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
-    loads = [options.preload_N] + list(np.linspace(0.0, max_force_N, levels + 1)[1:])
+    loads = [options.preload_N] + (list(loads_N) or list(np.linspace(0.0, max_force_N, levels + 1)[1:]))
     # increments of at most increment_N: a joint closing under a large jump overshoots
     plan = [
         Level(

@@ -38,6 +38,11 @@ SECTIONS: dict[str, dict[str, tuple[type, str]]] = {
         "knee_run": (KneeRunOptions, "the knee's FE solve: solver, tolerances, contact, loads"),
         "dimensions": (KneeDimensions, "the parametric knee's dimensions (mm, degrees)"),
     },
+    # the experiments fix the loads (warpknee/data/validation.json)
+    "validate": {
+        "knee_run": (KneeRunOptions, "the knee's FE solve: solver, tolerances, contact, loads"),
+        "dimensions": (KneeDimensions, "the parametric knee's dimensions (mm, degrees)"),
+    },
 }
 COMMANDS = tuple(SECTIONS)
 

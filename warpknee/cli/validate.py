@@ -1,0 +1,53 @@
+"""``warpknee validate``: the knee alone against published cadaver experiments (METHOD section 8)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from warpknee.cli.common import (
+    add_config_options,
+    add_dimension_option,
+    add_model_option,
+    configuration,
+    dimensions_of,
+    knee,
+)
+
+
+def add_parser(sub) -> None:
+    v = sub.add_parser(
+        "validate",
+        help="the knee against published cadaver experiments (docs/validation.md)",
+        description="Compress the knee at full extension to the loads of the published cadaver "
+        "experiments and print each quantity beside its published range and source "
+        "(docs/validation.md). Exits with status 1 when a range is missed.",
+    )
+    add_model_option(v)
+    v.add_argument("--device", default=None, help="Warp device, cpu or cuda:0 (default: knee_run.device, cpu)")
+    add_config_options(v, "validate")
+    add_dimension_option(v)
+    v.add_argument("--out", default=None, help="output folder (default: runs/validate-<model>)")
+    v.add_argument("--resume", action="store_true", help="go on from the last load an interrupted run finished")
+    v.add_argument("--json", action="store_true", help="print validation.json")
+    v.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from warpknee.fe.device import init_warp, resolve_device
+    from warpknee.studies.validate import run_validation, validation_table
+
+    init_warp()
+    config = configuration("validate", args)
+    if args.device is not None:
+        config = config.with_values("knee_run", device=args.device)
+    config = config.with_values("knee_run", device=resolve_device(config["knee_run"].device))
+    out = Path(args.out or f"runs/validate-{args.model}")
+    the_knee = knee(args.model, dimensions_of(config, args))
+    record = run_validation(the_knee, out, config["knee_run"], resume=args.resume, config_source=config.source)
+    if args.json:
+        print(json.dumps(record, indent=2))
+    print(validation_table(record))
+    print(f"{record['holds']} of {record['of']} hold; wrote {out / 'validation.json'} and {record['figure']}")
+    return 0 if record["holds"] == record["of"] else 1
