@@ -104,6 +104,17 @@ def configuration(command: str, args: argparse.Namespace):
     return config
 
 
+def knee_configuration(command: str, args: argparse.Namespace):
+    """A knee command's configuration (``configuration``), with ``--device`` over
+    ``knee_run.device`` and the device resolved; Warp is started first."""
+    from warpknee.fe.device import init_warp, resolve_device
+
+    init_warp()
+    config = configuration(command, args)
+    device = args.device if args.device is not None else config["knee_run"].device
+    return config.with_values("knee_run", device=resolve_device(device))
+
+
 def dimensions_of(config, args: argparse.Namespace):
     """The knee's dimensions: the configuration's ``[dimensions]`` with ``--dimension``'s changes."""
     return replace(config["dimensions"], **dict(args.dimension or []))

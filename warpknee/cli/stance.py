@@ -10,11 +10,11 @@ from warpknee.cli.common import (
     add_config_options,
     add_dimension_option,
     add_model_option,
-    configuration,
     dimensions_of,
     instants,
     jobs,
     knee,
+    knee_configuration,
 )
 
 
@@ -68,16 +68,11 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from warpknee.fe.device import init_warp, resolve_device
     from warpknee.studies.stance import run_stance
 
-    init_warp()
-    config = configuration("stance", args)
+    config = knee_configuration("stance", args)
     if args.mode is not None:
         config = config.with_values("instant", mode=args.mode)
-    if args.device is not None:
-        config = config.with_values("knee_run", device=args.device)
-    config = config.with_values("knee_run", device=resolve_device(config["knee_run"].device))
     options = config.driver_options()
     cohort_tag = Path(args.cohort).stem
     out = Path(args.out or f"runs/stance-{cohort_tag}-{options.mode}-{args.model}")

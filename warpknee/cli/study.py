@@ -10,9 +10,9 @@ from warpknee.cli.common import (
     add_config_options,
     add_dimension_option,
     add_model_option,
-    configuration,
     dimensions_of,
     knee,
+    knee_configuration,
 )
 
 START_FROM_LEVELS = ("all", "first")  # warpknee.studies.levels.START_FROM_LEVELS, without the FE stack
@@ -77,21 +77,16 @@ def _common(p: argparse.ArgumentParser, name: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
-    from warpknee.fe.device import init_warp, resolve_device
     from warpknee.studies.compression import run_compression
     from warpknee.studies.flexion import run_flexion
 
-    init_warp()
     name = args.study
-    config = configuration(name, args)
+    config = knee_configuration(name, args)
     if name == "compression":
         plan = {"max_force_N": args.max_force, "levels": args.levels}
     else:
         plan = {"max_angle_deg": args.max_angle, "step_deg": args.step}
     config = config.with_values(name, **{k: v for k, v in plan.items() if v is not None})
-    if args.device is not None:
-        config = config.with_values("knee_run", device=args.device)
-    config = config.with_values("knee_run", device=resolve_device(config["knee_run"].device))
     out = Path(args.out or f"runs/{name}-{args.model}")
     the_knee = knee(args.model, dimensions_of(config, args))
     runner = run_compression if name == "compression" else run_flexion

@@ -10,9 +10,9 @@ from warpknee.cli.common import (
     add_config_options,
     add_dimension_option,
     add_model_option,
-    configuration,
     dimensions_of,
     knee,
+    knee_configuration,
 )
 
 
@@ -35,14 +35,9 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from warpknee.fe.device import init_warp, resolve_device
     from warpknee.studies.validate import run_validation, validation_table
 
-    init_warp()
-    config = configuration("validate", args)
-    if args.device is not None:
-        config = config.with_values("knee_run", device=args.device)
-    config = config.with_values("knee_run", device=resolve_device(config["knee_run"].device))
+    config = knee_configuration("validate", args)
     out = Path(args.out or f"runs/validate-{args.model}")
     the_knee = knee(args.model, dimensions_of(config, args))
     record = run_validation(the_knee, out, config["knee_run"], resume=args.resume, config_source=config.source)

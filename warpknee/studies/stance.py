@@ -41,6 +41,7 @@ from warpknee.report.figures import plateau_pressure_map
 from warpknee.report.progress import live_progress, verbose_progress
 from warpknee.report.stance import cartilage_strain_map, stance_figures, stance_tables
 from warpknee.store.atomic import write_json_atomic
+from warpknee.studies.levels import knee_run_record
 
 SIX_INSTANTS = (0.0, 5.0, 25.0, 50.0, 75.0, 100.0)
 
@@ -78,14 +79,11 @@ def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
 
 def configuration_record(options: DriverOptions, knee: Knee) -> dict:
     """The configuration a stance run solves with, by section (``warpknee config show stance``)."""
-    record = {
+    return {
         "instant": options_as_toml_values(options),
-        "knee_run": options_as_toml_values(options.run),
         "optimization": options_as_toml_values(options.optimization),
+        **knee_run_record(options.run, knee),
     }
-    if knee.spec is not None:
-        record["dimensions"] = options_as_toml_values(knee.spec.dimensions)
-    return record
 
 
 def run_stance(
