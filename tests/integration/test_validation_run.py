@@ -42,7 +42,7 @@ def test_validate_command_prints_its_help(capsys):
 # The simplified knee's ranges at 1,000 N that it does not meet yet (docs/validation.md): a
 # strict xfail, so that a change which brings one into its range fails here until it is moved
 # to the ranges that hold.
-MISSED_AT_1000_N = {"mean_peak_MPa": "the mean of the two plateau peaks is 4.2 MPa, published 1.6-3.2 MPa"}
+MISSED_AT_1000_N: dict[str, str] = {}  # none: every range holds (docs/validation.md)
 
 
 @pytest.fixture(scope="module")

@@ -31,7 +31,8 @@ class KneeDimensions:
     condyle_distal_radius: float = 34.0
     condyle_width: float = 26.0
     notch_width: float = 18.0
-    condyle_frontal_radius: float = 15.0
+    # about spherical: across, the radius of the posterior facet (Monk et al. 2014)
+    condyle_frontal_radius: float = 17.0
     condyle_posterior_arc_deg: float = 110.0  # from the distal point up behind the axis
     condyle_anterior_arc_deg: float = 15.0  # of the distal arc, in front of the distal point
     condyle_anterior_radius: float = 34.0  # then an arc rising towards the trochlea
@@ -65,10 +66,11 @@ class KneeDimensions:
     plateau_gap: float = 5.0
     medial_slope_deg: float = 8.0
     lateral_slope_deg: float = 10.0
-    # the medial plateau is concave, 1.33 mm deep over its 40 mm (inside the 1.2 to 2.2 mm
-    # measured); a deeper one leaves the medial meniscus a sheet under the anterior condyle
+    # the medial plateau is concave, 1.33 mm deep over its 40 mm and 1.75 mm over its 29 mm
+    # across (inside the 1.2 to 2.2 mm measured); a deeper one along it leaves the medial
+    # meniscus a sheet under the anterior condyle
     medial_sagittal_radius: float = 150.0
-    medial_frontal_radius: float = 150.0  # concave
+    medial_frontal_radius: float = 60.0  # concave
     lateral_sagittal_radius: float = 23.0  # convex
     medial_tibial_cartilage: float = 2.5
     lateral_tibial_cartilage: float = 3.0
@@ -77,9 +79,9 @@ class KneeDimensions:
     meniscus_width: float = 9.0
     meniscus_height: float = 6.5
     meniscus_inner_height: float = 0.8
-    # the inner edge stops where the femur comes this close: 0.6 mm leaves the menisci over 58 %
+    # the inner edge stops where the femur comes this close: 0.4 mm leaves the menisci over 60 %
     # of the medial and 77 % of the lateral plateau (about 60 % and 80 % in published anatomy)
-    meniscus_min_femur_gap: float = 0.6
+    meniscus_min_femur_gap: float = 0.4
     medial_meniscus_opening_deg: float = 70.0
     lateral_meniscus_opening_deg: float = 30.0
     horn_length: float = 5.0

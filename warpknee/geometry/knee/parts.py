@@ -202,6 +202,12 @@ class Plateau:
         return x, z
 
 
+# the menisci's clearance to the tibial cartilage below and to the femur above, in units of
+# ``clearance`` (the femur's along its normal)
+BELOW_MENISCUS = 0.4
+ABOVE_MENISCUS = 0.8
+
+
 def femur_gap(plateau: Plateau, femur: tuple[np.ndarray, np.ndarray], x: np.ndarray, z: np.ndarray) -> np.ndarray:
     """Height of the femoral articular surface above the plateau's surface at (x, z); NaN where
     no femur is above."""
@@ -215,8 +221,8 @@ def femur_gap(plateau: Plateau, femur: tuple[np.ndarray, np.ndarray], x: np.ndar
 def _room(plateau: Plateau, femur, x: np.ndarray, z: np.ndarray, h: float, clearance: float) -> np.ndarray:
     """Height above the plateau at (x, z) that leaves ``clearance`` (mm) to the femur along the
     femur's normal: the vertical gap less clearance * sqrt(1 + |grad|^2), the femur's slope from
-    central differences. Faceted, the meniscus top cuts its chords under the curved femur (up to
-    about 0.1 mm at 3 mm elements): callers ask for twice the clearance they want. Where the femur
+    central differences. The facets of the two surfaces, chords of curves, then meet within a few
+    hundredths of a millimetre of that (``warpknee mesh inspect`` gives the smallest gap). Where the femur
     ends within ``h``, the point straight above is not the closest one, and the smallest
     vertical gap over a stencil of radius h, less the clearance, is taken instead; NaN where no
     femur is above."""
@@ -251,7 +257,9 @@ def tibial_plateau(d: KneeDimensions, side: int, h: float, fractions, femur) -> 
     a = np.stack([x, p.height(x, z), z], axis=2)
     n = _normals(a, np.broadcast_to([0.0, 1.0, 0.0], a.shape))
     r2 = np.clip(u**2 + v**2, 0, 1)
-    t = p.thickness * (0.8 + 0.2 * (1 - r2)) * _edge_profile(nu, nv, 0.85)  # thicker centrally
+    # thickest in the middle, where the condyle bears on it uncovered, and thinner under the
+    # menisci: 1.15 of the plateau's thickness at the centre, 0.7 at the rim
+    t = p.thickness * (0.7 + 0.45 * (1 - r2)) * _edge_profile(nu, nv, 0.85)
     return extruded_layer(a - t[:, :, None] * n, n, t, fractions), p
 
 
@@ -281,7 +289,11 @@ def meniscus(d: KneeDimensions, plateau: Plateau, femur, h: float, n_radial: int
     r = np.linspace(0.0, 1.0, n_radial + 1)  # 0 inner edge, 1 periphery
     x = (a_out - width[:, None] * (1 - r[None, :])) * np.cos(alpha)[:, None]
     z = plateau.zc + (b_out - width[:, None] * (1 - r[None, :])) * np.sin(alpha)[:, None]
-    base = plateau.height(x, z) + d.clearance
+    # the gap through the meniscus, 0.4 clearance under it and 0.8 over it, is about the exposed
+    # cartilage's at its closest point (their facets' gap is 0.09 to 0.12 mm there): the
+    # condyles reach both together. With the clearance under it and twice over it, the menisci
+    # were reached 0.2 mm of the tibia's travel late and carried 59 % of 1,000 N, not 66 %
+    base = plateau.height(x, z) + BELOW_MENISCUS * d.clearance
     # peripheral height along the arc: full, tapering smoothly to horn_end_height at the roots
     rim = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x[:, -1]), np.diff(z[:, -1])))])
     to_end = np.minimum(rim, rim[-1] - rim) / max(d.horn_taper_length, 1e-9)
@@ -290,8 +302,7 @@ def meniscus(d: KneeDimensions, plateau: Plateau, femur, h: float, n_radial: int
     end_height = max(min(d.horn_end_height, d.meniscus_height), d.meniscus_inner_height)
     height = end_height + (d.meniscus_height - end_height) * t
     wedge = d.meniscus_inner_height + (height[:, None] - d.meniscus_inner_height) * r[None, :]
-    # twice the clearance along the femur's normal (the facets' chord error), less the base's own
-    room = _room(plateau, femur, x, z, h, 2 * d.clearance) - d.clearance
+    room = _room(plateau, femur, x, z, h, ABOVE_MENISCUS * d.clearance) - BELOW_MENISCUS * d.clearance
     # under the condyle the top is the femur's shape, up to the peripheral height: a straight
     # wedge there left the inner half of the medial meniscus up to 0.5 mm, and half the lateral
     # one over 1.8 mm, below the femur, and the menisci carried 8 % of a 1,000 N compression
