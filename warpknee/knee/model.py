@@ -14,7 +14,7 @@ import numpy as np
 from warpknee.fe.builder import ProblemLayout, build_problem
 from warpknee.fe.contact import ContactOptions
 from warpknee.geometry.knee.assemble import assemble
-from warpknee.geometry.knee.dimensions import RESOLUTIONS, KneeDimensions, KneeSpec
+from warpknee.geometry.knee.dimensions import GENERATOR_VERSION, RESOLUTIONS, KneeDimensions, KneeSpec
 from warpknee.geometry.knee.parts import patella_frame
 from warpknee.geometry.mesh import HexMesh
 from warpknee.geometry.networks import MENISCUS_NETWORKS, Layered, cartilage_network, meniscus_network
@@ -123,14 +123,16 @@ class Knee:
 
     def fingerprint(self, resolution: dict | None = None) -> str:
         """A short digest (12 hex digits) of everything this knee is built from: its resolution
-        and every dimension, not only those that differ from the defaults, so that a default
-        changed between versions is not taken for the same knee (a knee without a spec: its
+        and every dimension, not only those that differ from the defaults, and the generator's
+        version, so that neither a default nor a shape changed between versions is taken for
+        the same knee (a knee without a spec: its
         mesh). Studies resume only a checkpoint, and keep only an instant, of the same one.
         ``resolution`` (a ``Resolution.to_dict()``): the digest a knee of these dimensions has
         at that resolution instead, to tell whether a state of another mesh is of this knee."""
         if self.spec is not None:
             text = json.dumps(
                 {
+                    "generator": GENERATOR_VERSION,
                     "resolution": resolution or self.spec.resolution.to_dict(),
                     "dimensions": self.spec.dimensions.to_dict(),
                 },

@@ -19,6 +19,12 @@ class DimensionError(ValueError):
         super().__init__(f"knee dimension {field} = {value!r}: {reason}")
 
 
+# The generator's version, part of every parametric knee's fingerprint: raised whenever the
+# shapes it builds from the same dimensions change (2: the menisci's clearances and the tibial
+# cartilage's thickness profile), so that no run of an older knee resumes on a newer one.
+GENERATOR_VERSION = 2
+
+
 @dataclass(frozen=True)
 class KneeDimensions:
     # femoral condyles: sagittal profile a posterior arc about the flexion axis and a distal arc
