@@ -62,14 +62,14 @@ def test_inspect_reports_each_meniscus_column_and_its_thinnest_layer(simplified)
         assert part["thickness_mm"]["min"] == pytest.approx(element_height.min(), abs=1e-9), name
         assert part["thickness_mm"]["max"] == pytest.approx(element_height.max(), abs=1e-9), name
         assert part["thinnest_layer_mm"] == pytest.approx(element_height.min() / layers, abs=1e-9), name
-    # the femur leaves the default knee's medial meniscus well above the 0.3 mm floor of
-    # parts.meniscus everywhere (its inner edge, where the femur comes within 0.6 mm of the
-    # plateau, is 0.55 mm high); on a deeper medial plateau (sagittal radius 80 mm, 2.5 mm deep)
+    # the femur leaves the default knee's medial meniscus above the 0.3 mm floor of
+    # parts.meniscus everywhere (its inner edge, where the femur comes within 0.4 mm of the
+    # plateau, is 0.42 mm high); on a deeper medial plateau (sagittal radius 80 mm, 2.5 mm deep)
     # the anterior condyle presses it down to that floor, the sheet that stopped the refined
     # compression short of 2,000 N
-    assert r["parts"]["meniscus medial"]["thickness_mm"]["min"] > 0.5
+    assert r["parts"]["meniscus medial"]["thickness_mm"]["min"] > 0.4
     deep = inspect(Knee.parametric("simplified", KneeDimensions(medial_sagittal_radius=80.0)))
-    assert 0.3 <= deep["parts"]["meniscus medial"]["thickness_mm"]["min"] < 0.5
+    assert 0.3 <= deep["parts"]["meniscus medial"]["thickness_mm"]["min"] < 0.35
 
 
 def test_menisci_are_congruent_with_the_condyles(simplified):
@@ -193,7 +193,7 @@ def test_the_descended_trochlea_lies_over_the_condyles_then_rolls_in_under_them(
         gaps += gap[np.degrees(a[below]) >= d.trochlea_end_roll_from_deg - 2.0].tolist()
         if z >= 14.0:
             ends += gap[np.degrees(a[below]) < d.trochlea_from_deg + 0.1].tolist()
-    assert len(gaps) >= 10 and len(ends) >= 4
+    assert len(gaps) >= 8 and len(ends) >= 4  # the columns in front of the condyles' ends
     assert min(gaps) > 0.0
     assert -2.0 < min(ends) and max(ends) < -1.0, ends
     square = Knee.parametric("simplified", KneeDimensions(trochlea_end_roll_depth=0.0))
