@@ -1149,3 +1149,39 @@ def test_a_released_instant_whose_start_fails_is_solved_again_from_the_reference
     outcomes[2] = ("ConvergenceError: no equilibrium again", "")
     res = solve_instant(knee, "normal", 100.0, "global")
     assert len(attempts) == 3 and not res.converged and res.message.endswith("again")
+
+
+def test_a_knee_failing_under_a_step_towards_an_out_of_reach_demand_is_stopped_out_of_reach(knee, monkeypatch):
+    """Where the FE solve of a muscle step fails and that step's forces were stepped towards
+    the closest demand of an equation out of the muscles' reach, the instant is stopped out of
+    reach of that equation (so ``solve_instant`` releases its rotation, as at 25 % of stance on
+    the built-in knee), the message saying both. The optimiser's shortfall and the muscle
+    step's failure are scripted; the loading phases are the reduced knee's own."""
+    from warpknee.fe.newton import ConvergenceError
+    from warpknee.instant.release import rotation_to_release
+    from warpknee.msk.optimize import InfeasibleDemandError
+
+    def solved():
+        d = InstantDriver(knee, load_cohort("normal"), 0.0, DriverOptions(mode="local"))
+        closest = d.optimise_closest
+
+        def scripted(arms, target):
+            sol, _ = closest(arms, target)
+            return sol, InfeasibleDemandError("knee adduction", -9.9, 8.8)
+
+        solve = d._solve
+
+        def failing(name, *args, **kwargs):
+            if name.startswith("muscles"):
+                raise ConvergenceError(f"step {name!r} found no equilibrium")
+            return solve(name, *args, **kwargs)
+
+        monkeypatch.setattr(d, "optimise_closest", scripted)
+        monkeypatch.setattr(d, "_solve", failing)
+        return d.solve()
+
+    stopped = solved()
+    assert not stopped.converged and stopped.out_of_reach == "knee adduction"
+    assert stopped.message.startswith("ConvergenceError: step 'muscles 1' found no equilibrium")
+    assert "in a muscle step towards the closest demand: knee adduction" in stopped.message
+    assert rotation_to_release(stopped, DriverOptions(mode="local")) == "adduction"

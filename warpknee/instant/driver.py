@@ -383,6 +383,7 @@ class InstantDriver:
         zero = np.zeros(3)
         converged, message, out_of_reach = False, "", ""
         it = _Iteration(history=[], all_forces={}, relaxation=o.relaxation)
+        stepped_short = None  # the out-of-reach demand the muscle step being solved stepped towards
         try:
             resumed = self._resume(checkpoint)
             if resumed is not None:
@@ -436,9 +437,11 @@ class InstantDriver:
                 step = {n: (1 - w) * all_forces.get(n, 0.0) + w * proposed.get(n, 0.0) for n in names}
                 new = {m.name: step.get(m.name, 0.0) for m in self.muscles}
                 change = max(abs(new[n] - self.forces_N[n]) for n in new)
+                stepped_short = short
                 _, share = self._solve(
                     f"muscles {k + 1}", self.loads(self.angles_rad, 1.0, new), change, least_share=LEAST_STEP_SHARE
                 )
+                stepped_short = None
                 if share < 1.0:
                     # loads are linear in the forces: the equilibrium reached holds this blend
                     step = {n: all_forces.get(n, 0.0) + share * (step[n] - all_forces.get(n, 0.0)) for n in names}
@@ -450,6 +453,12 @@ class InstantDriver:
         except (ConvergenceError, InfeasibleDemandError, RuntimeError) as exc:
             message = f"{type(exc).__name__}: {exc}"
             out_of_reach = exc.equation if isinstance(exc, InfeasibleDemandError) else ""
+            if stepped_short is not None and not out_of_reach:
+                # the knee found no equilibrium under forces stepped towards a demand the muscles
+                # cannot meet: the held rotation, not the knee, stopped the instant (on the
+                # built-in knee, 25 % of stance: 3.3 kN medially under the closest adduction demand)
+                out_of_reach = stepped_short.equation
+                message = f"{message} (in a muscle step towards the closest demand: {stepped_short})"
         all_forces, history = it.all_forces, it.history
         state = instant_state(self) if self.run.solver.last is not None else {}
         wrench = {

@@ -129,7 +129,9 @@ class InstantResult:
     wall_time_s: float
     knee_angles_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the JCS angles prescribed
     passive_path: dict = field(default_factory=dict)  # where the adduction came from the knee's own path
-    out_of_reach: str = ""  # the equation whose InfeasibleDemandError stopped the instant, if one did
+    # the equation out of the muscles' reach that stopped the instant: its InfeasibleDemandError,
+    # or an FE failure in a muscle step stepped towards its closest demand
+    out_of_reach: str = ""
     # the attempts before this one that stopped out of reach, each rotation then released
     # (``stopped_attempt``); their seconds count in ``wall_time_s``
     released: list[dict] = field(default_factory=list)
