@@ -48,7 +48,7 @@ def _good_lines():
         (lambda ls: ls + [ls[-1]], "appears twice"),
         (lambda ls: [ln.replace("grf_lateral_BW", "grf_side") for ln in ls], "missing column"),
         (lambda ls: [ln.replace("body_weight_N: 606.6", "body_weight_N: -1") for ln in ls], "body_weight_N"),
-        (lambda ls: [ln.replace("side: right", "side: left") for ln in ls], "only right limbs"),
+        (lambda ls: [ln.replace("side: right", "side: middle") for ln in ls], "must be right or left"),
         # a weight in the wrong units, and a weight that is not the mass's
         (
             lambda ls: [ln.replace("body_weight_N: 606.6", "body_weight_N: 1e9") for ln in ls],
@@ -111,3 +111,9 @@ def test_unreadable_cohort_paths_are_named(tmp_path):
         load_cohort(latin)
     with pytest.raises(CohortError, match=r"not a file"):
         load_cohort(tmp_path)
+
+
+def test_a_left_limbs_cohort_reads_with_its_side(tmp_path):
+    lines = [ln.replace("side: right", "side: left") for ln in _good_lines()]
+    left = load_cohort(_write(tmp_path, "\n".join(lines)))
+    assert left.side == "left" and left.instants == load_cohort("normal").instants

@@ -70,6 +70,9 @@ LIMITS = {"deg": 180.0, "Nm": 1000.0, "BW": 5.0}
 # the value is almost surely in other units (a mass in g, a weight in kN)
 SUBJECT_RANGES = {"body_weight_N": (100.0, 3000.0), "mass_kg": (10.0, 300.0)}
 GRAVITY = 9.81  # m/s^2
+# either limb, in the same anatomical conventions (adduction = varus, +Z lateral); a left limb is
+# solved on the mirror image of the right knee (docs/cohorts.md, "Left limbs")
+SIDES = ("right", "left")
 WEIGHT_TOLERANCE = 0.05  # body weight against mass times g: rounding, local g, a weighed shoe
 
 
@@ -121,7 +124,8 @@ class CohortError(ValueError):
     """A bad cohort file: the message names the file, row, column and value."""
 
 
-def _parse(text: str, source: str) -> Cohort:
+def parse_cohort(text: str, source: str) -> Cohort:
+    """A cohort from its CSV text; ``source`` names it in errors."""
     meta: dict[str, str] = {}
     body: list[str] = []
     for line in text.splitlines():
@@ -156,8 +160,8 @@ def _parse(text: str, source: str) -> Cohort:
             f"{source}: header 'body_weight_N' = {subject['body_weight_N']:g} does not match 'mass_kg' = "
             f"{subject['mass_kg']:g} (their weight is {weight:.1f} N; allowed within {WEIGHT_TOLERANCE:.0%})"
         )
-    if meta.get("side", "right") != "right":
-        raise CohortError(f"{source}: header 'side' = {meta['side']!r}: only right limbs are supported")
+    if meta.get("side", "right") not in SIDES:
+        raise CohortError(f"{source}: header 'side' = {meta['side']!r} must be right or left")
     instants: dict[float, Instant] = {}
     for i, row in enumerate(reader, start=1):
         if None in row or any(row[c] is None for c in COLUMNS):
@@ -197,7 +201,7 @@ def load_cohort(name_or_path: str | Path) -> Cohort:
     """A built-in cohort (normal, severe-oa, lenhart2015-overground17) or a cohort file."""
     if str(name_or_path) in BUILTIN:
         text = resources.files("warpknee.data").joinpath("cohorts", f"{name_or_path}.csv").read_text()
-        return _parse(text, f"cohort {name_or_path}")
+        return parse_cohort(text, f"cohort {name_or_path}")
     path = Path(name_or_path)
     if not path.exists():
         raise CohortError(f"{path}: no such cohort file (built-in cohorts: {', '.join(BUILTIN)})")
@@ -210,4 +214,4 @@ def load_cohort(name_or_path: str | Path) -> Cohort:
         raise CohortError(f"{path}: not UTF-8 text (byte {exc.start} is {exc.object[exc.start]:#04x})") from None
     except OSError as exc:
         raise CohortError(f"{path}: cannot be read ({exc.strerror})") from None
-    return _parse(text, str(path))
+    return parse_cohort(text, str(path))

@@ -65,6 +65,7 @@ def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
         "run": run_stamp(),
         "model": knee.name,
         "cohort": cohort.name,
+        "side": cohort.side,
         "mode": options.mode,
         "device": options.run.device,
         "elements": knee.mesh.n_elements,
