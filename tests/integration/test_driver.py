@@ -2,6 +2,7 @@
 iteration converges and its final state balances the knee moments, an interrupted study resumes
 to the same results, and the summary validates against its schema."""
 
+import csv
 import itertools
 import json
 from dataclasses import replace
@@ -12,6 +13,7 @@ import pytest
 from helpers import reduced_knee
 
 from warpknee.gait.cohort import load_cohort
+from warpknee.gait.storage import read_storage
 from warpknee.geometry.knee.assemble import assemble
 from warpknee.geometry.knee.dimensions import KneeDimensions, KneeSpec
 from warpknee.instant.driver import InstantDriver, _Iteration, next_relaxation
@@ -131,6 +133,23 @@ def test_summary_validates_against_its_schema(study):
     jsonschema.validate(on_disk, schema)
     for name in ("muscles", "ligaments", "contact", "instants"):
         assert (out / "tables" / f"{name}.csv").exists()
+    # the force tables again as OpenSim Storage, every force also in body weights
+    bw, record = on_disk["meta"]["body_weight_N"], on_disk["instants"][0]
+    muscles, ligaments = read_storage(out / "tables" / "muscles.sto"), read_storage(out / "tables" / "ligaments.sto")
+    contact = read_storage(out / "tables" / "contact.sto")
+    t = record["stance_pct"]  # a Storage table's time is the % of stance
+    assert list(muscles.time) == [t]
+    for name, force in record["muscles"].items():
+        assert muscles.at(f"{name}_N", t) == force and muscles.at(f"{name}_BW", t) == pytest.approx(force / bw)
+    for name, force in record["ligaments"].items():
+        assert ligaments.at(f"{name}_BW", t) == pytest.approx(force / bw)
+    for side in ("medial", "lateral"):
+        c = record["contact"][f"tf_{side}"]
+        assert contact.at(f"tf_{side}_covered_BW", t) == pytest.approx(c["covered_N"] / bw)
+        assert [contact.at(f"tf_{side}_cop_{a}_mm", t) for a in "xyz"] == c["cop_mm"]
+    with open(out / "tables" / "contact.csv", newline="") as fh:
+        row = next(csv.DictReader(fh))
+    assert float(row["tf_medial_force_BW"]) == pytest.approx(record["contact"]["tf_medial"]["force_N"] / bw)
     assert (out / "fields" / "stance_000.0.vtu").exists()
     for name in ("muscle_forces", "ligament_forces", "contact", "plateau_pressure_000.0", "cartilage_strain_000.0"):
         assert (out / "figures" / f"{name}.png").exists(), name

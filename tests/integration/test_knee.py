@@ -338,6 +338,10 @@ def test_reduced_compression_to_1000_N_obeys_the_statics_of_the_tibia(tmp_path):
         assert total > force  # the load plus the ligaments' pull
         assert c["tf_medial"]["force_N"] > 0.2 * total and c["tf_lateral"]["force_N"] > 0.2 * total
         assert 0.0 <= c["menisci_share"] < 1.0
+        # each plateau's centre of pressure on its own side of the tibia (medial is -Z), on the plateau
+        medial, lateral = c["tf_medial"]["cop_mm"], c["tf_lateral"]["cop_mm"]
+        assert -35.0 < medial[2] < -8.0 and 8.0 < lateral[2] < 35.0
+        assert all(-20.0 < p[0] < 20.0 and -30.0 < p[1] < -15.0 for p in (medial, lateral))
         st = lv["statics"]
         forces = st["contact_N"] + st["ligaments_N"] + st["applied_N"] + st["spines_N"] + st["other_N"]
         # exactly, once the Newton residual left on the tibia's cartilage and menisci is counted

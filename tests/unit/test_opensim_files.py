@@ -70,14 +70,16 @@ def test_a_bad_storage_file_is_named_with_its_line(tmp_path, text, message):
 
 def test_a_storage_table_reads_in_opensim(tmp_path):
     opensim = pytest.importorskip("opensim")
-    rows = [[0.0, 1.5, -2.25], [0.01, 1.75, -2.5], [0.02, 2.0, 1e-7]]
+    # a centre of pressure without contact is NaN, as warpknee's contact table writes it
+    rows = [[0.0, 1.5, -2.25], [5.0, 1.75, math.nan], [10.0, 2.0, 1e-7]]
     path = tmp_path / "forces.sto"
-    path.write_text(format_storage("forces", ["time", "ACL_N", "PCL_N"], rows))
+    path.write_text(format_storage("forces; time is the % of stance", ["time", "ACL_N", "tf_medial_cop_x_mm"], rows))
     table = opensim.TimeSeriesTable(str(path))
-    assert list(table.getColumnLabels()) == ["ACL_N", "PCL_N"]
-    assert [table.getIndependentColumn()[i] for i in range(3)] == [0.0, 0.01, 0.02]
+    assert list(table.getColumnLabels()) == ["ACL_N", "tf_medial_cop_x_mm"]
+    assert [table.getIndependentColumn()[i] for i in range(3)] == [0.0, 5.0, 10.0]
     got = table.getMatrix().to_numpy()
-    assert np.array_equal(got, np.asarray(rows)[:, 1:])
+    assert np.array_equal(got, np.asarray(rows)[:, 1:], equal_nan=True)
+    assert np.array_equal(read_storage(path).data, np.asarray(rows), equal_nan=True)
 
 
 def test_the_lenhart_trial_makes_the_shipped_cohort(tmp_path):

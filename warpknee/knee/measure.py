@@ -75,12 +75,23 @@ class KneeMeasures:
                 "area_mm2": float(area[on].sum()),
                 "peak_MPa": float(pressure.max(initial=0.0)),
                 "mean_MPa": float((pressure[on] * area[on]).sum() / area[on].sum()) if on.any() else 0.0,
+                "cop_mm": self._centre_of_pressure(nodes, pressure * area),
             }
         out["pf"] = self.patellar_contact()
         total = sum(out[f"tf_{s}"]["force_N"] for s in COMPARTMENTS)
         menisci = sum(out[f"tf_{s}"]["covered_N"] for s in COMPARTMENTS)
         out["menisci_share"] = menisci / total if total > 0 else 0.0
         return out
+
+    def _centre_of_pressure(self, nodes: np.ndarray, load_N: np.ndarray) -> list[float] | None:
+        """The plateau's centre of pressure (mm) in the tibia frame: the nodes' positions on the
+        undeformed tibia (its frame is the femur's at the reference pose) weighted by the contact
+        load on each; the cartilage's own compression (tenths of a mm) is left out. None without
+        contact."""
+        total = float(load_N.sum())
+        if total <= 0.0:
+            return None
+        return ((load_N[:, None] * self.knee.mesh.points[nodes]).sum(axis=0) / total).tolist()
 
     def patellar_contact(self) -> dict:
         """The patella's contact over every pair its articular surface is in: the trochlea

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib
@@ -11,37 +12,66 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.tri import Triangulation  # noqa: E402
 
+from warpknee.gait.storage import format_storage  # noqa: E402
 from warpknee.msk.muscles import muscle_table  # noqa: E402
-from warpknee.report.tables import write_csv_atomic
+from warpknee.report.tables import write_csv_atomic  # noqa: E402
+from warpknee.store.atomic import write_atomic  # noqa: E402
 
 CONTACT_KEYS = ("tf_medial", "tf_lateral", "pf")
 
 
-def stance_tables(out: Path, instants: list[dict]) -> dict[str, str]:
-    """muscles.csv (N), ligaments.csv (N), contact.csv (N, mm², MPa) and instants.csv (iterations,
-    unbalanced moments, passive moments, tibial translation, wall time), one row per instant."""
+def _with_body_weights(header: list[str], rows: list[list], forces: list[str], body_weight_N: float) -> tuple:
+    """The table with a ``<name>_BW`` column after its force columns (N) for each name in
+    ``forces`` (the column's name without ``_N``)."""
+    index = [header.index(f) for f in forces]
+    names = [f[:-2] if f.endswith("_N") else f for f in forces]
+    header = header + [f"{n}_BW" for n in names]
+    rows = [r + [r[i] / body_weight_N for i in index] for r in rows]
+    return header, rows
+
+
+def _write_table(out: Path, name: str, header: list[str], rows: list[list], title: str) -> dict[str, str]:
+    """``name.csv`` and the same columns as ``name.sto`` (OpenSim Storage; its time column is
+    the % of stance)."""
+    csv_path = write_csv_atomic(out / f"{name}.csv", header, rows)
+    values = [[math.nan if v is None else float(v) for v in r] for r in rows]
+    text = format_storage(f"{title}; time is the % of stance", ["time"] + header[1:], values)
+    sto_path = out / f"{name}.sto"
+    write_atomic(sto_path, lambda tmp: Path(tmp).write_text(text))
+    return {name: csv_path, f"{name}_sto": str(sto_path)}
+
+
+def stance_tables(out: Path, instants: list[dict], body_weight_N: float) -> dict[str, str]:
+    """muscles, ligaments and contact (forces in N and BW, areas mm², pressures MPa, the plateaus'
+    centres of pressure in the tibia frame, mm), each as CSV and OpenSim Storage, and
+    instants.csv (iterations, unbalanced moments, passive moments, tibial translation, wall
+    time), one row per instant."""
     out = Path(out) / "tables"
     ok = [i for i in instants if i.get("contact")]
     tables = {}
     muscles = sorted({m for i in instants for m in i["muscles"]}, key=list(muscle_table()).index)
-    tables["muscles"] = write_csv_atomic(
-        out / "muscles.csv",
-        ["stance_pct"] + muscles,
-        [[i["stance_pct"]] + [i["muscles"].get(m, 0.0) for m in muscles] for i in instants],
-    )
+    header = ["stance_pct"] + [f"{m}_N" for m in muscles]
+    rows = [[i["stance_pct"]] + [i["muscles"].get(m, 0.0) for m in muscles] for i in instants]
+    header, rows = _with_body_weights(header, rows, header[1:], body_weight_N)
+    tables.update(_write_table(out, "muscles", header, rows, "warpknee muscle forces"))
     bundles = sorted({b for i in ok for b in i["ligaments"]})
-    tables["ligaments"] = write_csv_atomic(
-        out / "ligaments.csv",
-        ["stance_pct"] + bundles,
-        [[i["stance_pct"]] + [i["ligaments"][b] for b in bundles] for i in ok],
-    )
+    header = ["stance_pct"] + [f"{b}_N" for b in bundles]
+    rows = [[i["stance_pct"]] + [i["ligaments"][b] for b in bundles] for i in ok]
+    header, rows = _with_body_weights(header, rows, header[1:], body_weight_N)
+    tables.update(_write_table(out, "ligaments", header, rows, "warpknee ligament forces"))
     fields = ("force_N", "covered_N", "uncovered_N", "area_mm2", "peak_MPa", "mean_MPa")
     header = ["stance_pct"] + [f"{k}_{f}" for k in CONTACT_KEYS for f in fields] + ["menisci_share"]
+    header += [f"{k}_cop_{axis}_mm" for k in CONTACT_KEYS[:2] for axis in "xyz"]
     rows = [
-        [i["stance_pct"]] + [i["contact"][k][f] for k in CONTACT_KEYS for f in fields] + [i["contact"]["menisci_share"]]
+        [i["stance_pct"]]
+        + [i["contact"][k][f] for k in CONTACT_KEYS for f in fields]
+        + [i["contact"]["menisci_share"]]
+        + [c for k in CONTACT_KEYS[:2] for c in (i["contact"][k].get("cop_mm") or [None] * 3)]
         for i in ok
     ]
-    tables["contact"] = write_csv_atomic(out / "contact.csv", header, rows)
+    forces = [f"{k}_{f}" for k in CONTACT_KEYS for f in fields[:3]]
+    header, rows = _with_body_weights(header, rows, forces, body_weight_N)
+    tables.update(_write_table(out, "contact", header, rows, "warpknee contact per compartment"))
     header = [
         "stance_pct",
         "converged",

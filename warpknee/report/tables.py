@@ -10,7 +10,7 @@ from warpknee.store.atomic import write_atomic
 
 
 def write_levels_csv(path: str | Path, levels: list[dict], x_key: str) -> None:
-    """Contact (force, covered, uncovered, area, peak, mean per compartment), menisci share,
+    """Contact (force, covered, uncovered, area, peak, mean, centre of pressure per compartment), menisci share,
     tibial pose, the patella's angles, ligament forces and solver effort (Newton and linear iterations, solves of a
     stabilised traverse through a limit point) per row."""
     rows = []
@@ -18,7 +18,11 @@ def write_levels_csv(path: str | Path, levels: list[dict], x_key: str) -> None:
         row = {x_key: lv[x_key]}
         for comp in ("tf_medial", "tf_lateral", "pf"):
             for k, v in lv["contact"][comp].items():
-                row[f"{comp}_{k}"] = v
+                if k == "cop_mm":  # the centre of pressure, a point: one column an axis
+                    for axis, x in zip("xyz", v or (None,) * 3, strict=True):
+                        row[f"{comp}_cop_{axis}_mm"] = x
+                else:
+                    row[f"{comp}_{k}"] = v
         row["menisci_share"] = lv["contact"]["menisci_share"]
         for i, axis in enumerate("xyz"):
             row[f"tibia_{axis}_mm"] = lv["tibia"]["translation_mm"][i]

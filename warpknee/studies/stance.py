@@ -189,7 +189,7 @@ def run_stance(
             finished(p, record)
     write_summary()
     summary["meta"]["elapsed_s"] = time.perf_counter() - began  # this run's, on the clock
-    summary["tables"] = stance_tables(out, summary["instants"])
+    summary["tables"] = stance_tables(out, summary["instants"], meta["body_weight_N"])
     if figures:
         summary["figures"] = stance_figures(out, summary["instants"], meta)
     write_record_atomic(out / "summary.json", summary)
