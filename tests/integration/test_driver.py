@@ -16,7 +16,7 @@ from warpknee.gait.cohort import load_cohort
 from warpknee.gait.storage import read_storage
 from warpknee.geometry.knee.assemble import assemble
 from warpknee.geometry.knee.dimensions import KneeDimensions, KneeSpec
-from warpknee.instant.driver import InstantDriver, _Iteration, next_relaxation
+from warpknee.instant.driver import InstantDriver, _Iteration, next_relaxation, solve_instant
 from warpknee.instant.options import DriverOptions
 from warpknee.instant.passive_path import checkpoint_passive_path
 from warpknee.instant.result import IterationRecord
@@ -1209,3 +1209,49 @@ def test_a_knee_failing_under_a_step_towards_an_out_of_reach_demand_is_stopped_o
     assert stopped.message.startswith("ConvergenceError: step 'muscles 1' found no equilibrium")
     assert "in a muscle step towards the closest demand: knee adduction" in stopped.message
     assert rotation_to_release(stopped, DriverOptions(mode="local")) == "adduction"
+
+
+def _left(cohort):
+    return replace(cohort, side="left")
+
+
+def test_a_left_limbs_loads_are_the_right_ones_reflected_onto_the_mirrored_knee():
+    """A left limb's cohort on the mirror-image knee: the distal wrench's force and every
+    muscle's load reflected (z -> -z), its moment reflected and reversed (an axial vector), the
+    same clinical angles prescribed. A knee of the other side is refused."""
+    knee, cohort = reduced_knee(), load_cohort("normal")
+    right = InstantDriver(knee, cohort, 50.0, DriverOptions())
+    left = InstantDriver(knee.mirrored(), _left(cohort), 50.0, DriverOptions())
+    forces = {m: 100.0 + i for i, m in enumerate(right.forces_N)}
+    a, b = right.loads(right.angles_rad, 1.0, forces, 20.0), left.loads(left.angles_rad, 1.0, forces, 20.0)
+    s = np.array([1.0, 1.0, -1.0])
+    assert np.array_equal(b.force[left._t_tibia], s * a.force[right._t_tibia])
+    assert np.array_equal(b.force[left._r_tibia], -s * a.force[right._r_tibia])
+    for m in right.muscles:
+        assert np.array_equal(b.force[left._point_node[m.name]], s * a.force[right._point_node[m.name]]), m.name
+    assert np.array_equal(b.displacement[left._r_tibia], a.displacement[right._r_tibia])
+    with pytest.raises(ValueError, match="of the left limb and the knee the right one"):
+        InstantDriver(knee, _left(cohort), 50.0, DriverOptions())
+
+
+@pytest.mark.slow  # two reduced-knee instants, about two minutes on 2 cores
+def test_a_left_limbs_instant_on_the_mirrored_knee_gives_the_right_ones_forces():
+    """The normal cohort's mid-stance as the right limb's on the right knee and as the left
+    limb's (solve_instant mirrors the knee): the same muscle, contact and passive moments to the
+    iteration's tolerance (0.1 N m of unbalanced moment), the motion and centres of pressure
+    reflected."""
+    knee, cohort = reduced_knee(), load_cohort("normal")
+    right = solve_instant(knee, cohort=cohort, stance=50, mode="global").summary()
+    left = solve_instant(knee, cohort=_left(cohort), stance=50, mode="global").summary()
+    assert right["converged"] and left["converged"]
+    for name, force in right["muscles"].items():
+        assert left["muscles"][name] == pytest.approx(force, rel=0.01, abs=2.0), name
+    for pair in ("tf_medial", "tf_lateral", "pf"):
+        assert left["contact"][pair]["force_N"] == pytest.approx(right["contact"][pair]["force_N"], rel=5e-3)
+    for pair in ("tf_medial", "tf_lateral"):
+        cop = np.array(left["contact"][pair]["cop_mm"]) * [1.0, 1.0, -1.0]
+        assert np.abs(cop - right["contact"][pair]["cop_mm"]).max() < 0.05, pair
+    t = np.array(left["tibia_translation_mm"]) * [1.0, 1.0, -1.0]
+    assert np.abs(t - right["tibia_translation_mm"]).max() < 0.01
+    for k, v in right["passive_moment_Nm"].items():
+        assert left["passive_moment_Nm"][k] == pytest.approx(v, abs=0.1), k

@@ -982,6 +982,36 @@ def reduced_compression(tmp_path_factory):
     return out, summary
 
 
+def test_the_mirrored_knee_under_the_mirrored_load_carries_the_same_forces(reduced_compression, tmp_path):
+    """The left knee (the right one reflected through z -> -z, Knee.mirrored) compressed as the
+    right one is: every force, area and pressure the same and the motion reflected, to the
+    solver's tolerance (an area to one node's share where a node touches or not at the preload)."""
+    from warpknee.studies.compression import run_compression
+
+    _, right = reduced_compression
+    knee = reduced_knee().mirrored()
+    assert knee.side == "left" and knee.fingerprint() != reduced_knee().fingerprint()
+    left = run_compression(knee, tmp_path, max_force_N=250.0, levels=1, progress=lambda *a: None, maps_at=())
+    assert left["meta"]["completed"], left["meta"]["message"]
+    for r, lv in zip(right["levels"], left["levels"], strict=True):
+        load = r["axial_force_N"]
+        for pair in ("tf_medial", "tf_lateral", "pf"):
+            a, b = r["contact"][pair], lv["contact"][pair]
+            for key in ("force_N", "covered_N", "uncovered_N"):
+                assert b[key] == pytest.approx(a[key], rel=1e-3, abs=1e-3 * load), (load, pair, key)
+            assert b["peak_MPa"] == pytest.approx(a["peak_MPa"], rel=5e-3), (load, pair)
+            assert b["area_mm2"] == pytest.approx(a["area_mm2"], rel=0.02), (load, pair)
+        for pair in ("tf_medial", "tf_lateral"):
+            cop_r, cop_l = np.array(r["contact"][pair]["cop_mm"]), np.array(lv["contact"][pair]["cop_mm"])
+            assert np.abs(cop_l * [1.0, 1.0, -1.0] - cop_r).max() < 0.05, (load, pair)
+        for name, force in r["ligaments_N"].items():
+            assert lv["ligaments_N"][name] == pytest.approx(force, rel=2e-3, abs=0.05), (load, name)
+        t_r, t_l = np.array(r["tibia"]["translation_mm"]), np.array(lv["tibia"]["translation_mm"])
+        assert np.abs(t_l * [1.0, 1.0, -1.0] - t_r).max() < 5e-3, load
+        for angle, value in r["tibia"]["rotation_deg"].items():  # clinical angles: the same signs
+            assert lv["tibia"]["rotation_deg"][angle] == pytest.approx(value, abs=0.01), (load, angle)
+
+
 def _level_forces(level: dict) -> dict[str, float]:
     return {pair: level["contact"][pair]["force_N"] for pair in ("tf_medial", "tf_lateral")}
 

@@ -56,3 +56,17 @@ def test_clinical_senses_right_knee():
     assert internal[2] < 0  # internal rotation turns the tibia's front medially
     thigh = HIP_RIGHT.rotation([30.0, 0.0, 0.0]) @ np.array([0.0, -356.0, 0.0])
     assert thigh[0] > 0  # hip flexion brings the knee forward
+
+
+@pytest.mark.parametrize("jcs", [KNEE_RIGHT, HIP_RIGHT], ids=lambda j: j.name)
+def test_the_mirrored_jcs_gives_the_reflected_orientation_and_moments(jcs, rng):
+    """The mirror-image joint's JCS: the same clinical angles give S R S (S the reflection
+    z -> -z), and a reflected moment (an axial vector: -S m) has the same JCS components."""
+    left = jcs.mirrored()
+    s = np.diag([1.0, 1.0, -1.0])
+    for ang in _random_angles(rng, 50):
+        r = jcs.rotation(ang)
+        assert np.allclose(left.rotation(ang), s @ r @ s, atol=1e-14)
+        assert np.allclose(left.angles(s @ r @ s), ang, atol=1e-10)
+        m = rng.normal(size=3) * 10.0
+        assert np.allclose(left.moments_from_vector(-s @ m, s @ r @ s), jcs.moments_from_vector(m, r), atol=1e-12)

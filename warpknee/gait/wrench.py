@@ -29,6 +29,14 @@ class DistalWrench:
     def line_offset_mm(self) -> float:
         return float(np.linalg.norm(self.line_point_mm))
 
+    def mirrored(self) -> DistalWrench:
+        """The wrench on the mirror-image knee (reflected through z -> -z): forces and points
+        reflect, moments (axial vectors) reflect and change sign."""
+        s = np.array([1.0, 1.0, -1.0])
+        return DistalWrench(
+            self.force_N * s, -self.moment_Nm * s, self.line_point_mm * s, -self.free_couple_Nm * s, self.residual_Nm
+        )
+
 
 def distal_wrench(
     instant: Instant,

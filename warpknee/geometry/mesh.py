@@ -12,6 +12,15 @@ HEX_FACES = np.array(
     dtype=np.int32,
 )
 
+# a reflection turns a hexahedron inside out; this order (the bottom and top faces each read
+# the other way round) turns it back
+MIRRORED_HEX_ORDER = np.array([0, 3, 2, 1, 4, 7, 6, 5])
+
+
+def mirrored_quads(quads: np.ndarray) -> np.ndarray:
+    """Quads (f, 4) of a reflected mesh, read the other way round to keep their orientation."""
+    return np.asarray(quads)[:, [0, 3, 2, 1]]
+
 
 @dataclass
 class HexMesh:
@@ -57,6 +66,20 @@ class HexMesh:
         _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
         once = counts[inverse.ravel()] == 1
         return faces[once], owner[once]
+
+    def mirrored(self) -> HexMesh:
+        """The mesh reflected through the sagittal plane (z -> -z): a right knee's mesh becomes
+        a left one's. Each hexahedron's and quad's node order is reversed about its first node
+        so that Jacobians stay positive and surfaces outward; node and element ids, and so every
+        set, are unchanged."""
+        points = self.points * np.array([1.0, 1.0, -1.0])
+        return HexMesh(
+            points,
+            self.hexes[:, MIRRORED_HEX_ORDER],
+            {k: v.copy() for k, v in self.node_sets.items()},
+            {k: v.copy() for k, v in self.element_sets.items()},
+            {k: mirrored_quads(v) for k, v in self.surfaces.items()},
+        )
 
     def surface_from_nodes(self, nodes: np.ndarray) -> np.ndarray:
         """Boundary quads whose four nodes all lie in ``nodes``."""

@@ -74,6 +74,11 @@ class InstantDriver:
         whose angles are taken instead of solving it again (on the refined knee it is
         costly). ``passive_start``: the passive path's prestrained state from another instant of
         the same knee and options (its ``passive_prestrained``), adopted instead of solving it."""
+        if knee.side != cohort.side:
+            raise ValueError(
+                f"cohort {cohort.name} is of the {cohort.side} limb and the knee the {knee.side} one: "
+                f"solve it on knee.for_side({cohort.side!r})"
+            )
         self.knee, self.cohort, self.options = knee, cohort, options
         instant = cohort.instant(stance_pct)
         self.passive_path: dict = {}
@@ -104,6 +109,8 @@ class InstantDriver:
         self.instant = instant
         self.pose = self.instant.pose
         self.wrench: DistalWrench = distal_wrench(self.instant, cohort.body_weight_N)
+        if knee.side == "left":  # the cohort's anatomical values, in the mirror-image knee's frame
+            self.wrench = self.wrench.mirrored()
         self.muscles: list[KneeMuscle] = knee_muscles(knee, self.pose)
         self.run = KneeRun.start(knee, options.run, held_rotations=self.held, points=[m.point for m in self.muscles])
         if on_run is not None:
@@ -636,6 +643,7 @@ def solve_instant(
     (``instants/stance_PPP.state.npz``, ``knee.transfer``), to start from. A held rotation
     out of the muscles' reach is released as ``options.out_of_reach`` says (``solve_releasing``)."""
     cohort = load_cohort(cohort) if not isinstance(cohort, Cohort) else cohort
+    knee = knee.for_side(cohort.side)
     options = replace(options or DriverOptions(), mode=mode)
     start_state = None
     if start_from is not None:

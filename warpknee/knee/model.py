@@ -6,7 +6,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 
 import numpy as np
@@ -16,7 +16,7 @@ from warpknee.fe.contact import ContactOptions
 from warpknee.geometry.knee.assemble import assemble
 from warpknee.geometry.knee.dimensions import GENERATOR_VERSION, RESOLUTIONS, KneeDimensions, KneeSpec
 from warpknee.geometry.knee.parts import patella_frame
-from warpknee.geometry.mesh import HexMesh
+from warpknee.geometry.mesh import HexMesh, mirrored_quads
 from warpknee.geometry.networks import MENISCUS_NETWORKS, Layered, cartilage_network, meniscus_network
 from warpknee.model import NeoHookean
 from warpknee.model.attachments import NodeTies
@@ -103,6 +103,7 @@ class Knee:
     layers: dict = field(default_factory=dict)  # part -> (element layers (k, c), column normals)
     stops: list[PlaneStop] = field(default_factory=list)  # rigid stops between bones (the tibial spines)
     attachments: list[NodeTies] = field(default_factory=list)  # the menisci's meniscotibial ligaments
+    side: str = "right"  # the limb: "left" is the mirror image of the right knee (Knee.mirrored)
 
     @classmethod
     def parametric(cls, resolution: str = "simplified", dimensions: KneeDimensions | None = None) -> Knee:
@@ -130,15 +131,14 @@ class Knee:
         ``resolution`` (a ``Resolution.to_dict()``): the digest a knee of these dimensions has
         at that resolution instead, to tell whether a state of another mesh is of this knee."""
         if self.spec is not None:
-            text = json.dumps(
-                {
-                    "generator": GENERATOR_VERSION,
-                    "resolution": resolution or self.spec.resolution.to_dict(),
-                    "dimensions": self.spec.dimensions.to_dict(),
-                },
-                sort_keys=True,
-            )
-            return hashlib.sha256(text.encode()).hexdigest()[:12]
+            built = {
+                "generator": GENERATOR_VERSION,
+                "resolution": resolution or self.spec.resolution.to_dict(),
+                "dimensions": self.spec.dimensions.to_dict(),
+            }
+            if self.side != "right":  # a right knee's digest is the one it had before knees had sides
+                built["side"] = self.side
+            return hashlib.sha256(json.dumps(built, sort_keys=True).encode()).hexdigest()[:12]
         digest = hashlib.sha256(np.ascontiguousarray(self.mesh.points).tobytes())
         digest.update(np.ascontiguousarray(self.mesh.hexes).tobytes())
         return digest.hexdigest()[:12]
@@ -212,6 +212,54 @@ class Knee:
             tibial_spines(d),
             meniscotibial_ligaments(mesh),
         )
+
+    def mirrored(self) -> Knee:
+        """The other limb's knee: this one reflected through its sagittal plane (z -> -z) with
+        everything that has a position or a direction (mesh, bodies' reference points and JCS,
+        ligament insertions, fibril and membrane directions, layer normals, the spines' stops);
+        materials, sets and contact pairs are the same. Solved under reflected loads it gives
+        the same forces, pressures and areas, and the reflected motion."""
+        flip = np.array([1.0, 1.0, -1.0])
+
+        def point(p: BodyPoint) -> BodyPoint:
+            return BodyPoint(p.body, tuple(float(v) for v in np.asarray(p.position) * flip))
+
+        bodies = [
+            replace(
+                b,
+                reference_point=tuple(float(v) for v in np.asarray(b.reference_point) * flip),
+                rotation_axes=b.rotation_axes.mirrored(),
+            )
+            for b in self.bodies
+        ]
+        ligaments = [replace(lg, strands=tuple((point(a), point(b)) for a, b in lg.strands)) for lg in self.ligaments]
+        fibrils = [f if f.directions is None else replace(f, directions=f.directions * flip) for f in self.fibrils]
+        membranes = [
+            replace(m, quads=mirrored_quads(m.quads), directions=None if m.directions is None else m.directions * flip)
+            for m in self.membranes
+        ]
+        layers = {part: (k_c, np.asarray(normals) * flip) for part, (k_c, normals) in self.layers.items()}
+        stops = [
+            replace(st, centre=point(st.centre), normal=tuple(float(v) for v in np.asarray(st.normal) * flip))
+            for st in self.stops
+        ]
+        return replace(
+            self,
+            mesh=self.mesh.mirrored(),
+            bodies=bodies,
+            ligaments=ligaments,
+            fibrils=fibrils,
+            membranes=membranes,
+            layers=layers,
+            stops=stops,
+            side="left" if self.side == "right" else "right",
+        )
+
+    def for_side(self, side: str) -> Knee:
+        """This knee for a limb: itself if it is that side's, else its mirror image."""
+        if side not in ("right", "left"):
+            raise ValueError(f"side = {side!r} must be right or left")
+        return self if side == self.side else self.mirrored()
 
     def unpaired(self) -> dict[str, tuple[str, ...]]:
         """``UNPAIRED`` less the surfaces this knee's contact pairs do keep apart: {part:

@@ -37,9 +37,16 @@ class KneeMuscle:
     point: BodyPoint  # its body point, reference position
     direction: np.ndarray  # unit vector of the force on that body, global, at the instant's pose
 
+    def mirrored(self) -> KneeMuscle:
+        """The same muscle on the mirror-image knee (reflected through z -> -z)."""
+        s = np.array([1.0, 1.0, -1.0])
+        p = BodyPoint(self.point.body, tuple(float(v) for v in np.asarray(self.point.position) * s))
+        return KneeMuscle(self.name, p, self.direction * s)
+
 
 def knee_muscles(knee, pose: Pose, skeleton: Skeleton | None = None) -> list[KneeMuscle]:
-    """The twelve knee muscles of METHOD 4.6 placed on ``knee`` at ``pose``."""
+    """The twelve knee muscles of METHOD 4.6 placed on ``knee`` at ``pose`` (clinical angles);
+    on a left knee (``knee.side``) the gait2392 right leg's lines, reflected."""
     skeleton = skeleton or Skeleton()
     rigid = RigidKnee(skeleton=skeleton)
     rot = pose.r_knee
@@ -57,7 +64,7 @@ def knee_muscles(knee, pose: Pose, skeleton: Skeleton | None = None) -> list[Kne
             # a tibia point that lies on the femoral origin once the tibia is rotated to the pose
             p = rot.T @ p
         out.append(KneeMuscle(name, BodyPoint("tibia", tuple(p.tolist())), rot @ direction))
-    return out
+    return [m.mirrored() for m in out] if knee.side == "left" else out
 
 
 class FEKneeLeverArms:

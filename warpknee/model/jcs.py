@@ -86,6 +86,14 @@ class JointCoordinateSystem:
         """Columns d_i with d_i . (s_j e_j) = delta_ij."""
         return np.linalg.inv(self.axes(rotation)).T
 
+    def mirrored(self, name: str | None = None) -> JointCoordinateSystem:
+        """The JCS of the mirror-image joint (reflected through z -> -z): the reflection keeps a
+        rotation about Z and reverses those about X and Y (S Rz(a) S = Rz(a), S Rx(b) S = Rx(-b),
+        S Ry(c) S = Ry(-c)), so the same clinical angles give the reflected orientation."""
+        s1, s2, s3 = self.signs
+        return JointCoordinateSystem(name or f"{self.name}, mirrored", (s1, -s2, -s3), self.angle_names)
+
 
 KNEE_RIGHT = JointCoordinateSystem("right knee", (-1.0, 1.0, 1.0))
+KNEE_LEFT = KNEE_RIGHT.mirrored("left knee")
 HIP_RIGHT = JointCoordinateSystem("right hip", (1.0, 1.0, 1.0))

@@ -118,6 +118,7 @@ def run_stance(
         raise ValueError(f"stance: jobs must be a whole number of at least 1 or 'auto', got {jobs!r}")
     out, began = Path(out), time.perf_counter()
     cohort = load_cohort(cohort) if not isinstance(cohort, Cohort) else cohort
+    knee = knee.for_side(cohort.side)  # a left limb's cohort on the mirror-image knee
     options = options or DriverOptions()
     wanted = [float(p) for p in (instants if instants is not None else SIX_INSTANTS)]
     for p in wanted:
