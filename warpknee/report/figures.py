@@ -17,7 +17,7 @@ from matplotlib.tri import Triangulation  # noqa: E402
 
 
 def plateau_pressure_map(run, path: str | Path, title: str) -> Path:
-    """Both tibial plateaus seen from above (X anterior up, Z lateral right), contact pressure
+    """Both tibial plateaus seen from above (X anterior up, Z right: lateral on a right knee), contact pressure
     (MPa) from femur and menisci together, on the plateau's own triangles. The deformed plateau
     is drawn in the tibia's frame (its rigid motion taken back), so that a flexed knee's plateau
     is seen from above too, not edge-on in the femur's frame."""
@@ -40,7 +40,7 @@ def plateau_pressure_map(run, path: str | Path, title: str) -> Path:
         im = ax.tripcolor(t, pressure, shading="gouraud", cmap="inferno", vmin=0.0, vmax=vmax)
         ax.triplot(t, color="0.6", lw=0.1)
     ax.set_aspect("equal")
-    ax.set_xlabel("Z, medial - lateral (mm)")
+    ax.set_xlabel(plateau_axis_label(run.knee.side))
     ax.set_ylabel("X, posterior - anterior (mm)")
     ax.set_title(title)
     fig.colorbar(im, ax=ax, label="contact pressure (MPa)")
@@ -157,3 +157,8 @@ def validation_chart(rows: list[dict], path: str | Path, title: str) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plateau_axis_label(side: str) -> str:
+    """The plateau maps' horizontal axis: Z, towards the subject's right, seen from above."""
+    return "Z, medial - lateral (mm)" if side == "right" else "Z, lateral - medial (mm)"

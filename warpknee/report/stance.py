@@ -14,6 +14,7 @@ from matplotlib.tri import Triangulation  # noqa: E402
 
 from warpknee.gait.storage import format_storage  # noqa: E402
 from warpknee.msk.muscles import muscle_table  # noqa: E402
+from warpknee.report.figures import plateau_axis_label  # noqa: E402
 from warpknee.report.tables import write_csv_atomic  # noqa: E402
 from warpknee.store.atomic import write_atomic  # noqa: E402
 
@@ -167,7 +168,7 @@ def stance_figures(out: Path, instants: list[dict], meta: dict) -> dict[str, str
 
 def cartilage_strain_map(driver, path: str | Path, title: str) -> Path:
     """Largest maximum principal logarithmic strain (%) through the tibial cartilage's
-    thickness, per column, seen from above (X anterior up, Z lateral right)."""
+    thickness, per column, seen from above (X anterior up, Z right: lateral on a right knee)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     run = driver.run
@@ -187,7 +188,7 @@ def cartilage_strain_map(driver, path: str | Path, title: str) -> Path:
         tri = Triangulation(centre[:, 2], centre[:, 0])
         im = ax.tripcolor(tri, column, shading="gouraud", cmap="viridis", vmin=0.0, vmax=vmax)
     ax.set_aspect("equal")
-    ax.set(xlabel="Z, medial - lateral (mm)", ylabel="X, posterior - anterior (mm)", title=title)
+    ax.set(xlabel=plateau_axis_label(run.knee.side), ylabel="X, posterior - anterior (mm)", title=title)
     fig.colorbar(im, ax=ax, label="max principal strain (%)")
     return _save(fig, path)
 
