@@ -232,3 +232,11 @@ def test_what_a_trial_lacks_is_named(tmp_path):
 def test_a_knee_coordinate_counting_flexion_negative_is_caught():
     with pytest.raises(TrialError, match=r"knee flexion reaches -4\d\.\d deg .* --coordinate knee_flexion=knee_flex_r"):
         _trial(coordinates={"knee_flexion": "-knee_flex_r"})
+
+
+def test_the_command_names_a_missing_file_and_exits_2(tmp_path, capsys):
+    argv = ["cohort", "from-opensim", "--ik", str(tmp_path / "none.mot"), "--id", str(FILES["inverse_dynamics"])]
+    argv += ["--grf", str(FILES["grf"]), "--mass", "62", "--out", str(tmp_path / "c.csv")]
+    assert main(argv) == 2
+    assert f"{tmp_path / 'none.mot'}: no such file" in capsys.readouterr().err
+    assert not (tmp_path / "c.csv").exists()
