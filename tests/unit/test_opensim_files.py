@@ -13,8 +13,9 @@ import pytest
 
 from warpknee.cli import main
 from warpknee.gait import load_cohort
-from warpknee.gait.opensim_trial import TrialError, _rotation_zxy, cohort_from_opensim, model_mass_kg
+from warpknee.gait.opensim_trial import TrialError, cohort_from_opensim, model_mass_kg
 from warpknee.gait.storage import StorageError, format_storage, read_storage
+from warpknee.model.bodies import CARDAN
 
 TRIAL = Path(__file__).resolve().parents[1] / "data" / "opensim" / "lenhart2015_overground17"
 FILES = {
@@ -126,7 +127,7 @@ def test_the_conversion_agrees_with_the_trials_independent_conversion():
         t = t0 + (t1 - t0) * float(row["pct_stance"]) / 100.0  # the file's time_s is rounded to 0.1 ms
         ang = [math.radians(pelvis.at(c, t)) for c in ("pelvis_tilt", "pelvis_list", "pelvis_rot")]
         grf = np.array([instant["grf_anterior_BW"], instant["grf_vertical_BW"], instant["grf_lateral_BW"]])
-        ground = _rotation_zxy(*ang) @ grf * 100.0
+        ground = CARDAN.rotation(ang, degrees=False) @ grf * 100.0
         ref = [float(row["GRF_AP_%BW(+ant)"]), float(row["GRF_vert_%BW"]), float(row["GRF_ML_%BW(+lat)"])]
         assert np.abs(ground - ref).max() <= 0.005 + 2e-4, row["pct_stance"]  # + the 6-decimal rounding
 
@@ -140,7 +141,7 @@ def test_the_pelvis_rotation_is_opensims_body_fixed_zxy():
             [-0.06113884, 0.05233596, 0.99675623],
         ]
     )
-    assert np.abs(_rotation_zxy(*np.radians([-6.08, 3.0, 3.51])) - opensim_r).max() < 1e-8
+    assert np.abs(CARDAN.rotation([-6.08, 3.0, 3.51]) - opensim_r).max() < 1e-8
 
 
 def _mirror_to_left(src: Path, dst: Path, flip: tuple[str, ...]) -> None:

@@ -40,14 +40,19 @@ def _text(element: ET.Element, tag: str, default: str = "") -> str:
     return (child.text or "").strip() if child is not None and child.text else default
 
 
+def read_xml(path: Path, error: type[ValueError]) -> ET.Element:
+    """The root element of an OpenSim XML file; ``error`` (a ValueError) names the file."""
+    try:
+        return ET.parse(path).getroot()
+    except FileNotFoundError:
+        raise error(f"{path}: no such file") from None
+    except ET.ParseError as exc:
+        raise error(f"{path}: not XML ({exc})") from None
+
+
 def read_external_loads(path: str | Path) -> ExternalLoads:
     path = Path(path)
-    try:
-        root = ET.parse(path).getroot()
-    except FileNotFoundError:
-        raise ExternalLoadsError(f"{path}: no such file") from None
-    except ET.ParseError as exc:
-        raise ExternalLoadsError(f"{path}: not XML ({exc})") from None
+    root = read_xml(path, ExternalLoadsError)
     loads = root if root.tag == "ExternalLoads" else root.find("ExternalLoads")
     if loads is None:
         raise ExternalLoadsError(f"{path}: no <ExternalLoads> element (not an OpenSim ExternalLoads file)")

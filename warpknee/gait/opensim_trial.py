@@ -10,15 +10,15 @@ body weights. Each instant of stance is interpolated linearly in time in every f
 from __future__ import annotations
 
 import math
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from warpknee.gait.cohort import COLUMNS, GRAVITY, Cohort, Instant, parse_cohort
-from warpknee.gait.external_loads import read_external_loads
+from warpknee.gait.external_loads import read_external_loads, read_xml
 from warpknee.gait.storage import Storage, read_storage
+from warpknee.model.bodies import CARDAN
 
 
 class TrialError(ValueError):
@@ -37,7 +37,8 @@ COORDINATES: dict[str, tuple[str, ...]] = {
     "knee_internal": ("knee_rot_{s}", "knee_rotation_{s}"),
     "ankle_dorsiflexion": ("ankle_flex_{s}", "ankle_angle_{s}"),
 }
-# the pelvis's orientation in the ground frame: body-fixed rotations Z (tilt), X (list), Y (rotation)
+# the pelvis's orientation in the ground frame: body-fixed rotations Z (tilt), X (list), Y
+# (rotation), the Cardan sequence of warpknee.model.bodies.CARDAN
 PELVIS = (("pelvis_tilt",), ("pelvis_list",), ("pelvis_rotation", "pelvis_rot"))
 FOOT_BODIES = {"right": ("calcn_r", "talus_r", "toes_r"), "left": ("calcn_l", "talus_l", "toes_l")}
 # a knee flexion angle below this in stance is a coordinate that counts flexion negative
@@ -62,31 +63,19 @@ class Coordinate:
 def model_mass_kg(path: str | Path) -> float:
     """The sum of the bodies' masses (kg) of an OpenSim model file (``.osim``)."""
     path = Path(path)
-    try:
-        root = ET.parse(path).getroot()
-    except FileNotFoundError:
-        raise TrialError(f"{path}: no such file") from None
-    except ET.ParseError as exc:
-        raise TrialError(f"{path}: not XML ({exc})") from None
     masses = []
-    for body in root.iter("Body"):
+    for body in read_xml(path, TrialError).iter("Body"):
         m = body.find("mass")
         if m is not None and m.text:
-            masses.append(float(m.text))
+            try:
+                masses.append(float(m.text))
+            except ValueError:
+                raise TrialError(
+                    f"{path}: <Body name={body.get('name')!r}> has mass {m.text!r}, not a number"
+                ) from None
     if not masses:
         raise TrialError(f"{path}: no <Body> with a <mass> (not an OpenSim model file)")
     return float(sum(masses))
-
-
-def _rotation_zxy(tilt: float, list_: float, rotation: float) -> np.ndarray:
-    """Ground-from-pelvis rotation for body-fixed Z, X, Y angles (radians)."""
-    cz, sz = math.cos(tilt), math.sin(tilt)
-    cx, sx = math.cos(list_), math.sin(list_)
-    cy, sy = math.cos(rotation), math.sin(rotation)
-    rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
-    ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
-    return rz @ rx @ ry
 
 
 def _find(table: Storage, candidates: tuple[str, ...], side_tag: str) -> str | None:
@@ -278,7 +267,7 @@ def cohort_from_opensim(
         if kin.in_degrees:
             ang = [math.radians(a) for a in ang]
         f_ground = np.array([sum(forces.at(c[k], t) for c in grf_columns) for k in range(3)])
-        f_pelvis = _rotation_zxy(*ang).T @ f_ground / body_weight
+        f_pelvis = CARDAN.rotation(ang, degrees=False).T @ f_ground / body_weight
         values["grf_anterior_BW"] = float(f_pelvis[0])
         values["grf_vertical_BW"] = float(f_pelvis[1])
         values["grf_lateral_BW"] = float(mirror * f_pelvis[2])
