@@ -922,6 +922,50 @@ def test_a_carried_over_state_is_balanced_by_its_imbalance_and_sheds_it(study, k
     assert run.solver.loads.same_as(target)
 
 
+def test_a_carried_over_start_records_where_it_penetrates_deepest(study, knee):
+    """The start's record gives the deepest penetration of the carried-over state and its pass:
+    the largest weighted penetration among the constraints that carry force (a merged boundary
+    node carries none of its own), and it follows the geometry: the tibia and its cartilage moved 0.2 mm further into
+    the femur deepen their contact by about that much."""
+    from warpknee.knee.transfer import StartState, deepest_penetration
+    from warpknee.studies.stance import _meta
+
+    out, _, _ = study
+    fine = _finer(knee)
+    options = DriverOptions(mode="global")
+    driver = InstantDriver(fine, load_cohort("normal"), 0.0, options)
+    start_state = StartState.read(state_file(out, 0.0), _meta(fine, load_cohort("normal"), options), 0.0)
+    target = driver.loads(driver.angles_rad, 1.0, start_state.muscles_N)
+    run = driver.run
+    assert start_state.impose_on(run, target, "start state", 0) is None
+    record = run.log[-1]
+    passes = run.layout.problem.contact.passes
+
+    def depth(p) -> float:
+        gap, force = p.constraint_gap()  # per constraint: weighted gap (mm), force carried (N)
+        loaded = force > 0
+        return float(max(0.0, -gap[loaded].min())) if loaded.any() else 0.0
+
+    depths = [depth(p) for p in passes]
+    k = int(np.argmax(depths))
+    assert record["largest_penetration_mm"] == pytest.approx(depths[k]) and depths[k] > 0.0
+    assert record["deepest_pass"] == f"{passes[k].slave.name} on {passes[k].master.name}"
+
+    # the tibia (its bone-bonded nodes follow its row) and its cartilage 0.2 mm up, into the femur
+    tibial = [p for p in passes if p.slave.name.startswith("tibial cartilage medial")][0]
+    before = depth(tibial)
+    mesh, rigid = fine.mesh, run.layout.rigid
+    parts = [n for n in mesh.element_sets if n.startswith("tibial cartilage")]
+    nodes = np.unique(np.concatenate([mesh.hexes[mesh.element_sets[n]].ravel() for n in parts]))
+    state = run.state()
+    u = state["u"].copy()
+    u[nodes, 1] += 0.2
+    u[rigid.t_base + rigid.index["tibia"], 1] += 0.2
+    run.set_state({**state, "u": u})
+    assert 0.15 <= depth(tibial) - before <= 0.2 + 1e-9
+    assert deepest_penetration(run)["largest_penetration_mm"] >= depth(tibial)
+
+
 @pytest.mark.slow
 def test_a_warm_started_finer_mesh_reaches_the_equilibrium_of_its_own_path(study, knee, tmp_path):
     """The finer mesh's heel strike solved along its own path (prestrain, rotation, loads, muscle

@@ -135,6 +135,25 @@ def _state_arrays(run, info: dict) -> tuple[dict[str, np.ndarray], dict]:
     return arrays, info
 
 
+def deepest_penetration(run) -> dict:
+    """Where the state ``run`` was last evaluated at penetrates deepest: the largest weighted
+    penetration (mm) among its contact passes' loaded constraints and the pass ("SLAVE on
+    MASTER"). A state carried from a coarser mesh penetrates where the finer mesh's surfaces
+    reach beyond the coarse ones' (docs/stance.md); the penalty then presses there at once."""
+    passes = _passes(run)
+    last = run.solver.last
+    if last is not None and last.inverted:  # the evaluation stopped before its contact search
+        return {"largest_penetration_mm": None, "deepest_pass": ""}
+    if not passes:
+        return {"largest_penetration_mm": 0.0, "deepest_pass": ""}
+    depths = [p.penetration() for p in passes]
+    k = int(np.argmax(depths))
+    return {
+        "largest_penetration_mm": float(depths[k]),
+        "deepest_pass": f"{passes[k].slave.name} on {passes[k].master.name}",
+    }
+
+
 @dataclass
 class StartState:
     """A finished instant's state (``write_final_state``), read to start an instant from."""
@@ -329,12 +348,13 @@ class StartState:
         """Put this state onto ``run`` (a ``KneeRun``) under ``target`` (``state_on``; with
         ``since``, ``run``'s state plus the change from it, ``change_on``) and log the transfer
         as the solve ``step`` (no Newton iterations; its record, with the tissues' imbalance on
-        this mesh). Returns the ``balanced`` fallback of ``KneeRun.traverse``: the loads that
-        balance the carried-over tissues, to shed over ``release_increments`` increments (None
-        for 0: never)."""
+        this mesh and where the state penetrates deepest, ``deepest_penetration``). Returns the
+        ``balanced`` fallback of ``KneeRun.traverse``: the loads that balance the carried-over
+        tissues, to shed over ``release_increments`` increments (None for 0: never)."""
         t0 = time.perf_counter()
         state, record = self.state_on(run, target) if since is None else self.change_on(run, since, target)
         run.set_state(state)
+        record.update(deepest_penetration(run))
         balanced = None
         if release_increments > 0:
             loads, record["imbalance_N"] = run.balancing_loads(target)
