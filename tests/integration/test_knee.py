@@ -1323,7 +1323,7 @@ def test_a_start_of_a_knee_of_other_dimensions_is_refused_by_name(reduced_compre
     quiet = lambda *a: None  # noqa: E731
     with pytest.raises(
         ValueError,
-        match=r"compression_00020.0.state.npz: a state of a knee of other dimensions: "
+        match=r"compression_00020.0.state.npz: a state of a knee of other dimensions or tissues: "
         r"medial_slope_deg 8.0 \(here 5.0\)$",
     ):
         run_compression(
@@ -1349,7 +1349,7 @@ def test_a_start_of_a_knee_of_other_dimensions_is_refused_by_name(reduced_compre
     assert StartState.read(old, meta, 20.0, "level", LEVEL_MATCHING, knee).model == "simplified"
     with pytest.raises(
         ValueError,
-        match=rf"old.state.npz: a state of a knee of other dimensions \(its fingerprint "
+        match=rf"old.state.npz: a state of a knee of other dimensions or tissues \(its fingerprint "
         rf"{knee.fingerprint(simplified)}; this knee's dimensions at the simplified "
         rf"resolution give {other.fingerprint(simplified)}\)",
     ):

@@ -134,11 +134,18 @@ def _changed(dimensions, changes: list[tuple[str, float]] | None):
         raise
 
 
-def knee(model: str, dimensions=None):
-    """The built-in knee at a resolution, with ``dimensions`` (a KneeDimensions) or the defaults."""
+def knee(model: str, dimensions=None, tissues=None):
+    """The built-in knee at a resolution, with ``dimensions`` (a KneeDimensions) and ``tissues``
+    (a TissueProperties) or the defaults."""
     from warpknee.knee.model import Knee
 
-    return Knee.parametric(model, dimensions)
+    return Knee.parametric(model, dimensions, tissues)
+
+
+def configured_knee(config, args: argparse.Namespace):
+    """The built-in knee ``--model`` with the configuration's dimensions (and ``--dimension``'s
+    changes) and tissues."""
+    return knee(args.model, dimensions_of(config, args), config["tissues"])
 
 
 def knee_with_changes(model: str, changes: list[tuple[str, float]] | None = None):

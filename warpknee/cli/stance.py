@@ -10,10 +10,9 @@ from warpknee.cli.common import (
     add_config_options,
     add_dimension_option,
     add_model_option,
-    dimensions_of,
+    configured_knee,
     instants,
     jobs,
-    knee,
     knee_configuration,
 )
 
@@ -76,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     options = config.driver_options()
     cohort_tag = Path(args.cohort).stem
     out = Path(args.out or f"runs/stance-{cohort_tag}-{options.mode}-{args.model}")
-    the_knee = knee(args.model, dimensions_of(config, args))
+    the_knee = configured_knee(config, args)
     summary = run_stance(
         the_knee,
         args.cohort,

@@ -10,8 +10,7 @@ from warpknee.cli.common import (
     add_config_options,
     add_dimension_option,
     add_model_option,
-    dimensions_of,
-    knee,
+    configured_knee,
     knee_configuration,
 )
 
@@ -19,7 +18,7 @@ START_FROM_LEVELS = ("all", "first")  # warpknee.studies.levels.START_FROM_LEVEL
 
 
 def add_parser(sub) -> None:
-    s = sub.add_parser("study", help="knee studies without muscles: compression, flexion, laxity")
+    s = sub.add_parser("study", help="knee studies: compression, flexion, laxity, and study files (run)")
     studies = s.add_subparsers(dest="study", required=True, metavar="STUDY")
     c = studies.add_parser(
         "compression",
@@ -57,6 +56,28 @@ def add_parser(sub) -> None:
     )
     _knee_options(lax, "laxity")
     lax.set_defaults(func=run_laxity_command, out_is_folder=True)
+    r = studies.add_parser(
+        "run",
+        help="a study file's cases, each a stance run, compared",
+        description="The cases of a study file (TOML: a base and [[case]] tables overriding its "
+        "cohort, model, instants, configuration sections and gait; docs/studies.md), each solved "
+        "as a stance run in OUT/cases/NAME, then compared in OUT/comparison.csv and "
+        "comparison.json. Running it again goes on from every finished case and instant.",
+    )
+    r.add_argument("file", metavar="FILE.toml", help="the study file")
+    r.add_argument("--out", default=None, help="output folder (default: runs/study-<name>)")
+    r.add_argument("--jobs", type=int, default=1, help="cases solved at once, each in its own process (default 1)")
+    r.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="send the cases to the Dask distributed scheduler at ADDRESS (tcp://host:8786) instead "
+        "(needs the cluster extra: pip install 'warpknee[cluster]')",
+    )
+    r.add_argument("--figures", action="store_true", help="draw each case's stance figures too")
+    r.add_argument("--verbose", action="store_true", help="a line for every FE solve")
+    r.add_argument("--json", action="store_true", help="print summary.json")
+    r.set_defaults(func=run_file_command, out_is_folder=True)
 
 
 def _knee_options(p: argparse.ArgumentParser, name: str) -> None:
@@ -110,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
         plan = {"max_angle_deg": args.max_angle, "step_deg": args.step}
     config = config.with_values(name, **{k: v for k, v in plan.items() if v is not None})
     out = Path(args.out or f"runs/{name}-{args.model}")
-    the_knee = knee(args.model, dimensions_of(config, args))
+    the_knee = configured_knee(config, args)
     runner = run_compression if name == "compression" else run_flexion
     summary = runner(
         the_knee,
@@ -154,6 +175,20 @@ def run_laxity_command(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise SystemExit(f"warpknee study laxity: --angles {args.angles!r}: {exc}") from None
     out = Path(args.out or f"runs/laxity-{args.model}")
-    the_knee = knee(args.model, dimensions_of(config, args))
+    the_knee = configured_knee(config, args)
     summary = run_laxity(the_knee, out, config["laxity"], config["knee_run"], config_source=config.source)
     return _report(args, summary, f"{out / 'summary.json'} and {out / 'figures' / 'laxity.png'}")
+
+
+def run_file_command(args: argparse.Namespace) -> int:
+    """``warpknee study run FILE``: exit status 1 when a case failed or an instant did not converge."""
+    from warpknee.studies.study_run import run_study_file
+
+    if args.jobs < 1:
+        raise SystemExit(f"warpknee study run: --jobs {args.jobs}: expected at least 1")
+    summary = run_study_file(args.file, args.out, args.jobs, args.scheduler, figures=args.figures, verbose=args.verbose)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    print(f"wrote {summary['comparison']['csv']} and {summary['comparison']['json']}")
+    failed = [c for c in summary["cases"] if "error" in c or len(c["converged"]) < len(c["instants"])]
+    return 1 if failed else 0

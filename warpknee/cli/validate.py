@@ -10,8 +10,7 @@ from warpknee.cli.common import (
     add_config_options,
     add_dimension_option,
     add_model_option,
-    dimensions_of,
-    knee,
+    configured_knee,
     knee_configuration,
 )
 
@@ -46,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
 
     config = knee_configuration("validate", args)
     out = Path(args.out or f"runs/validate-{args.model}")
-    the_knee = knee(args.model, dimensions_of(config, args))
+    the_knee = configured_knee(config, args)
     record = run_validation(
         the_knee, out, config["knee_run"], resume=args.resume, config_source=config.source, start_from=args.start_from
     )

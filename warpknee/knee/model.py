@@ -26,6 +26,7 @@ from warpknee.model.jcs import KNEE_RIGHT
 from warpknee.model.ligaments import BodyPoint, LigamentBundle
 from warpknee.model.materials import Material, Ogden
 from warpknee.model.stops import PlaneStop
+from warpknee.model.tissues import TissueProperties
 
 CARTILAGE_PARTS = (
     "femoral cartilage medial",
@@ -104,15 +105,22 @@ class Knee:
     stops: list[PlaneStop] = field(default_factory=list)  # rigid stops between bones (the tibial spines)
     attachments: list[NodeTies] = field(default_factory=list)  # the menisci's meniscotibial ligaments
     side: str = "right"  # the limb: "left" is the mirror image of the right knee (Knee.mirrored)
+    tissues: TissueProperties = field(default_factory=TissueProperties)  # relative to METHOD's
 
     @classmethod
-    def parametric(cls, resolution: str = "simplified", dimensions: KneeDimensions | None = None) -> Knee:
-        """The embedded knee at a resolution (METHOD 4.2), deterministic from its dimensions."""
+    def parametric(
+        cls,
+        resolution: str = "simplified",
+        dimensions: KneeDimensions | None = None,
+        tissues: TissueProperties | None = None,
+    ) -> Knee:
+        """The embedded knee at a resolution (METHOD 4.2), deterministic from its dimensions;
+        ``tissues``: its materials relative to METHOD's (default: METHOD's, the intact knee)."""
         if resolution not in RESOLUTIONS:
             raise ValueError(f"knee resolution {resolution!r}: expected one of {', '.join(RESOLUTIONS)}")
         spec = KneeSpec(RESOLUTIONS[resolution], dimensions or KneeDimensions())
         mesh, info = assemble(spec)
-        return cls._from_parts(resolution, mesh, info, spec)
+        return cls._from_parts(resolution, mesh, info, spec, tissues)
 
     def changed_dimensions(self) -> dict[str, float]:
         """The dimensions (mm, degrees) in which this knee differs from METHOD's defaults:
@@ -124,7 +132,8 @@ class Knee:
 
     def fingerprint(self, resolution: dict | None = None) -> str:
         """A short digest (12 hex digits) of everything this knee is built from: its resolution
-        and every dimension, not only those that differ from the defaults, and the generator's
+        and every dimension, not only those that differ from the defaults, its tissue properties
+        where they differ from METHOD's, and the generator's
         version, so that neither a default nor a shape changed between versions is taken for
         the same knee (a knee without a spec: its
         mesh). Studies resume only a checkpoint, and keep only an instant, of the same one.
@@ -138,13 +147,17 @@ class Knee:
             }
             if self.side != "right":  # a right knee's digest is the one it had before knees had sides
                 built["side"] = self.side
+            if self.tissues.changed():  # so is an intact knee's: it had no tissue properties before
+                built["tissues"] = self.tissues.to_dict()
             return hashlib.sha256(json.dumps(built, sort_keys=True).encode()).hexdigest()[:12]
         digest = hashlib.sha256(np.ascontiguousarray(self.mesh.points).tobytes())
         digest.update(np.ascontiguousarray(self.mesh.hexes).tobytes())
         return digest.hexdigest()[:12]
 
     @classmethod
-    def _from_parts(cls, name: str, mesh: HexMesh, info: dict, spec: KneeSpec) -> Knee:
+    def _from_parts(
+        cls, name: str, mesh: HexMesh, info: dict, spec: KneeSpec, tissues: TissueProperties | None = None
+    ) -> Knee:
         d, res = spec.dimensions, spec.resolution
         centre, _, _ = patella_frame(d)
         ns = mesh.node_sets
@@ -162,7 +175,8 @@ class Knee:
             RigidBody("tibia", (0.0, 0.0, 0.0), tibia_nodes, KNEE_RIGHT),
             RigidBody("patella", tuple(float(c) for c in centre), ns["patellar cartilage bone"], CARDAN),
         ]
-        materials, fibrils, membranes = _materials(mesh, info, res)
+        tissues = tissues or TissueProperties()
+        materials, fibrils, membranes = _materials(mesh, info, res, tissues)
         e_cart = 10.0 if res.depth_dependent else 12.0
         contacts = []
         for side in ("medial", "lateral"):
@@ -211,6 +225,7 @@ class Knee:
             info["layers"],
             tibial_spines(d),
             meniscotibial_ligaments(mesh),
+            tissues=tissues,
         )
 
     def mirrored(self) -> Knee:
@@ -387,31 +402,38 @@ def tibial_spines(d: KneeDimensions) -> list[PlaneStop]:
     return out
 
 
-def _materials(mesh: HexMesh, info: dict, res) -> tuple[list, list, list]:
+def _materials(mesh: HexMesh, info: dict, res, tissues: TissueProperties) -> tuple[list, list, list]:
     """METHOD 4.3-4.4: simplified (isotropic neo-Hookean) or refined (depth-dependent Ogden
     matrix with fibril networks) cartilage; menisci neo-Hookean with stiffer horns and the
-    resolution's fibril network."""
+    resolution's fibril network; each tissue as ``tissues`` changes it."""
     es = mesh.element_sets
     materials: list[tuple[Material, np.ndarray]] = []
     fibrils: list[HexFibrils] = []
     membranes: list[Membranes] = []
+
+    def cartilage(law: Material) -> Material:
+        return tissues.matrix(law, "cartilage")
+
+    def meniscus(law: Material) -> Material:
+        return tissues.matrix(law, "menisci")
+
     for part in CARTILAGE_PARTS:
         if not res.depth_dependent:
-            materials.append((NeoHookean(E=12.0, nu=0.45), es[part]))
+            materials.append((cartilage(NeoHookean(E=12.0, nu=0.45)), es[part]))
             continue
         layers, normals = info["layers"][part]
         n_layers = layers.shape[0]
         fr = np.asarray(res.cartilage_fractions)
         mid = 0.5 * (fr[:-1] + fr[1:])  # element layer k's mid-depth from the articular surface
         for k in range(n_layers):
-            materials.append((Ogden(E=10.0 + 8.0 * mid[k], nu=0.49, alpha=2.0), layers[k]))
+            materials.append((cartilage(Ogden(E=10.0 + 8.0 * mid[k], nu=0.49, alpha=2.0)), layers[k]))
         if res.fibrils:
-            f, m = cartilage_network(mesh, Layered(layers, normals), name=part)
+            f, m = tissues.fibrils(*cartilage_network(mesh, Layered(layers, normals), name=part), "cartilage")
             fibrils += f
             membranes += m
     for part in MENISCI:
-        materials.append((NeoHookean(E=10.0, nu=0.45), es[part]))
-        materials.append((NeoHookean(E=18.0, nu=0.45), es[f"{part} horns"]))
+        materials.append((meniscus(NeoHookean(E=10.0, nu=0.45)), es[part]))
+        materials.append((meniscus(NeoHookean(E=18.0, nu=0.45)), es[f"{part} horns"]))
         layers, _ = info["layers"][part]
         sup = mesh.surfaces[f"{part} superior"]
         inf = mesh.surfaces[f"{part} inferior"]
@@ -427,6 +449,7 @@ def _materials(mesh: HexMesh, info: dict, res) -> tuple[list, list, list]:
             network=MENISCUS_NETWORKS[res.meniscus_network],
             name=part,
         )
+        f, m = tissues.fibrils(f, m, "menisci")
         fibrils += f
         membranes += m
     return materials, fibrils, membranes

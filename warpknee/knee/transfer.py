@@ -29,6 +29,7 @@ import numpy as np
 
 from warpknee.geometry.knee.dimensions import RESOLUTIONS
 from warpknee.geometry.transfer import HexLocator, nearest_average
+from warpknee.model.tissues import TissueProperties
 from warpknee.store.checkpoint import read_checkpoint, write_checkpoint
 
 # what an instant's start must share with the instant it starts (the meta of the stance study)
@@ -121,7 +122,12 @@ def _state_arrays(run, info: dict) -> tuple[dict[str, np.ndarray], dict]:
         arrays[f"slave_points_{i}"] = mesh.points[p.slave.nodes]
     spec = run.knee.spec
     if spec is not None:  # every dimension, so that a start of another knee is told apart by name
-        info = {"resolution": spec.resolution.to_dict(), "dimensions": spec.dimensions.to_dict(), **info}
+        info = {
+            "resolution": spec.resolution.to_dict(),
+            "dimensions": spec.dimensions.to_dict(),
+            "tissues": run.knee.tissues.to_dict(),
+            **info,
+        }
     info = {
         "model": run.knee.name,
         "knee_fingerprint": run.knee.fingerprint(),
@@ -199,27 +205,35 @@ class StartState:
         return start
 
     def check_knee(self, knee) -> None:
-        """Refuse a state solved on a knee of other dimensions than ``knee``'s, on whatever
-        mesh: the error names each dimension that differs (mm, degrees). A state written before
+        """Refuse a state solved on a knee of other dimensions or tissue properties than
+        ``knee``'s, on whatever mesh: the error names each that differs (mm, degrees; the tissues'
+        scales and Poisson's ratios). A state written before
         states kept their dimensions is checked by its fingerprint, recomputed from ``knee``'s
         dimensions at the state's resolution. A knee read from a mesh file (no dimensions) is
         checked by its parts and bodies when the state is carried over (``state_on``)."""
         differ = self.dimension_differences(knee)
         if differ and self.info.get("dimensions") is not None:
-            raise ValueError(f"{self.path}: a state of a knee of other dimensions: {differ}")
+            raise ValueError(f"{self.path}: a state of a knee of other dimensions or tissues: {differ}")
         if differ:
-            raise ValueError(f"{self.path}: a state of a knee of other dimensions ({differ})")
+            raise ValueError(f"{self.path}: a state of a knee of other dimensions or tissues ({differ})")
 
     def dimension_differences(self, knee) -> str:
         """How the knee this state was solved on differs from ``knee`` ("" where it does not,
         or where ``knee`` was read from a mesh file): "NAME THEIRS (here MINE), ..." for each
-        dimension, or, for a state that does not keep its dimensions, how the fingerprints differ."""
+        dimension and tissue property, or, for a state that does not keep its dimensions, how the
+        fingerprints differ."""
         if knee.spec is None:
             return ""
         mine = knee.spec.dimensions.to_dict()
         theirs = self.info.get("dimensions")
         if theirs is not None:
-            return ", ".join(f"{k} {theirs.get(k)!r} (here {v!r})" for k, v in mine.items() if theirs.get(k) != v)
+            # a state kept before knees had tissue properties is of the intact knee
+            tissues = self.info.get("tissues") or TissueProperties().to_dict()
+            differ = [f"{k} {theirs.get(k)!r} (here {v!r})" for k, v in mine.items() if theirs.get(k) != v]
+            differ += [
+                f"{k} {tissues.get(k)!r} (here {v!r})" for k, v in knee.tissues.to_dict().items() if tissues.get(k) != v
+            ]
+            return ", ".join(differ)
         known = RESOLUTIONS.get(self.model)
         if known is None:
             raise ValueError(f"{self.path}: a state of a {self.model!r} knee that does not say its dimensions")

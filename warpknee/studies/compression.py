@@ -114,6 +114,8 @@ def run_compression(
     }
     if knee.changed_dimensions():
         summary["meta"]["dimensions"] = knee.changed_dimensions()
+    if knee.tissues.changed():
+        summary["meta"]["tissues"] = knee.tissues.changed()
     progress(f"compression: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
     loads = [options.preload_N] + (list(loads_N) or list(np.linspace(0.0, max_force_N, levels + 1)[1:]))
     # increments of at most increment_N: a joint closing under a large jump overshoots

@@ -16,6 +16,7 @@ from warpknee.deck.reader import Table
 from warpknee.geometry.knee.dimensions import KneeDimensions
 from warpknee.instant.options import DriverOptions
 from warpknee.knee.options import KneeRunOptions
+from warpknee.model.tissues import TissueProperties
 from warpknee.msk.optimize import OptimizationOptions
 from warpknee.studies.compression import CompressionPlan
 from warpknee.studies.flexion import FlexionPlan
@@ -28,26 +29,31 @@ SECTIONS: dict[str, dict[str, tuple[type, str]]] = {
         "knee_run": (KneeRunOptions, "the knee's FE solve: solver, tolerances, contact, loads"),
         "optimization": (OptimizationOptions, "changes to the muscle optimisation"),
         "dimensions": (KneeDimensions, "the parametric knee's dimensions (mm, degrees)"),
+        "tissues": (TissueProperties, "the tissues' moduli and Poisson's ratios relative to METHOD's"),
     },
     "compression": {
         "compression": (CompressionPlan, "the load levels"),
         "knee_run": (KneeRunOptions, "the knee's FE solve: solver, tolerances, contact, loads"),
         "dimensions": (KneeDimensions, "the parametric knee's dimensions (mm, degrees)"),
+        "tissues": (TissueProperties, "the tissues' moduli and Poisson's ratios relative to METHOD's"),
     },
     "flexion": {
         "flexion": (FlexionPlan, "the flexion levels"),
         "knee_run": (KneeRunOptions, "the knee's FE solve: solver, tolerances, contact, loads"),
         "dimensions": (KneeDimensions, "the parametric knee's dimensions (mm, degrees)"),
+        "tissues": (TissueProperties, "the tissues' moduli and Poisson's ratios relative to METHOD's"),
     },
     "laxity": {
         "laxity": (LaxityPlan, "the laxity tests: flexion angles and loads"),
         "knee_run": (KneeRunOptions, "the knee's FE solve: solver, tolerances, contact, loads"),
         "dimensions": (KneeDimensions, "the parametric knee's dimensions (mm, degrees)"),
+        "tissues": (TissueProperties, "the tissues' moduli and Poisson's ratios relative to METHOD's"),
     },
     # the experiments fix the loads (warpknee/data/validation.json)
     "validate": {
         "knee_run": (KneeRunOptions, "the knee's FE solve: solver, tolerances, contact, loads"),
         "dimensions": (KneeDimensions, "the parametric knee's dimensions (mm, degrees)"),
+        "tissues": (TissueProperties, "the tissues' moduli and Poisson's ratios relative to METHOD's"),
     },
 }
 COMMANDS = tuple(SECTIONS)

@@ -105,6 +105,8 @@ def run_flexion(
     }
     if knee.changed_dimensions():
         summary["meta"]["dimensions"] = knee.changed_dimensions()
+    if knee.tissues.changed():
+        summary["meta"]["tissues"] = knee.tissues.changed()
     progress(f"flexion: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
     n_levels = int(math.floor(max_angle_deg / step_deg + 1e-9))
     angles = [0.0] + [step_deg * (k + 1) for k in range(n_levels)]

@@ -198,6 +198,8 @@ def run_laxity(
     }
     if knee.changed_dimensions():
         summary["meta"]["dimensions"] = knee.changed_dimensions()
+    if knee.tissues.changed():
+        summary["meta"]["tissues"] = knee.tissues.changed()
     progress(f"laxity: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
     preload = options.preload_N
     run.reach_released("prestrain", run.loads(axial_N=preload, flexion_deg=0.0), increments=4)

@@ -68,10 +68,11 @@ START_FROM_LEVELS: tuple[str, ...] = ("all", "first")
 
 
 def knee_run_record(options: KneeRunOptions, knee: Knee) -> dict:
-    """The ``knee_run`` and ``dimensions`` sections of a passive study's configuration record."""
+    """The ``knee_run``, ``dimensions`` and ``tissues`` sections of a study's configuration record."""
     record = {"knee_run": options_as_toml_values(options)}
     if knee.spec is not None:
         record["dimensions"] = options_as_toml_values(knee.spec.dimensions)
+    record["tissues"] = options_as_toml_values(knee.tissues)
     return record
 
 

@@ -35,7 +35,7 @@ def run_study(
     configuration = load_configuration(name, config)
     if "device" in options:
         configuration = configuration.with_values("knee_run", device=options.pop("device"))
-    knee = Knee.parametric(model, configuration["dimensions"])
+    knee = Knee.parametric(model, configuration["dimensions"], configuration["tissues"])
     source = configuration.source
     if name == "stance":
         if "mode" in options:

@@ -77,6 +77,7 @@ def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
         "out_of_reach": options.out_of_reach,
         "knee_fingerprint": knee.fingerprint(),
         **({"dimensions": knee.changed_dimensions()} if knee.changed_dimensions() else {}),
+        **({"tissues": knee.tissues.changed()} if knee.tissues.changed() else {}),
     }
 
 

@@ -1,0 +1,150 @@
+"""Study files: a base and cases read over it, every override where it belongs, and every
+mistake refused before anything is solved, naming the file, the key and the value."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from warpknee.deck.errors import DeckError
+from warpknee.gait.changes import GaitChanges
+from warpknee.gait.cohort import CohortError, load_cohort
+from warpknee.model.tissues import TissueProperties
+from warpknee.studies.study_file import SIX_INSTANTS, Case, read_study
+
+STUDY = """
+[study]
+name = "oa-small"
+title = "Normal against degraded"
+
+[base]
+cohort = "normal"
+model = "reduced"
+instants = [5, 50]
+instant = { mode = "local" }
+
+[[case]]
+name = "intact"
+
+[[case]]
+name = "OA+E+P"
+cohort = "severe-oa"
+instants = [5]
+tissues = { cartilage_E_scale = 0.75, cartilage_fibril_scale = 0.75, cartilage_nu = 0.45 }
+optimization = { pcsa_scale = { SO = 0.8 } }
+
+[[case]]
+name = "adduction +1.5"
+gait = { offsets = { knee_adduction_deg = 1.5 }, scales = { knee_adduction_moment_Nm = 1.5 } }
+instant = { adduction = "prescribed" }
+"""
+
+
+def _write(tmp_path: Path, text: str, name: str = "study.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_cases_take_the_base_and_their_own_overrides(tmp_path):
+    study = read_study(_write(tmp_path, STUDY))
+    assert (study.name, study.title) == ("oa-small", "Normal against degraded")
+    intact, oa, adduction = study.cases
+    assert (intact.cohort, intact.model, intact.instants) == ("normal", "reduced", (5.0, 50.0))
+    assert all(c.configuration["instant"].mode == "local" for c in study.cases)  # the base's
+    assert oa.cohort == "severe-oa" and oa.instants == (5.0,)
+    assert oa.configuration["tissues"] == TissueProperties(
+        cartilage_E_scale=0.75, cartilage_fibril_scale=0.75, cartilage_nu=0.45
+    )
+    assert oa.configuration["optimization"].pcsa_scale == {"SO": 0.8}
+    assert intact.configuration["tissues"] == TissueProperties() and not intact.gait
+    assert adduction.gait == GaitChanges({"knee_adduction_deg": 1.5}, {"knee_adduction_moment_Nm": 1.5})
+    assert [c.folder_name for c in study.cases] == ["intact", "OA+E+P", "adduction_+1.5"]
+    # a case travels to a worker as plain values and comes back the same
+    for case in study.cases:
+        again = Case.from_dict(case.to_dict())
+        assert again.to_dict() == case.to_dict() and again.identity() == case.identity()
+    # what the results depend on: the tissues and the gait, not which instants are asked for
+    assert intact.identity() != oa.identity() and intact.identity() != adduction.identity()
+    fewer = Case.from_dict({**intact.to_dict(), "instants": [5.0]})
+    assert fewer.identity() == intact.identity()
+
+
+def test_gait_changes_act_on_every_instant_and_rename_the_cohort():
+    normal = load_cohort("normal")
+    changed = GaitChanges({"knee_adduction_deg": 1.5}, {"knee_adduction_moment_Nm": 0.5}).apply(normal)
+    assert changed.name == "normal, knee_adduction_moment_Nm x 0.5, knee_adduction_deg +1.5"
+    for pct, instant in normal.instants.items():
+        after = changed.instant(pct)
+        assert after.knee_adduction_deg == pytest.approx(instant.knee_adduction_deg + 1.5)
+        assert after.knee_adduction_moment_Nm == pytest.approx(0.5 * instant.knee_adduction_moment_Nm)
+        assert after.knee_flexion_deg == instant.knee_flexion_deg and after.grf_BW == instant.grf_BW
+    assert GaitChanges().apply(normal) is normal
+    with pytest.raises(CohortError, match="'knee_varus_deg' is not a gait column"):
+        GaitChanges({"knee_varus_deg": 1.0})
+
+
+def test_a_cohort_file_is_read_relative_to_the_study_and_by_its_contents(tmp_path):
+    (tmp_path / "gait").mkdir()
+    (tmp_path / "gait" / "mine.csv").write_text(load_cohort("normal").to_csv())
+    study = read_study(
+        _write(tmp_path, '[base]\nmodel = "reduced"\n[[case]]\nname = "mine"\ncohort = "gait/mine.csv"\n')
+    )
+    case = study.cases[0]
+    assert Path(case.cohort) == (tmp_path / "gait" / "mine.csv").resolve() and case.instants == SIX_INSTANTS
+    before = case.identity()
+    (tmp_path / "gait" / "mine.csv").write_text(load_cohort("severe-oa").to_csv().replace("severe-oa", "normal"))
+    assert case.identity() != before  # the same path with other gait data is another case
+
+
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        ('[base]\nmodel = "reduced"\n', "case = None: a study needs at least one [[case]]"),
+        (
+            '[[case]]\nname = "a"\ntissue = { cartilage_E_scale = 0.7 }\n',
+            "case[0].tissue = {'cartilage_E_scale': 0.7}: unknown key",
+        ),
+        ('[[case]]\nname = "a"\ntissues = { cartilage_E_scale = -1.0 }\n', "case[0].tissues.cartilage_E_scale = -1.0"),
+        (
+            '[[case]]\nname = "a"\nmodel = "coarse"\n',
+            "case[0].model = 'coarse': expected one of simplified, refined, reduced",
+        ),
+        (
+            '[[case]]\nname = "a"\ninstants = [5, 33]\n',
+            "case[0].instants = [5, 33]: cohort normal has no instant at 33 % stance",
+        ),
+        ('[[case]]\nname = "a"\ncohort = "nobody.csv"\n', "case[0].cohort = 'nobody.csv':"),
+        ('[[case]]\nname = "a"\n[[case]]\nname = "a"\n', "case[1].name = 'a': two cases of this name"),
+        ('[[case]]\nname = "a b"\n[[case]]\nname = "a_b"\n', "case[1].name = 'a_b': its folder 'a_b' is case 'a b''s"),
+        ('[[case]]\nname = "a"\nstart_from = "b"\n', "case[0].start_from = 'b': not another case (a)"),
+        (
+            '[[case]]\nname = "a"\n[[case]]\nname = "b"\nstart_from = "a"\n',
+            "case[1].start_from = 'a': a case of the same model (start from another mesh)",
+        ),
+        (
+            '[[case]]\nname = "a"\ngait = { offsets = { knee_varus_deg = 1.0 } }\n',
+            "case[0].gait = {'offsets': {'knee_varus_deg': 1.0}}: gait offsets: 'knee_varus_deg' is not a gait column",
+        ),
+        ('[[case]]\nname = "a"\ngait = { offsets = { knee_adduction_deg = "x" } }\n', "expected a finite number"),
+        ("[[case]\n", "(syntax)"),
+    ],
+)
+def test_a_mistake_in_a_study_file_is_refused_by_file_key_and_value(tmp_path, text, words):
+    path = _write(tmp_path, text)
+    with pytest.raises(DeckError) as caught:
+        read_study(path)
+    assert str(path) in str(caught.value) and words in str(caught.value)
+
+
+def test_cases_that_start_from_another_run_after_it(tmp_path):
+    text = (
+        '[base]\nmodel = "reduced"\ninstants = [5]\n[[case]]\nname = "fine"\nmodel = "simplified"\n'
+        'start_from = "coarse"\n[[case]]\nname = "coarse"\n[[case]]\nname = "other"\n'
+    )
+    study = read_study(_write(tmp_path, text))
+    assert [[c.name for c in wave] for wave in study.waves()] == [["coarse", "other"], ["fine"]]
+    cycle = '[[case]]\nname = "a"\nstart_from = "b"\n[[case]]\nname = "b"\nmodel = "reduced"\nstart_from = "a"\n'
+    with pytest.raises(DeckError, match="the cases' start_from form a cycle"):
+        read_study(_write(tmp_path, cycle, "cycle.toml"))

@@ -1,0 +1,47 @@
+"""``warpknee study run FILE.toml``: a study file's cases solved (``studies.cases``) and compared
+(``studies.comparison``): ``out/summary.json`` (the study and how each case ended),
+``out/comparison.json`` and ``out/comparison.csv`` (case x instant), each case's own stance
+outputs under ``out/cases/NAME``."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from warpknee.report.tables import write_csv_atomic
+from warpknee.store.atomic import write_record_atomic
+from warpknee.studies.cases import case_summaries, run_cases, study_summary
+from warpknee.studies.comparison import comparison_columns, comparison_rows
+from warpknee.studies.study_file import Study, read_study
+
+
+def run_study_file(
+    study: str | Path | Study,
+    out: str | Path | None = None,
+    jobs: int = 1,
+    scheduler: str | None = None,
+    progress: Callable[[str], None] = print,
+    figures: bool = False,
+    verbose: bool = False,
+) -> dict:
+    """Solve every case of ``study`` (a study file, or one read) under ``out`` (default
+    ``runs/study-NAME``) and compare them; returns the study's summary (also in
+    ``out/summary.json``). ``jobs``: cases solved at once in worker processes; ``scheduler``:
+    the address of a Dask distributed scheduler to send the cases to instead. A run that stops
+    part-way keeps every finished case and instant: running it again goes on from there."""
+    began = time.perf_counter()
+    study = study if isinstance(study, Study) else read_study(study)
+    out = Path(out or f"runs/study-{study.name}")
+    progress(f"study {study.name}: {len(study.cases)} cases ({', '.join(c.name for c in study.cases)}) in {out}")
+    results, executor = run_cases(study, out, jobs, scheduler, progress, figures, verbose)
+    summary = study_summary(study, results, executor, began, jobs=jobs, scheduler=scheduler)
+    rows = comparison_rows(case_summaries(results))
+    columns = comparison_columns(rows)
+    summary["comparison"] = {
+        "json": str(out / "comparison.json"),
+        "csv": write_csv_atomic(out / "comparison.csv", columns, [[r.get(c) for c in columns] for r in rows]),
+    }
+    write_record_atomic(out / "comparison.json", {"study": study.name, "columns": columns, "rows": rows})
+    write_record_atomic(out / "summary.json", summary)
+    return summary
