@@ -254,6 +254,12 @@ def test_unknown_instant_is_a_clear_error(knee, tmp_path):
         ["study"],
         ["study", "compression"],
         ["study", "flexion"],
+        ["study", "run"],
+        ["study", "oa"],
+        ["study", "adduction"],
+        ["study", "gastrocnemius"],
+        ["study", "refinement"],
+        ["study", "show"],
         ["config", "show"],
     ],
 )

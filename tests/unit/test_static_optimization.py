@@ -90,6 +90,28 @@ def test_options_change_pcsa_and_ankle_lever_arm():
         _problem("normal", 75.0, "local", options=OptimizationOptions(pcsa_scale={"XX": 2.0}))
 
 
+def test_a_scaled_ankle_lever_arm_and_a_removed_muscle():
+    """Max-G's soleus: its ankle arm times 0.8, the rest unchanged; without the soleus, it
+    carries nothing and the other ankle muscles meet the ankle's demand alone."""
+    base = _problem("normal", 75.0, "local")
+    so = base.muscles.index("SO")
+    scaled = _problem("normal", 75.0, "local", options=OptimizationOptions(ankle_lever_arm_scale={"SO": 0.8}))
+    expected = base.lever_arms_m.copy()
+    expected[-1, so] *= 0.8
+    np.testing.assert_array_equal(scaled.lever_arms_m, expected)
+    without = _problem("normal", 75.0, "local", options=OptimizationOptions(removed=("SO",)))
+    assert without.upper_N[so] == 0.0 and without.lower_N[so] == 0.0
+    solution = solve_slsqp(without)
+    forces = solution.as_dict()
+    assert forces["SO"] == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(without.lever_arms_m @ solution.forces_N, without.demand_Nm, atol=1e-5)
+    assert forces["GM"] + forces["GL"] > solve_slsqp(base).as_dict()["GM"] + solve_slsqp(base).as_dict()["GL"]
+    with pytest.raises(ValueError, match="ankle_lever_arm_scale: VL does not cross the ankle"):
+        _problem("normal", 75.0, "local", options=OptimizationOptions(ankle_lever_arm_scale={"VL": 0.8}))
+    with pytest.raises(ValueError, match="unknown muscle"):
+        _problem("normal", 75.0, "local", options=OptimizationOptions(removed=("SOL",)))
+
+
 def test_muscle_roles_are_physiological():
     """Quadriceps carry the 25 % knee extension demand; plantarflexors the 75 % ankle demand."""
     s = solve_slsqp(_problem("normal", 25.0, "local")).as_dict()

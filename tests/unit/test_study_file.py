@@ -148,3 +148,31 @@ def test_cases_that_start_from_another_run_after_it(tmp_path):
     cycle = '[[case]]\nname = "a"\nstart_from = "b"\n[[case]]\nname = "b"\nmodel = "reduced"\nstart_from = "a"\n'
     with pytest.raises(DeckError, match="the cases' start_from form a cycle"):
         read_study(_write(tmp_path, cycle, "cycle.toml"))
+
+
+def test_the_built_in_studies_read_as_study_files():
+    """Each built-in study (warpknee study NAME) is a study file shipped with the package, with
+    METHOD 7's cases; ``warpknee study show NAME`` prints it to copy."""
+    from warpknee.studies.study_file import BUILTIN_STUDIES, builtin_study_text, read_builtin_study
+
+    cases = {n: [c.name for c in read_builtin_study(n).cases] for n in BUILTIN_STUDIES}
+    assert cases["oa"] == ["normal", "severe-oa", "OA+E", "OA+E+P", "OA+M+C", "OA+E -50 %", "OA+E -75 %"]
+    assert cases["gastrocnemius"] == ["Min-G", "Ref-G", "Max-G", "without the soleus"]
+    assert cases["refinement"] == ["simplified", "refined"]
+    oa = read_builtin_study("oa")
+    assert oa.case("OA+M+C").configuration["tissues"] == TissueProperties(
+        cartilage_E_scale=0.75, cartilage_nu=0.45, menisci_E_scale=0.75, menisci_nu=0.35
+    )
+    # the studies that compare angles hold them: an instant out of reach is reported, not re-solved
+    for name in ("oa", "adduction"):
+        assert all(c.configuration["instant"].out_of_reach == "stop" for c in read_builtin_study(name).cases)
+    adduction = read_builtin_study("adduction")
+    assert adduction.case("adduction -1.5 deg").gait == GaitChanges({"knee_adduction_deg": -1.5})
+    max_g = read_builtin_study("gastrocnemius").case("Max-G").configuration["optimization"]
+    assert (max_g.ankle_lever_arm_scale, max_g.pcsa_scale) == ({"SO": 0.8}, {"SO": 0.8})
+    assert read_builtin_study("refinement").case("refined").start_from == "simplified"
+    assert builtin_study_text("oa").startswith("# warpknee study oa")
+    every = adduction.at_instants((0.0, 50.0))
+    assert all(c.instants == (0.0, 50.0) for c in every.cases) and adduction.cases[0].instants == (50.0,)
+    with pytest.raises(KeyError, match="no instant at 33"):
+        adduction.at_instants((33.0,))

@@ -65,7 +65,40 @@ def add_parser(sub) -> None:
         "comparison.json. Running it again goes on from every finished case and instant.",
     )
     r.add_argument("file", metavar="FILE.toml", help="the study file")
+    _case_options(r)
+    r.set_defaults(func=run_file_command, out_is_folder=True)
+    for name, about in BUILTIN_ABOUT.items():
+        words = about.replace("%", "%%")  # argparse formats its help texts with %
+        b = studies.add_parser(
+            name,
+            help=words,
+            description=f"The built-in study {name} (METHOD 7): {about}. Its study file: warpknee "
+            f"study show {name} (docs/studies.md). Running it again goes on from every finished case and instant.",
+        )
+        _case_options(b)
+        b.set_defaults(func=run_file_command, file=None, builtin=name, out_is_folder=True)
+    show = studies.add_parser("show", help="print a built-in study's file, to copy and change")
+    show.add_argument("name", choices=tuple(BUILTIN_ABOUT), help="the built-in study")
+    show.set_defaults(func=show_command)
+
+
+# the built-in studies (warpknee/data/studies), one line each
+BUILTIN_ABOUT = {
+    "oa": "normal against severe-OA gait, and the OA gait on knees with degraded tissues",
+    "adduction": "the knee's adduction angle +-1.5 deg and adduction moment +-50 %, one at a time",
+    "gastrocnemius": "Min-G, Ref-G and Max-G at 75 % of stance, and without the soleus",
+    "refinement": "the six instants on the simplified and the refined knee",
+}
+
+
+def _case_options(r: argparse.ArgumentParser) -> None:
+    """What a study of cases takes: where, how many at once, on which cluster."""
     r.add_argument("--out", default=None, help="output folder (default: runs/study-<name>)")
+    r.add_argument(
+        "--instants",
+        default=None,
+        help="every case at these instants, stance %%, comma-separated (default: the file's)",
+    )
     r.add_argument("--jobs", type=int, default=1, help="cases solved at once, each in its own process (default 1)")
     r.add_argument(
         "--scheduler",
@@ -77,7 +110,6 @@ def add_parser(sub) -> None:
     r.add_argument("--figures", action="store_true", help="draw each case's stance figures too")
     r.add_argument("--verbose", action="store_true", help="a line for every FE solve")
     r.add_argument("--json", action="store_true", help="print summary.json")
-    r.set_defaults(func=run_file_command, out_is_folder=True)
 
 
 def _knee_options(p: argparse.ArgumentParser, name: str) -> None:
@@ -181,14 +213,28 @@ def run_laxity_command(args: argparse.Namespace) -> int:
 
 
 def run_file_command(args: argparse.Namespace) -> int:
-    """``warpknee study run FILE``: exit status 1 when a case failed or an instant did not converge."""
+    """``warpknee study run FILE`` and ``warpknee study NAME``: exit status 1 when a case failed
+    or an instant did not converge."""
+    from warpknee.cli.common import instants
+    from warpknee.studies.study_file import read_builtin_study, read_study
     from warpknee.studies.study_run import run_study_file
 
+    command = f"warpknee study {getattr(args, 'builtin', None) or 'run'}"
     if args.jobs < 1:
-        raise SystemExit(f"warpknee study run: --jobs {args.jobs}: expected at least 1")
-    summary = run_study_file(args.file, args.out, args.jobs, args.scheduler, figures=args.figures, verbose=args.verbose)
+        raise SystemExit(f"{command}: --jobs {args.jobs}: expected at least 1")
+    study = read_builtin_study(args.builtin) if getattr(args, "builtin", None) else read_study(args.file)
+    if args.instants is not None:
+        study = study.at_instants(tuple(instants(args.instants)))
+    summary = run_study_file(study, args.out, args.jobs, args.scheduler, figures=args.figures, verbose=args.verbose)
     if args.json:
         print(json.dumps(summary, indent=2))
     print(f"wrote {summary['comparison']['csv']} and {summary['comparison']['json']}")
     failed = [c for c in summary["cases"] if "error" in c or len(c["converged"]) < len(c["instants"])]
     return 1 if failed else 0
+
+
+def show_command(args: argparse.Namespace) -> int:
+    from warpknee.studies.study_file import builtin_study_text
+
+    print(builtin_study_text(args.name), end="")
+    return 0

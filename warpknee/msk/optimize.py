@@ -39,12 +39,17 @@ class InfeasibleDemandError(ValueError):
 
 @dataclass
 class OptimizationOptions:
-    """Study options: per-muscle PCSA factors, ankle moment arms (m, or a muscle name to copy),
-    passive forces Fp (N), and extra knee moments (N m, JCS) added to the demand."""
+    """Study options: per-muscle PCSA factors, ankle moment arms (m, or a muscle name to copy)
+    and factors on them, muscles left out, passive forces Fp (N), and extra knee moments (N m,
+    JCS) added to the demand."""
 
     pcsa_scale: dict[str, float] = field(default_factory=dict)  # muscle -> factor on its PCSA
     # muscle -> its ankle lever arm (m), or the name of the muscle whose arm it takes
     ankle_lever_arm: dict[str, float | str] = field(default_factory=dict)
+    # muscle -> factor on its ankle lever arm (after ankle_lever_arm): Max-G's soleus at 0.8
+    ankle_lever_arm_scale: dict[str, float] = field(default_factory=dict)
+    # muscles left out of the problem: they carry no force (the gastrocnemius study without the soleus)
+    removed: tuple[str, ...] = ()
     passive_N: dict[str, float] = field(default_factory=dict)  # muscle -> passive force Fp (N), its lower bound
     knee_extra_demand_Nm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # added to the knee's JCS moments
 
@@ -107,7 +112,8 @@ def build_moment_problem(
     options = options or OptimizationOptions()
     table = muscle_table()
     names = muscles_for(mode)
-    for opt_name in (options.pcsa_scale, options.ankle_lever_arm, options.passive_N):
+    named = (options.pcsa_scale, options.ankle_lever_arm, options.ankle_lever_arm_scale, options.passive_N)
+    for opt_name in (*named, options.removed):
         unknown = set(opt_name) - set(table)
         if unknown:
             raise ValueError(f"unknown muscle(s) in options: {', '.join(sorted(unknown))}")
@@ -137,10 +143,19 @@ def build_moment_problem(
         if n not in names or "ankle" not in table[n].crosses:
             raise ValueError(f"ankle_lever_arm: {n} does not cross the ankle in this mode")
         ra[names.index(n)] = ra[names.index(value)] if isinstance(value, str) else float(value)
+    for n, factor in options.ankle_lever_arm_scale.items():
+        if n not in names or "ankle" not in table[n].crosses:
+            raise ValueError(f"ankle_lever_arm_scale: {n} does not cross the ankle in this mode")
+        if not (np.isfinite(factor) and factor > 0):
+            raise ValueError(f"ankle_lever_arm_scale: {n} = {factor!r}: expected a positive factor")
+        ra[names.index(n)] *= float(factor)
     rows.append(ra)
     labels.append("ankle dorsiflexion")
     demand.append(-ankle_moment_Nm)
     upper = passive + MAX_STRESS_MPA * pcsa
+    # a removed muscle stays in the problem with both bounds at zero, so every mode lists the same muscles
+    out = [names.index(n) for n in options.removed if n in names]
+    passive[out], upper[out] = 0.0, 0.0
     return MomentProblem(names, pcsa, passive, upper, labels, np.array(rows), np.array(demand, dtype=float))
 
 

@@ -25,9 +25,11 @@ Every error names the file, the key and the value, before anything is solved."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import re
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -110,6 +112,24 @@ class Case:
         )
 
 
+# the studies shipped with warpknee (warpknee/data/studies), run as ``warpknee study NAME``
+BUILTIN_STUDIES = ("oa", "adduction", "gastrocnemius", "refinement")
+
+
+def builtin_study_text(name: str) -> str:
+    """The study file of the built-in study ``name`` (``BUILTIN_STUDIES``)."""
+    if name not in BUILTIN_STUDIES:
+        raise ValueError(f"no built-in study {name!r}: expected one of {', '.join(BUILTIN_STUDIES)}")
+    return resources.files("warpknee.data").joinpath("studies", f"{name}.toml").read_text()
+
+
+def read_builtin_study(name: str) -> Study:
+    """The built-in study ``name``, read as any study file."""
+    builtin_study_text(name)  # a clear error for an unknown name
+    with resources.as_file(resources.files("warpknee.data").joinpath("studies", f"{name}.toml")) as path:
+        return read_study(path)
+
+
 @dataclass
 class Study:
     """A study file read: its name, title, description, file and cases, in the file's order."""
@@ -125,6 +145,16 @@ class Study:
             if c.name == name:
                 return c
         raise KeyError(f"{self.file}: no case {name!r} (cases: {', '.join(c.name for c in self.cases)})")
+
+    def at_instants(self, instants: tuple[float, ...]) -> Study:
+        """This study with every case at ``instants`` (stance %), each checked in its cohort."""
+        cases = []
+        for c in self.cases:
+            cohort = c.gait.apply(load_cohort(c.cohort))
+            for pct in instants:
+                cohort.instant(pct)  # MissingInstantError names the cohort and what it has
+            cases.append(dataclasses.replace(c, instants=tuple(float(p) for p in instants)))
+        return dataclasses.replace(self, cases=cases)
 
     def waves(self) -> list[list[Case]]:
         """The cases in rounds: each round's cases start from none of the cases of its own or
