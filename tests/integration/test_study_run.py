@@ -71,6 +71,8 @@ def test_two_cases_over_processes_write_the_comparison(by_processes):
     for r in rows:
         assert r["tf total_N"] == pytest.approx(r["tf_medial force_N"] + r["tf_lateral force_N"])
         assert r["group medial hamstrings_N"] == pytest.approx(r["muscle SM_N"] + r["muscle ST_N"])
+    figure = Path(summary["comparison"]["figure"])
+    assert figure == out / "figures" / "comparison.png" and figure.read_bytes()[:4] == b"\x89PNG"
     header = (out / "comparison.csv").read_text().splitlines()[0].split(",")
     assert header[:3] == ["case", "stance_pct", "converged"] and "ligament ACL-am_N" in header
 

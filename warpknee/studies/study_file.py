@@ -71,12 +71,19 @@ class Case:
 
     def identity(self) -> dict[str, Any]:
         """What the case's results depend on, as plain values: two cases with the same identity
-        solve the same equations (a folder holding one is resumed only by the other). The knee
-        device is left out: the numbers do not depend on it."""
+        solve the same equations (a folder holding one is resumed only by the other). Of the
+        configuration, the settings that differ from their defaults (a setting a later version
+        adds leaves the cases of an earlier one as they were), less the knee's device: the
+        numbers do not depend on it."""
         record = self.to_dict()
         for key in NOT_IDENTITY:
             record.pop(key)
-        record["configuration"]["knee_run"].pop("device", None)
+        defaults = {name: options_as_toml_values(obj) for name, obj in default_configuration("stance").sections.items()}
+        changed = {
+            section: {k: v for k, v in values.items() if v != defaults[section].get(k) and k != "device"}
+            for section, values in record["configuration"].items()
+        }
+        record["configuration"] = {section: values for section, values in changed.items() if values}
         if self.cohort not in BUILTIN:  # a file: its contents, not its path
             record["cohort_sha256"] = hashlib.sha256(Path(self.cohort).read_bytes()).hexdigest()
         return record

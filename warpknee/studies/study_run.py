@@ -1,7 +1,7 @@
 """``warpknee study run FILE.toml``: a study file's cases solved (``studies.cases``) and compared
 (``studies.comparison``): ``out/summary.json`` (the study and how each case ended),
-``out/comparison.json`` and ``out/comparison.csv`` (case x instant), each case's own stance
-outputs under ``out/cases/NAME``."""
+``out/comparison.json`` and ``out/comparison.csv`` (case x instant), ``out/figures/comparison.png``
+(grouped bars), each case's own stance outputs under ``out/cases/NAME``."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from warpknee.report.comparison import comparison_bars
 from warpknee.report.tables import write_csv_atomic
 from warpknee.store.atomic import write_record_atomic
 from warpknee.studies.cases import case_summaries, run_cases, study_summary
@@ -43,5 +44,7 @@ def run_study_file(
         "csv": write_csv_atomic(out / "comparison.csv", columns, [[r.get(c) for c in columns] for r in rows]),
     }
     write_record_atomic(out / "comparison.json", {"study": study.name, "columns": columns, "rows": rows})
+    if rows:
+        summary["comparison"]["figure"] = str(comparison_bars(rows, out / "figures" / "comparison.png", study.title))
     write_record_atomic(out / "summary.json", summary)
     return summary
