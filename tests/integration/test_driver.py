@@ -260,6 +260,7 @@ def test_unknown_instant_is_a_clear_error(knee, tmp_path):
         ["study", "gastrocnemius"],
         ["study", "refinement"],
         ["study", "show"],
+        ["report"],
         ["config", "show"],
     ],
 )

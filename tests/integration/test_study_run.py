@@ -111,3 +111,26 @@ def test_a_finished_case_is_kept_and_a_changed_one_refused(study_file, by_proces
         r"\(configuration.tissues.cartilage_E_scale 0.5 \(here 0.6\)\)",
     ):
         run_study_file(read_study(changed), out, progress=lines.append)
+
+
+def test_warpknee_report_draws_a_study_again_without_solving(by_processes, tmp_path, capsys):
+    """``warpknee report DIR`` writes the comparison table, its figure and every case's stance
+    tables and figures again from the files of the finished run, the same table as the run's."""
+    from warpknee.cli import main
+
+    out = tmp_path / "copy"
+    shutil.copytree(by_processes[0], out)
+    table = (out / "comparison.csv").read_text()
+    for p in (
+        out / "comparison.csv",
+        out / "figures" / "comparison.png",
+        out / "cases" / "intact" / "tables" / "muscles.csv",
+    ):
+        p.unlink()
+    assert main(["report", str(out)]) == 0
+    assert (out / "comparison.csv").read_text() == table
+    assert (out / "figures" / "comparison.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "cases" / "intact" / "tables" / "muscles.csv").is_file()
+    assert "comparison_figure" in capsys.readouterr().out
+    assert main(["report", str(tmp_path)]) == 2  # nothing finished there: an error, not a guess
+    assert "no summary.json or validation.json" in capsys.readouterr().err

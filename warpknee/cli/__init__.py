@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from warpknee.cli import bench, cohort, config, mesh, muscles, solve, stance, study, validate
+from warpknee.cli import bench, cohort, config, mesh, muscles, report, solve, stance, study, validate
 from warpknee.cli.common import check_output_folder
 
-COMMANDS = (stance, study, validate, solve, muscles, cohort, mesh, bench, config)
+COMMANDS = (stance, study, validate, solve, muscles, cohort, mesh, bench, report, config)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -7,7 +7,6 @@ later round than it."""
 
 from __future__ import annotations
 
-import json
 import multiprocessing
 import time
 from collections.abc import Callable
@@ -209,12 +208,3 @@ def study_summary(study: Study, results: list[dict[str, Any]], executor: str, be
         },
         "cases": results,
     }
-
-
-def case_summaries(results: list[dict[str, Any]]) -> dict[str, dict]:
-    """Each finished case's summary.json, by name (the cases that failed have none)."""
-    out = {}
-    for r in results:
-        if "folder" in r:
-            out[r["name"]] = json.loads((Path(r["folder"]) / "summary.json").read_text())
-    return out

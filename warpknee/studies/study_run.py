@@ -1,5 +1,5 @@
 """``warpknee study run FILE.toml``: a study file's cases solved (``studies.cases``) and compared
-(``studies.comparison``): ``out/summary.json`` (the study and how each case ended),
+(``report.comparison``): ``out/summary.json`` (the study and how each case ended),
 ``out/comparison.json`` and ``out/comparison.csv`` (case x instant), ``out/figures/comparison.png``
 (grouped bars), each case's own stance outputs under ``out/cases/NAME``."""
 
@@ -9,11 +9,10 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from warpknee.report.comparison import comparison_bars
+from warpknee.report.comparison import case_summaries, comparison_bars, comparison_columns, comparison_rows
 from warpknee.report.tables import write_csv_atomic
 from warpknee.store.atomic import write_record_atomic
-from warpknee.studies.cases import case_summaries, run_cases, study_summary
-from warpknee.studies.comparison import comparison_columns, comparison_rows
+from warpknee.studies.cases import run_cases, study_summary
 from warpknee.studies.study_file import Study, read_study
 
 
@@ -37,7 +36,7 @@ def run_study_file(
     progress(f"study {study.name}: {len(study.cases)} cases ({', '.join(c.name for c in study.cases)}) in {out}")
     results, executor = run_cases(study, out, jobs, scheduler, progress, figures, verbose)
     summary = study_summary(study, results, executor, began, jobs=jobs, scheduler=scheduler)
-    rows = comparison_rows(case_summaries(results))
+    rows = comparison_rows(case_summaries(out, results))
     columns = comparison_columns(rows)
     summary["comparison"] = {
         "json": str(out / "comparison.json"),
