@@ -176,3 +176,14 @@ def test_the_built_in_studies_read_as_study_files():
     assert all(c.instants == (0.0, 50.0) for c in every.cases) and adduction.cases[0].instants == (50.0,)
     with pytest.raises(KeyError, match="no instant at 33"):
         adduction.at_instants((33.0,))
+
+
+def test_the_maps_read_the_largest_principal_log_strain():
+    """A strain with principal values 1, -2 and 3 % in a rotated frame reads 3 %."""
+    import numpy as np
+
+    from warpknee.report.case_maps import max_principal_pct
+
+    q, _ = np.linalg.qr(np.array([[1.0, 2.0, 0.5], [0.3, -1.0, 2.0], [2.0, 0.1, 1.0]]))
+    strain = q @ np.diag([0.01, -0.02, 0.03]) @ q.T
+    assert max_principal_pct(np.stack([strain.ravel(), np.zeros(9)])) == pytest.approx([3.0, 0.0])

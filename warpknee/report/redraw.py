@@ -1,13 +1,15 @@
 """``warpknee report DIR``: the tables and figures of a finished run drawn again from what it
 wrote, without solving: a study of cases (its comparison, and each case's stance tables and
-figures), a stance run, a compression or flexion study, a laxity study or a validation. The
-pressure maps need the solved state and are drawn only by the run itself."""
+figures), a stance run, a compression or flexion study, a laxity study or a validation. A
+study's maps are drawn from its cases' fields files; a single run's pressure maps need the
+solved state and are drawn only by the run itself."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
+from warpknee.report.case_maps import study_maps
 from warpknee.report.comparison import (
     case_folder_in,
     case_summaries,
@@ -81,6 +83,7 @@ def _study_of_cases(folder: Path, summary: dict) -> dict[str, str]:
     if rows:
         figure = comparison_bars(rows, folder / "figures" / "comparison.png", summary["meta"].get("title", ""))
         written["comparison_figure"] = str(figure)
+        written.update(study_maps(folder, summaries))
     return written
 
 

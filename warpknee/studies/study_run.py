@@ -1,7 +1,8 @@
 """``warpknee study run FILE.toml``: a study file's cases solved (``studies.cases``) and compared
 (``report.comparison``): ``out/summary.json`` (the study and how each case ended),
 ``out/comparison.json`` and ``out/comparison.csv`` (case x instant), ``out/figures/comparison.png``
-(grouped bars), each case's own stance outputs under ``out/cases/NAME``."""
+(grouped bars), ``out/figures/plateau_pressure_PPP.png`` and ``tibial_strain_PPP.png`` (the cases'
+maps at each instant), each case's own stance outputs under ``out/cases/NAME``."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from warpknee.report.case_maps import study_maps
 from warpknee.report.comparison import case_summaries, comparison_bars, comparison_columns, comparison_rows
 from warpknee.report.tables import write_csv_atomic
 from warpknee.store.atomic import write_record_atomic
@@ -45,5 +47,6 @@ def run_study_file(
     write_record_atomic(out / "comparison.json", {"study": study.name, "columns": columns, "rows": rows})
     if rows:
         summary["comparison"]["figure"] = str(comparison_bars(rows, out / "figures" / "comparison.png", study.title))
+        summary["comparison"]["maps"] = study_maps(out, case_summaries(out, results))
     write_record_atomic(out / "summary.json", summary)
     return summary
