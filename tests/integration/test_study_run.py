@@ -103,7 +103,9 @@ def test_a_finished_case_is_kept_and_a_changed_one_refused(study_file, by_proces
     records = sorted(out.glob("cases/*/instants/stance_005.0.json"))
     written = [p.stat().st_mtime_ns for p in records]
     lines: list[str] = []
-    again = run_study_file(study_file, out, progress=lines.append)
+    import warpknee as wk
+
+    again = wk.run_study(str(study_file), out=out, progress=lines.append)  # the Python API's door
     assert [c["converged"] for c in again["cases"]] == [[5.0], [5.0]]
     assert _rows(out) == _rows(by_processes[0])
     assert len(records) == 2 and [p.stat().st_mtime_ns for p in records] == written  # nothing solved again

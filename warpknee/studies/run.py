@@ -11,6 +11,8 @@ from warpknee.studies.configuration import load_configuration
 from warpknee.studies.flexion import run_flexion
 from warpknee.studies.laxity import run_laxity
 from warpknee.studies.stance import run_stance
+from warpknee.studies.study_file import BUILTIN_STUDIES, read_builtin_study, read_study
+from warpknee.studies.study_run import run_study_file
 
 STUDIES = ("stance", "compression", "flexion", "laxity")
 
@@ -28,10 +30,24 @@ def run_study(
       ``run_compression``'s resume, verbose, start_from, progress;
     - flexion: max_angle_deg, step_deg (and the other ``FlexionPlan`` fields), device, as compression;
     - laxity: angles_deg, drawer_N, varus_valgus_Nm, rotation_Nm (the ``LaxityPlan`` fields),
-      device, and ``run_laxity``'s progress.
+      device, and ``run_laxity``'s progress;
+    - a built-in study of cases (oa, adduction, gastrocnemius, refinement) or a study file
+      ("my.toml"): instants (every case's), and ``run_study_file``'s jobs, scheduler, progress,
+      figures, verbose; its model and configuration come from the file.
     """
+    if name in BUILTIN_STUDIES or str(name).endswith(".toml"):
+        if config is not None or model != "simplified":
+            raise ValueError(
+                f"study {name!r}: a study of cases takes its model and configuration from its file "
+                "(warpknee study show NAME for a copy to change)"
+            )
+        study = read_builtin_study(name) if name in BUILTIN_STUDIES else read_study(name)
+        if "instants" in options:
+            study = study.at_instants(tuple(float(p) for p in options.pop("instants")))
+        return run_study_file(study, out, **options)
     if name not in STUDIES:
-        raise ValueError(f"unknown study {name!r}: expected one of {', '.join(STUDIES)}")
+        known = ", ".join((*STUDIES, *BUILTIN_STUDIES))
+        raise ValueError(f"unknown study {name!r}: expected one of {known}, or a study file (.toml)")
     configuration = load_configuration(name, config)
     if "device" in options:
         configuration = configuration.with_values("knee_run", device=options.pop("device"))
