@@ -254,6 +254,7 @@ def test_unknown_instant_is_a_clear_error(knee, tmp_path):
         ["study"],
         ["study", "compression"],
         ["study", "flexion"],
+        ["study", "muscle"],
         ["study", "run"],
         ["study", "oa"],
         ["study", "adduction"],

@@ -81,6 +81,7 @@ def test_show_writes_a_file_that_reads_back_to_the_same_configuration(command, t
         "flexion": ("flexion", {"step_deg": 30.0}),
         "laxity": ("laxity", {"angles_deg": (0.0, 45.0), "drawer_N": 134.0}),
         "validate": ("dimensions", {"medial_slope_deg": 6.0}),
+        "muscle": ("muscle", {"group": "hamstrings", "held": "internal", "origin_shift_mm": (4.0, 0.0, -4.0)}),
     }[command]
     config = config.with_values(changed[0], **changed[1]).with_values("knee_run", rtol=1e-4, stabilization=(1.0, 2.0))
     path = tmp_path / "c.toml"

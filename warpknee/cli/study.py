@@ -18,7 +18,7 @@ START_FROM_LEVELS = ("all", "first")  # warpknee.studies.levels.START_FROM_LEVEL
 
 
 def add_parser(sub) -> None:
-    s = sub.add_parser("study", help="knee studies: compression, flexion, laxity, and study files (run)")
+    s = sub.add_parser("study", help="knee studies: compression, flexion, laxity, muscle, and studies of cases")
     studies = s.add_subparsers(dest="study", required=True, metavar="STUDY")
     c = studies.add_parser(
         "compression",
@@ -56,6 +56,28 @@ def add_parser(sub) -> None:
     )
     _knee_options(lax, "laxity")
     lax.set_defaults(func=run_laxity_command, out_is_folder=True)
+    mus = studies.add_parser(
+        "muscle",
+        help="the knee alone under one muscle group's force, 0 to 1000 N, at 0-90 degrees",
+        description="The knee alone under one muscle group's force (METHOD 7): at each flexion "
+        "angle, prestrained and flexed passively, the group's force raised from 0 in levels, "
+        "split over its muscles by PCSA, each along its line; the flexion moment, the effective "
+        "lever arm, every ligament bundle's force, the tibia's motion and the contact per level "
+        "(docs/knee.md).",
+    )
+    mus.add_argument("--group", default=None, help="gastrocnemius (default), quadriceps or hamstrings")
+    mus.add_argument("--max-force", type=float, default=None, help="N (default 1000, or muscle.max_force_N)")
+    mus.add_argument("--levels", type=int, default=None, help="force levels (default 4, or muscle.levels)")
+    mus.add_argument(
+        "--angles",
+        default=None,
+        help="flexion angles, degrees, comma-separated (default 0,15,...,90, or muscle.angles_deg)",
+    )
+    mus.add_argument(
+        "--held", default=None, help="knee rotations held at 0: none (default), adduction, internal or both"
+    )
+    _knee_options(mus, "muscle")
+    mus.set_defaults(func=run_muscle_command, out_is_folder=True)
     r = studies.add_parser(
         "run",
         help="a study file's cases, each a stance run, compared",
@@ -190,11 +212,11 @@ def _report(args: argparse.Namespace, summary: dict, wrote: str) -> int:
     return 0 if summary["meta"]["completed"] else 1
 
 
-def _angles(text: str) -> tuple[float, ...]:
+def _angles(text: str, study: str = "laxity") -> tuple[float, ...]:
     try:
         return tuple(float(a) for a in text.split(","))
     except ValueError:
-        raise SystemExit(f"warpknee study laxity: --angles {text!r}: expected degrees separated by commas") from None
+        raise SystemExit(f"warpknee study {study}: --angles {text!r}: expected degrees separated by commas") from None
 
 
 def run_laxity_command(args: argparse.Namespace) -> int:
@@ -238,3 +260,20 @@ def show_command(args: argparse.Namespace) -> int:
 
     print(builtin_study_text(args.name), end="")
     return 0
+
+
+def run_muscle_command(args: argparse.Namespace) -> int:
+    from warpknee.studies.muscle import run_muscle_study
+
+    config = knee_configuration("muscle", args)
+    changes = {"group": args.group, "max_force_N": args.max_force, "levels": args.levels, "held": args.held}
+    if args.angles is not None:
+        changes["angles_deg"] = _angles(args.angles, "muscle")
+    try:
+        config = config.with_values("muscle", **{k: v for k, v in changes.items() if v is not None})
+    except ValueError as exc:
+        raise SystemExit(f"warpknee study muscle: {exc}") from None
+    out = Path(args.out or f"runs/muscle-{config['muscle'].group}-{args.model}")
+    the_knee = configured_knee(config, args)
+    summary = run_muscle_study(the_knee, out, config["muscle"], config["knee_run"], config_source=config.source)
+    return _report(args, summary, f"{out / 'summary.json'}, {out / 'muscle.csv'} and {out / 'figures' / 'muscle.png'}")

@@ -44,9 +44,13 @@ class KneeMuscle:
         return KneeMuscle(self.name, p, self.direction * s)
 
 
-def knee_muscles(knee, pose: Pose, skeleton: Skeleton | None = None) -> list[KneeMuscle]:
+def knee_muscles(
+    knee, pose: Pose, skeleton: Skeleton | None = None, origin_shift_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+) -> list[KneeMuscle]:
     """The twelve knee muscles of METHOD 4.6 placed on ``knee`` at ``pose`` (clinical angles);
-    on a left knee (``knee.side``) the gait2392 right leg's lines, reflected."""
+    on a left knee (``knee.side``) the gait2392 right leg's lines, reflected. ``origin_shift_mm``:
+    the femoral origins (the gastrocnemius's) moved by this much in the femur frame (X anterior,
+    Y superior, Z lateral of a right knee), the muscle study's variants."""
     skeleton = skeleton or Skeleton()
     rigid = RigidKnee(skeleton=skeleton)
     rot = pose.r_knee
@@ -62,7 +66,7 @@ def knee_muscles(knee, pose: Pose, skeleton: Skeleton | None = None) -> list[Kne
         p = 1e3 * rigid._point(name, line)
         if line.point == "femur-origin":
             # a tibia point that lies on the femoral origin once the tibia is rotated to the pose
-            p = rot.T @ p
+            p = rot.T @ (p + np.asarray(origin_shift_mm, dtype=float))
         out.append(KneeMuscle(name, BodyPoint("tibia", tuple(p.tolist())), rot @ direction))
     return [m.mirrored() for m in out] if knee.side == "left" else out
 

@@ -123,6 +123,39 @@ def laxity_chart(summary: dict, path: str | Path, title: str) -> Path:
     return path
 
 
+def muscle_study_chart(summary: dict, path: str | Path, title: str) -> Path:
+    """A muscle study against the group's force, one line per flexion angle: the flexion moment
+    (N m), the ACL's force (both bundles, N), the tibia's internal rotation (deg) and its
+    anterior translation (mm) from the unloaded state."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(2, 2, figsize=(10.0, 7.0), sharex=True)
+    panels = (
+        ("flexion moment (N m)", lambda lv: lv["flexion_moment_Nm"]),
+        ("ACL force (N)", lambda lv: lv["ligaments_N"].get("ACL-am", 0.0) + lv["ligaments_N"].get("ACL-pl", 0.0)),
+        ("internal rotation (deg)", lambda lv: lv["tibia_rotation_deg"]["internal"]),
+        ("anterior translation (mm)", lambda lv: lv["tibia_translation_mm"][0]),
+    )
+    for entry in summary["angles"]:
+        reached = [lv for lv in entry["levels"] if lv["reached"]]
+        if not reached:
+            continue
+        x = [0.0] + [lv["force_N"] for lv in reached]
+        for ax, (label, value) in zip(axes.ravel(), panels, strict=True):
+            ax.plot(x, [0.0] + [value(lv) for lv in reached], "o-", label=f"{entry['flexion_deg']:g} deg")
+            ax.set_ylabel(label)
+    for ax in axes.ravel():
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("group force (N)")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def validation_chart(rows: list[dict], path: str | Path, title: str) -> Path:
     """Each validation criterion's measured value against its published range, on an axis
     scaled per criterion, (value - low) / (high - low): the grey band from 0 to 1 is the range;

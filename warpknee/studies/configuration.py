@@ -21,6 +21,7 @@ from warpknee.msk.optimize import OptimizationOptions
 from warpknee.studies.compression import CompressionPlan
 from warpknee.studies.flexion import FlexionPlan
 from warpknee.studies.laxity import LaxityPlan
+from warpknee.studies.muscle import MusclePlan
 
 # section -> (options dataclass, what it holds), per command
 SECTIONS: dict[str, dict[str, tuple[type, str]]] = {
@@ -45,6 +46,12 @@ SECTIONS: dict[str, dict[str, tuple[type, str]]] = {
     },
     "laxity": {
         "laxity": (LaxityPlan, "the laxity tests: flexion angles and loads"),
+        "knee_run": (KneeRunOptions, "the knee's FE solve: solver, tolerances, contact, loads"),
+        "dimensions": (KneeDimensions, "the parametric knee's dimensions (mm, degrees)"),
+        "tissues": (TissueProperties, "the tissues' moduli and Poisson's ratios relative to METHOD's"),
+    },
+    "muscle": {
+        "muscle": (MusclePlan, "the muscle study: the group, its force levels, the angles and the variant"),
         "knee_run": (KneeRunOptions, "the knee's FE solve: solver, tolerances, contact, loads"),
         "dimensions": (KneeDimensions, "the parametric knee's dimensions (mm, degrees)"),
         "tissues": (TissueProperties, "the tissues' moduli and Poisson's ratios relative to METHOD's"),
