@@ -141,12 +141,15 @@ def comparison_bars(rows: list[dict], path: str | Path, title: str) -> Path:
                     bar.set_alpha(0.5)
         ax.set_title(panel, fontsize=10)
         ax.set_ylabel(unit)
+        if unit == "N" and ax.get_ylim()[1] < 1.0:  # an optimiser's round-off, not a force
+            ax.set_ylim(top=1.0)
         ax.set_xticks(x, [f"{p:g} %" for p in instants])
         ax.grid(axis="y", lw=0.3)
-    axes[0, 0].legend(fontsize=8, loc="best")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", ncol=min(len(cases), 6), fontsize=9, bbox_to_anchor=(0.5, 0.955))
     fig.suptitle(f"{title} (hatched: not converged)")
     fig.supxlabel("stance")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.92))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
