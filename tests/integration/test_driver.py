@@ -468,7 +468,7 @@ def test_stance_command_takes_its_configuration_from_the_file_and_the_flags(monk
     ``--set`` and the flags, reach the run's options (the element blend, the knee's angles, the
     solver's precision); ``--dimension`` builds the knee with that dimension changed; a value out
     of range or of a choice not offered is an error that names the file, the key and the value."""
-    import warpknee.cli.stance as cli_stance
+    import warpknee.cli.common as cli_common
     import warpknee.studies.stance as stance
     from warpknee.cli import main
 
@@ -479,13 +479,14 @@ def test_stance_command_takes_its_configuration_from_the_file_and_the_flags(monk
         seen["config_source"] = kw["config_source"]
         return {"instants": []}
 
-    def fake_knee(model, dimensions):
+    def fake_knee(model, dimensions, tissues=None):
         default = KneeDimensions().to_dict()
         seen["knee"] = (model, {k: v for k, v in dimensions.to_dict().items() if v != default[k]})
+        seen["tissues"] = tissues.changed()
         return model
 
     monkeypatch.setattr(stance, "run_stance", fake_run)
-    monkeypatch.setattr(cli_stance, "knee", fake_knee)
+    monkeypatch.setattr(cli_common, "knee", fake_knee)
     out = ["--instants", "25", "--out", str(tmp_path)]
     assert main(["stance", *out]) == 0
     o = seen["options"]
@@ -528,7 +529,10 @@ def test_stance_command_takes_its_configuration_from_the_file_and_the_flags(monk
     assert (o.mode, o.internal_rotation, o.adduction, o.run.mean_dilatation) == ("global", "free", "passive", 0.5)
     assert seen["knee"] == ("simplified", {"medial_slope_deg": 5.0}) and seen["jobs"] == 2
     main(["stance", "--model", "refined", "--instants", "75", "--out", str(tmp_path), "--start-from", "runs/s"])
-    assert seen["start_from"] == "runs/s" and seen["knee"] == ("refined", {})
+    assert seen["start_from"] == "runs/s" and seen["knee"] == ("refined", {}) and seen["tissues"] == {}
+    # the tissues, from --set as from a file, reach the knee
+    main(["stance", *out, "--set", "tissues.cartilage_E_scale=0.75", "--set", "tissues.menisci_nu=0.35"])
+    assert seen["tissues"] == {"cartilage_E_scale": 0.75, "menisci_nu": 0.35}
     for bad, words in (
         ("knee_run.mean_dilatation=1.5", "--set: knee_run.mean_dilatation = 1.5: expected a number in [0, 1]"),
         ("instant.adduction=sideways", "instant.adduction = 'sideways': expected one of 'prescribed'"),

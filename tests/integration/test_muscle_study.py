@@ -49,10 +49,12 @@ def test_held_rotations_do_not_move(knee, tmp_path):
     assert held["flexion_moment_Nm"] > 0.0
 
 
+@pytest.mark.slow
 def test_the_quadriceps_extends_it(knee, tmp_path):
     assert _level(knee, tmp_path, group="quadriceps")["flexion_moment_Nm"] < 0.0
 
 
+@pytest.mark.slow
 def test_an_origin_moved_back_lengthens_the_arm(knee, gastrocnemius, tmp_path):
     """The gastrocnemius's line passes behind the extended knee: its origin 4 mm further back
     (femur frame -X) moves the line back by about as much."""
