@@ -136,3 +136,21 @@ def test_a_problem_slsqp_cannot_finish_goes_to_cvxpy():
     assert solve_muscles(prob).method == "slsqp"
     with pytest.raises(ValueError, match="optimizer must be"):
         solve_muscles(prob, "ipopt")
+
+
+def test_the_ankle_equation_solved_first_holds_its_muscles_at_their_own_optimum():
+    """With ``ankle_first`` the ankle muscles carry what the ankle equation alone asks of them
+    (solved here independently, with cvxpy), and the knee's and hip's equations are met by the
+    others: the gastrocnemius's share differs from the joint problem's."""
+    from warpknee.msk.optimize import ankle_problem
+
+    joint = _problem("normal", 75.0, "global")
+    first = _problem("normal", 75.0, "global", options=OptimizationOptions(ankle_first=True))
+    sub, crossing = ankle_problem(joint)
+    alone = solve_cvxpy(sub).forces_N
+    solution = solve_slsqp(first)
+    np.testing.assert_allclose(solution.forces_N[crossing], alone, rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(first.lever_arms_m @ solution.forces_N, first.demand_Nm, atol=1e-4)
+    together = solve_slsqp(joint).as_dict()
+    assert {joint.muscles[i] for i in crossing} >= {"GM", "GL", "SO"}
+    assert abs(solution.as_dict()["GM"] - together["GM"]) > 1.0

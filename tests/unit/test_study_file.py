@@ -157,7 +157,7 @@ def test_the_built_in_studies_read_as_study_files():
 
     cases = {n: [c.name for c in read_builtin_study(n).cases] for n in BUILTIN_STUDIES}
     assert cases["oa"] == ["normal", "severe-oa", "OA+E", "OA+E+P", "OA+M+C", "OA+E -50 %", "OA+E -75 %"]
-    assert cases["gastrocnemius"] == ["Min-G", "Ref-G", "Max-G", "without the soleus"]
+    assert cases["gastrocnemius"] == ["Min-G", "Ref-G", "Max-G", "without the soleus", "ankle first"]
     assert cases["refinement"] == ["simplified", "refined"]
     oa = read_builtin_study("oa")
     assert oa.case("OA+M+C").configuration["tissues"] == TissueProperties(
@@ -170,6 +170,7 @@ def test_the_built_in_studies_read_as_study_files():
     assert adduction.case("adduction -1.5 deg").gait == GaitChanges({"knee_adduction_deg": -1.5})
     max_g = read_builtin_study("gastrocnemius").case("Max-G").configuration["optimization"]
     assert (max_g.ankle_lever_arm_scale, max_g.pcsa_scale) == ({"SO": 0.8}, {"SO": 0.8})
+    assert read_builtin_study("gastrocnemius").case("ankle first").configuration["optimization"].ankle_first
     assert read_builtin_study("refinement").case("refined").start_from == "simplified"
     assert builtin_study_text("oa").startswith("# warpknee study oa")
     every = adduction.at_instants((0.0, 50.0))

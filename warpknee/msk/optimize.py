@@ -50,6 +50,9 @@ class OptimizationOptions:
     ankle_lever_arm_scale: dict[str, float] = field(default_factory=dict)
     # muscles left out of the problem: they carry no force (the gastrocnemius study without the soleus)
     removed: tuple[str, ...] = ()
+    # solve the ankle equation first, with the muscles crossing the ankle alone, and hold their
+    # forces there while the knee's and hip's equations are solved (the gastrocnemius study's variant)
+    ankle_first: bool = False
     passive_N: dict[str, float] = field(default_factory=dict)  # muscle -> passive force Fp (N), its lower bound
     knee_extra_demand_Nm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # added to the knee's JCS moments
 
@@ -156,7 +159,38 @@ def build_moment_problem(
     # a removed muscle stays in the problem with both bounds at zero, so every mode lists the same muscles
     out = [names.index(n) for n in options.removed if n in names]
     passive[out], upper[out] = 0.0, 0.0
-    return MomentProblem(names, pcsa, passive, upper, labels, np.array(rows), np.array(demand, dtype=float))
+    problem = MomentProblem(names, pcsa, passive, upper, labels, np.array(rows), np.array(demand, dtype=float))
+    return ankle_held_first(problem) if options.ankle_first else problem
+
+
+def ankle_problem(problem: MomentProblem) -> tuple[MomentProblem, list[int]]:
+    """The ankle equation alone, with the muscles that cross the ankle (a nonzero ankle arm),
+    and their indices in ``problem``."""
+    row = problem.labels.index("ankle dorsiflexion")
+    crossing = [i for i in range(len(problem.muscles)) if problem.lever_arms_m[row, i] != 0.0]
+    sub = MomentProblem(
+        [problem.muscles[i] for i in crossing],
+        problem.pcsa_mm2[crossing],
+        problem.lower_N[crossing],
+        problem.upper_N[crossing],
+        ["ankle dorsiflexion"],
+        problem.lever_arms_m[[row]][:, crossing],
+        problem.demand_Nm[[row]],
+    )
+    return sub, crossing
+
+
+def ankle_held_first(problem: MomentProblem) -> MomentProblem:
+    """``problem`` with the ankle muscles' forces held (both bounds) at the optimum of the ankle
+    equation alone: the knee's and hip's equations are then met by the other muscles, the
+    ankle's knee-crossing muscles (the gastrocnemius) adding their held moments."""
+    sub, crossing = ankle_problem(problem)
+    forces = solve_slsqp(sub).forces_N
+    lower, upper = problem.lower_N.copy(), problem.upper_N.copy()
+    lower[crossing], upper[crossing] = forces, forces
+    return MomentProblem(
+        problem.muscles, problem.pcsa_mm2, lower, upper, problem.labels, problem.lever_arms_m, problem.demand_Nm
+    )
 
 
 def check_feasible(problem: MomentProblem, tol: float = 1e-7) -> np.ndarray:
