@@ -875,12 +875,9 @@ def test_a_finer_mesh_started_from_the_coarse_solution_converges_near_it(study, 
         pytest.xfail("first imbalance 0.26 of the coarse knee's, not within 0.2")
 
 
-def test_a_carried_over_state_is_balanced_by_its_imbalance_and_sheds_it(study, knee, monkeypatch):
-    """The coarse solution carried onto the finer mesh leaves the tissues and the bodies out of
-    equilibrium there. ``KneeRun.balancing_loads`` adds that residual to the loads at every free
-    row, mesh nodes and bodies alike: under them the state is in equilibrium, and a step from
-    them to the instant's loads ramps: the traverse goes on from them where its first pass,
-    posed at the instant's loads, fails."""
+def _carried_start(study, knee):
+    """The coarse heel-strike solution as a start of the finer mesh's instant: the driver, the
+    start state and the instant's loads under the start's muscle forces."""
     from warpknee.knee.transfer import StartState
     from warpknee.studies.stance import _meta
 
@@ -889,7 +886,16 @@ def test_a_carried_over_state_is_balanced_by_its_imbalance_and_sheds_it(study, k
     options = DriverOptions(mode="global")
     driver = InstantDriver(fine, load_cohort("normal"), 0.0, options)
     start_state = StartState.read(state_file(out, 0.0), _meta(fine, load_cohort("normal"), options), 0.0)
-    target = driver.loads(driver.angles_rad, 1.0, start_state.muscles_N)
+    return driver, start_state, driver.loads(driver.angles_rad, 1.0, start_state.muscles_N)
+
+
+def test_a_carried_over_state_is_balanced_by_its_imbalance_and_sheds_it(study, knee, monkeypatch):
+    """The coarse solution carried onto the finer mesh leaves the tissues and the bodies out of
+    equilibrium there. ``KneeRun.balancing_loads`` adds that residual to the loads at every free
+    row, mesh nodes and bodies alike: under them the state is in equilibrium, and a step from
+    them to the instant's loads ramps: the traverse goes on from them where its first pass,
+    posed at the instant's loads, fails."""
+    driver, start_state, target = _carried_start(study, knee)
     state, _ = start_state.state_on(driver.run, target)
     run = driver.run
     run.set_state(state)
@@ -937,17 +943,12 @@ def test_a_carried_over_state_is_balanced_by_its_imbalance_and_sheds_it(study, k
 def test_a_carried_over_start_records_where_it_penetrates_deepest(study, knee):
     """The start's record gives the deepest penetration of the carried-over state and its pass:
     the largest weighted penetration among the constraints that carry force (a merged boundary
-    node carries none of its own), and it follows the geometry: the tibia and its cartilage moved 0.2 mm further into
-    the femur deepen their contact by about that much."""
-    from warpknee.knee.transfer import StartState, deepest_penetration
-    from warpknee.studies.stance import _meta
+    node carries none of its own), and it follows the geometry: the tibia and its cartilage
+    moved 0.2 mm further into the femur deepen their contact by about that much."""
+    from warpknee.knee.transfer import deepest_penetration
 
-    out, _, _ = study
-    fine = _finer(knee)
-    options = DriverOptions(mode="global")
-    driver = InstantDriver(fine, load_cohort("normal"), 0.0, options)
-    start_state = StartState.read(state_file(out, 0.0), _meta(fine, load_cohort("normal"), options), 0.0)
-    target = driver.loads(driver.angles_rad, 1.0, start_state.muscles_N)
+    driver, start_state, target = _carried_start(study, knee)
+    fine = driver.knee
     run = driver.run
     assert start_state.impose_on(run, target, "start state", 0) is None
     record = run.log[-1]

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from warpknee.deck.errors import DeckError
 
@@ -111,3 +114,17 @@ class Table:
             raise DeckError(self.file, self.key(extra[0]), self.data[extra[0]], "unknown key")
         for child in self._children:
             child.finish()
+
+
+def read_toml_file(path: str | Path, what: str) -> Table:
+    """The TOML file at ``path`` as its root table; a missing file or bad syntax is a DeckError
+    naming the file (``what``: "configuration file", "study file", ...)."""
+    path = Path(path)
+    file = str(path)
+    if not path.is_file():
+        raise DeckError(file, "(file)", None, f"no such {what}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise DeckError(file, "(syntax)", None, str(exc)) from None
+    return Table(file, "", data)

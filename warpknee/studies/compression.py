@@ -20,7 +20,7 @@ from warpknee.report.progress import live_progress, verbose_progress
 from warpknee.report.tables import write_levels_csv
 from warpknee.store.atomic import write_record_atomic
 from warpknee.store.provenance import run_stamp
-from warpknee.studies.levels import Level, elapsed_s, knee_run_record, progress_line, sweep
+from warpknee.studies.levels import Level, elapsed_s, knee_changes, knee_run_record, progress_line, sweep
 
 
 @dataclass
@@ -112,10 +112,7 @@ def run_compression(
         ),
         **knee_run_record(options, knee),
     }
-    if knee.changed_dimensions():
-        summary["meta"]["dimensions"] = knee.changed_dimensions()
-    if knee.tissues.changed():
-        summary["meta"]["tissues"] = knee.tissues.changed()
+    summary["meta"].update(knee_changes(knee))
     progress(f"compression: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
     loads = [options.preload_N] + (list(loads_N) or list(np.linspace(0.0, max_force_N, levels + 1)[1:]))
     # increments of at most increment_N: a joint closing under a large jump overshoots

@@ -8,11 +8,9 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
 from warpknee.deck.errors import DeckError
 from warpknee.deck.options_table import field_comments, options_as_toml_values, read_options, toml_key, toml_value
-from warpknee.deck.reader import Table
+from warpknee.deck.reader import Table, read_toml_file
 from warpknee.geometry.knee.dimensions import KneeDimensions
 from warpknee.instant.options import DriverOptions
 from warpknee.knee.options import KneeRunOptions
@@ -124,15 +122,8 @@ def load_configuration(command: str, path: str | Path | None = None) -> Configur
     config = default_configuration(command)
     if path is None:
         return config
-    path = Path(path)
-    file = str(path)
-    if not path.is_file():
-        raise DeckError(file, "(file)", None, "no such configuration file")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise DeckError(file, "(syntax)", None, str(exc)) from None
-    root = Table(file, "", data)
+    root = read_toml_file(path, "configuration file")
+    file = root.file
     sections = dict(config.sections)
     for name, value in root.items():
         if name not in SECTIONS[command]:

@@ -20,7 +20,7 @@ from warpknee.report.progress import live_progress, verbose_progress
 from warpknee.report.tables import write_levels_csv
 from warpknee.store.atomic import write_record_atomic
 from warpknee.store.provenance import run_stamp
-from warpknee.studies.levels import Level, elapsed_s, knee_run_record, progress_line, sweep
+from warpknee.studies.levels import Level, elapsed_s, knee_changes, knee_run_record, progress_line, sweep
 
 
 @dataclass
@@ -103,10 +103,7 @@ def run_flexion(
         "flexion": options_as_toml_values(FlexionPlan(max_angle_deg, step_deg, rotation_step_deg, tuple(maps_at))),
         **knee_run_record(options, knee),
     }
-    if knee.changed_dimensions():
-        summary["meta"]["dimensions"] = knee.changed_dimensions()
-    if knee.tissues.changed():
-        summary["meta"]["tissues"] = knee.tissues.changed()
+    summary["meta"].update(knee_changes(knee))
     progress(f"flexion: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
     n_levels = int(math.floor(max_angle_deg / step_deg + 1e-9))
     angles = [0.0] + [step_deg * (k + 1) for k in range(n_levels)]

@@ -28,7 +28,7 @@ from warpknee.report.figures import laxity_chart
 from warpknee.report.progress import live_progress
 from warpknee.store.atomic import write_record_atomic
 from warpknee.store.provenance import run_stamp
-from warpknee.studies.levels import elapsed_s, knee_run_record
+from warpknee.studies.levels import elapsed_s, knee_changes, knee_run_record
 
 # the tests, each a load on the tibia: (name, kind, sign); kind "drawer" is a force along the
 # tibia's anterior axis, "adduction" and "internal" a JCS moment
@@ -196,10 +196,7 @@ def run_laxity(
         },
         "angles": [],
     }
-    if knee.changed_dimensions():
-        summary["meta"]["dimensions"] = knee.changed_dimensions()
-    if knee.tissues.changed():
-        summary["meta"]["tissues"] = knee.tissues.changed()
+    summary["meta"].update(knee_changes(knee))
     progress(f"laxity: {knee.name} knee, {knee.mesh.n_elements:,} elements; prestraining the ligaments")
     preload = options.preload_N
     run.reach_released("prestrain", run.loads(axial_N=preload, flexion_deg=0.0), increments=4)

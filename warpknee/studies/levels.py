@@ -76,6 +76,17 @@ def knee_run_record(options: KneeRunOptions, knee: Knee) -> dict:
     return record
 
 
+def knee_changes(knee: Knee) -> dict:
+    """What a study's ``meta`` records of how ``knee`` differs from the built-in one: the
+    dimensions (``dimensions``) and tissue properties (``tissues``) that differ, each only if any."""
+    out = {}
+    if knee.changed_dimensions():
+        out["dimensions"] = knee.changed_dimensions()
+    if knee.tissues.changed():
+        out["tissues"] = knee.tissues.changed()
+    return out
+
+
 def elapsed_s(summary: dict, t0: float) -> float:
     """Wall time of a study (s): this run's since ``t0`` plus the earlier runs' of a
     resumed one."""

@@ -31,7 +31,7 @@ from warpknee.report.progress import live_progress
 from warpknee.report.tables import write_csv_atomic
 from warpknee.store.atomic import write_record_atomic
 from warpknee.store.provenance import run_stamp
-from warpknee.studies.levels import elapsed_s, knee_run_record
+from warpknee.studies.levels import elapsed_s, knee_changes, knee_run_record
 
 # the groups a study can load the knee with, and their muscles (METHOD 4.6)
 GROUPS = {
@@ -146,10 +146,7 @@ def run_muscle_study(
         },
         "angles": [],
     }
-    if knee.changed_dimensions():
-        summary["meta"]["dimensions"] = knee.changed_dimensions()
-    if knee.tissues.changed():
-        summary["meta"]["tissues"] = knee.tissues.changed()
+    summary["meta"].update(knee_changes(knee))
     held = f", {plan.held} held" if plan.held != "none" else ""
     progress(f"muscle: {plan.group} on the {knee.name} knee ({knee.mesh.n_elements:,} elements){held}")
     failures = []

@@ -42,7 +42,7 @@ from warpknee.report.stance import cartilage_strain_map, stance_figures, stance_
 from warpknee.store.atomic import sweep_temporaries, write_record_atomic
 from warpknee.store.checkpoint import UnreadableFileError, read_checkpoint, read_json_record, set_aside
 from warpknee.store.provenance import run_stamp
-from warpknee.studies.levels import knee_run_record
+from warpknee.studies.levels import knee_changes, knee_run_record
 
 SIX_INSTANTS = (0.0, 5.0, 25.0, 50.0, 75.0, 100.0)
 
@@ -76,8 +76,7 @@ def _meta(knee: Knee, cohort: Cohort, options: DriverOptions) -> dict:
         "internal_rotation": options.internal_rotation,
         "out_of_reach": options.out_of_reach,
         "knee_fingerprint": knee.fingerprint(),
-        **({"dimensions": knee.changed_dimensions()} if knee.changed_dimensions() else {}),
-        **({"tissues": knee.tissues.changed()} if knee.tissues.changed() else {}),
+        **knee_changes(knee),
     }
 
 

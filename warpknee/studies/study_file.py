@@ -33,11 +33,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
 from warpknee.deck.errors import DeckError
 from warpknee.deck.options_table import options_as_toml_values, read_options
-from warpknee.deck.reader import Table
+from warpknee.deck.reader import Table, read_toml_file
 from warpknee.gait.changes import GaitChanges
 from warpknee.gait.cohort import BUILTIN, CohortError, MissingInstantError, load_cohort
 from warpknee.geometry.knee.dimensions import RESOLUTIONS
@@ -183,14 +181,8 @@ def read_study(path: str | Path) -> Study:
     """The study file at ``path``; a bad key or value is an error naming the file, the key and
     the value, and every case's cohort and instants are checked before anything is solved."""
     path = Path(path)
-    file = str(path)
-    if not path.is_file():
-        raise DeckError(file, "(file)", None, "no such study file")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise DeckError(file, "(syntax)", None, str(exc)) from None
-    root = Table(file, "", data)
+    root = read_toml_file(path, "study file")
+    file = root.file
     head = root.table("study", {})
     name = head.string("name", path.stem)
     title = head.string("title", name)
