@@ -75,7 +75,7 @@ def test_two_cases_over_processes_write_the_comparison(by_processes):
     assert figure == out / "figures" / "comparison.png" and figure.read_bytes()[:4] == b"\x89PNG"
     # the cases' maps side by side at the instant, from their fields files
     maps = summary["comparison"]["maps"]
-    assert sorted(maps) == ["plateau_pressure_005.0", "tibial_strain_005.0"]
+    assert sorted(maps) == ["femoral_strain_005.0", "plateau_pressure_005.0", "tibial_strain_005.0"]
     assert all(Path(p).read_bytes()[:4] == b"\x89PNG" for p in maps.values())
     header = (out / "comparison.csv").read_text().splitlines()[0].split(",")
     assert header[:3] == ["case", "stance_pct", "converged"] and "ligament ACL-am_N" in header

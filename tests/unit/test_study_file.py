@@ -188,3 +188,28 @@ def test_the_maps_read_the_largest_principal_log_strain():
     q, _ = np.linalg.qr(np.array([[1.0, 2.0, 0.5], [0.3, -1.0, 2.0], [2.0, 0.1, 1.0]]))
     strain = q @ np.diag([0.01, -0.02, 0.03]) @ q.T
     assert max_principal_pct(np.stack([strain.ravel(), np.zeros(9)])) == pytest.approx([3.0, 0.0])
+
+
+def test_the_femoral_maps_unroll_the_condyles_about_their_sagittal_centre():
+    """Elements whose centres lie on a circle of 20 mm about (3, 4) mm in the sagittal plane, at
+    -90, 0 and 60 degrees from the most distal point (anterior positive), map to arc lengths
+    -10 pi, 0 and 20 pi / 3 mm, across at their Z."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from warpknee.report.case_maps import femoral_map_coordinates
+
+    radius, centre = 20.0, np.array([3.0, 4.0])
+    angles = np.radians([-90.0, 0.0, 60.0])
+    arc = np.c_[centre[0] + radius * np.sin(angles), centre[1] - radius * np.cos(angles)]
+    points = np.concatenate([np.c_[arc, np.full(3, z)] for z in (-20.0, 20.0)])
+    # each "element" one node eight times over, so its centre is that node
+    mesh = SimpleNamespace(points=points, hexes=np.repeat(np.arange(6)[:, None], 8, axis=1))
+    layers = {"femoral cartilage medial": (np.array([[0, 1, 2], [0, 1, 2]]),)}
+    layers["femoral cartilage lateral"] = (np.array([[3, 4, 5], [3, 4, 5]]),)
+    where = femoral_map_coordinates(mesh, layers)
+    for side, z in (("medial", -20.0), ("lateral", 20.0)):
+        assert where[side].shape == (2, 3, 2)
+        assert where[side][0, :, 0] == pytest.approx([z] * 3)
+        assert where[side][-1, :, 1] == pytest.approx(radius * angles)

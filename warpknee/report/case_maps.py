@@ -1,8 +1,9 @@
 """A study's maps, case beside case at one instant, one colour scale across the cases of a
 figure: the tibial plateaus' contact pressure (MPa) and the largest principal logarithmic strain
-(%) of the tibial cartilage's superficial and deepest element layers. Drawn from each case's
-fields file (``fields/stance_PPP.vtu``) on its knee's reference geometry, seen from above (X
-anterior up, Z across), so they need no solved state."""
+(%) of the tibial and the femoral cartilage's superficial and deepest element layers. Drawn from
+each case's fields file (``fields/stance_PPP.vtu``) on its knee's reference geometry, the tibia
+seen from above (X anterior up, Z across), the femoral condyles unrolled, so they need no solved
+state."""
 
 from __future__ import annotations
 
@@ -59,18 +60,64 @@ def plateau_pressure_grid(panels: list[tuple[str, np.ndarray]], mesh, side_of_kn
     return path
 
 
-def tibial_strain_grid(
-    panels: list[tuple[str, np.ndarray]], mesh, layers: dict, side_of_knee: str, path, title: str
+def _sagittal_centre(points: np.ndarray) -> np.ndarray:
+    """Least-squares centre (X, Y, mm) of the circle through ``points`` seen from the side."""
+    a = np.c_[2.0 * points[:, 0], 2.0 * points[:, 1], np.ones(len(points))]
+    b = points[:, 0] ** 2 + points[:, 1] ** 2
+    return np.linalg.lstsq(a, b, rcond=None)[0][:2]
+
+
+def tibial_map_coordinates(mesh, layers: dict) -> dict[str, np.ndarray]:
+    """Per plateau, its cartilage elements' centres seen from above: (Z across, X anterior), mm."""
+    out = {}
+    for side in SIDES:
+        centres = mesh.points[mesh.hexes[layers[f"tibial cartilage {side}"][0]]].mean(axis=2)
+        out[side] = centres[..., [2, 0]]
+    return out
+
+
+def femoral_map_coordinates(mesh, layers: dict) -> dict[str, np.ndarray]:
+    """Per condyle, its cartilage elements' centres unrolled about the condyles' sagittal centre:
+    (Z across, arc length from the most distal point, anterior positive), mm. The condyles wrap
+    round from the posterior to the anterior femur, so no single view shows them flat."""
+    centres = {side: mesh.points[mesh.hexes[layers[f"femoral cartilage {side}"][0]]].mean(axis=2) for side in SIDES}
+    bone_side = np.concatenate([c[-1] for c in centres.values()])
+    centre = _sagittal_centre(bone_side)
+    radius = float(np.mean(np.hypot(bone_side[:, 0] - centre[0], bone_side[:, 1] - centre[1])))
+    out = {}
+    for side, c in centres.items():
+        angle = np.arctan2(c[..., 0] - centre[0], -(c[..., 1] - centre[1]))
+        out[side] = np.stack([c[..., 2], radius * angle], axis=-1)
+    return out
+
+
+CARTILAGE_MAPS = {
+    "tibial": (tibial_map_coordinates, "X, posterior - anterior (mm)"),
+    "femoral": (femoral_map_coordinates, "unrolled, posterior - anterior (mm)"),
+}
+
+
+def cartilage_strain_grid(
+    panels: list[tuple[str, np.ndarray]],
+    mesh,
+    layers: dict,
+    side_of_knee: str,
+    path,
+    title: str,
+    tissue: str = "tibial",
 ) -> Path:
-    """Per case (name, each element's largest principal strain, %), the tibial cartilage's
-    superficial (left) and deepest (right) element layers of both plateaus, one colour scale."""
+    """Per case (name, each element's largest principal strain, %), the ``tissue`` ("tibial" or
+    "femoral") cartilage's superficial (left) and deepest (right) element layers of both
+    compartments, one colour scale: the largest strain of any case in these layers."""
+    coordinates, vertical_label = CARTILAGE_MAPS[tissue]
+    where = coordinates(mesh, layers)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     depth = {"superficial": 0, "deepest": -1}
     values = []
     for _, strain in panels:
         for side in SIDES:
-            k_c = layers[f"tibial cartilage {side}"][0]
+            k_c = layers[f"{tissue} cartilage {side}"][0]
             values += [float(np.max(strain[k_c[d]])) for d in depth.values()]
     vmax = max(values + [1e-9])
     n = len(panels)
@@ -80,12 +127,13 @@ def tibial_strain_grid(
         for col, (label, d) in enumerate(depth.items()):
             ax = axes[row, col]
             for side in SIDES:
-                elements = layers[f"tibial cartilage {side}"][0][d]
-                centres = mesh.points[mesh.hexes[elements]].mean(axis=1)
-                t = Triangulation(centres[:, 2], centres[:, 0])
+                elements = layers[f"{tissue} cartilage {side}"][0][d]
+                xy = where[side][d]
+                t = Triangulation(xy[:, 0], xy[:, 1])
                 image = ax.tripcolor(t, strain[elements], shading="gouraud", cmap="viridis", vmin=0.0, vmax=vmax)
             ax.set_aspect("equal")
             ax.set_title(f"{name}: {label} layer", fontsize=10)
+        axes[row, 0].set_ylabel(vertical_label)
     for ax in axes[-1]:
         ax.set_xlabel(plateau_axis_label(side_of_knee))
     fig.colorbar(image, ax=axes.ravel().tolist(), label="largest principal log strain (%)", shrink=0.8)
@@ -115,8 +163,9 @@ def knee_of(summary: dict):
 
 
 def study_maps(folder: Path, summaries: dict[str, dict], knee_of=knee_of) -> dict[str, str]:
-    """The maps of every instant that at least one case solved: ``figures/plateau_pressure_PPP.png``
-    and ``figures/tibial_strain_PPP.png``. ``summaries``: each case's summary.json by name;
+    """The maps of every instant that at least one case solved: ``figures/plateau_pressure_PPP.png``,
+    ``figures/tibial_strain_PPP.png`` and ``figures/femoral_strain_PPP.png``. ``summaries``: each
+    case's summary.json by name;
     ``knee_of(summary)``: the knee a case ran on (its mesh and layers). Cases are drawn together
     only where their knees share a mesh (the first case's, with its side)."""
     import meshio
@@ -150,14 +199,16 @@ def study_maps(folder: Path, summaries: dict[str, dict], knee_of=knee_of) -> dic
                 f"Tibial plateau pressure at {pct:g} % of stance",
             )
         )
-        written[f"tibial_strain_{tag}"] = str(
-            tibial_strain_grid(
-                strain,
-                first.mesh,
-                first.layers,
-                first.side,
-                Path(folder) / "figures" / f"tibial_strain_{tag}.png",
-                f"Tibial cartilage strain at {pct:g} % of stance",
+        for tissue in CARTILAGE_MAPS:
+            written[f"{tissue}_strain_{tag}"] = str(
+                cartilage_strain_grid(
+                    strain,
+                    first.mesh,
+                    first.layers,
+                    first.side,
+                    Path(folder) / "figures" / f"{tissue}_strain_{tag}.png",
+                    f"{tissue.capitalize()} cartilage strain at {pct:g} % of stance",
+                    tissue,
+                )
             )
-        )
     return written

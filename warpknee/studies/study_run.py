@@ -1,8 +1,9 @@
 """``warpknee study run FILE.toml``: a study file's cases solved (``studies.cases``) and compared
 (``report.comparison``): ``out/summary.json`` (the study and how each case ended),
 ``out/comparison.json`` and ``out/comparison.csv`` (case x instant), ``out/figures/comparison.png``
-(grouped bars), ``out/figures/plateau_pressure_PPP.png`` and ``tibial_strain_PPP.png`` (the cases'
-maps at each instant), each case's own stance outputs under ``out/cases/NAME``."""
+(grouped bars), ``out/figures/plateau_pressure_PPP.png``, ``tibial_strain_PPP.png`` and
+``femoral_strain_PPP.png`` (the cases' maps at each instant), each case's own stance outputs
+under ``out/cases/NAME``."""
 
 from __future__ import annotations
 
