@@ -77,6 +77,16 @@ def test_two_cases_over_processes_write_the_comparison(by_processes):
     maps = summary["comparison"]["maps"]
     assert sorted(maps) == ["femoral_strain_005.0", "plateau_pressure_005.0", "tibial_strain_005.0"]
     assert all(Path(p).read_bytes()[:4] == b"\x89PNG" for p in maps.values())
+    # the softer case less the intact one, column by column
+    (difference,) = json.loads((out / "comparison.json").read_text())["differences"]["rows"]
+    assert (difference["case"], difference["compare_to"], difference["converged"]) == (
+        "softer cartilage",
+        "intact",
+        True,
+    )
+    for key in ("tf_medial area_mm2", "tf_medial peak_MPa", "ligament ACL-am_N"):
+        assert difference[key] == pytest.approx(softer[key] - intact[key])
+    assert (out / "differences.csv").read_text().splitlines()[0].startswith("case,compare_to,stance_pct,converged,")
     header = (out / "comparison.csv").read_text().splitlines()[0].split(",")
     assert header[:3] == ["case", "stance_pct", "converged"] and "ligament ACL-am_N" in header
 
@@ -129,6 +139,7 @@ def test_warpknee_report_draws_a_study_again_without_solving(by_processes, tmp_p
     table = (out / "comparison.csv").read_text()
     for p in (
         out / "comparison.csv",
+        out / "differences.csv",
         out / "figures" / "comparison.png",
         out / "cases" / "intact" / "tables" / "muscles.csv",
     ):
@@ -136,6 +147,7 @@ def test_warpknee_report_draws_a_study_again_without_solving(by_processes, tmp_p
     assert main(["report", str(out)]) == 0
     assert (out / "comparison.csv").read_text() == table
     assert (out / "figures" / "comparison.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "differences.csv").is_file()
     assert (out / "cases" / "intact" / "tables" / "muscles.csv").is_file()
     assert "comparison_figure" in capsys.readouterr().out
     assert main(["report", str(tmp_path)]) == 2  # nothing finished there: an error, not a guess

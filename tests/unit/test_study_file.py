@@ -129,6 +129,8 @@ def test_a_cohort_file_is_read_relative_to_the_study_and_by_its_contents(tmp_pat
         ),
         ('[[case]]\nname = "a"\ngait = { offsets = { knee_adduction_deg = "x" } }\n', "expected a finite number"),
         ("[[case]\n", "(syntax)"),
+        ('[base]\ncompare_to = "b"\n[[case]]\nname = "a"\n', "base.compare_to = 'b': 'b' is not a case (a)"),
+        ('[[case]]\nname = "a"\ncompare_to = "z"\n', "case[0].compare_to = 'z': 'z' is not a case (a)"),
     ],
 )
 def test_a_mistake_in_a_study_file_is_refused_by_file_key_and_value(tmp_path, text, words):
@@ -148,6 +150,36 @@ def test_cases_that_start_from_another_run_after_it(tmp_path):
     cycle = '[[case]]\nname = "a"\nstart_from = "b"\n[[case]]\nname = "b"\nmodel = "reduced"\nstart_from = "a"\n'
     with pytest.raises(DeckError, match="the cases' start_from form a cycle"):
         read_study(_write(tmp_path, cycle, "cycle.toml"))
+
+
+def test_each_case_is_compared_with_the_first_or_the_one_it_names(tmp_path):
+    text = '[base]\nmodel = "reduced"\n' + "".join(f'[[case]]\nname = "{n}"\n' for n in "abc")
+    assert read_study(_write(tmp_path, text)).compare_to == {"b": "a", "c": "a"}
+    text = text.replace('name = "c"', 'name = "c"\ncompare_to = "b"').replace(
+        '"reduced"', '"reduced"\ncompare_to = "c"'
+    )
+    assert read_study(_write(tmp_path, text, "own.toml")).compare_to == {"a": "c", "b": "c", "c": "b"}
+
+
+def test_differences_are_taken_instant_by_instant_where_both_converged():
+    from warpknee.report.comparison import comparison_differences
+
+    rows = [
+        {"case": "a", "stance_pct": 5.0, "converged": True, "max_unbalanced_Nm": 0.01, "tf total_N": 900.0},
+        {"case": "a", "stance_pct": 50.0, "converged": True, "max_unbalanced_Nm": 0.02, "tf total_N": 1000.0},
+        {"case": "b", "stance_pct": 5.0, "converged": True, "max_unbalanced_Nm": 0.05, "tf total_N": 950.0},
+        {"case": "b", "stance_pct": 50.0, "converged": False, "max_unbalanced_Nm": 3.0, "tf total_N": 400.0},
+        {"case": "b", "stance_pct": 75.0, "converged": True, "max_unbalanced_Nm": 0.01, "tf total_N": 700.0},
+        {"case": "c", "stance_pct": 5.0, "converged": True, "max_unbalanced_Nm": 0.01, "tf total_N": None},
+    ]
+    diff = comparison_differences(rows, {"b": "a", "c": "a"})
+    assert [(d["case"], d["compare_to"], d["stance_pct"], d["converged"]) for d in diff] == [
+        ("b", "a", 5.0, True),
+        ("b", "a", 50.0, False),
+        ("c", "a", 5.0, True),
+    ]  # b at 75 % has nothing to be compared with
+    assert diff[0]["tf total_N"] == pytest.approx(50.0) and "max_unbalanced_Nm" not in diff[0]
+    assert diff[1]["tf total_N"] is None and diff[2]["tf total_N"] is None
 
 
 def test_the_built_in_studies_read_as_study_files():
@@ -172,6 +204,15 @@ def test_the_built_in_studies_read_as_study_files():
     assert (max_g.ankle_lever_arm_scale, max_g.pcsa_scale) == ({"SO": 0.8}, {"SO": 0.8})
     assert read_builtin_study("gastrocnemius").case("ankle first").configuration["optimization"].ankle_first
     assert read_builtin_study("refinement").case("refined").start_from == "simplified"
+    # what each case's differences are taken from
+    assert read_builtin_study("oa").compare_to == {
+        "severe-oa": "normal",
+        **{name: "severe-oa" for name in cases["oa"][2:]},
+    }
+    assert read_builtin_study("gastrocnemius").compare_to == {
+        n: "Ref-G" for n in cases["gastrocnemius"] if n != "Ref-G"
+    }
+    assert read_builtin_study("refinement").compare_to == {"refined": "simplified"}
     assert builtin_study_text("oa").startswith("# warpknee study oa")
     every = adduction.at_instants((0.0, 50.0))
     assert all(c.instants == (0.0, 50.0) for c in every.cases) and adduction.cases[0].instants == (50.0,)

@@ -4,7 +4,8 @@ patellofemoral contact per compartment (covered and uncovered by the menisci, ar
 mean pressure), the medial / lateral ratio, the passive moments and the strain peaks per zone
 (forces in N, areas in mm^2, pressures in MPa, moments in N m, strains in %); and the figure of
 grouped bars, one group per instant and one bar per case, for the muscle groups, the ACL and
-the patellar tendon, the tibiofemoral forces, their ratio and the plateaus' contact areas."""
+the patellar tendon, the tibiofemoral forces, their ratio and the plateaus' contact areas; and
+each case's differences from the case it is compared with, instant by instant."""
 
 from __future__ import annotations
 
@@ -59,6 +60,78 @@ def comparison_rows(summaries: dict[str, dict]) -> list[dict[str, Any]]:
             row.update(_flat("peak", inst.get("peaks") or {}))
             rows.append(row)
     return rows
+
+
+# what a difference row carries besides the differences
+DIFFERENCE_KEYS = ("case", "compare_to", "stance_pct", "converged")
+
+
+def comparison_differences(rows: list[dict[str, Any]], compare_to: dict[str, str]) -> list[dict[str, Any]]:
+    """Each case's rows less those of the case it is compared with (``compare_to``: name ->
+    name) at the same instant, column by numeric column, in the columns' units (the medial /
+    lateral ratio and the menisci's share as plain differences). ``converged``: both rows
+    converged; where either did not, the row is kept without differences, which would compare
+    an equilibrium with a state that is none."""
+    by = {(r["case"], r["stance_pct"]): r for r in rows}
+    out = []
+    for row in rows:
+        other = by.get((compare_to.get(row["case"]), row["stance_pct"]))
+        if other is None:
+            continue
+        both = bool(row["converged"]) and bool(other["converged"])
+        diff: dict[str, Any] = {
+            "case": row["case"],
+            "compare_to": other["case"],
+            "stance_pct": row["stance_pct"],
+            "converged": both,
+        }
+        for key, value in row.items():
+            if key in KEYS or key == "max_unbalanced_Nm" or isinstance(value, bool):
+                continue
+            base = other.get(key)
+            numbers = isinstance(value, int | float) and isinstance(base, int | float) and not isinstance(base, bool)
+            diff[key] = value - base if both and numbers else None
+        out.append(diff)
+    return out
+
+
+def write_comparison(
+    folder: str | Path, summaries: dict[str, dict], study: str, title: str, compare_to: dict[str, str]
+) -> dict[str, str]:
+    """A study's comparison of its finished cases' ``summaries`` (name -> summary.json) written
+    under ``folder``: ``comparison.csv``, ``differences.csv`` and ``comparison.json`` (both
+    tables), the grouped bars ``figures/comparison.png`` and the cases' maps; returns what was
+    written (name -> path)."""
+    from warpknee.report.case_maps import study_maps
+    from warpknee.report.tables import write_csv_atomic
+    from warpknee.store.atomic import write_record_atomic
+
+    folder = Path(folder)
+    rows = comparison_rows(summaries)
+    columns = comparison_columns(rows)
+    differences = comparison_differences(rows, compare_to)
+    difference_columns = list(DIFFERENCE_KEYS) + [c for c in columns if c not in (*KEYS, "max_unbalanced_Nm")]
+    written = {
+        "csv": write_csv_atomic(folder / "comparison.csv", columns, [[r.get(c) for c in columns] for r in rows]),
+        "differences_csv": write_csv_atomic(
+            folder / "differences.csv",
+            difference_columns,
+            [[r.get(c) for c in difference_columns] for r in differences],
+        ),
+    }
+    record = {
+        "study": study,
+        "columns": columns,
+        "rows": rows,
+        "compare_to": compare_to,
+        "differences": {"columns": difference_columns, "rows": differences},
+    }
+    write_record_atomic(folder / "comparison.json", record)
+    written["json"] = str(folder / "comparison.json")
+    if rows:
+        written["figure"] = str(comparison_bars(rows, folder / "figures" / "comparison.png", title))
+        written["maps"] = study_maps(folder, summaries)
+    return written
 
 
 def _flat(prefix: str, values: dict) -> dict[str, Any]:

@@ -9,18 +9,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from warpknee.report.case_maps import study_maps
-from warpknee.report.comparison import (
-    case_folder_in,
-    case_summaries,
-    comparison_bars,
-    comparison_columns,
-    comparison_rows,
-)
+from warpknee.report.comparison import case_folder_in, case_summaries, write_comparison
 from warpknee.report.figures import curves, laxity_chart, validation_chart
 from warpknee.report.stance import stance_figures, stance_tables
-from warpknee.report.tables import write_csv_atomic, write_levels_csv
-from warpknee.store.atomic import write_record_atomic
+from warpknee.report.tables import write_levels_csv
 from warpknee.store.checkpoint import read_json_record
 
 # a passive study's x axis: its levels' key and label
@@ -71,20 +63,21 @@ def _study_of_cases(folder: Path, summary: dict) -> dict[str, str]:
         if "folder" in case:
             for name, p in redraw(case_folder_in(folder, case)).items():
                 written[f"{case['name']}: {name}"] = p
-    rows = comparison_rows(summaries)
-    columns = comparison_columns(rows)
-    written["comparison_csv"] = write_csv_atomic(
-        folder / "comparison.csv", columns, [[r.get(c) for c in columns] for r in rows]
+    meta = summary["meta"]
+    comparison = write_comparison(
+        folder, summaries, meta["study"], meta.get("title", ""), meta.get("compare_to", _first_case(summary))
     )
-    write_record_atomic(
-        folder / "comparison.json", {"study": summary["meta"]["study"], "columns": columns, "rows": rows}
-    )
-    written["comparison_json"] = str(folder / "comparison.json")
-    if rows:
-        figure = comparison_bars(rows, folder / "figures" / "comparison.png", summary["meta"].get("title", ""))
-        written["comparison_figure"] = str(figure)
-        written.update(study_maps(folder, summaries))
+    maps = comparison.pop("maps", {})
+    written.update({f"comparison_{name}": path for name, path in comparison.items()})
+    written.update(maps)
     return written
+
+
+def _first_case(summary: dict) -> dict[str, str]:
+    """A study summary written before the study recorded its comparisons: every case compared
+    with the first, the study file's default."""
+    names = [c["name"] for c in summary["cases"]]
+    return {n: names[0] for n in names[1:]}
 
 
 def describe(written: dict[str, str]) -> str:

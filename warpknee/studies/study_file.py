@@ -21,7 +21,9 @@ columns at every instant), and may start from another case's solution (``start_f
     cohort = "severe-oa"
     tissues = { cartilage_E_scale = 0.75, cartilage_fibril_scale = 0.75 }
 
-Every error names the file, the key and the value, before anything is solved."""
+Each case is compared with another (``compare_to``, in ``[base]`` or a case; by default the
+first case), which does not change what it solves. Every error names the file, the key and the
+value, before anything is solved."""
 
 from __future__ import annotations
 
@@ -137,13 +139,16 @@ def read_builtin_study(name: str) -> Study:
 
 @dataclass
 class Study:
-    """A study file read: its name, title, description, file and cases, in the file's order."""
+    """A study file read: its name, title, description, file and cases, in the file's order;
+    ``compare_to``: the case each case's differences are taken from (name -> name; a case
+    compared with nothing, as the first by default, is not in it)."""
 
     name: str
     title: str
     description: str
     file: str
     cases: list[Case]
+    compare_to: dict[str, str] = field(default_factory=dict)
 
     def case(self, name: str) -> Case:
         for c in self.cases:
@@ -187,12 +192,14 @@ def read_study(path: str | Path) -> Study:
     name = head.string("name", path.stem)
     title = head.string("title", name)
     description = head.string("description", "")
-    base = _case(root.table("base", {}), None, path.parent, "base")
+    base_table = root.table("base", {})
+    base = _case(base_table, None, path.parent, "base")
     tables = root.tables("case")
     if not tables:
         raise DeckError(file, "case", None, "a study needs at least one [[case]]")
     cases = [_case(t, base, path.parent) for t in tables]
     names = [c.name for c in cases]
+    compare_to = _compare_to(base_table, tables, names)
     for i, c in enumerate(cases):
         if c.name in names[:i]:
             raise DeckError(file, f"case[{i}].name", c.name, "two cases of this name")
@@ -212,10 +219,26 @@ def read_study(path: str | Path) -> Study:
                 file, f"case[{i}].start_from", c.start_from, "a case of the same model (start from another mesh)"
             )
     root.finish()
-    study = Study(name, title, description, file, cases)
+    study = Study(name, title, description, file, cases, compare_to)
     if sum(len(w) for w in study.waves()) != len(cases):
         raise DeckError(file, "case", None, "the cases' start_from form a cycle")
     return study
+
+
+def _compare_to(base: Table, tables: list[Table], names: list[str]) -> dict[str, str]:
+    """Each case's ``compare_to`` (its own, the base's, or the first case), checked to name a
+    case; a case is not compared with itself."""
+    default = base.string("compare_to", names[0])
+    if default not in names:
+        raise base.error("compare_to", f"{default!r} is not a case ({', '.join(names)})")
+    out = {}
+    for table, name in zip(tables, names, strict=True):
+        other = table.string("compare_to", default)
+        if other not in names:
+            raise table.error("compare_to", f"{other!r} is not a case ({', '.join(names)})")
+        if other != name:
+            out[name] = other
+    return out
 
 
 def _case(table: Table, base: Case | None, folder: Path, name: str | None = None) -> Case:

@@ -1,6 +1,7 @@
 """``warpknee study run FILE.toml``: a study file's cases solved (``studies.cases``) and compared
 (``report.comparison``): ``out/summary.json`` (the study and how each case ended),
-``out/comparison.json`` and ``out/comparison.csv`` (case x instant), ``out/figures/comparison.png``
+``out/comparison.json`` and ``out/comparison.csv`` (case x instant), ``out/differences.csv`` (each
+case less the case it is compared with), ``out/figures/comparison.png``
 (grouped bars), ``out/figures/plateau_pressure_PPP.png``, ``tibial_strain_PPP.png`` and
 ``femoral_strain_PPP.png`` (the cases' maps at each instant), each case's own stance outputs
 under ``out/cases/NAME``."""
@@ -11,9 +12,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from warpknee.report.case_maps import study_maps
-from warpknee.report.comparison import case_summaries, comparison_bars, comparison_columns, comparison_rows
-from warpknee.report.tables import write_csv_atomic
+from warpknee.report.comparison import case_summaries, write_comparison
 from warpknee.store.atomic import write_record_atomic
 from warpknee.studies.cases import run_cases, study_summary
 from warpknee.studies.study_file import Study, read_study
@@ -39,15 +38,9 @@ def run_study_file(
     progress(f"study {study.name}: {len(study.cases)} cases ({', '.join(c.name for c in study.cases)}) in {out}")
     results, executor = run_cases(study, out, jobs, scheduler, progress, figures, verbose)
     summary = study_summary(study, results, executor, began, jobs=jobs, scheduler=scheduler)
-    rows = comparison_rows(case_summaries(out, results))
-    columns = comparison_columns(rows)
-    summary["comparison"] = {
-        "json": str(out / "comparison.json"),
-        "csv": write_csv_atomic(out / "comparison.csv", columns, [[r.get(c) for c in columns] for r in rows]),
-    }
-    write_record_atomic(out / "comparison.json", {"study": study.name, "columns": columns, "rows": rows})
-    if rows:
-        summary["comparison"]["figure"] = str(comparison_bars(rows, out / "figures" / "comparison.png", study.title))
-        summary["comparison"]["maps"] = study_maps(out, case_summaries(out, results))
+    summary["meta"]["compare_to"] = study.compare_to
+    summary["comparison"] = write_comparison(
+        out, case_summaries(out, results), study.name, study.title, study.compare_to
+    )
     write_record_atomic(out / "summary.json", summary)
     return summary
