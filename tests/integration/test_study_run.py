@@ -113,9 +113,19 @@ def test_a_finished_case_is_kept_and_a_changed_one_refused(study_file, by_proces
     records = sorted(out.glob("cases/*/instants/stance_005.0.json"))
     written = [p.stat().st_mtime_ns for p in records]
     lines: list[str] = []
+    pending_seen: list[list[str]] = []
+
+    def progress(line: str) -> None:
+        lines.append(line)
+        if line.startswith("case softer cartilage:"):  # the study as written when the first case ended
+            partial = json.loads((out / "summary.json").read_text())
+            pending_seen.append(partial["meta"]["pending"])
+            assert [r["case"] for r in _rows(out)] == ["intact"]
+
     import warpknee as wk
 
-    again = wk.run_study(str(study_file), out=out, progress=lines.append)  # the Python API's door
+    again = wk.run_study(str(study_file), out=out, progress=progress)  # the Python API's door
+    assert pending_seen == [["softer cartilage"]] and again["meta"]["pending"] == []
     assert [c["converged"] for c in again["cases"]] == [[5.0], [5.0]]
     assert _rows(out) == _rows(by_processes[0])
     assert len(records) == 2 and [p.stat().st_mtime_ns for p in records] == written  # nothing solved again

@@ -96,12 +96,17 @@ def comparison_differences(rows: list[dict[str, Any]], compare_to: dict[str, str
 
 
 def write_comparison(
-    folder: str | Path, summaries: dict[str, dict], study: str, title: str, compare_to: dict[str, str]
+    folder: str | Path,
+    summaries: dict[str, dict],
+    study: str,
+    title: str,
+    compare_to: dict[str, str],
+    maps: bool = True,
 ) -> dict[str, str]:
     """A study's comparison of its finished cases' ``summaries`` (name -> summary.json) written
     under ``folder``: ``comparison.csv``, ``differences.csv`` and ``comparison.json`` (both
-    tables), the grouped bars ``figures/comparison.png`` and the cases' maps; returns what was
-    written (name -> path)."""
+    tables), the grouped bars ``figures/comparison.png`` and, with ``maps``, the cases' maps;
+    returns what was written (name -> path)."""
     from warpknee.report.case_maps import study_maps
     from warpknee.report.tables import write_csv_atomic
     from warpknee.store.atomic import write_record_atomic
@@ -130,7 +135,8 @@ def write_comparison(
     written["json"] = str(folder / "comparison.json")
     if rows:
         written["figure"] = str(comparison_bars(rows, folder / "figures" / "comparison.png", title))
-        written["maps"] = study_maps(folder, summaries)
+        if maps:
+            written["maps"] = study_maps(folder, summaries)
     return written
 
 

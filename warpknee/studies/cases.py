@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import multiprocessing
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
@@ -125,12 +125,14 @@ def run_cases(
     progress: Callable[[str], None] = print,
     figures: bool = False,
     verbose: bool = False,
+    on_case: Callable[[list[dict[str, Any]], str], None] | None = None,
 ) -> tuple[list[dict[str, Any]], str]:
     """Solve the study's cases under ``out``, round by round (``Study.waves``): in this process
     (``jobs`` 1), over ``jobs`` worker processes, or as tasks of the Dask cluster whose scheduler
     is at ``scheduler`` (an address, "tcp://host:8786"). Every case's folder is claimed first, so
-    a mismatch stops the study before anything is solved. Returns each case's result in the
-    file's order, and the executor used."""
+    a mismatch stops the study before anything is solved. ``on_case(results, executor)``, if
+    given, is called as each case ends with the results so far, in the file's order. Returns
+    each case's result in the file's order, and the executor used."""
     out = Path(out)
     for case in study.cases:
         claim_folder(case, out)
@@ -152,25 +154,32 @@ def run_cases(
             for result in _run_wave(tasks, executor, jobs, client):
                 results[result["name"]] = result
                 progress(_result_line(result))
+                if on_case is not None:
+                    on_case([results[c.name] for c in study.cases if c.name in results], executor)
     finally:
         if client is not None:
             client.close()
     return [results[c.name] for c in study.cases], executor
 
 
-def _run_wave(tasks: list[tuple], executor: str, jobs: int, client) -> list[dict[str, Any]]:
+def _run_wave(tasks: list[tuple], executor: str, jobs: int, client) -> Iterator[dict[str, Any]]:
+    """The wave's case results, each as its case ends."""
     if executor == "dask":
         futures = client.map(run_case, *zip(*tasks, strict=True), pure=False)
         from distributed import as_completed as dask_completed
 
-        return [f.result() for f in dask_completed(futures)]
-    if executor == "processes" and len(tasks) > 1:
+        for f in dask_completed(futures):
+            yield f.result()
+    elif executor == "processes" and len(tasks) > 1:
         # spawned, not forked: Warp and the linear solvers' threads do not survive a fork
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=context) as pool:
             futures = [pool.submit(run_case, *task) for task in tasks]
-            return [f.result() for f in as_completed(futures)]
-    return [run_case(*task) for task in tasks]
+            for f in as_completed(futures):
+                yield f.result()
+    else:
+        for task in tasks:
+            yield run_case(*task)
 
 
 def _dask_client(scheduler: str):

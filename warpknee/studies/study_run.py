@@ -30,17 +30,30 @@ def run_study_file(
     """Solve every case of ``study`` (a study file, or one read) under ``out`` (default
     ``runs/study-NAME``) and compare them; returns the study's summary (also in
     ``out/summary.json``). ``jobs``: cases solved at once in worker processes; ``scheduler``:
-    the address of a Dask distributed scheduler to send the cases to instead. A run that stops
-    part-way keeps every finished case and instant: running it again goes on from there."""
+    the address of a Dask distributed scheduler to send the cases to instead. As each case ends,
+    ``summary.json`` and the comparison tables and bars are written for the cases finished so
+    far (``meta.pending`` names the others), so a study stopped part-way can be read and
+    redrawn; the maps are drawn at the end. A run that stops part-way keeps every finished case
+    and instant: running it again goes on from there."""
     began = time.perf_counter()
     study = study if isinstance(study, Study) else read_study(study)
     out = Path(out or f"runs/study-{study.name}")
     progress(f"study {study.name}: {len(study.cases)} cases ({', '.join(c.name for c in study.cases)}) in {out}")
-    results, executor = run_cases(study, out, jobs, scheduler, progress, figures, verbose)
-    summary = study_summary(study, results, executor, began, jobs=jobs, scheduler=scheduler)
-    summary["meta"]["compare_to"] = study.compare_to
-    summary["comparison"] = write_comparison(
-        out, case_summaries(out, results), study.name, study.title, study.compare_to
-    )
-    write_record_atomic(out / "summary.json", summary)
-    return summary
+
+    def write(results: list[dict], executor: str, maps: bool) -> dict:
+        summary = study_summary(study, results, executor, began, jobs=jobs, scheduler=scheduler)
+        ended = {r["name"] for r in results}
+        summary["meta"]["compare_to"] = study.compare_to
+        summary["meta"]["pending"] = [c.name for c in study.cases if c.name not in ended]
+        summary["comparison"] = write_comparison(
+            out, case_summaries(out, results), study.name, study.title, study.compare_to, maps=maps
+        )
+        write_record_atomic(out / "summary.json", summary)
+        return summary
+
+    def case_ended(results: list[dict], executor: str) -> None:
+        if len(results) < len(study.cases):
+            write(results, executor, maps=False)
+
+    results, executor = run_cases(study, out, jobs, scheduler, progress, figures, verbose, on_case=case_ended)
+    return write(results, executor, maps=True)
