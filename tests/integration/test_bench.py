@@ -99,3 +99,24 @@ def test_ordering_bench_reads_a_study_checkpoint(tmp_path, capsys):
     write_checkpoint(tmp_path / "other.npz", arrays, {})
     with pytest.raises(ValueError, match=r"other.npz: not a passive study's checkpoint .*field 'u'"):
         run_ordering_bench("simplified", repeat=1, state=str(tmp_path / "other.npz"))
+
+
+@pytest.mark.slow
+def test_stance_bench_measures_a_fresh_run_and_profiles_it(tmp_path, capsys):
+    """``warpknee bench stance`` on the reduced knee at 5 %: a row with its iterations and
+    seconds, the profile's top entries, stamped JSON; a folder already measured is refused."""
+    import json
+
+    from warpknee.cli import main
+
+    out = tmp_path / "bench"
+    args = ["bench", "stance", "--model", "reduced", "--instants", "5", "--mode", "local", "--profile"]
+    assert main([*args, "--out", str(out)]) == 0
+    data = json.loads((out / "bench.json").read_text())
+    (row,) = data["instants"]
+    assert row["stance_pct"] == 5.0 and row["factorisations"] >= row["newton_iterations"] > 0
+    assert len(data["profile"]) == 20 and data["profile"][0]["own_s"] >= data["profile"][-1]["own_s"]
+    assert data["stamp"]["commit"] and (out / "run" / "summary.json").is_file()
+    assert "Profile: the functions with the most time of their own" in capsys.readouterr().out
+    assert main([*args, "--out", str(out)]) == 2  # a benchmark measures a fresh run
+    assert "a benchmark measures a fresh run" in capsys.readouterr().err

@@ -45,7 +45,7 @@ def study(knee, tmp_path_factory):
 
 def _without_times(record: dict) -> dict:
     """An instant's record less what depends on the clock or the output folder."""
-    skip = {"wall_time_s", "seconds", "factor_seconds", "linear_solve_seconds", "fields", "figures"}
+    skip = {"wall_time_s", "seconds", "factor_seconds", "linear_solve_seconds", "fields", "figures", "timing"}
 
     def strip(v):
         if isinstance(v, dict):
@@ -84,6 +84,25 @@ def test_instant_converges_and_balances_the_knee(study, knee):
     assert np.all(np.abs(passive) < 50.0)
     assert np.all(np.isfinite(passive + ext))
     assert any("iteration" in ln for ln in lines)
+
+
+def test_an_instant_records_where_its_time_went(study):
+    """Each Newton iteration factorises its tangent once (the predictor and each correction),
+    so an instant has at least as many factorisations as Newton iterations; its evaluations'
+    seconds hold the contact's, and the benchmark's row of it adds up."""
+    from warpknee.bench.stance import instant_row
+
+    rec = study[1]["instants"][0]
+    timing = rec["timing"]
+    newton = sum(st.get("newton_iterations", 0) + st.get("failed_newton_iterations", 0) for st in rec["steps"])
+    newton += sum(r["newton_iterations"] for r in rec.get("released", []))
+    assert timing["factorisations"] >= newton > 0 and timing["linear_solves"] >= timing["factorisations"]
+    assert timing["evaluations"] > newton and 0.0 < timing["contact_s"] < timing["evaluate_s"] < rec["wall_time_s"]
+    assert 0.0 < timing["factor_s"] < rec["wall_time_s"]
+    row = instant_row(rec)
+    assert row["newton_iterations"] == newton and row["factorisations"] == timing["factorisations"]
+    assert row["own_s"] + row["prestrain_s"] == pytest.approx(rec["wall_time_s"]) and row["prestrain_s"] > 0.0
+    assert row["assembly_s"] + row["contact_s"] == pytest.approx(timing["evaluate_s"])
 
 
 def test_driver_final_state_is_in_equilibrium(knee):

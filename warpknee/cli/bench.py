@@ -7,6 +7,8 @@ import argparse
 import json
 from pathlib import Path
 
+from warpknee.cli.common import add_config_options, add_dimension_option, add_model_option, jobs
+
 
 def _sizes(text: str) -> list[int]:
     try:
@@ -65,6 +67,25 @@ def add_parser(sub) -> None:
         help="the tangent at the state of a passive study's checkpoint",
     )
     o.add_argument("--no-superlu", action="store_true", help="PARDISO's rows only")
+    st = benches.add_parser(
+        "stance",
+        help="a stance run measured instant by instant: time, iterations, factorisations, assembly, contact",
+        description="A fresh stance run measured instant by instant (it asserts nothing): the wall time "
+        "with the shared prestrain apart, Newton and linear iterations, factorisations and their seconds, "
+        "assembly, contact and linear solves; --profile adds the profile's top entries. Writes "
+        "OUT/bench.json (warpknee bench markdown) and the run in OUT/run (docs/benchmarks.md).",
+    )
+    st.add_argument("--cohort", default="normal", help="built-in cohort or a cohort file (docs/cohorts.md)")
+    add_model_option(st)
+    st.add_argument("--mode", choices=("local", "global"), default=None, help="default: the configuration's")
+    st.add_argument("--instants", default=None, help="comma-separated %% of stance (default 0,5,25,50,75,100)")
+    st.add_argument("--jobs", type=jobs, default=1, metavar="N", help="instants solved at once (default 1)")
+    st.add_argument("--device", default=None, help="Warp device, cpu or cuda:0 (default: knee_run.device, cpu)")
+    st.add_argument("--profile", action="store_true", help="profile the run (needs --jobs 1)")
+    add_config_options(st, "stance")
+    add_dimension_option(st)
+    st.add_argument("--out", required=True, metavar="DIR", help="the benchmark's folder (a fresh one)")
+    st.set_defaults(func=stance)
     m = benches.add_parser("markdown", help="the tables of benchmark JSON files as Markdown (docs/benchmarks.md)")
     m.add_argument("files", nargs="+", metavar="FILE.json", help="written by warpknee bench ... --out")
     m.set_defaults(func=markdown)
@@ -94,6 +115,25 @@ def run(args: argparse.Namespace) -> int:
         from warpknee.bench.solver import run_solver_bench
 
         run_solver_bench(sizes=args.sizes, device=args.device, direct_limit=args.direct_limit, out=args.out)
+    return 0
+
+
+def stance(args: argparse.Namespace) -> int:
+    from warpknee.bench.stance import run_stance_bench
+    from warpknee.cli.common import configured_knee, instants, knee_configuration
+
+    config = knee_configuration("stance", args)
+    if args.mode is not None:
+        config = config.with_values("instant", mode=args.mode)
+    run_stance_bench(
+        configured_knee(config, args),
+        args.cohort,
+        instants(args.instants),
+        args.out,
+        config.driver_options(),
+        jobs=args.jobs,
+        profile=args.profile,
+    )
     return 0
 
 

@@ -130,6 +130,9 @@ class NewtonSolver:
         self._du = wp.zeros(problem.n, dtype=wp.vec3d, device=problem.device)
         self._kd = wp.zeros(problem.n, dtype=wp.vec3d, device=problem.device)
         self._setups = 0
+        # running totals of the linear solver's work, for benchmarks: set-ups (factorisations),
+        # their seconds, solves and their seconds
+        self.totals = {"factorisations": 0, "factor_s": 0.0, "linear_solves": 0, "linear_solve_s": 0.0}
         # called after each residual: (load factor, iteration, relative residual, linear iterations)
         self.on_iteration = None
         # called after each increment of a step, converged or failed: (step name, load factor,
@@ -144,12 +147,16 @@ class NewtonSolver:
         m.apply_dirichlet(self.problem.fixed_dev)
         t0 = time.perf_counter()
         self.linear.setup(m, self._near_null, reuse=self._setups > 0)
-        stats.setup_seconds += time.perf_counter() - t0
+        setup_s = time.perf_counter() - t0
+        stats.setup_seconds += setup_s
         self._setups += 1
+        self.totals["factorisations"] += 1
+        self.totals["factor_s"] += setup_s
         self._rhs.assign(np.where(self.free, rhs, 0.0))
         self._du.zero_()
         res = self.linear.solve(self._rhs, self._du)
         stats.linear_seconds += res.seconds
+        self._count_solve(res.seconds)
         if not res.converged:
             raise _IncrementFailed(f"linear solver stopped at relative residual {res.relative_residual:.2e}")
         return self._du.numpy(), res.iterations
@@ -160,7 +167,12 @@ class NewtonSolver:
         self._du.zero_()
         res = self.linear.solve(self._rhs, self._du)
         stats.linear_seconds += res.seconds
+        self._count_solve(res.seconds)
         return np.where(self.free, self._du.numpy(), 0.0)
+
+    def _count_solve(self, seconds: float) -> None:
+        self.totals["linear_solves"] += 1
+        self.totals["linear_solve_s"] += seconds
 
     def _krylov_step(
         self, u: np.ndarray, ev: Evaluation, target: LoadState, rhs: np.ndarray, du0: np.ndarray, stats: StepStats

@@ -386,6 +386,7 @@ class InstantDriver:
         self.prestrained = None
         self.start_state = start_state
         t0 = time.perf_counter()
+        counters = self.timing_counters()
         on_iteration = on_iteration or (lambda *_: None)
         zero = np.zeros(3)
         converged, message, out_of_reach = False, "", ""
@@ -497,7 +498,22 @@ class InstantDriver:
             tuple(angles),
             self.passive_path,
             out_of_reach,
+            timing={k: v - counters[k] for k, v in self.timing_counters().items()},
         )
+
+    def timing_counters(self) -> dict[str, float]:
+        """Running totals of the FE problem's and the linear solver's work in this driver: the
+        problem's evaluations (residual, and tangent where asked) and their seconds, of which
+        contact (search and integration); the factorisations (or preconditioner set-ups) and
+        linear solves and their seconds. An instant's ``timing`` is their change over it."""
+        timing = self.run.layout.problem.timing
+        totals = self.run.solver.totals
+        return {
+            "evaluations": timing["evaluations"],
+            "evaluate_s": timing["evaluate_s"],
+            "contact_s": timing["contact_s"],
+            **totals,
+        }
 
     def _warm_phase(self, start_state: StartState) -> Callable[[], dict[str, float]]:
         """The loading phase of an instant started from ``start_state``: its state carried onto

@@ -135,6 +135,9 @@ class InstantResult:
     # the attempts before this one that stopped out of reach, each rotation then released
     # (``stopped_attempt``); their seconds count in ``wall_time_s``
     released: list[dict] = field(default_factory=list)
+    # where this attempt's time went (``InstantDriver.timing_counters``): the FE problem's evaluations and
+    # their seconds (of which contact), the linear solver's factorisations and solves
+    timing: dict = field(default_factory=dict)
 
     @property
     def iterations(self) -> int:
@@ -187,7 +190,17 @@ class InstantResult:
             # of which the linear solver's factorisations (or preconditioners), all steps
             "factor_seconds": sum(st.get("factor_seconds", 0.0) for st in self.steps)
             + sum(r["factor_seconds"] for r in self.released),
+            "prestrain_seconds": self.prestrain_seconds(),
+            "timing": self.timing_with_released(),
         }
+
+    def timing_with_released(self) -> dict:
+        """``timing`` with the stopped attempts' counters added in (each key summed)."""
+        total = dict(self.timing)
+        for r in self.released:
+            for key, value in r.get("timing", {}).items():
+                total[key] = total.get(key, 0) + value
+        return total
 
     def stopped_attempt(self, rotation: str) -> dict:
         """What this attempt, stopped out of reach, leaves in the record of the instant that
@@ -208,7 +221,14 @@ class InstantResult:
             "newton_iterations": sum(st.get("newton_iterations", 0) for st in self.steps),
             "wall_time_s": self.wall_time_s,
             "factor_seconds": factor,
+            "prestrain_seconds": self.prestrain_seconds(),
+            "timing": self.timing_with_released(),
         }
+
+    def prestrain_seconds(self) -> float:
+        """Of ``wall_time_s``, the ligaments' prestrain (solved by the first attempt, or shared)."""
+        own = sum(st.get("seconds", 0.0) for st in self.steps if st["step"].startswith("prestrain"))
+        return own + sum(r.get("prestrain_seconds", 0.0) for r in self.released)
 
     def after(self, stopped: list[dict]) -> InstantResult:
         """This result as the attempt after the ``stopped`` ones (``stopped_attempt``): their
