@@ -20,6 +20,7 @@ from warpknee.msk.muscles import muscle_table
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
 
 CONTACT = ("tf_medial", "tf_lateral", "pf")
 CONTACT_FIELDS = ("force_N", "covered_N", "uncovered_N", "area_mm2", "peak_MPa", "mean_MPa")
@@ -198,8 +199,9 @@ def _value(row: dict, columns: tuple[str, ...]) -> float:
 
 
 def comparison_bars(rows: list[dict], path: str | Path, title: str) -> Path:
-    """The comparison rows (``comparison_rows``) as grouped bars; an instant
-    that did not converge is drawn hatched."""
+    """The comparison rows (``comparison_rows``) as grouped bars; an instant that did not
+    converge is drawn hatched, and each panel's scale is that of the converged bars (a state
+    out of equilibrium can hold any force: its bar is cut at the top)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     cases = list(dict.fromkeys(r["case"] for r in rows))
@@ -210,21 +212,27 @@ def comparison_bars(rows: list[dict], path: str | Path, title: str) -> Path:
     x = np.arange(len(instants))
     colours = plt.get_cmap("tab10")
     for ax, (panel, (columns, unit)) in zip(axes.ravel(), PANELS.items(), strict=True):
+        settled: list[float] = []
         for k, case in enumerate(cases):
             heights = [_value(by[(case, p)], columns) if (case, p) in by else np.nan for p in instants]
             converged = [bool(by[(case, p)]["converged"]) if (case, p) in by else True for p in instants]
-            bars = ax.bar(x + (k - (len(cases) - 1) / 2) * width, heights, width, color=colours(k % 10), label=case)
+            settled += [h for h, ok in zip(heights, converged, strict=True) if ok and np.isfinite(h)]
+            bars = ax.bar(x + (k - (len(cases) - 1) / 2) * width, heights, width, color=colours(k % 10))
             for bar, ok in zip(bars, converged, strict=True):
                 if not ok:
                     bar.set_hatch("//")
                     bar.set_alpha(0.5)
         ax.set_title(panel, fontsize=10)
         ax.set_ylabel(unit)
+        if settled:
+            low, high = min(0.0, *settled), max(0.0, *settled)
+            ax.set_ylim(low * 1.15, high * 1.15 if high > 0 else 1.0)
         if unit == "N" and ax.get_ylim()[1] < 1.0:  # an optimiser's round-off, not a force
             ax.set_ylim(top=1.0)
         ax.set_xticks(x, [f"{p:g} %" for p in instants])
         ax.grid(axis="y", lw=0.3)
-    handles, labels = axes[0, 0].get_legend_handles_labels()
+    handles = [Patch(color=colours(k % 10), label=case) for k, case in enumerate(cases)]
+    labels = list(cases)
     fig.legend(handles, labels, loc="upper center", ncol=min(len(cases), 6), fontsize=9, bbox_to_anchor=(0.5, 0.955))
     fig.suptitle(f"{title} (hatched: not converged)")
     fig.supxlabel("stance")
