@@ -333,3 +333,35 @@ def test_a_loose_path_tolerance_ends_the_step_at_the_same_equilibrium_in_fewer_i
     assert loose_stats.newton_iterations < tight_stats.newton_iterations
     scale = float(np.abs(tight.u).max())
     assert np.abs(loose.u - tight.u).max() < 1e-8 * scale
+
+
+def test_a_reused_factorisation_reaches_the_same_equilibrium_with_fewer_factorisations():
+    """``factor_reuse_iterations``: each Newton iteration first solves its tangent by GMRES
+    preconditioned with the last factorisation, factorising afresh only where GMRES does not
+    reach its tolerance; the block ends where the solver factorising every iteration ends,
+    with fewer factorisations, and each reused solve meets the tangent to its tolerance."""
+    mesh, top, fixed = _block()
+
+    def crush(reuse: int):
+        solver = make_solver(mesh, NeoHookean(E=10.0, nu=0.45), fixed)
+        solver.options.factor_reuse_iterations = reuse
+        target = solver.problem.zero_loads()
+        target.displacement[top] = [0.25, 0.0, -0.3]
+        return solver, solver.run_step("crush and shear", target, increments=4)
+
+    fresh, fresh_stats = crush(0)
+    reused, reused_stats = crush(30)
+    assert fresh.totals["factorisations"] == fresh_stats.newton_iterations  # the predictor and each correction
+    assert reused.totals["factorisations"] < fresh.totals["factorisations"] / 2
+    for rec in reused_stats.increments:
+        assert rec.residuals[-1] / rec.residuals[0] < 1e-8
+    scale = float(np.abs(fresh.u).max())
+    assert np.abs(reused.u - fresh.u).max() < 1e-7 * scale
+    # a reused solve meets the tangent to the tolerance: GMRES on the assembled matrix
+    rhs = np.random.default_rng(3).normal(size=(reused.problem.n, 3))
+    reused.problem.evaluate(reused.u, reused.loads, want_tangent=True)
+    reused.problem.matrix.apply_dirichlet(reused.problem.fixed_dev)
+    du, iterations = reused._solve_with_old_factor(rhs, StepStats("check"))
+    b = np.where(reused.free, rhs, 0.0)
+    residual = np.where(reused.free, reused._tangent_product(du), 0.0) - b
+    assert 0 < iterations <= 30 and np.linalg.norm(residual) <= 1e-7 * np.linalg.norm(b)

@@ -66,6 +66,13 @@ class NewtonOptions:
     # end does not depend on how closely the path was followed; the last increment and every
     # augmentation round converge to ``rtol``
     path_rtol: float | None = None
+    # the factorisation reused: a Newton iteration first solves its tangent by GMRES with the last
+    # factorisation as the preconditioner, up to ``factor_reuse_iterations`` iterations to a
+    # relative residual of ``factor_reuse_tolerance``, and factorises afresh only where that
+    # fails (a tangent that has moved too far from the factored one); 0: a factorisation every
+    # iteration
+    factor_reuse_iterations: int = 0
+    factor_reuse_tolerance: float = 1e-8
 
 
 def stalled(residuals: list[float], window: int, ratio: float) -> bool:
@@ -145,6 +152,10 @@ class NewtonSolver:
     def _solve(self, rhs: np.ndarray, stats: StepStats) -> tuple[np.ndarray, int]:
         m = self.problem.matrix
         m.apply_dirichlet(self.problem.fixed_dev)
+        if self.options.factor_reuse_iterations > 0 and self._setups > 0:
+            reused = self._solve_with_old_factor(rhs, stats)
+            if reused is not None:
+                return reused
         t0 = time.perf_counter()
         self.linear.setup(m, self._near_null, reuse=self._setups > 0)
         setup_s = time.perf_counter() - t0
@@ -169,6 +180,44 @@ class NewtonSolver:
         stats.linear_seconds += res.seconds
         self._count_solve(res.seconds)
         return np.where(self.free, self._du.numpy(), 0.0)
+
+    def _solve_with_old_factor(self, rhs: np.ndarray, stats: StepStats) -> tuple[np.ndarray, int] | None:
+        """The current (assembled, Dirichlet-applied) tangent solved by right-preconditioned
+        GMRES, the last factorisation as the preconditioner; None where it does not reach
+        ``factor_reuse_tolerance`` within ``factor_reuse_iterations`` iterations."""
+        free = self.free
+        b = np.where(free, rhs, 0.0)
+        beta = float(np.linalg.norm(b))
+        if beta == 0.0:
+            return np.zeros_like(b), 0
+        m = self.options.factor_reuse_iterations
+        tolerance = self.options.factor_reuse_tolerance * beta
+        basis, zs = [b / beta], []
+        h = np.zeros((m + 1, m))
+        for j in range(m):
+            z = self._precondition(basis[j], stats)
+            zs.append(z)
+            w = np.where(free, self._tangent_product(z), 0.0)
+            for i in range(j + 1):  # modified Gram-Schmidt
+                h[i, j] = float(np.sum(w * basis[i]))
+                w = w - h[i, j] * basis[i]
+            h[j + 1, j] = float(np.linalg.norm(w))
+            e1 = np.zeros(j + 2)
+            e1[0] = beta
+            y, *_ = np.linalg.lstsq(h[: j + 2, : j + 1], e1, rcond=None)
+            if float(np.linalg.norm(e1 - h[: j + 2, : j + 1] @ y)) <= tolerance:
+                du = sum(c * v for c, v in zip(y, zs, strict=True))
+                return np.where(free, du, 0.0), j + 1
+            if h[j + 1, j] <= 1e-14 * beta:
+                break
+            basis.append(w / h[j + 1, j])
+        return None
+
+    def _tangent_product(self, z: np.ndarray) -> np.ndarray:
+        """The assembled tangent (Dirichlet rows as identity) times ``z`` (per node)."""
+        self._kd.assign(z)
+        self.problem.matrix.mv(self._kd, self._rhs)
+        return self._rhs.numpy()
 
     def _count_solve(self, seconds: float) -> None:
         self.totals["linear_solves"] += 1

@@ -37,6 +37,9 @@ class KneeRunOptions:
     # an increment whose residual has not fallen 10 % in this many iterations is cut back at once (0: never)
     stall_iterations: int = 8
     krylov_vectors: int = 8  # Newton-Krylov correction of slow iterations (0: off)
+    # GMRES iterations a Newton iteration may take on its tangent preconditioned by the last
+    # factorisation before it factorises afresh (0: a factorisation every Newton iteration)
+    factor_reuse_iterations: int = 0
     gap_tolerance: float = 0.01  # mm of penetration the augmented Lagrangian accepts
     # slave boundary nodes without constraints of their own take their neighbours' (mortar contact)
     merge_boundary: bool = True

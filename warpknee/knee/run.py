@@ -71,6 +71,7 @@ class KneeRun(Continuation, KneeMeasures):
                 atol=options.atol,
                 max_iterations=options.max_iterations,
                 krylov_vectors=options.krylov_vectors,
+                factor_reuse_iterations=options.factor_reuse_iterations,
                 stall_iterations=options.stall_iterations,
                 augment_each_increment=options.augment_each_increment,
                 path_rtol=options.path_rtol or None,
