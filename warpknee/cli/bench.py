@@ -120,11 +120,10 @@ def run(args: argparse.Namespace) -> int:
 
 def stance(args: argparse.Namespace) -> int:
     from warpknee.bench.stance import run_stance_bench
-    from warpknee.cli.common import configured_knee, instants, knee_configuration
+    from warpknee.cli.common import configured_knee, instants
+    from warpknee.cli.stance import stance_configuration
 
-    config = knee_configuration("stance", args)
-    if args.mode is not None:
-        config = config.with_values("instant", mode=args.mode)
+    config = stance_configuration(args)
     run_stance_bench(
         configured_knee(config, args),
         args.cohort,

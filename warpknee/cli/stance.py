@@ -66,12 +66,16 @@ def add_parser(sub) -> None:
     st.set_defaults(func=run, out_is_folder=True)
 
 
+def stance_configuration(args: argparse.Namespace):
+    """The stance configuration of ``--config``, ``--set``, ``--device`` and ``--mode``."""
+    config = knee_configuration("stance", args)
+    return config if args.mode is None else config.with_values("instant", mode=args.mode)
+
+
 def run(args: argparse.Namespace) -> int:
     from warpknee.studies.stance import run_stance
 
-    config = knee_configuration("stance", args)
-    if args.mode is not None:
-        config = config.with_values("instant", mode=args.mode)
+    config = stance_configuration(args)
     options = config.driver_options()
     cohort_tag = Path(args.cohort).stem
     out = Path(args.out or f"runs/stance-{cohort_tag}-{options.mode}-{args.model}")

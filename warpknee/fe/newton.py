@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -81,6 +82,41 @@ def stalled(residuals: list[float], window: int, ratio: float) -> bool:
     if window <= 0 or len(residuals) <= window:
         return False
     return min(residuals[-window:]) > ratio * min(residuals[:-window])
+
+
+def right_preconditioned_gmres(
+    b: np.ndarray,
+    product: Callable[[np.ndarray], np.ndarray],
+    precondition: Callable[[int, np.ndarray], np.ndarray],
+    max_vectors: int,
+    tolerance: float,
+) -> tuple[np.ndarray, int, bool]:
+    """GMRES on A x = ``b`` (per-node arrays), right-preconditioned: ``precondition(j, v)`` is
+    M^-1 v for the j-th basis vector, ``product(z)`` is A z. Stops once the residual is below
+    ``tolerance`` times |b|, after ``max_vectors`` vectors, or on a breakdown. Returns x, the
+    vectors used and whether the tolerance was met."""
+    beta = float(np.linalg.norm(b))
+    if beta == 0.0 or max_vectors <= 0:
+        return np.zeros_like(b), 0, beta == 0.0
+    basis, zs = [b / beta], []
+    h = np.zeros((max_vectors + 1, max_vectors))
+    y, met = np.zeros(0), False
+    for j in range(max_vectors):
+        z = precondition(j, basis[j])
+        zs.append(z)
+        w = product(z)
+        for i in range(j + 1):  # modified Gram-Schmidt
+            h[i, j] = float(np.sum(w * basis[i]))
+            w = w - h[i, j] * basis[i]
+        h[j + 1, j] = float(np.linalg.norm(w))
+        e1 = np.zeros(j + 2)
+        e1[0] = beta
+        y, *_ = np.linalg.lstsq(h[: j + 2, : j + 1], e1, rcond=None)
+        met = float(np.linalg.norm(e1 - h[: j + 2, : j + 1] @ y)) <= tolerance * beta
+        if met or h[j + 1, j] <= 1e-14 * beta:
+            break
+        basis.append(w / h[j + 1, j])
+    return sum(c * z for c, z in zip(y, zs, strict=False)), len(zs), met
 
 
 @dataclass
@@ -186,32 +222,14 @@ class NewtonSolver:
         GMRES, the last factorisation as the preconditioner; None where it does not reach
         ``factor_reuse_tolerance`` within ``factor_reuse_iterations`` iterations."""
         free = self.free
-        b = np.where(free, rhs, 0.0)
-        beta = float(np.linalg.norm(b))
-        if beta == 0.0:
-            return np.zeros_like(b), 0
-        m = self.options.factor_reuse_iterations
-        tolerance = self.options.factor_reuse_tolerance * beta
-        basis, zs = [b / beta], []
-        h = np.zeros((m + 1, m))
-        for j in range(m):
-            z = self._precondition(basis[j], stats)
-            zs.append(z)
-            w = np.where(free, self._tangent_product(z), 0.0)
-            for i in range(j + 1):  # modified Gram-Schmidt
-                h[i, j] = float(np.sum(w * basis[i]))
-                w = w - h[i, j] * basis[i]
-            h[j + 1, j] = float(np.linalg.norm(w))
-            e1 = np.zeros(j + 2)
-            e1[0] = beta
-            y, *_ = np.linalg.lstsq(h[: j + 2, : j + 1], e1, rcond=None)
-            if float(np.linalg.norm(e1 - h[: j + 2, : j + 1] @ y)) <= tolerance:
-                du = sum(c * v for c, v in zip(y, zs, strict=True))
-                return np.where(free, du, 0.0), j + 1
-            if h[j + 1, j] <= 1e-14 * beta:
-                break
-            basis.append(w / h[j + 1, j])
-        return None
+        du, vectors, met = right_preconditioned_gmres(
+            np.where(free, rhs, 0.0),
+            lambda z: np.where(free, self._tangent_product(z), 0.0),
+            lambda _, v: self._precondition(v, stats),
+            self.options.factor_reuse_iterations,
+            self.options.factor_reuse_tolerance,
+        )
+        return (np.where(free, du, 0.0), vectors) if met else None
 
     def _tangent_product(self, z: np.ndarray) -> np.ndarray:
         """The assembled tangent (Dirichlet rows as identity) times ``z`` (per node)."""
@@ -233,30 +251,16 @@ class NewtonSolver:
         free = self.free
         b = np.where(free, rhs, 0.0)
         beta = float(np.linalg.norm(b))
-        m = self.options.krylov_vectors
-        if beta == 0.0 or m <= 0:
+        if beta == 0.0 or self.options.krylov_vectors <= 0:
             return du0, 0
-        basis = [b / beta]
-        zs: list[np.ndarray] = []
-        h = np.zeros((m + 1, m))
-        y = np.zeros(0)
-        for j in range(m):
-            z = du0 / beta if j == 0 else self._precondition(basis[j], stats)
-            zs.append(z)
-            w = np.where(free, self._jacobian_product(u, ev, target, z), 0.0)
-            for i in range(j + 1):
-                h[i, j] = float(np.sum(w * basis[i]))
-                w = w - h[i, j] * basis[i]
-            h[j + 1, j] = float(np.linalg.norm(w))
-            e1 = np.zeros(j + 2)
-            e1[0] = beta
-            y, *_ = np.linalg.lstsq(h[: j + 2, : j + 1], e1, rcond=None)
-            est = float(np.linalg.norm(e1 - h[: j + 2, : j + 1] @ y))
-            if est <= self.options.krylov_tolerance * beta or h[j + 1, j] <= 1e-14 * beta:
-                break
-            basis.append(w / h[j + 1, j])
-        step = sum(c * z for c, z in zip(y, zs, strict=False))
-        return np.where(free, step, 0.0), len(zs)
+        step, vectors, _ = right_preconditioned_gmres(
+            b,
+            lambda z: np.where(free, self._jacobian_product(u, ev, target, z), 0.0),
+            lambda j, v: du0 / beta if j == 0 else self._precondition(v, stats),
+            self.options.krylov_vectors,
+            self.options.krylov_tolerance,
+        )
+        return np.where(free, step, 0.0), vectors
 
     def _jacobian_product(self, u: np.ndarray, ev: Evaluation, target: LoadState, z: np.ndarray) -> np.ndarray:
         """J z (all rows) by a forward difference whose largest nodal move is 1e-5 mm."""
