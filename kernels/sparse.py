@@ -129,6 +129,35 @@ def gather_blocks_transformed(
 
 
 @wp.kernel(enable_backward=False)
+def gather_blocks_at(
+    blocks: wp.array(dtype=wp.int32),
+    local: wp.array(dtype=wp.mat33d),
+    slot_offsets: wp.array(dtype=wp.int32),
+    slots: wp.array(dtype=wp.int32),
+    left: wp.array(dtype=wp.int32),
+    right: wp.array(dtype=wp.int32),
+    left_ops: wp.array(dtype=wp.mat33d),
+    right_ops: wp.array(dtype=wp.mat33d),
+    values: wp.array(dtype=wp.mat33d),
+):
+    """values[blocks[i]] += sum of L_c local[slot_c] R_c over the contributions
+    slot_offsets[i]:slot_offsets[i + 1]: ``gather_blocks_transformed`` adding to the listed
+    blocks only (a family that touches few of the pattern's blocks). ``blocks`` holds each
+    block once."""
+    i = wp.tid()
+    k = blocks[i]
+    acc = values[k]
+    for c in range(slot_offsets[i], slot_offsets[i + 1]):
+        blk = local[slots[c]]
+        if left[c] >= 0:
+            blk = left_ops[left[c]] * blk
+        if right[c] >= 0:
+            blk = blk * right_ops[right[c]]
+        acc += blk
+    values[k] = acc
+
+
+@wp.kernel(enable_backward=False)
 def add_blocks(index: wp.array(dtype=wp.int32), blocks: wp.array(dtype=wp.mat33d), values: wp.array(dtype=wp.mat33d)):
     """values[index[i]] += blocks[i] (a few body blocks per evaluation)."""
     i = wp.tid()

@@ -38,6 +38,47 @@ def test_gather_maps_moved_to_a_grown_pattern_equal_maps_built_on_it():
     assert new_blocks.any() and not counts[new_blocks].any()
 
 
+def test_adding_a_family_to_its_blocks_alone_equals_the_launch_over_every_block():
+    """A family that touches few blocks of a grown pattern (as a ligament or contact does),
+    some nodes tied to a rigid body with random maps: added to a matrix holding other values
+    (``blocks(add=True)``, a launch over its blocks alone), every block equals the launch over
+    every block of the pattern bit for bit, and blocks it does not touch keep their values."""
+    import warp as wp
+    from warpknee.kernels import sparse as ks
+
+    from warpknee.fe.matrix import BlockMatrix
+
+    mesh = box_mesh((3.0, 2.0, 1.0), (3, 2, 2))
+    n_mesh = mesh.n_nodes
+    slave_of = np.full(n_mesh + 2, -1)
+    slave_of[np.flatnonzero(np.isclose(mesh.points[:, 2], 1.0))] = 0
+    n = n_mesh + 2
+    family = mesh.hexes[:2]  # two of the twelve hexahedra
+    contrib = expand_contributions(family, slave_of, n_mesh, n_mesh + 1)
+    everything = expand_contributions(mesh.hexes, slave_of, n_mesh, n_mesh + 1)
+    pattern = pattern_from_keys(n, pattern_keys(n, [everything]))
+    gather = GatherAssembler(pattern_from_keys(n, pattern_keys(n, [contrib])), family, contrib, "cpu")
+    gather.move_to(pattern)
+    assert 0 < gather.touched.shape[0] < pattern.n_blocks
+    rng = np.random.default_rng(7)
+    local = wp.array(rng.normal(size=(len(family) * 64, 3, 3)), dtype=wp.mat33d)
+    left = wp.array(rng.normal(size=(n, 3, 3)), dtype=wp.mat33d)
+    right = wp.array(rng.normal(size=(n, 3, 3)), dtype=wp.mat33d)
+    start = rng.normal(size=(pattern.n_blocks, 3, 3))
+    matrix = BlockMatrix(pattern, "cpu")
+    matrix.values.assign(start)
+    gather.blocks(local, matrix, left, right, add=True)
+    expected = wp.array(start, dtype=wp.mat33d)
+    inputs = [local.flatten(), gather.block_offsets, gather.block_slots, gather.block_left, gather.block_right]
+    wp.launch(ks.gather_blocks_transformed, dim=pattern.n_blocks, inputs=[*inputs, left, right, 1, expected])
+    added = matrix.values.numpy()
+    assert np.array_equal(added, expected.numpy())
+    untouched = np.ones(pattern.n_blocks, dtype=bool)
+    untouched[gather.touched.numpy()] = False
+    assert untouched.any() and np.array_equal(added[untouched], start[untouched])
+    assert not np.array_equal(added[~untouched], start[~untouched])
+
+
 def test_moving_a_gather_map_to_a_pattern_without_its_blocks_is_refused():
     mesh = box_mesh((1.0, 1.0, 1.0), (2, 1, 1))
     contrib = expand_contributions(mesh.hexes)

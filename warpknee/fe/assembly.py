@@ -23,6 +23,7 @@ class GatherAssembler:
         self._keys = pattern.keys()
         self._offsets = bmap.offsets
         self.block_offsets = wp.array(bmap.offsets, dtype=wp.int32, device=device)
+        self._touched_blocks()
         self.block_slots = wp.array(bmap.slots, dtype=wp.int32, device=device)
         self.block_left = wp.array(bmap.left, dtype=wp.int32, device=device)
         self.block_right = wp.array(bmap.right, dtype=wp.int32, device=device)
@@ -44,6 +45,17 @@ class GatherAssembler:
         self._keys, self._offsets = keys, offsets.astype(np.int32)
         self.n_blocks = pattern.n_blocks
         self.block_offsets = wp.array(self._offsets, dtype=wp.int32, device=self.device)
+        self._touched_blocks()
+
+    def _touched_blocks(self) -> None:
+        """The blocks the family contributes to and their contributions' offsets, for adding it
+        (``blocks``) by a launch over those blocks alone: a ligament or fibril family touches a
+        small share of the pattern, whose every block a launch over all would read and write."""
+        offsets = np.asarray(self._offsets, dtype=np.int64)
+        touched = np.flatnonzero(np.diff(offsets))
+        compact = np.append(offsets[touched], offsets[-1]).astype(np.int32)
+        self.touched = wp.array(touched.astype(np.int32), dtype=wp.int32, device=self.device)
+        self.touched_offsets = wp.array(compact, dtype=wp.int32, device=self.device)
 
     def vectors(self, local: wp.array, out: wp.array) -> None:
         """out[n] = sum of the family's local vectors at node n (no rigid reduction)."""
@@ -51,7 +63,22 @@ class GatherAssembler:
         launch_items(ks.gather_vectors, self.n_nodes, inputs, self.device)
 
     def blocks(self, local: wp.array, matrix: BlockMatrix, left_ops: wp.array, right_ops: wp.array, add: bool) -> None:
-        """Reduced blocks T^T K_local T into ``matrix`` (overwrite, or add when ``add``)."""
+        """Reduced blocks T^T K_local T into ``matrix`` (overwrite, or add when ``add``: to the
+        blocks the family touches alone)."""
+        if add:
+            inputs = [
+                per_item(self.touched),
+                local.flatten(),
+                per_item_offsets(self.touched_offsets),
+                self.block_slots,
+                self.block_left,
+                self.block_right,
+                left_ops,
+                right_ops,
+                matrix.values,
+            ]
+            launch_items(ks.gather_blocks_at, self.touched.shape[0], inputs, self.device)
+            return
         inputs = [
             local.flatten(),
             per_item_offsets(self.block_offsets),

@@ -308,7 +308,9 @@ class MortarPass:
                     per_item(self.ke),
                     per_item(self.nodal),
                     per_item(self.stiff),
-                    int(want_tangent),
+                    # the overlaps' differences below write every block of a segment that
+                    # carries pressure: the fixed-overlap blocks would only be overwritten
+                    int(want_tangent and not self.overlap_tangent),
                 ],
                 d,
             )

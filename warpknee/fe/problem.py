@@ -202,10 +202,13 @@ class StaticProblem:
     def _add_contact_blocks(self, gather, ke: np.ndarray) -> None:
         """Add the contact's local blocks ``ke`` to the matrix (``gather`` from _contact_gather)."""
         contrib, dest, order = gather
-        offsets = np.zeros(self.pattern.n_blocks + 1, dtype=np.int32)
-        np.cumsum(np.bincount(dest, minlength=self.pattern.n_blocks), out=offsets[1:])
+        # the blocks the contact touches, each once, and their contributions' offsets in ``order``
+        blocks, counts = np.unique(dest, return_counts=True)
+        offsets = np.zeros(len(blocks) + 1, dtype=np.int32)
+        np.cumsum(counts, out=offsets[1:])
         d = self.device
         inputs = [
+            wp.array(blocks.astype(np.int32), dtype=wp.int32, device=d),
             wp.array(ke.reshape(-1, 3, 3), dtype=wp.mat33d, device=d),
             wp.array(offsets, dtype=wp.int32, device=d),
             wp.array(contrib.slots[order].astype(np.int32), dtype=wp.int32, device=d),
@@ -213,10 +216,9 @@ class StaticProblem:
             wp.array(contrib.right[order].astype(np.int32), dtype=wp.int32, device=d),
             self.left_ops,
             self.right_ops,
-            1,
             self.matrix.values,
         ]
-        wp.launch(ks.gather_blocks_transformed, dim=self.pattern.n_blocks, inputs=inputs, device=d)
+        wp.launch(ks.gather_blocks_at, dim=len(blocks), inputs=inputs, device=d)
 
     def augment(self, round_: int) -> bool:
         """Augmented-Lagrangian update of the contact multipliers while the largest penetration
