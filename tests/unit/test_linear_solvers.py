@@ -220,7 +220,7 @@ def test_pardiso_saddle_point_and_unsymmetric_matrices():
 
 @needs_mkl
 def test_mixed_precision_refines_the_single_factor_to_the_double_answer(rng):
-    """The default "mixed" precision factorises in float32 and refines in float64: on an FE
+    """The "mixed" precision factorises in float32 and refines in float64: on an FE
     tangent (symmetric) and a non-symmetric variant of it, the answer has a residual below
     ``refine_tolerance`` and matches the double-precision factor's answer; the single factor
     alone is only float32-accurate, so the refinement is what gets it there."""
@@ -232,7 +232,7 @@ def test_mixed_precision_refines_the_single_factor_to_the_double_answer(rng):
     skew = sp.random(n, n, density=2e-4, random_state=4, format="csc")
     for m in (a, (a + 0.05 * abs(a).max() * (skew - skew.T)).tocsc()):
         x_double, _, _ = _solve_direct(m, b, backend="pardiso", precision="double")
-        x_mixed, stats, solver = _solve_direct(m, b, backend="pardiso")
+        x_mixed, stats, solver = _solve_direct(m, b, backend="pardiso", precision="mixed")
         assert solver._pardiso.precision == "single" and solver.precision_fallbacks == 0
         assert solver.refinement_solves >= 1
         assert stats.relative_residual <= 1e-10
@@ -255,7 +255,7 @@ def test_a_stalled_refinement_factorises_in_double_precision(rng):
     m = (d @ a @ d).tocsc()  # symmetric, condition number about 1e12 times the tangent's
     b = rng.standard_normal(n)
     x_double, _, _ = _solve_direct(m, b, backend="pardiso", precision="double")
-    x, stats, solver = _solve_direct(m, b, backend="pardiso")
+    x, stats, solver = _solve_direct(m, b, backend="pardiso", precision="mixed")
     assert solver.precision_fallbacks == 1 and solver._pardiso.precision == "double"
     assert np.array_equal(x, x_double)
     solver.setup(_Csr(a))  # the next tangent: factorised in double precision at once
@@ -278,13 +278,51 @@ def test_pardiso_failure_falls_back_to_superlu(rng, monkeypatch):
     assert solver.fallbacks == 1 and solver._lu is not None and stats.relative_residual < 1e-12
 
 
+@needs_mkl
+def test_auto_precision_is_double_on_small_tangents_and_mixed_on_large_ones(rng):
+    """The default precision "auto" factorises in float64 below ``mixed_dofs`` unknowns (its
+    answer that of precision "double" bit for bit) and in float32, refined, from there on."""
+    a = _tangent(1.0)
+    b = rng.standard_normal(a.shape[0])
+    x_double, _, _ = _solve_direct(a, b, backend="pardiso", precision="double")
+    x, _, solver = _solve_direct(a, b, backend="pardiso")
+    assert solver.precision == "auto" and solver._pardiso.precision == "double"
+    assert np.array_equal(x, x_double)
+    x, stats, solver = _solve_direct(a, b, backend="pardiso", mixed_dofs=a.shape[0])
+    assert solver._pardiso.precision == "single" and stats.relative_residual <= 1e-10
+
+
+@needs_mkl
+def test_pardiso_repeats_its_answers_bit_for_bit(rng):
+    """The same matrix factorised again, by the same handle or a new one, gives the same answers
+    bit for bit (PARDISO's conditional numerical reproducibility, iparm 33): on threads whose
+    shares vary from call to call, the last digits of a stance run would otherwise vary too.
+    The tangent is large enough (about 22,000 unknowns) for the factorisation to be split over
+    threads."""
+    import scipy.sparse as sp
+
+    prob, _ = _compressed_block((24, 24, 12), seed=3, share=1.0)
+    a = sp.csc_matrix(prob.matrix.to_scipy())
+    b = rng.standard_normal(a.shape[0])
+    answers = []
+    for _ in range(3):
+        solver = make_linear_solver("direct", backend="pardiso", precision="double")
+        for _ in range(2):
+            solver.setup(_Csr(a))
+            x = wp.zeros(len(b) // 3, dtype=wp.vec3d, device="cpu")
+            solver.solve(wp.array(b.reshape(-1, 3), dtype=wp.vec3d, device="cpu"), x)
+            answers.append(x.numpy().copy())
+    assert all(np.array_equal(x, answers[0]) for x in answers[1:])
+
+
 def test_direct_backend_choice(monkeypatch):
     """The "auto" backend takes PARDISO for large matrices where MKL loads and SuperLU otherwise; an
     unknown backend, or PARDISO asked for without MKL, is a clear error."""
     from warpknee.fe.linear.direct import DirectSolver
 
     assert DirectSolver().backend_for(213_012) == ("pardiso" if pardiso.available() else "superlu")
-    assert DirectSolver().backend_for(30_147) == "superlu"
+    assert DirectSolver().backend_for(32_226) == ("pardiso" if pardiso.available() else "superlu")
+    assert DirectSolver().backend_for(19_999) == "superlu"
     assert DirectSolver(backend="superlu").backend_for(213_012) == "superlu"
     with pytest.raises(ValueError, match="unknown direct-solver backend 'umfpack'"):
         DirectSolver(backend="umfpack")

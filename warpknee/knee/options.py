@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 LINEAR_SOLVERS = ("direct", "pcg")
 ORDERINGS = ("auto", "nested-dissection", "MMD_AT_PLUS_A", "MMD_ATA", "COLAMD", "NATURAL")
 DIRECT_BACKENDS = ("auto", "pardiso", "superlu")
-PRECISIONS = ("mixed", "double")
+PRECISIONS = ("auto", "mixed", "double")
 
 
 @dataclass
@@ -22,10 +22,12 @@ class KneeRunOptions:
     # the direct solver's fill-reducing ordering: "auto" is nested dissection on large tangents,
     # minimum degree on small ones; or a SuperLU permc_spec
     ordering: str = field(default="auto", metadata={"choices": ORDERINGS})
-    # the direct solver's library: "auto" is MKL's PARDISO on large tangents where installed, else SuperLU
+    # the direct solver's library: "auto" is MKL's PARDISO from 20,000 unknowns where installed
+    # (both built-in knees), else SuperLU
     direct_backend: str = field(default="auto", metadata={"choices": DIRECT_BACKENDS})
-    # PARDISO's factor: "mixed" (float32, each answer refined in float64 to 1e-10) or "double"
-    direct_precision: str = field(default="mixed", metadata={"choices": PRECISIONS})
+    # PARDISO's factor: "mixed" (float32, each answer refined in float64 to 1e-10), "double", or
+    # "auto": mixed from 100,000 unknowns (the refined knee), double below
+    direct_precision: str = field(default="auto", metadata={"choices": PRECISIONS})
     # converged when the free residual is below atol (N) or rtol of the largest load or reaction;
     # the residual stalls near 1e-5 because the tangent leaves out the sliding overlaps' motion
     rtol: float = field(default=5e-5, metadata={"range": (0.0, 1.0)})

@@ -13,7 +13,7 @@ from warpknee.fe.linear.base import LinearSolver, LinearStats
 from warpknee.fe.matrix import BlockMatrix
 
 BACKENDS = ("auto", "pardiso", "superlu")
-PRECISIONS = ("mixed", "double")
+PRECISIONS = ("auto", "mixed", "double")
 
 
 class DirectSolver(LinearSolver):
@@ -23,18 +23,21 @@ class DirectSolver(LinearSolver):
     ``backend``: "pardiso" (MKL's multithreaded supernodal solver, ``pardiso.py``: a symmetric
     tangent as symmetric indefinite from its upper triangle, any other as non-symmetric, on a
     pattern kept while it can be, ``pardiso.StablePattern``), "superlu" (scipy's, below), or
-    "auto" (the default): PARDISO from ``pardiso_dofs`` unknowns on where MKL is installed,
-    SuperLU below, where PARDISO's analysis costs more than it saves. A matrix that is not
+    "auto" (the default): PARDISO from ``pardiso_dofs`` unknowns on where MKL is installed
+    (on the simplified knee's 32,000 its factorisations take under half of SuperLU's time on
+    two cores), SuperLU below, where PARDISO's analysis costs more than it saves. A matrix that is not
     symmetric to ``symmetric_tolerance`` of its largest entry goes to PARDISO's non-symmetric
     type. Either backend's answer is checked, and a failure or a residual above
     ``check_residual`` falls back to SuperLU with partial pivoting.
 
-    ``precision`` (PARDISO): "mixed" (the default) factorises in single precision, about half
-    the time of double, and refines each answer in double precision against the matrix itself,
+    ``precision`` (PARDISO): "mixed" factorises in single precision, about half the time of
+    double, and refines each answer in double precision against the matrix itself,
     x += F^-1 (b - A x), until the residual is below ``refine_tolerance`` of the right-hand
-    side's; "double" factorises in double precision. A matrix whose refinement stalls (a
-    residual that does not halve in a step) is factorised again in double precision, which is
-    then used for the solver's later factorisations too. SuperLU is always double.
+    side's; "double" factorises in double precision; "auto" (the default) is mixed from
+    ``mixed_dofs`` unknowns on (the refined knee), double below (the simplified knee: there the
+    refined answers, equal to 1e-10, took a stance instant along a path a third longer). A
+    matrix whose refinement stalls (a residual that does not halve in a step) is factorised
+    again in double precision, which is then used for the solver's later factorisations too. SuperLU is always double.
 
     SuperLU: the tangents this project assembles are symmetric (the rigid bodies eliminated by
     master-slave, the moment terms symmetrised), so by default SuperLU runs in its symmetric
@@ -65,8 +68,9 @@ class DirectSolver(LinearSolver):
         nested_dissection_dofs: int = 100_000,
         backend: str = "auto",
         symmetric_tolerance: float = 1e-10,
-        pardiso_dofs: int = 100_000,
-        precision: str = "mixed",
+        pardiso_dofs: int = 20_000,
+        precision: str = "auto",
+        mixed_dofs: int = 100_000,
         refine_tolerance: float = 1e-10,
         refine_steps: int = 10,
     ) -> None:
@@ -96,6 +100,7 @@ class DirectSolver(LinearSolver):
         self.factor_seconds = 0.0  # spent factorising, all factorisations
         self.last_fill = 0  # entries of L + U in the last factorisation
         self.precision = precision
+        self.mixed_dofs = mixed_dofs
         self.refine_tolerance = refine_tolerance
         self.refine_steps = refine_steps
         self.refinement_solves = 0  # solves with the single-precision factor beyond each answer's first
@@ -168,7 +173,8 @@ class DirectSolver(LinearSolver):
         self._lu = None
         # after a stalled refinement the factor stays float64: the next tangents are much like
         # this one, and switching back would redo the analysis and a wasted float32 factor each time
-        mixed = self.precision == "mixed" and self.precision_fallbacks == 0
+        mixed = self.precision == "mixed" or (self.precision == "auto" and self._a.shape[0] >= self.mixed_dofs)
+        mixed = mixed and self.precision_fallbacks == 0
         precision = precision or ("single" if mixed else "double")
         if self._pardiso is None or self._pardiso.precision != precision:
             # a new handle: its analysis is redone

@@ -151,6 +151,11 @@ class Pardiso:
         ip[17] = -1  # report the factor's nonzeros
         ip[20] = 1  # Bunch-Kaufman 1x1 and 2x2 pivots
         ip[34] = 1  # zero-based indices
+        # conditional numerical reproducibility: the threads' shares of the factorisation fixed,
+        # so that the same matrix gives the same answers bit for bit (without it, a last-digit
+        # difference from one factorisation to the next can take Newton along another path);
+        # on the simplified knee's tangents it costs nothing measurable
+        ip[33] = 1
         if self.precision == "single":
             ip[27] = 1  # float32 matrix, right-hand sides and factor
             # pivots below 1e-6 of the norm perturbed (1e-13 is under float32's resolution), and
