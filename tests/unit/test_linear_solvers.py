@@ -313,6 +313,10 @@ def test_pardiso_repeats_its_answers_bit_for_bit(rng):
             solver.solve(wp.array(b.reshape(-1, 3), dtype=wp.vec3d, device="cpu"), x)
             answers.append(x.numpy().copy())
     assert all(np.array_equal(x, answers[0]) for x in answers[1:])
+    assert solver._pardiso._iparm[33] == 1
+    fast = make_linear_solver("direct", backend="pardiso", precision="double", reproducible=False)
+    fast.setup(_Csr(a))
+    assert not fast._pardiso.reproducible  # iparm 33 left 0 (MKL writes its own value back)
 
 
 def test_direct_backend_choice(monkeypatch):
@@ -321,8 +325,7 @@ def test_direct_backend_choice(monkeypatch):
     from warpknee.fe.linear.direct import DirectSolver
 
     assert DirectSolver().backend_for(213_012) == ("pardiso" if pardiso.available() else "superlu")
-    assert DirectSolver().backend_for(32_226) == ("pardiso" if pardiso.available() else "superlu")
-    assert DirectSolver().backend_for(19_999) == "superlu"
+    assert DirectSolver().backend_for(32_226) == "superlu"
     assert DirectSolver(backend="superlu").backend_for(213_012) == "superlu"
     with pytest.raises(ValueError, match="unknown direct-solver backend 'umfpack'"):
         DirectSolver(backend="umfpack")

@@ -22,12 +22,14 @@ class KneeRunOptions:
     # the direct solver's fill-reducing ordering: "auto" is nested dissection on large tangents,
     # minimum degree on small ones; or a SuperLU permc_spec
     ordering: str = field(default="auto", metadata={"choices": ORDERINGS})
-    # the direct solver's library: "auto" is MKL's PARDISO from 20,000 unknowns where installed
-    # (both built-in knees), else SuperLU
+    # the direct solver's library: "auto" is MKL's PARDISO on large tangents where installed, else SuperLU
     direct_backend: str = field(default="auto", metadata={"choices": DIRECT_BACKENDS})
     # PARDISO's factor: "mixed" (float32, each answer refined in float64 to 1e-10), "double", or
     # "auto": mixed from 100,000 unknowns (the refined knee), double below
     direct_precision: str = field(default="auto", metadata={"choices": PRECISIONS})
+    # PARDISO's answers the same bit for bit from the same tangent (MKL's conditional numerical
+    # reproducibility); false: a fifth faster factorisations whose last digits vary from run to run
+    direct_reproducible: bool = True
     # converged when the free residual is below atol (N) or rtol of the largest load or reaction;
     # the residual stalls near 1e-5 because the tangent leaves out the sliding overlaps' motion
     rtol: float = field(default=5e-5, metadata={"range": (0.0, 1.0)})

@@ -154,7 +154,12 @@ class KneeRun(Continuation, KneeMeasures):
 
 def _linear_options(options: KneeRunOptions) -> dict:
     if options.linear == "direct":
-        return {"ordering": options.ordering, "backend": options.direct_backend, "precision": options.direct_precision}
+        return {
+            "ordering": options.ordering,
+            "backend": options.direct_backend,
+            "precision": options.direct_precision,
+            "reproducible": options.direct_reproducible,
+        }
     return {}
 
 

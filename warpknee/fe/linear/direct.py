@@ -23,9 +23,10 @@ class DirectSolver(LinearSolver):
     ``backend``: "pardiso" (MKL's multithreaded supernodal solver, ``pardiso.py``: a symmetric
     tangent as symmetric indefinite from its upper triangle, any other as non-symmetric, on a
     pattern kept while it can be, ``pardiso.StablePattern``), "superlu" (scipy's, below), or
-    "auto" (the default): PARDISO from ``pardiso_dofs`` unknowns on where MKL is installed
-    (on the simplified knee's 32,000 its factorisations take under half of SuperLU's time on
-    two cores), SuperLU below, where PARDISO's analysis costs more than it saves. A matrix that is not
+    "auto" (the default): PARDISO from ``pardiso_dofs`` unknowns on where MKL is installed,
+    SuperLU below, where PARDISO's analyses (the contact's pattern changes) and its
+    reproducible mode cost more than it saves. ``reproducible``: PARDISO's answers repeated
+    bit for bit (``pardiso.Pardiso``). A matrix that is not
     symmetric to ``symmetric_tolerance`` of its largest entry goes to PARDISO's non-symmetric
     type. Either backend's answer is checked, and a failure or a residual above
     ``check_residual`` falls back to SuperLU with partial pivoting.
@@ -34,7 +35,7 @@ class DirectSolver(LinearSolver):
     double, and refines each answer in double precision against the matrix itself,
     x += F^-1 (b - A x), until the residual is below ``refine_tolerance`` of the right-hand
     side's; "double" factorises in double precision; "auto" (the default) is mixed from
-    ``mixed_dofs`` unknowns on (the refined knee), double below (the simplified knee: there the
+    ``mixed_dofs`` unknowns on (the refined knee), double below (on the simplified knee the
     refined answers, equal to 1e-10, took a stance instant along a path a third longer). A
     matrix whose refinement stalls (a residual that does not halve in a step) is factorised
     again in double precision, which is then used for the solver's later factorisations too. SuperLU is always double.
@@ -68,9 +69,10 @@ class DirectSolver(LinearSolver):
         nested_dissection_dofs: int = 100_000,
         backend: str = "auto",
         symmetric_tolerance: float = 1e-10,
-        pardiso_dofs: int = 20_000,
+        pardiso_dofs: int = 100_000,
         precision: str = "auto",
         mixed_dofs: int = 100_000,
+        reproducible: bool = True,
         refine_tolerance: float = 1e-10,
         refine_steps: int = 10,
     ) -> None:
@@ -101,6 +103,7 @@ class DirectSolver(LinearSolver):
         self.last_fill = 0  # entries of L + U in the last factorisation
         self.precision = precision
         self.mixed_dofs = mixed_dofs
+        self.reproducible = reproducible
         self.refine_tolerance = refine_tolerance
         self.refine_steps = refine_steps
         self.refinement_solves = 0  # solves with the single-precision factor beyond each answer's first
@@ -180,7 +183,7 @@ class DirectSolver(LinearSolver):
             # a new handle: its analysis is redone
             if self._pardiso is not None:
                 self._pardiso.release()
-            self._pardiso = pardiso.Pardiso(precision)
+            self._pardiso = pardiso.Pardiso(precision, self.reproducible)
         try:
             self._pardiso.factor(*self._pattern.matrix(self._a, self.symmetric and self.is_symmetric()))
             self.last_fill = self._pardiso.fill

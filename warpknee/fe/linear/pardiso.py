@@ -116,18 +116,21 @@ class Pardiso:
     ``solve(rhs)`` with one or several right-hand sides (columns); ``release()`` frees MKL's
     memory (also done when the object is collected).
 
-    ``precision``: "double", or "single" (iparm 28: the matrix, the right-hand sides and the
+    ``reproducible``: MKL's conditional numerical reproducibility (iparm 33), the same answers
+    bit for bit from the same matrix; without it their last digits vary with the threads'
+    timing. ``precision``: "double", or "single" (iparm 28: the matrix, the right-hand sides and the
     factor in float32). A single-precision factor takes half the memory and, on the refined
     knee's loaded tangent, half the time; its answers are accurate to about 1e-6 only, so the
     direct solver refines them in double precision (``DirectSolver``, precision "mixed")."""
 
-    def __init__(self, precision: str = "double") -> None:
+    def __init__(self, precision: str = "double", reproducible: bool = True) -> None:
         if precision not in PRECISIONS:
             raise ValueError(f"unknown PARDISO precision {precision!r} (expected one of {', '.join(PRECISIONS)})")
         lib = _load()
         if lib is None:
             raise RuntimeError("MKL's PARDISO is not installed: pip install mkl")
         self.precision = precision
+        self.reproducible = bool(reproducible)
         self._dtype = np.float32 if precision == "single" else np.float64
         self._fn = lib.pardiso
         self._pt = np.zeros(64, dtype=np.int64)  # PARDISO's internal handle; zero before the first call
@@ -154,8 +157,8 @@ class Pardiso:
         # conditional numerical reproducibility: the threads' shares of the factorisation fixed,
         # so that the same matrix gives the same answers bit for bit (without it, a last-digit
         # difference from one factorisation to the next can take Newton along another path);
-        # on the simplified knee's tangents it costs nothing measurable
-        ip[33] = 1
+        # on the simplified knee's stance tangents it costs a fifth more per factorisation
+        ip[33] = 1 if self.reproducible else 0
         if self.precision == "single":
             ip[27] = 1  # float32 matrix, right-hand sides and factor
             # pivots below 1e-6 of the norm perturbed (1e-13 is under float32's resolution), and
