@@ -97,6 +97,30 @@ def dense_mv(a: wp.array2d(dtype=wp.float64), x: wp.array(dtype=wp.float64), y: 
     y[i] = acc
 
 
+@wp.func
+def transformed_sum(
+    acc: wp.mat33d,
+    first: int,
+    end: int,
+    local: wp.array(dtype=wp.mat33d),
+    slots: wp.array(dtype=wp.int32),
+    left: wp.array(dtype=wp.int32),
+    right: wp.array(dtype=wp.int32),
+    left_ops: wp.array(dtype=wp.mat33d),
+    right_ops: wp.array(dtype=wp.mat33d),
+):
+    """acc plus L_c local[slot_c] R_c over the contributions c in first:end, in their order."""
+    total = acc
+    for c in range(first, end):
+        blk = local[slots[c]]
+        if left[c] >= 0:
+            blk = left_ops[left[c]] * blk
+        if right[c] >= 0:
+            blk = blk * right_ops[right[c]]
+        total += blk
+    return total
+
+
 @wp.kernel(enable_backward=False)
 def gather_blocks_transformed(
     local: wp.array(dtype=wp.mat33d),
@@ -118,14 +142,9 @@ def gather_blocks_transformed(
     acc = wp.mat33d()
     if accumulate != 0:
         acc = values[k]
-    for c in range(slot_offsets[k], slot_offsets[k + 1]):
-        blk = local[slots[c]]
-        if left[c] >= 0:
-            blk = left_ops[left[c]] * blk
-        if right[c] >= 0:
-            blk = blk * right_ops[right[c]]
-        acc += blk
-    values[k] = acc
+    values[k] = transformed_sum(
+        acc, slot_offsets[k], slot_offsets[k + 1], local, slots, left, right, left_ops, right_ops
+    )
 
 
 @wp.kernel(enable_backward=False)
@@ -147,14 +166,9 @@ def gather_blocks_at(
     i = wp.tid()
     k = blocks[i]
     acc = values[k]
-    for c in range(slot_offsets[i], slot_offsets[i + 1]):
-        blk = local[slots[c]]
-        if left[c] >= 0:
-            blk = left_ops[left[c]] * blk
-        if right[c] >= 0:
-            blk = blk * right_ops[right[c]]
-        acc += blk
-    values[k] = acc
+    values[k] = transformed_sum(
+        acc, slot_offsets[i], slot_offsets[i + 1], local, slots, left, right, left_ops, right_ops
+    )
 
 
 @wp.kernel(enable_backward=False)

@@ -202,10 +202,12 @@ class StaticProblem:
     def _add_contact_blocks(self, gather, ke: np.ndarray) -> None:
         """Add the contact's local blocks ``ke`` to the matrix (``gather`` from _contact_gather)."""
         contrib, dest, order = gather
-        # the blocks the contact touches, each once, and their contributions' offsets in ``order``
-        blocks, counts = np.unique(dest, return_counts=True)
-        offsets = np.zeros(len(blocks) + 1, dtype=np.int32)
-        np.cumsum(counts, out=offsets[1:])
+        # the blocks the contact touches, each once, and their contributions' offsets in
+        # ``order`` (which sorts ``dest`` already: the runs of equal destinations)
+        ordered = dest[order]
+        starts = np.flatnonzero(np.diff(ordered, prepend=-1))
+        blocks = ordered[starts]
+        offsets = np.append(starts, len(ordered)).astype(np.int32)
         d = self.device
         inputs = [
             wp.array(blocks.astype(np.int32), dtype=wp.int32, device=d),
